@@ -1,0 +1,68 @@
+"""The interface every actuation model implements."""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """A parameter a model needs from the robot file: its unit and what values are allowed."""
+
+    unit: str
+    per_joint: bool = True
+    allow_zero: bool = False   # False: strictly positive; True: non-negative
+    description: str = ""
+
+
+def like(value: np.ndarray, reference):
+    """``value`` in the array type of ``reference``, so one law serves numpy and CasADi."""
+    if isinstance(reference, (ca.SX, ca.MX, ca.DM)):
+        return ca.DM(value)
+    return value
+
+
+class ActuationModel(ABC):
+    """Joint torque and actuator-state rates of one kind of actuated arm.
+
+    The state is x = [qd, q, z] (z: actuator states, ``extra_states_per_joint`` per joint, stacked
+    by kind: all joints' first actuator state, then all joints' second, as the paper orders
+    [p+, p-]). Both laws must be affine in (x, u) with constant coefficients: the rigid body
+    supplies the nonlinearity, and the fixed-state form A(x), B(x) is derived from that.
+    The laws take numpy arrays or CasADi columns alike.
+    """
+
+    name: str = ""
+    extra_states_per_joint: int = 0
+    inputs_per_joint: int = 1
+    gravity_compensated: bool = False
+    parameters: dict[str, ParameterSpec] = {}
+    input_names: tuple[str, ...] = ()
+    extra_state_names: tuple[str, ...] = ()
+
+    def __init__(self, values: dict[str, np.ndarray]):
+        self.values = values
+
+    def __getattr__(self, key):
+        values = self.__dict__.get("values", {})
+        if key in values:
+            return values[key]
+        raise AttributeError(key)
+
+    def p(self, key: str, reference):
+        return like(self.values[key], reference)
+
+    @abstractmethod
+    def joint_torque(self, q, qd, z, u):
+        """Actuator torque at the joints (before gravity compensation, if any)."""
+
+    def actuator_rate(self, z, u):
+        """dz/dt of the actuator states; models without any return an empty vector."""
+        return like(np.zeros(0), u)
+
+    @abstractmethod
+    def equilibrium(self, q: np.ndarray, gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Actuator states z and input u that hold the arm at rest at q."""

@@ -1,0 +1,104 @@
+"""The ``linmpc`` command line.
+
+Each study or tool lives in its own module and registers one click command here.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .robot import RobotFileError, available_robots, load_robot
+
+
+class RobotType(click.ParamType):
+    """A robot name (folder under robots/) or a path to a robot folder or robot.toml."""
+
+    name = "ROBOT"
+
+    def convert(self, value, param, ctx):
+        if not isinstance(value, str):
+            return value
+        try:
+            return load_robot(value)
+        except RobotFileError as err:
+            self.fail(str(err), param, ctx)
+
+
+ROBOT = RobotType()
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="linmpc")
+def cli():
+    """linmpc: linearized (TS, FS, CT) model predictive control for robot arms.
+
+    ROBOT is a folder name under robots/ (see `linmpc robots`) or a path to a robot folder.
+    """
+
+
+@cli.command("robots")
+def robots_command():
+    """List the robots under robots/."""
+    for name in available_robots():
+        robot = load_robot(name)
+        click.echo(f"{name:14s} {robot.actuation.name:10s} {robot.n_joints} joints  "
+                   f"dt={robot.dt:.5g} s  {robot.description}")
+
+
+@cli.command("info")
+@click.argument("robot", type=ROBOT)
+def info_command(robot):
+    """Show a robot's joints, parameters and model size."""
+    click.echo(repr(robot))
+    click.echo(f"urdf:    {robot.urdf_path}")
+    click.echo(f"states:  {robot.n_states}   inputs: {robot.n_inputs}")
+    for name, lo, hi in zip(robot.joint_names, robot.q_lower, robot.q_upper):
+        click.echo(f"  {name:24s} [{lo:+.3f}, {hi:+.3f}] rad")
+    for key, value in robot.actuation.values.items():
+        spec = robot.actuation.parameters[key]
+        click.echo(f"  {key:12s} {np.array2string(value, precision=4)} {spec.unit}")
+    sym = robot.symbolic
+    click.echo(f"symbolic: dynamics {sym.dynamics.n_instructions()} ops, "
+               f"state_space {sym.state_space.n_instructions()} ops")
+
+
+@cli.command("simulate")
+@click.argument("robot", type=ROBOT)
+@click.option("--step-deg", type=float, default=20.0, show_default=True,
+              help="Step added to every joint's desired angle (impedance) or held equilibrium input.")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=2.0,
+              show_default=True, help="Simulated time, s.")
+@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path))
+def simulate_command(robot, step_deg, duration, plot_file, json_file):
+    """Open-loop step response of the nonlinear plant under a constant input."""
+    from .open_loop import step_response, plot_step_response
+    result = step_response(robot, step_deg, duration)
+    final = np.rad2deg(result["q"][-1])
+    click.echo(f"{robot.name}: final joint angles (deg) {np.array2string(final, precision=2)}")
+    if json_file:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps({k: np.asarray(v).tolist() for k, v in result.items()}))
+    if plot_file:
+        plot_step_response(robot, result, plot_file)
+        click.echo(f"wrote {plot_file}")
+
+
+@cli.command("demo")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
+              show_default=True, help="Folder for the report, figures and JSON.")
+def demo_command(out):
+    """Run the study and write results/ (report, figures, JSON)."""
+    from .demo import run_demo
+    run_demo(out)
+
+
+def main():
+    cli()
+
+
+if __name__ == "__main__":
+    main()

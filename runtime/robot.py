@@ -1,0 +1,327 @@
+"""Robots: a robot folder's parameter file, read and checked, and the reduced Pinocchio model.
+
+A robot folder ``robots/<name>/`` holds ``robot.toml`` (every parameter with its unit and source)
+and, optionally, its own URDF. Adding a robot is adding a folder. See robots/README.md for the
+file format.
+"""
+from __future__ import annotations
+
+import copy
+import importlib.metadata
+import math
+import os
+import re
+import sys
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from linmpc.codegen.actuation import MODELS, ActuationModel
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+ROBOTS_DIR = Path(os.environ.get("LINMPC_ROBOTS", REPO_ROOT / "robots"))
+ROBOT_FILE = "robot.toml"
+NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+
+
+class RobotFileError(ValueError):
+    """A robot folder or parameter file that cannot be used; the message names the problem."""
+
+
+def available_robots() -> list[str]:
+    return sorted(p.name for p in ROBOTS_DIR.iterdir() if (p / ROBOT_FILE).is_file())
+
+
+def resolve_robot_file(name_or_path: str | os.PathLike) -> Path:
+    path = Path(name_or_path)
+    if path.is_dir():
+        path = path / ROBOT_FILE
+    if path.suffix == ".toml":
+        if not path.is_file():
+            raise RobotFileError(f"robot file not found: {path}")
+        return path
+    candidate = ROBOTS_DIR / str(name_or_path) / ROBOT_FILE
+    if not candidate.is_file():
+        raise RobotFileError(
+            f"unknown robot '{name_or_path}': no {ROBOT_FILE} in {ROBOTS_DIR / str(name_or_path)}; "
+            f"available: {', '.join(available_robots())}")
+    return candidate
+
+
+def example_robot_data_dir() -> Path:
+    """Where the example-robot-data distribution put its robots (found from its file list)."""
+    dist = importlib.metadata.distribution("example-robot-data")
+    for f in dist.files or []:
+        parts = Path(str(f)).parts
+        if "robots" in parts and parts[-1].endswith(".urdf"):
+            index = parts.index("robots")
+            return Path(dist.locate_file(Path(*parts[: index + 1])))
+    raise RobotFileError("example-robot-data is installed but ships no robots folder")
+
+
+class _Reader:
+    """Typed access to the parsed TOML with errors that say which file and key is wrong."""
+
+    def __init__(self, path: Path, table: dict):
+        self.path, self.table = path, table
+
+    def fail(self, key: str, problem: str):
+        raise RobotFileError(f"{self.path}: '{key}' {problem}")
+
+    def get(self, key: str, kind, default=None, required=True):
+        node = self.table
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                if required:
+                    self.fail(key, "is missing")
+                return default
+            node = node[part]
+        if kind is float and isinstance(node, int) and not isinstance(node, bool):
+            node = float(node)
+        if not isinstance(node, kind):
+            self.fail(key, f"must be {getattr(kind, '__name__', kind)}, not {type(node).__name__}")
+        return node
+
+    def quantity(self, key: str, unit: str, shape: int | None, allow_zero: bool,
+                 allow_negative: bool = False) -> np.ndarray:
+        """A {value, unit, source} entry, checked for unit, shape, finiteness and sign."""
+        entry = self.get(key, dict)
+        for field in ("value", "unit", "source"):
+            if field not in entry:
+                self.fail(key, f"has no '{field}' (every parameter gives value, unit and source)")
+        if entry["unit"] != unit:
+            self.fail(key, f"is in '{entry['unit']}', expected '{unit}'")
+        raw = entry["value"]
+        values = raw if isinstance(raw, list) else [raw]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            self.fail(key, f"value must be a number or a list of numbers, got {raw!r}")
+        array = np.array(values, dtype=float)
+        if shape is not None:
+            if not isinstance(raw, list) and array.size == 1:
+                array = np.full(shape, array[0])
+            if array.shape != (shape,):
+                self.fail(key, f"needs {shape} values (one per joint), got {array.size}")
+        if not np.all(np.isfinite(array)):
+            self.fail(key, f"must be finite, got {raw!r}")
+        if not allow_negative:
+            if allow_zero and np.any(array < 0):
+                self.fail(key, f"must be non-negative, got {raw!r}")
+            if not allow_zero and np.any(array <= 0):
+                self.fail(key, f"must be positive, got {raw!r}")
+        return array
+
+
+class Robot:
+    """A robot: its reduced Pinocchio model, actuation law and parameters (constant).
+
+    Numeric quantities come from Pinocchio's compiled algorithms; ``symbolic`` holds the same
+    quantities as CasADi Functions (built on first use).
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.folder = self.path.parent
+        try:
+            table = tomllib.loads(self.path.read_text())
+        except tomllib.TOMLDecodeError as err:
+            raise RobotFileError(f"{self.path}: not valid TOML: {err}") from None
+        r = _Reader(self.path, table)
+        self.name = r.get("name", str)
+        if not NAME_PATTERN.match(self.name):
+            r.fail("name", f"'{self.name}' must match {NAME_PATTERN.pattern} (it names generated C)")
+        self.description = r.get("description", str, default="", required=False)
+        model_kind = r.get("model", str)
+        if model_kind not in MODELS:
+            r.fail("model", f"'{model_kind}' is not a known actuation model; known: {', '.join(MODELS)}")
+
+        self.urdf_path = self._urdf_path(r)
+        self.free_joints = r.get("joints.free", list)
+        if not self.free_joints or not all(isinstance(j, str) for j in self.free_joints):
+            r.fail("joints.free", "must be a non-empty list of joint names")
+        locked = r.get("joints.locked", dict, default={}, required=False)
+        self.pinocchio_model = self._reduced_model(r, locked)
+        self.n_joints = self.pinocchio_model.nv
+        self.joint_names = list(self.free_joints)
+
+        n = self.n_joints
+        self.dt = float(r.quantity("parameters.dt", "s", None, allow_zero=False)[0])
+        cls = MODELS[model_kind]
+        values = {}
+        for key, spec in cls.parameters.items():
+            values[key] = r.quantity(f"parameters.{key}", spec.unit, n if spec.per_joint else None,
+                                     allow_zero=spec.allow_zero)
+        self.actuation: ActuationModel = cls(values)
+        if model_kind == "pneumatic" and np.any(values["p_min"] >= values["p_max"]):
+            r.fail("parameters.p_min", "must be below parameters.p_max")
+        self.n_states = n * (2 + cls.extra_states_per_joint)
+        self.n_inputs = n * cls.inputs_per_joint
+
+        self.q_lower = np.array(self.pinocchio_model.lowerPositionLimit)
+        self.q_upper = np.array(self.pinocchio_model.upperPositionLimit)
+        self.effort_limit = np.array(self.pinocchio_model.effortLimit)
+        self.q_start = r.quantity("start.q", "rad", n, allow_zero=True, allow_negative=True)
+        outside = (self.q_start < self.q_lower) | (self.q_start > self.q_upper)
+        if np.any(outside):
+            names = [self.joint_names[i] for i in np.flatnonzero(outside)]
+            r.fail("start.q", f"is outside the URDF joint limits for {', '.join(names)}")
+        # Sections later stages read (MPC weights, study settings) are kept as parsed.
+        self.table = table
+        self._reader = r
+        self._data = self.pinocchio_model.createData()
+        self._dynamics_model = self._plant_rigid_body_model()
+        self._dynamics_data = self._dynamics_model.createData()
+
+    # --- loading ---------------------------------------------------------------------------
+
+    def _urdf_path(self, r: _Reader) -> Path:
+        package = r.get("urdf.package", str, default=None, required=False)
+        rel = r.get("urdf.path", str)
+        base = example_robot_data_dir() if package == "example-robot-data" else self.folder
+        if package not in (None, "example-robot-data"):
+            r.fail("urdf.package", f"'{package}' is not supported; use 'example-robot-data' or omit it "
+                                   "for a URDF inside the robot folder")
+        path = (base / rel).resolve()
+        if not path.is_file():
+            r.fail("urdf.path", f"names a file that does not exist: {path}")
+        return path
+
+    def _reduced_model(self, r: _Reader, locked: dict) -> pin.Model:
+        try:
+            full = pin.buildModelFromUrdf(str(self.urdf_path))
+        except Exception as err:  # Pinocchio raises plain RuntimeError/ValueError on bad XML
+            raise RobotFileError(f"{self.path}: URDF {self.urdf_path} does not parse: {err}") from None
+        names = list(full.names)
+        for joint in self.free_joints:
+            if joint not in names:
+                r.fail("joints.free", f"names '{joint}', which is not a joint of {self.urdf_path.name}")
+        if len(set(self.free_joints)) != len(self.free_joints):
+            r.fail("joints.free", "lists a joint twice")
+        q_ref = pin.neutral(full)
+        for joint, entry in locked.items():
+            if joint not in names:
+                r.fail(f"joints.locked.{joint}", f"is not a joint of {self.urdf_path.name}")
+            if joint in self.free_joints:
+                r.fail(f"joints.locked.{joint}", "is also listed as free")
+            value = r.quantity(f"joints.locked.{joint}", "rad", None, allow_zero=True, allow_negative=True)
+            jmodel = full.joints[full.getJointId(joint)]
+            if jmodel.nq != 1:
+                r.fail(f"joints.locked.{joint}", "locks a joint with more than one coordinate")
+            q_ref[jmodel.idx_q] = value[0]
+        lock_ids = [full.getJointId(nm) for nm in names[1:] if nm not in self.free_joints]
+        reduced = pin.buildReducedModel(full, lock_ids, q_ref)
+        order = [reduced.names[i] for i in range(1, reduced.njoints)]
+        if order != list(self.free_joints):
+            r.fail("joints.free", f"must list the joints in kinematic order: {', '.join(order)}")
+        for i in range(1, reduced.njoints):
+            if reduced.parents[i] != i - 1:
+                r.fail("joints.free", "must form a serial chain (each joint the child of the previous)")
+        from linmpc.codegen.rigid_body import RigidBodyTree, UnsupportedModelError
+        try:
+            RigidBodyTree.from_pinocchio(reduced)
+        except UnsupportedModelError as err:
+            raise RobotFileError(f"{self.path}: {err}") from None
+        return reduced
+
+    def _plant_rigid_body_model(self) -> pin.Model:
+        """The model the numeric dynamics use: gravity removed where the actuator compensates it."""
+        model = self.pinocchio_model.copy()
+        if self.actuation.gravity_compensated:
+            model.gravity = pin.Motion.Zero()
+        return model
+
+    # --- variants ----------------------------------------------------------------------------
+
+    def with_changes(self, inertia_scale: float = 1.0, **parameters) -> "Robot":
+        """A copy with masses and inertias scaled and/or actuation parameters replaced.
+
+        The robustness study gives the controller such a copy while the plant keeps the original.
+        """
+        if not (math.isfinite(inertia_scale) and inertia_scale > 0):
+            raise ValueError(f"inertia_scale must be positive and finite, got {inertia_scale}")
+        other = copy.copy(self)
+        model = self.pinocchio_model.copy()
+        for i in range(1, model.njoints):
+            inertia = model.inertias[i]
+            model.inertias[i] = pin.Inertia(inertia.mass * inertia_scale, inertia.lever,
+                                            inertia.inertia * inertia_scale)
+        other.pinocchio_model = model
+        values = dict(self.actuation.values)
+        for key, value in parameters.items():
+            if key not in values:
+                raise ValueError(f"'{key}' is not a parameter of the {self.actuation.name} model; "
+                                 f"known: {', '.join(values)}")
+            value = np.broadcast_to(np.asarray(value, dtype=float), values[key].shape).copy()
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"'{key}' must be finite, got {value}")
+            values[key] = value
+        other.actuation = type(self.actuation)(values)
+        other._data = model.createData()
+        other._dynamics_model = other._plant_rigid_body_model()
+        other._dynamics_data = other._dynamics_model.createData()
+        other.__dict__.pop("symbolic", None)
+        return other
+
+    # --- numeric quantities (Pinocchio) -----------------------------------------------------
+
+    def _vector(self, value, size: int, what: str) -> np.ndarray:
+        array = np.asarray(value, dtype=float)
+        if array.shape != (size,):
+            raise ValueError(f"{what} must have shape ({size},), got {array.shape}")
+        return array
+
+    def split_state(self, x):
+        """(qd, q, z) views of a state vector."""
+        x = self._vector(x, self.n_states, "state x")
+        n = self.n_joints
+        return x[:n], x[n:2 * n], x[2 * n:]
+
+    def mass_matrix(self, q) -> np.ndarray:
+        q = self._vector(q, self.n_joints, "q")
+        mass = pin.crba(self.pinocchio_model, self._data, q)
+        return np.triu(mass) + np.triu(mass, 1).T
+
+    def coriolis_matrix(self, q, qd) -> np.ndarray:
+        q = self._vector(q, self.n_joints, "q")
+        qd = self._vector(qd, self.n_joints, "qd")
+        return np.array(pin.computeCoriolisMatrix(self.pinocchio_model, self._data, q, qd))
+
+    def gravity(self, q) -> np.ndarray:
+        q = self._vector(q, self.n_joints, "q")
+        return np.array(pin.computeGeneralizedGravity(self.pinocchio_model, self._data, q))
+
+    def dynamics(self, x, u) -> np.ndarray:
+        """xdot = f(x, u), the continuous nonlinear model (Eq. 4 or Eq. 13)."""
+        qd, q, z = self.split_state(x)
+        u = self._vector(u, self.n_inputs, "input u")
+        tau = self.actuation.joint_torque(q, qd, z, u)
+        qdd = pin.aba(self._dynamics_model, self._dynamics_data, q, qd, tau)
+        return np.concatenate([qdd, qd, self.actuation.actuator_rate(z, u)])
+
+    def equilibrium(self, q=None) -> tuple[np.ndarray, np.ndarray]:
+        """A state at rest at q (default: the start configuration) and the input that holds it."""
+        q = self.q_start if q is None else self._vector(q, self.n_joints, "q")
+        gravity = np.zeros(self.n_joints) if self.actuation.gravity_compensated else self.gravity(q)
+        z, u = self.actuation.equilibrium(q, gravity)
+        return np.concatenate([np.zeros(self.n_joints), q, z]), u
+
+    @cached_property
+    def symbolic(self):
+        """The same model as CasADi Functions (see linmpc.codegen.symbolic.SymbolicModel)."""
+        from linmpc.codegen.symbolic import SymbolicModel
+        return SymbolicModel(self)
+
+    def __repr__(self):
+        return (f"Robot({self.name!r}, {self.actuation.name}, joints={self.joint_names}, "
+                f"dt={self.dt:.6g} s)")
+
+
+def load_robot(name_or_path: str | os.PathLike) -> Robot:
+    """Load a robot by folder name under robots/, by folder path, or by robot.toml path."""
+    return Robot(resolve_robot_file(name_or_path))

@@ -1,0 +1,159 @@
+"""Robot files, the plant, and the errors bad input gets."""
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import linmpc
+from linmpc.runtime.plant import Plant
+from linmpc.runtime.robot import ROBOTS_DIR, RobotFileError
+
+from conftest import robot
+
+
+def test_public_attributes():
+    rob = robot("nightcrawler")
+    assert (rob.name, rob.n_joints, rob.n_states, rob.n_inputs) == ("nightcrawler", 3, 12, 6)
+    assert rob.dt == pytest.approx(0.005)
+    assert rob.joint_names == ["joint1", "joint2", "joint3"]
+    assert rob.pinocchio_model.nv == 3
+    b = robot("baxter")
+    assert (b.n_states, b.n_inputs) == (6, 3)
+    assert b.dt == pytest.approx(1 / 300)
+
+
+def test_equilibrium_is_at_rest(any_robot):
+    x, u = any_robot.equilibrium()
+    assert np.max(np.abs(any_robot.dynamics(x, u))) < 1e-9
+
+
+def test_undamped_unforced_plant_keeps_energy():
+    """Baxter with Kd = 0 and qdes held is conservative: E = qd'M qd/2 + (q-qdes)'Kp(q-qdes)/2."""
+    rob = robot("baxter").with_changes(kd=0.0)
+    plant = Plant(rob)
+    x0, u = rob.equilibrium()
+    x0[:3] = [1.0, -0.5, 0.8]        # start moving
+    n = rob.n_joints
+
+    def energy(x):
+        qd, q = x[:n], x[n:]
+        return 0.5 * qd @ rob.mass_matrix(q) @ qd + 0.5 * (q - u) @ (rob.actuation.kp * (q - u))
+
+    states = plant.simulate(x0, np.tile(u, (round(1.0 / rob.dt), 1)))
+    energies = np.array([energy(x) for x in states])
+    assert np.max(np.abs(energies - energies[0])) / energies[0] < 1e-6
+
+
+def test_unforced_pneumatic_arm_keeps_energy_with_gravity():
+    """Nightcrawler with no stiffness, damping or pressure swings under gravity alone."""
+    rob = robot("nightcrawler").with_changes(ks=0.0, kd=0.0)
+    plant = Plant(rob, substeps=8)
+    n = rob.n_joints
+    x0 = np.zeros(rob.n_states)
+    x0[n:2 * n] = [0.2, -0.3, 0.4]
+    u = np.zeros(rob.n_inputs)
+
+    data = rob.pinocchio_model.createData()
+
+    def kinetic(x):
+        return 0.5 * x[:n] @ rob.mass_matrix(x[n:2 * n]) @ x[:n]
+
+    def energy(x):
+        return kinetic(x) + pin.computePotentialEnergy(rob.pinocchio_model, data, x[n:2 * n])
+
+    states = plant.simulate(x0, np.tile(u, (round(1.0 / rob.dt), 1)))
+    energies = np.array([energy(x) for x in states])
+    # the swing converts about 50 J between potential and kinetic energy; RK4 loses < 1e-9 of it
+    assert max(kinetic(x) for x in states) > 10.0
+    assert np.ptp(energies) < 1e-8 * max(kinetic(x) for x in states)
+
+
+def test_with_changes_scales_inertia():
+    base = robot("baxter")
+    heavy = base.with_changes(inertia_scale=2.0)
+    q = base.q_start
+    assert np.allclose(heavy.mass_matrix(q), 2 * base.mass_matrix(q))
+    assert np.allclose(np.array(heavy.symbolic.mass_matrix(q)), 2 * base.mass_matrix(q))
+    assert np.allclose(robot("baxter").mass_matrix(q), base.mass_matrix(q))   # original untouched
+    with pytest.raises(ValueError, match="inertia_scale"):
+        base.with_changes(inertia_scale=-1)
+    with pytest.raises(ValueError, match="'ks' is not a parameter"):
+        base.with_changes(ks=1.0)
+
+
+# --- bad input ------------------------------------------------------------------------------
+
+def _copy_robot(tmp_path: Path, name="baxter") -> Path:
+    folder = tmp_path / name
+    shutil.copytree(ROBOTS_DIR / name, folder)
+    return folder / "robot.toml"
+
+
+def _edit(path: Path, old: str, new: str):
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+
+
+def test_unknown_robot():
+    with pytest.raises(RobotFileError, match="unknown robot 'nosuch'.*available: baxter"):
+        linmpc.load_robot("nosuch")
+
+
+def test_urdf_that_does_not_parse(tmp_path):
+    path = _copy_robot(tmp_path, "nightcrawler")
+    (path.parent / "nightcrawler.urdf").write_text("<robot name='x'><link name=")
+    with pytest.raises(RobotFileError, match="does not parse"):
+        linmpc.load_robot(path.parent)
+
+
+def test_joint_not_in_urdf(tmp_path):
+    path = _copy_robot(tmp_path)
+    _edit(path, '"right_e0"]', '"right_elbow"]')
+    with pytest.raises(RobotFileError, match="'right_elbow', which is not a joint"):
+        linmpc.load_robot(path)
+
+
+@pytest.mark.parametrize("old,new,message", [
+    ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = [30.0, -30.0, 15.0]', "parameters.kp' must be positive"),
+    ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = [30.0, 0.0, 15.0]', "parameters.kp' must be positive"),
+    ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = [30.0, nan, 15.0]', "parameters.kp' must be finite"),
+    ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = [30.0, 15.0]', "needs 3 values"),
+    ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = "stiff"', "must be a number"),
+    ('unit = "N*m/rad", source = "Rethink', 'unit = "N*m/deg", source = "Rethink', "in 'N\\*m/deg', expected 'N\\*m/rad'"),
+    ('kp = {', 'kp_typo = {', "parameters.kp' is missing"),
+    ('name = "baxter"', 'name = "bad name;"', "must match"),
+    ('model = "impedance"', 'model = "hydraulic"', "not a known actuation model"),
+    ('dt = { value = 0.0033333333333333335', 'dt = { value = -0.1', "parameters.dt' must be positive"),
+    ('"right_s0", "right_s1"', '"right_s1", "right_s0"', "kinematic order"),
+    ('[start]', '[start]\nbroken = = 1', "not valid TOML"),
+])
+def test_bad_parameter_file(tmp_path, old, new, message):
+    path = _copy_robot(tmp_path)
+    _edit(path, old, new)
+    with pytest.raises(RobotFileError, match=message):
+        linmpc.load_robot(path)
+
+
+def test_start_outside_limits(tmp_path):
+    path = _copy_robot(tmp_path)
+    _edit(path, 'q = { value = [0.0, -0.8726646259971648', 'q = { value = [2.5, -0.8726646259971648')
+    with pytest.raises(RobotFileError, match="outside the URDF joint limits for right_s0"):
+        linmpc.load_robot(path)
+
+
+def test_arrays_of_wrong_shape():
+    rob = robot("baxter")
+    with pytest.raises(ValueError, match=r"state x must have shape \(6,\)"):
+        rob.dynamics(np.zeros(5), np.zeros(3))
+    with pytest.raises(ValueError, match=r"input u must have shape \(3,\)"):
+        rob.dynamics(np.zeros(6), np.zeros(4))
+    with pytest.raises(ValueError, match=r"q must have shape \(3,\)"):
+        rob.mass_matrix(np.zeros(7))
+
+
+def test_plant_rejects_bad_substeps():
+    with pytest.raises(ValueError, match="substeps"):
+        Plant(robot("baxter"), substeps=0)
