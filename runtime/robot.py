@@ -238,14 +238,19 @@ class Robot:
 
     # --- variants ----------------------------------------------------------------------------
 
-    def with_changes(self, inertia_scale: float = 1.0, **parameters) -> "Robot":
-        """A copy with masses and inertias scaled and/or actuation parameters replaced.
+    def with_changes(self, inertia_scale: float = 1.0, dt: float | None = None,
+                     **parameters) -> "Robot":
+        """A copy with masses and inertias scaled, another control period, and/or actuation
+        parameters replaced.
 
         The robustness study gives the controller such a copy while the plant keeps the original.
         """
         if not (math.isfinite(inertia_scale) and inertia_scale > 0):
             raise ValueError(f"inertia_scale must be positive and finite, got {inertia_scale}")
+        if dt is not None and not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be positive and finite, got {dt}")
         other = copy.copy(self)
+        other.dt = self.dt if dt is None else float(dt)
         model = self.pinocchio_model.copy()
         for i in range(1, model.njoints):
             inertia = model.inertias[i]

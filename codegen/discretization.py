@@ -1,0 +1,70 @@
+"""Zero-order-hold discretization (paper Eq. 18) by a matrix exponential CasADi can emit.
+
+``casadi.expm`` needs a plugin the wheel does not ship and has no SX support, so the exponential
+of the augmented matrix M = [[A, B, w], [0, 0, 0]] dt is computed here by a Pade(6) approximant
+with scaling and squaring. Everything stays in the top block rows: powers of M are
+[A^k, A^(k-1) [B w]] dt^k, and squaring [[Phi, Gam], [0, I]] gives [[Phi^2, Phi Gam + Gam], [0, I]],
+so the zero rows of M are never multiplied. The result is
+
+    x_{k+1} = Ad x_k + Bd u_k + cd,   [Ad, Bd, cd] = top rows of expm(M),
+
+which treats the affine term w as an input held over the step, the discretization consistent
+with the ZOH of u (used for TS's Taylor remainder and Nightcrawler's gravity term).
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+# Pade(6) numerator coefficients c_k = (12-k)! 6! / (12! k! (6-k)!)
+PADE6 = [math.factorial(12 - k) * math.factorial(6) /
+         (math.factorial(12) * math.factorial(k) * math.factorial(6 - k)) for k in range(7)]
+# ||M / 2^s||_1 at or below this keeps Pade(6)'s error at the level of rounding (Higham 2005:
+# theta_5 = 0.25, theta_7 = 0.95 for double precision).
+SCALED_NORM_LIMIT = 0.5
+
+
+def squarings_for(norm_bound: float) -> int:
+    """Number of squarings that scales a matrix of 1-norm ``norm_bound`` below the limit."""
+    if not (np.isfinite(norm_bound) and norm_bound >= 0):
+        raise ValueError(f"norm bound must be finite and non-negative, got {norm_bound}")
+    if norm_bound <= SCALED_NORM_LIMIT:
+        return 0
+    return int(math.ceil(math.log2(norm_bound / SCALED_NORM_LIMIT)))
+
+
+def zoh(a, b, dt: float, squarings: int):
+    """(Ad, Bd) with exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]], for any CasADi type.
+
+    ``b`` may hold extra columns (an affine term w as its last column gives cd).
+    ``squarings`` is fixed when the expression is built; choose it with ``squarings_for``
+    from a bound on ||[A B] dt||_1 over the states the controller will see.
+    """
+    n = a.shape[0]
+    scale = dt / 2.0 ** squarings
+    top = ca.horzcat(a, b) * scale                    # top rows of M / 2^s
+    a_scaled = top[:, :n]
+    power = top
+    numerator = PADE6[1] * power
+    denominator = -PADE6[1] * power
+    for k in range(2, 7):
+        power = a_scaled @ power                      # top rows of (M/2^s)^k
+        numerator = numerator + PADE6[k] * power
+        denominator = denominator + (-1) ** k * PADE6[k] * power
+    eye = ca.DM.eye(n)
+    d11 = eye + denominator[:, :n]
+    # E = D^-1 N for block upper-triangular D and N with identity bottom-right blocks
+    phi = ca.solve(d11, eye + numerator[:, :n])
+    gamma = ca.solve(d11, numerator[:, n:] - denominator[:, n:])
+    for _ in range(squarings):
+        phi, gamma = phi @ phi, phi @ gamma + gamma
+    return phi, gamma
+
+
+def zoh_affine(a, b, w, dt: float, squarings: int):
+    """(Ad, Bd, cd) of xdot = A x + B u + w with u and w held over the step."""
+    m = b.shape[1]
+    ad, gamma = zoh(a, ca.horzcat(b, w), dt, squarings)
+    return ad, gamma[:, :m], gamma[:, m]

@@ -1,0 +1,90 @@
+"""The interface every linearization method implements.
+
+A method turns the nonlinear model at the measured state x0 (and the input u0 applied last) into
+the discrete linear model the MPC predicts with, as one or more blocks
+
+    x_{k+1}[states] = Ad x_k[states] + Bd u_k[inputs] + c,
+
+one block over the whole state for coupled methods (TS, FS), one per joint for CT. Every method
+is built from the robot's CasADi Functions, so the Python path and the generated C share it.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..discretization import squarings_for, zoh_affine
+
+# States sampled to bound ||[A B] dt||_1 when the number of squarings is fixed at build time.
+NORM_SAMPLES = 64
+
+
+@dataclass(frozen=True)
+class LinearBlock:
+    """One discrete affine model over a subset of the state and input."""
+
+    A: ca.SX
+    B: ca.SX
+    c: ca.SX
+    states: np.ndarray   # indices into the robot's state vector
+    inputs: np.ndarray   # indices into the robot's input vector
+
+
+class Linearization(ABC):
+    """A method of linearizing and discretizing a robot's dynamics for MPC."""
+
+    name: str = ""
+    coupled: bool = True     # False: n independent per-joint blocks
+    description: str = ""
+
+    def __init__(self, robot, squarings: int | None = None):
+        self.robot = robot
+        self.squarings = self.default_squarings(robot) if squarings is None else int(squarings)
+        sym = robot.symbolic
+        self.x0 = ca.SX.sym("x0", robot.n_states)
+        self.u0 = ca.SX.sym("u0", robot.n_inputs)
+        self.blocks = self.build_blocks(sym, self.x0, self.u0)
+        outputs, names = [], []
+        for b, block in enumerate(self.blocks):
+            outputs += [block.A, block.B, block.c]
+            names += [f"A{b}", f"B{b}", f"c{b}"]
+        self.function = ca.Function(f"{self.name}_model", [self.x0, self.u0], outputs,
+                                    ["x0", "u0"], names)
+
+    @abstractmethod
+    def build_blocks(self, sym, x0, u0) -> list[LinearBlock]:
+        """The discrete blocks as CasADi expressions of the symbols x0 and u0."""
+
+    def discretize(self, a, b, w):
+        return zoh_affine(a, b, w, self.robot.dt, self.squarings)
+
+    def evaluate(self, x0, u0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Numeric (Ad, Bd, c) per block at a state and input."""
+        out = self.function(np.asarray(x0, float), np.asarray(u0, float))
+        out = out if isinstance(out, (list, tuple)) else [out]
+        values = [np.array(v, dtype=float) for v in out]
+        return [(values[3 * b], values[3 * b + 1], values[3 * b + 2].ravel())
+                for b in range(len(self.blocks))]
+
+    @staticmethod
+    def default_squarings(robot) -> int:
+        """Squarings for the largest ||[A B] dt||_1 seen over sampled states, plus one for margin.
+
+        The fixed-state A(x) bounds TS's Jacobian at the same states up to the Coriolis
+        derivative; the margin covers that and states outside the sample.
+        """
+        rng = np.random.default_rng(0)
+        x_eq, u_eq = robot.equilibrium()
+        n = robot.n_joints
+        worst = 0.0
+        for k in range(NORM_SAMPLES):
+            x = x_eq.copy()
+            if k:
+                x[:n] = rng.uniform(-2, 2, n)
+                x[n:2 * n] = rng.uniform(np.maximum(robot.q_lower, -3), np.minimum(robot.q_upper, 3))
+            a, b, _ = robot.symbolic.state_space(x)
+            worst = max(worst, float(np.abs(np.hstack([np.array(a), np.array(b)])).sum(0).max()))
+        return squarings_for(worst * robot.dt) + 1

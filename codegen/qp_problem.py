@@ -1,0 +1,65 @@
+"""The contract between the MPC formulation and everything that solves it.
+
+An MPC method (TS, FS or CT) at one robot becomes a ``QpProblem``: one CasADi Function that maps
+the measured state, the goal and the previously applied input to the data of ``n_blocks`` QPs of
+identical sparsity (one coupled QP for TS and FS, one per joint for CT), each
+
+    minimize 1/2 z'P z + q'z   subject to   l <= A z <= u,
+
+in OSQP's form. The Python path evaluates ``qp_data`` and calls OSQP's Python interface; the
+code generator emits the same Function as C and pairs it with OSQP's generated solver. Nothing
+downstream knows which linearization produced the data.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+
+@dataclass(frozen=True)
+class QpProblem:
+    """Everything needed to solve one MPC method's QPs at a control step.
+
+    ``qp_data(x, goal, u_prev) -> (P, q, A, l, u)``, each output the blocks stacked one after
+    another: P and A as the nonzeros of ``P_sparsity`` / ``A_sparsity`` in CSC order (P upper
+    triangular), so output P has ``n_blocks * P_sparsity.nnz()`` entries, q has
+    ``n_blocks * n_variables``, A has ``n_blocks * A_sparsity.nnz()``, l and u have
+    ``n_blocks * n_constraints``. Infinite bounds are given as +-``OSQP_INFTY``.
+
+    The first-step input of block b is z_b[0:len(input_map[b])]; it goes to the robot's input
+    vector at indices ``input_map[b]``. Every robot input appears in exactly one block.
+    ``matrices_change`` says whether P or A depend on the arguments (OSQP 'matrices' mode) or
+    only q, l and u do ('vectors' mode).
+    """
+
+    robot: str
+    method: str
+    qp_data: ca.Function
+    P_sparsity: ca.Sparsity
+    A_sparsity: ca.Sparsity
+    n_blocks: int
+    input_map: np.ndarray            # shape (n_blocks, inputs per block), int
+    matrices_change: bool
+    horizon: int
+    osqp_settings: dict = field(default_factory=dict)
+
+    @property
+    def n_variables(self) -> int:
+        return self.P_sparsity.size1()
+
+    @property
+    def n_constraints(self) -> int:
+        return self.A_sparsity.size1()
+
+    @property
+    def n_states(self) -> int:
+        return self.qp_data.size1_in(0)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.qp_data.size1_in(2)
+
+
+OSQP_INFTY = 1e30

@@ -1,0 +1,218 @@
+"""TS, FS and CT linearizations and the zero-order-hold discretization (paper Sec. IV)."""
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import pytest
+import scipy.linalg
+
+from linmpc.codegen.discretization import squarings_for, zoh, zoh_affine
+from linmpc.codegen.linearization import METHODS, make_linearization
+from linmpc.runtime.plant import Plant
+
+from conftest import PAPER_ROBOTS, random_states, robot
+
+_lin = {}
+
+
+def lin(name, method):
+    if (name, method) not in _lin:
+        _lin[name, method] = make_linearization(robot(name), method)
+    return _lin[name, method]
+
+
+def off_rest(rob, seed=0, speed=1.0):
+    """A state away from equilibrium: moving, displaced, and an input that is not the holding one."""
+    rng = np.random.default_rng(seed)
+    x, u = rob.equilibrium()
+    n = rob.n_joints
+    x[:n] = rng.uniform(-speed, speed, n)
+    x[n:2 * n] += rng.uniform(-0.3, 0.3, n)
+    if rob.n_states > 2 * n:
+        x[2 * n:] += rng.uniform(-20, 20, rob.n_states - 2 * n)
+        u = u + rng.uniform(-30, 30, rob.n_inputs)
+    else:
+        u = u + rng.uniform(-0.2, 0.2, rob.n_inputs)
+    return x, u
+
+
+# --- discretization ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("norm", [0.05, 0.7, 3.0, 12.0, 50.0])
+def test_zoh_matches_scipy_on_random_matrices(norm):
+    rng = np.random.default_rng(int(norm * 10))
+    n, m = 9, 4
+    a, b = rng.normal(size=(n, n)), rng.normal(size=(n, m))
+    aug = np.block([[a, b], [np.zeros((m, n + m))]])
+    dt = norm / np.abs(aug).sum(0).max()
+    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(norm))
+    expected = scipy.linalg.expm(aug * dt)
+    scale = max(1.0, np.abs(expected).max())
+    assert np.abs(np.array(ad) - expected[:n, :n]).max() / scale < 1e-12
+    assert np.abs(np.array(bd) - expected[:n, n:]).max() / scale < 1e-12
+
+
+@pytest.mark.parametrize("norm", [5.0, 20.0, 50.0])
+def test_zoh_matches_scipy_on_stiff_matrices(norm):
+    """Stable, stiff: eigenvalues spread over three decades, like a light wrist with damping."""
+    rng = np.random.default_rng(3)
+    n, m = 8, 3
+    basis = np.linalg.qr(rng.normal(size=(n, n)))[0]
+    a = basis @ np.diag(-np.logspace(0, 3, n)) @ basis.T
+    b = rng.normal(size=(n, m))
+    aug = np.block([[a, b], [np.zeros((m, n + m))]])
+    dt = norm / np.abs(aug).sum(0).max()
+    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(norm))
+    expected = scipy.linalg.expm(aug * dt)
+    assert np.abs(np.array(ad) - expected[:n, :n]).max() < 1e-12
+    assert np.abs(np.array(bd) - expected[:n, n:]).max() < 1e-12
+
+
+def test_zoh_affine_is_input_held_over_step():
+    rng = np.random.default_rng(5)
+    a, b, w = rng.normal(size=(4, 4)), rng.normal(size=(4, 2)), rng.normal(size=(4, 1))
+    ad, bd, cd = zoh_affine(ca.DM(a), ca.DM(b), ca.DM(w), 0.1, 2)
+    expected = scipy.linalg.expm(np.block([[a, b, w], [np.zeros((3, 7))]]) * 0.1)
+    assert np.allclose(np.array(cd).ravel(), expected[:4, 6], atol=1e-13)
+
+
+def test_squarings_rejects_bad_bound():
+    with pytest.raises(ValueError, match="norm bound"):
+        squarings_for(float("nan"))
+
+
+# --- the methods ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", PAPER_ROBOTS)
+def test_ts_and_fs_agree_at_equilibrium(name):
+    """At rest, TS and FS coincide except for the gravity stiffness that TS differentiates."""
+    rob = robot(name)
+    x, u = rob.equilibrium()
+    (ad_ts, bd_ts, c_ts), = lin(name, "ts").evaluate(x, u)
+    (ad_fs, bd_fs, c_fs), = lin(name, "fs").evaluate(x, u)
+    # both predict that the arm stays at rest
+    assert np.allclose(ad_ts @ x + bd_ts @ u + c_ts, x, atol=1e-9)
+    assert np.allclose(ad_fs @ x + bd_fs @ u + c_fs, x, atol=1e-9)
+    assert np.allclose(bd_ts, bd_fs, atol=1e-12)
+    if rob.actuation.gravity_compensated:
+        assert np.allclose(ad_ts, ad_fs, atol=1e-12)
+        assert np.allclose(c_ts, c_fs, atol=1e-12)
+    else:
+        # continuous difference: only the q-columns of the acceleration rows, -M^-1 dG/dq
+        n = rob.n_joints
+        _, jx, _ = (np.array(v) for v in lin(name, "ts").continuous(x, u))
+        a_fs, _, _ = (np.array(v) for v in rob.symbolic.state_space(x))
+        diff = jx - a_fs
+        data = rob.pinocchio_model.createData()
+        dg_dq = pin.computeGeneralizedGravityDerivatives(rob.pinocchio_model, data, x[n:2 * n])
+        expected = -np.linalg.solve(rob.mass_matrix(x[n:2 * n]), dg_dq)
+        assert np.allclose(diff[:n, n:2 * n], expected, atol=1e-9)
+        diff[:n, n:2 * n] = 0
+        assert np.max(np.abs(diff)) < 1e-9
+
+
+@pytest.mark.parametrize("name", PAPER_ROBOTS)
+def test_ct_blocks_are_entries_of_discrete_fs_model(name):
+    rob = robot(name)
+    ct, fs = lin(name, "ct"), lin(name, "fs")
+    for seed in range(5):
+        x, u = off_rest(rob, seed)
+        (ad, bd, cd), = fs.evaluate(x, u)
+        x1 = ad @ x + bd @ u + cd
+        blocks = ct.evaluate(x, u)
+        assert len(blocks) == rob.n_joints
+        for i, (a_i, b_i, d_i) in enumerate(blocks):
+            s, inputs = ct.joint_indices(i)
+            assert list(s) == [i + k * rob.n_joints for k in range(len(s))]
+            assert np.array_equal(a_i, ad[np.ix_(s, s)])
+            assert np.array_equal(b_i, bd[np.ix_(s, inputs)])
+            # joint i's one-step prediction equals the full one (that is how d is built)
+            assert np.allclose(a_i @ x[s] + b_i @ u[inputs] + d_i, x1[s], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", PAPER_ROBOTS)
+def test_exact_jacobian_matches_central_differences(name):
+    rob = robot(name)
+    ts = lin(name, "ts")
+    for seed in range(5):
+        x, u = off_rest(rob, seed)
+        _, jx, ju = (np.array(v) for v in ts.continuous(x, u))
+        for wrt, exact in ((0, jx), (1, ju)):
+            numeric = np.empty_like(exact)
+            base = (x, u)[wrt]
+            for k in range(base.size):
+                h = 1e-5 * max(1.0, abs(base[k]))
+                plus, minus = [x.copy(), u.copy()], [x.copy(), u.copy()]
+                plus[wrt][k] += h
+                minus[wrt][k] -= h
+                numeric[:, k] = (rob.dynamics(*plus) - rob.dynamics(*minus)) / (2 * h)
+            assert np.max(np.abs(exact - numeric)) / np.max(np.abs(exact)) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["baxter", "baxter7"])
+def test_exact_jacobian_matches_pinocchio_aba_derivatives(name):
+    """Impedance: f = ABA(q, qd, Kp(u - q) - Kd qd), so df/dq = dABA/dq - dABA/dtau Kp, etc."""
+    rob = robot(name)
+    ts = lin(name, "ts")
+    n = rob.n_joints
+    model = rob.pinocchio_model.copy()
+    model.gravity = pin.Motion.Zero()
+    data = model.createData()
+    kp, kd = np.diag(rob.actuation.kp), np.diag(rob.actuation.kd)
+    for seed in range(5):
+        x, u = off_rest(rob, seed)
+        qd, q = x[:n], x[n:]
+        tau = rob.actuation.joint_torque(q, qd, np.zeros(0), u)
+        pin.computeABADerivatives(model, data, q, qd, tau)
+        minv = np.triu(data.Minv) + np.triu(data.Minv, 1).T
+        expected_dq = data.ddq_dq - minv @ kp
+        expected_dqd = data.ddq_dv - minv @ kd
+        _, jx, ju = (np.array(v) for v in ts.continuous(x, u))
+        assert np.allclose(jx[:n, n:], expected_dq, rtol=1e-9, atol=1e-9)
+        assert np.allclose(jx[:n, :n], expected_dqd, rtol=1e-9, atol=1e-9)
+        assert np.allclose(ju[:n], minv @ kp, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("scheme", ["forward", "central"])
+def test_finite_difference_jacobians_are_close_to_exact(scheme):
+    rob = robot("baxter")
+    exact = lin("baxter", "ts")
+    numeric = make_linearization(rob, "ts", jacobian=scheme)
+    x, u = off_rest(rob, 1)
+    _, jx_e, _ = (np.array(v) for v in exact.continuous(x, u))
+    _, jx_n, _ = (np.array(v) for v in numeric.continuous(x, u))
+    tol = {"forward": 1e-6, "central": 1e-9}[scheme]
+    assert np.max(np.abs(jx_e - jx_n)) / np.max(np.abs(jx_e)) < tol
+
+
+@pytest.mark.parametrize("name", ["baxter", "nightcrawler"])
+def test_one_step_error_shrinks_at_the_expected_order(name):
+    """TS matches the plant to O(dt^3) per step (exact derivative at x0); FS and CT to O(dt^2)."""
+    base = robot(name)
+    x, u = off_rest(base, 2, speed=2.0)
+    dts = np.array([0.004, 0.002, 0.001])
+    errors = {m: [] for m in METHODS}
+    for dt in dts:
+        rob = base.with_changes(dt=dt)
+        truth = Plant(rob, substeps=64).step(x, u)
+        for m in METHODS:
+            blocks = make_linearization(rob, m).evaluate(x, u)
+            lin_obj = _lin.get((name, m)) or make_linearization(base, m)
+            pred = np.empty(rob.n_states)
+            if m == "ct":
+                for i, (a_i, b_i, d_i) in enumerate(blocks):
+                    s, inputs = lin_obj.joint_indices(i)
+                    pred[s] = a_i @ x[s] + b_i @ u[inputs] + d_i
+            else:
+                (ad, bd, cd), = blocks
+                pred = ad @ x + bd @ u + cd
+            errors[m].append(np.max(np.abs(pred - truth)))
+    for m, expected_order in (("ts", 3), ("fs", 2), ("ct", 2)):
+        slope = np.polyfit(np.log(dts), np.log(errors[m]), 1)[0]
+        assert abs(slope - expected_order) < 0.3, (m, slope, errors[m])
+
+
+def test_unknown_method_and_jacobian_are_named():
+    with pytest.raises(ValueError, match="unknown linearization method 'xx'; known: ts, fs, ct"):
+        make_linearization(robot("baxter"), "xx")
+    with pytest.raises(ValueError, match="jacobian must be one of exact, forward, central"):
+        make_linearization(robot("baxter"), "ts", jacobian="complex")
