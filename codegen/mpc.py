@@ -1,0 +1,227 @@
+"""The MPC formulations of the paper (Eq. 38 for Baxter, Eq. 39-40 for Nightcrawler) as QP data.
+
+One cost serves both robot types, with weights per joint from the robot file's ``[mpc]`` section:
+
+    sum_{k=1..N} ||q_goal - q_k||^2_tracking + ||qd_k||^2_velocity
+    + sum_{k=0..N-1} ||u_k - u_{k-1}||^2_input_rate          (u_{-1}: the input applied last)
+    + ||qd_N||^2_terminal_velocity
+
+Baxter's Eq. 38 is tracking (alpha), velocity (beta) and input rate (gamma); Nightcrawler's
+Eq. 39 is tracking (alpha), pressure rate (beta, on both chambers' inputs) and terminal velocity
+(gamma). Eq. 40's "pdes constant over the last 5 steps" is ``hold_last = 5``: the last 5 inputs
+repeat the one before them, by sharing one decision variable (move blocking), so it holds in
+every solution by construction. Inputs are bounded per step: pressures within [p_min, p_max];
+qdes so that the impedance torque Kp (qdes - q0) stays within the URDF's effort limit at the
+measured q0 (the default; ``input_bounds = "none"`` drops it).
+
+Each linearization block becomes one QP in OSQP's form, either
+- condensed: z = the distinct inputs; states eliminated by the prediction; P dense and
+  state-dependent, A the identity of the input bounds (small QPs: CT's per-joint problems), or
+- sparse: z = [inputs, x_1..x_N] with the dynamics as equality rows; P constant, A carries
+  Ad, Bd (large coupled problems, where condensing costs O(N^2) dense work).
+Both are CasADi Functions of (x, goal, u_prev) and give the same minimizer.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .linearization import METHODS, Linearization, make_linearization
+from .qp_problem import OSQP_INFTY, QpProblem
+
+FORMULATIONS = ("condensed", "sparse")
+INPUT_BOUNDS = ("effort", "pressure", "none")
+WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
+DEFAULT_OSQP_SETTINGS = {
+    "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": False,
+    "warm_starting": True, "verbose": False, "check_termination": 5,
+}
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """The formulation of one method on one robot, read from the robot file."""
+
+    horizon: int
+    hold_last: int
+    weights: dict[str, np.ndarray]        # per joint
+    input_bounds: str
+    formulation: str
+    osqp_settings: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
+        """``[mpc]`` of the robot file, with ``[mpc.<method>]`` overriding any key for one method."""
+        table = robot.table.get("mpc")
+        where = f"{robot.path}: [mpc]"
+        if not isinstance(table, dict):
+            raise ValueError(f"{robot.path}: has no [mpc] section (horizon, weights, ...)")
+        merged = {k: v for k, v in table.items() if k not in METHODS}
+        override = table.get(method, {})
+        merged.update({k: v for k, v in override.items() if k != "weights"})
+        weights_table = dict(table.get("weights", {}))
+        weights_table.update(override.get("weights", {}))
+        horizon = merged.get("horizon")
+        if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 2:
+            raise ValueError(f"{where} horizon must be an integer >= 2, got {horizon!r}")
+        hold_last = merged.get("hold_last", 0)
+        if not isinstance(hold_last, int) or not 0 <= hold_last < horizon:
+            raise ValueError(f"{where} hold_last must be an integer in [0, horizon), got {hold_last!r}")
+        default_bounds = "pressure" if robot.actuation.name == "pneumatic" else "effort"
+        bounds = merged.get("input_bounds", default_bounds)
+        if bounds not in INPUT_BOUNDS:
+            raise ValueError(f"{where} input_bounds must be one of {', '.join(INPUT_BOUNDS)}, got {bounds!r}")
+        if bounds == "pressure" and robot.actuation.name != "pneumatic":
+            raise ValueError(f"{where} input_bounds = 'pressure' needs a pneumatic robot")
+        default_formulation = "condensed" if method == "ct" else "sparse"
+        formulation = formulation or merged.get("formulation", default_formulation)
+        if formulation not in FORMULATIONS:
+            raise ValueError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
+                             f"got {formulation!r}")
+        weights = {}
+        for name in WEIGHT_NAMES:
+            value = weights_table.get(name, 0.0)
+            array = np.broadcast_to(np.asarray(value, dtype=float), (robot.n_joints,)).copy() \
+                if np.ndim(value) == 0 else np.asarray(value, dtype=float)
+            if array.shape != (robot.n_joints,) or not np.all(np.isfinite(array)) or np.any(array < 0):
+                raise ValueError(f"{where} weights.{name} must be a non-negative number or "
+                                 f"{robot.n_joints} of them, got {value!r}")
+            weights[name] = array
+        if not np.any(weights["tracking"] > 0):
+            raise ValueError(f"{where} weights.tracking must be positive for some joint")
+        osqp = dict(DEFAULT_OSQP_SETTINGS)
+        osqp.update(merged.get("osqp", {}))
+        return cls(horizon, hold_last, weights, bounds, formulation, osqp)
+
+
+def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray):
+    """Per-step bounds of the block's inputs (CasADi expressions of the measured state x)."""
+    n = robot.n_joints
+    joints = inputs % n
+    if settings.input_bounds == "pressure":
+        v = robot.actuation.values
+        return ca.DM(v["p_min"][joints]), ca.DM(v["p_max"][joints])
+    if settings.input_bounds == "effort":
+        reach = ca.DM(robot.effort_limit[joints] / robot.actuation.kp[joints])
+        q0 = x[list(n + joints)]
+        return q0 - reach, q0 + reach
+    size = len(inputs)
+    return ca.DM.ones(size) * -OSQP_INFTY, ca.DM.ones(size) * OSQP_INFTY
+
+
+class _BlockCost:
+    """The weights of one block, laid out over its states and inputs."""
+
+    def __init__(self, robot, settings: MpcSettings, states: np.ndarray, inputs: np.ndarray):
+        n = robot.n_joints
+        w = settings.weights
+        is_velocity = states < n
+        is_angle = (states >= n) & (states < 2 * n)
+        joint_of_state = states % n
+        self.stage = np.zeros(len(states))           # diagonal weight on x_k, k = 1..N
+        self.stage[is_angle] = w["tracking"][joint_of_state[is_angle]]
+        self.stage[is_velocity] = w["velocity"][joint_of_state[is_velocity]]
+        self.terminal = np.zeros(len(states))        # extra weight on x_N
+        self.terminal[is_velocity] = w["terminal_velocity"][joint_of_state[is_velocity]]
+        self.rate = w["input_rate"][inputs % n]      # on u_k - u_{k-1}
+        self.angle_rows = np.flatnonzero(is_angle)
+        self.angle_joints = joint_of_state[is_angle]
+
+
+def _blocked_inputs(horizon: int, hold_last: int, v, m: int):
+    """u_0 .. u_{N-1} from the distinct inputs v (the last ``hold_last`` repeat the one before)."""
+    distinct = horizon - hold_last
+    return [v[m * min(k, distinct - 1): m * min(k, distinct - 1) + m] for k in range(horizon)]
+
+
+def _block_qp(robot, settings, block, x, goal, u_prev):
+    """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular."""
+    horizon, hold_last = settings.horizon, settings.hold_last
+    ns, m = len(block.states), len(block.inputs)
+    distinct = horizon - hold_last
+    cost = _BlockCost(robot, settings, block.states, block.inputs)
+    x0 = x[list(block.states)]
+    target = ca.SX.zeros(ns)
+    target[list(cost.angle_rows)] = goal[list(cost.angle_joints)]
+    v = ca.SX.sym("v", m * distinct)
+    us = _blocked_inputs(horizon, hold_last, v, m)
+    u_last = u_prev[list(block.inputs)]
+    lower, upper = _input_bounds(robot, settings, x, block.inputs)
+
+    if settings.formulation == "condensed":
+        states = []
+        xk = x0
+        for k in range(horizon):
+            xk = block.A @ xk + block.B @ us[k] + block.c
+            states.append(xk)
+        z = v
+        constraint = v
+        lo = ca.repmat(lower, distinct, 1)
+        hi = ca.repmat(upper, distinct, 1)
+    else:
+        xs = ca.SX.sym("xs", ns * horizon)
+        states = [xs[ns * k: ns * (k + 1)] for k in range(horizon)]
+        z = ca.vertcat(v, xs)
+        # x_{k+1} - A x_k - B u_k = c, with the measured x_0 moved to the right-hand side
+        rows = [states[0] - block.B @ us[0]]
+        rhs = [block.A @ x0 + block.c]
+        for k in range(1, horizon):
+            rows.append(states[k] - block.A @ states[k - 1] - block.B @ us[k])
+            rhs.append(block.c)
+        constraint = ca.vertcat(v, *rows)
+        lo = ca.vertcat(ca.repmat(lower, distinct, 1), *rhs)
+        hi = ca.vertcat(ca.repmat(upper, distinct, 1), *rhs)
+    objective = 0
+    for k, xk in enumerate(states):
+        weight = cost.stage + (cost.terminal if k == horizon - 1 else 0)
+        err = xk - target
+        objective += ca.dot(err, ca.DM(weight) * err)
+    for k in range(horizon):
+        step = us[k] - (u_last if k == 0 else us[k - 1])
+        objective += ca.dot(step, ca.DM(cost.rate) * step)
+    # OSQP's cost is 1/2 z'Pz + q'z
+    hessian, gradient = ca.hessian(objective, z)
+    zero = ca.DM.zeros(z.numel())
+    p_mat = ca.sparsify(ca.triu(ca.substitute(hessian, z, zero)))
+    q_vec = ca.substitute(gradient, z, zero)
+    a_mat = ca.sparsify(ca.jacobian(constraint, z))
+    return p_mat, q_vec, a_mat, lo, hi
+
+
+def build_problem(robot, method: str, formulation: str | None = None,
+                  linearization: Linearization | None = None) -> QpProblem:
+    """The QpProblem of one method (ts, fs, ct) on a robot, as the robot file configures it."""
+    settings = MpcSettings.from_robot(robot, method, formulation)
+    lin = linearization or make_linearization(robot, method)
+    x = ca.SX.sym("x", robot.n_states)
+    goal = ca.SX.sym("goal", robot.n_joints)
+    u_prev = ca.SX.sym("u_prev", robot.n_inputs)
+    evaluated = lin.function(x, u_prev)
+    evaluated = evaluated if isinstance(evaluated, (list, tuple)) else [evaluated]
+    blocks = [type(b)(evaluated[3 * i], evaluated[3 * i + 1], evaluated[3 * i + 2], b.states, b.inputs)
+              for i, b in enumerate(lin.blocks)]
+    parts = [_block_qp(robot, settings, block, x, goal, u_prev) for block in blocks]
+    # one pattern for all blocks, so one solver serves them in turn
+    p_pattern, a_pattern = parts[0][0].sparsity(), parts[0][2].sparsity()
+    for p_mat, _, a_mat, _, _ in parts[1:]:
+        p_pattern, a_pattern = p_pattern.unite(p_mat.sparsity()), a_pattern.unite(a_mat.sparsity())
+    outputs = [ca.vertcat(*[ca.project(p[0], p_pattern).nz[:] for p in parts]),
+               ca.vertcat(*[p[1] for p in parts]),
+               ca.vertcat(*[ca.project(p[2], a_pattern).nz[:] for p in parts]),
+               ca.vertcat(*[p[3] for p in parts]),
+               ca.vertcat(*[p[4] for p in parts])]
+    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev], outputs,
+                          ["x", "goal", "u_prev"], ["P", "q", "A", "l", "u"])
+    arguments = ca.vertcat(x, goal, u_prev)
+    matrices_change = bool(ca.depends_on(outputs[0], arguments) or ca.depends_on(outputs[2], arguments))
+    input_map = np.array([b.inputs for b in blocks], dtype=int)
+    return QpProblem(robot=robot.name, method=method, qp_data=qp_data, P_sparsity=p_pattern,
+                     A_sparsity=a_pattern, n_blocks=len(blocks), input_map=input_map,
+                     matrices_change=matrices_change, horizon=settings.horizon,
+                     osqp_settings=dict(settings.osqp_settings))
+
+
+def build_problems(robot, methods=tuple(METHODS)) -> list[QpProblem]:
+    return [build_problem(robot, method) for method in methods]

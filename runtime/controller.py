@@ -1,0 +1,129 @@
+"""The MPC controller: measured state and goal in, input out, one QP solve (or n, for CT) a step.
+
+It needs only the measured state, so it drives any plant: linmpc's simulator, a user's own, or a
+robot driver. The QP data come from the method's CasADi Function; the solver is OSQP.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.qp_problem import QpProblem
+
+# OSQP statuses whose solution is used; anything else holds the last safe input.
+USABLE_STATUSES = ("solved", "solved inaccurate")
+
+
+@dataclass(frozen=True)
+class StepResult:
+    u: np.ndarray          # the input to apply
+    status: str            # the worst solver status over the step's QPs
+    ok: bool               # False: a QP failed and the last safe input is held
+    iterations: int        # total solver iterations over the step's QPs
+    time_s: float          # wall time of the whole step
+
+
+class PythonQpSolver:
+    """One OSQP instance per block, through OSQP's Python interface (warm-started)."""
+
+    def __init__(self, problem: QpProblem):
+        self.problem = problem
+        self.solvers: list[osqp.OSQP | None] = [None] * problem.n_blocks
+        p, a = problem.P_sparsity, problem.A_sparsity
+        self._p_index = (np.array(p.row()), np.array(p.colind()))
+        self._a_index = (np.array(a.row()), np.array(a.colind()))
+
+    def _csc(self, values, index, shape):
+        rows, colind = index
+        return sp.csc_matrix((values, rows, colind), shape=shape)
+
+    def solve(self, data) -> list[tuple[np.ndarray, str, int]]:
+        """Solve every block; (solution, status, iterations) each."""
+        pr = self.problem
+        p_all, q_all, a_all, l_all, u_all = (np.array(v, dtype=float).ravel() for v in data)
+        nnz_p, nnz_a = pr.P_sparsity.nnz(), pr.A_sparsity.nnz()
+        nv, nc = pr.n_variables, pr.n_constraints
+        results = []
+        for b in range(pr.n_blocks):
+            px = p_all[b * nnz_p:(b + 1) * nnz_p]
+            ax = a_all[b * nnz_a:(b + 1) * nnz_a]
+            q = q_all[b * nv:(b + 1) * nv]
+            lo, hi = l_all[b * nc:(b + 1) * nc], u_all[b * nc:(b + 1) * nc]
+            solver = self.solvers[b]
+            if solver is None:
+                solver = osqp.OSQP()
+                solver.setup(self._csc(px, self._p_index, (nv, nv)), q,
+                             self._csc(ax, self._a_index, (nc, nv)), lo, hi,
+                             **pr.osqp_settings)
+                self.solvers[b] = solver
+            elif pr.matrices_change:
+                solver.update(Px=px, Ax=ax, q=q, l=lo, u=hi)
+            else:
+                solver.update(q=q, l=lo, u=hi)
+            res = solver.solve()
+            results.append((np.array(res.x), res.info.status, int(res.info.iter)))
+        return results
+
+    def reset(self):
+        self.solvers = [None] * self.problem.n_blocks
+
+
+class Controller:
+    """``Controller(robot, method).step(x, q_goal)`` -> StepResult.
+
+    method: "ts", "fs" or "ct". The first step's input-rate term starts from the input that
+    holds the arm at rest at the measured configuration.
+    """
+
+    def __init__(self, robot, method: str, formulation: str | None = None):
+        self.robot = robot
+        self.method = method
+        self.problem = build_problem(robot, method, formulation)
+        self.solver = PythonQpSolver(self.problem)
+        self.u_applied: np.ndarray | None = None
+
+    def reset(self):
+        self.u_applied = None
+        self.solver.reset()
+
+    def _check(self, x, q_goal):
+        r = self.robot
+        x = np.asarray(x, dtype=float)
+        q_goal = np.asarray(q_goal, dtype=float)
+        if x.shape != (r.n_states,):
+            raise ValueError(f"state x must have shape ({r.n_states},), got {x.shape}")
+        if q_goal.shape != (r.n_joints,):
+            raise ValueError(f"q_goal must have shape ({r.n_joints},), got {q_goal.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"state x has non-finite entries at {np.flatnonzero(~np.isfinite(x)).tolist()}")
+        if not np.all(np.isfinite(q_goal)):
+            raise ValueError("q_goal has non-finite entries")
+        outside = (q_goal < r.q_lower) | (q_goal > r.q_upper)
+        if np.any(outside):
+            names = [r.joint_names[i] for i in np.flatnonzero(outside)]
+            raise ValueError(f"q_goal is outside the joint limits for {', '.join(names)}")
+        return x, q_goal
+
+    def step(self, x, q_goal) -> StepResult:
+        start = time.perf_counter()
+        x, q_goal = self._check(x, q_goal)
+        if self.u_applied is None:
+            self.u_applied = self.robot.equilibrium(x[self.robot.n_joints:2 * self.robot.n_joints])[1]
+        data = self.problem.qp_data(x, q_goal, self.u_applied)
+        results = self.solver.solve(data)
+        u = self.u_applied.copy()
+        statuses = [status for _, status, _ in results]
+        ok = all(s in USABLE_STATUSES for s in statuses) and all(np.all(np.isfinite(z)) for z, _, _ in results)
+        if ok:
+            for (z, _, _), inputs in zip(results, self.problem.input_map):
+                u[inputs] = z[:len(inputs)]
+            self.u_applied = u
+        failed = [s for s in statuses if s not in USABLE_STATUSES]
+        status = failed[0] if failed else max(statuses, key=USABLE_STATUSES.index)
+        return StepResult(u=u, status=status, ok=ok, iterations=sum(i for _, _, i in results),
+                          time_s=time.perf_counter() - start)
