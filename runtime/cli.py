@@ -96,6 +96,10 @@ def demo_command(out):
     run_demo(out)
 
 
+from .studies.commands import accuracy_command; cli.add_command(accuracy_command)  # noqa: E402,E702
+from .studies.commands import jacobians_command; cli.add_command(jacobians_command)  # noqa: E402,E702
+
+
 def main():
     cli()
 

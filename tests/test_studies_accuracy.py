@@ -1,0 +1,109 @@
+"""The model-accuracy study (paper Sec. V, Fig. 3) and the numeric-vs-symbolic Jacobian study."""
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from conftest import PAPER_ROBOTS, robot
+from linmpc.runtime.cli import cli
+from linmpc.runtime.studies.accuracy import run_accuracy_study
+
+METHODS = ("ts", "fs", "ct")
+SHORT_DURATION = "0.3"   # two paper horizons of 30 x 0.005 s
+
+
+@pytest.fixture(scope="module", params=PAPER_ROBOTS)
+def accuracy_run(request, tmp_path_factory):
+    """(robot name, CLI output, JSON, folder) of a short accuracy run."""
+    folder = tmp_path_factory.mktemp(f"accuracy_{request.param}")
+    result = CliRunner().invoke(cli, ["accuracy", request.param, "--duration", SHORT_DURATION,
+                                      "--json", str(folder / "a.json"),
+                                      "--plot", str(folder / "a.png")])
+    assert result.exit_code == 0, result.output
+    return request.param, result.output, json.loads((folder / "a.json").read_text()), folder
+
+
+def test_accuracy_prints_its_table(accuracy_run):
+    name, output, _, _ = accuracy_run
+    assert f"{name}: prediction error in q (deg) after a 20 deg step, 2 horizons of 30 steps" in output
+    header = next(line for line in output.splitlines() if line.startswith("method joint"))
+    assert "0.000-0.150 s" in header and "0.150-0.300 s" in header and "overall" in header
+    rows = output.splitlines()
+    for method in METHODS:
+        assert sum(line.startswith(method.upper() + " ") for line in rows) == 2  # table + sweep
+
+
+def test_accuracy_json_has_the_required_finite_errors(accuracy_run):
+    name, _, data, folder = accuracy_run
+    n = robot(name).n_joints
+    assert data["robot"] == name
+    assert data["dt"] == pytest.approx(0.005)
+    assert data["horizon"] == 30 and data["horizons"] == 2
+    assert set(data["methods"]) == set(METHODS)
+    for stats in data["methods"].values():
+        for key in ("rms_deg", "max_deg"):
+            values = np.array(stats[key])
+            assert values.shape == (n,)
+            assert np.all(np.isfinite(values)) and np.all(values >= 0)
+            assert np.array(stats["per_horizon"][key]).shape == (2, n)
+        assert np.all(np.array(stats["max_deg"]) >= np.array(stats["rms_deg"]))
+    assert (folder / "a.png").stat().st_size > 10_000
+    assert (folder / "a_horizons.png").stat().st_size > 10_000
+
+
+def test_prediction_error_grows_with_horizon_length(accuracy_run):
+    _, _, data, _ = accuracy_run
+    sweep = data["horizon_sweep"]
+    short, long = sweep["steps"].index(5), sweep["steps"].index(60)
+    for method, stats in sweep["methods"].items():
+        rms = [np.sqrt(np.mean(np.square(r))) for r in stats["rms_deg"]]
+        # Open-loop error of a linear model grows at least quadratically in the lead time.
+        assert rms[long] > 10 * rms[short], (method, rms)
+
+
+@pytest.mark.parametrize("name", PAPER_ROBOTS)
+def test_predictions_restart_from_the_true_state(name):
+    study = run_accuracy_study(robot(name), duration=0.3)
+    restarts = study.x_true[::study.horizon][:study.horizon_count]
+    for method in METHODS:
+        np.testing.assert_array_equal(study.predictions[method][:, 0], restarts)
+        errors = study.errors[method]
+        assert np.all(errors[:, 0] == 0)
+        # One step from the true state is accurate to O(dt^2) (about 1e-4 deg at 5 ms) ...
+        assert np.max(errors[:, 1]) < 1e-3, (method, np.max(errors[:, 1]))
+        # ... and far better than the end of the horizon, where the frozen model has drifted.
+        assert np.max(errors[:, 1]) < 1e-2 * np.max(errors[:, -1])
+
+
+def test_accuracy_dt_and_horizon_options():
+    result = CliRunner().invoke(cli, ["accuracy", "baxter", "--dt", "0.0025", "--horizon", "20",
+                                      "--duration", "0.1"])
+    assert result.exit_code == 0, result.output
+    assert "2 horizons of 20 steps x 0.0025 s" in result.output
+
+
+def test_accuracy_duration_shorter_than_a_horizon_is_named():
+    result = CliRunner().invoke(cli, ["accuracy", "baxter", "--duration", "0.1"])
+    assert result.exit_code == 2
+    assert "duration 0.1 s is shorter than one horizon (30 steps of 0.005 s = 0.15 s)" in result.output
+
+
+def test_jacobians_central_beats_forward(tmp_path):
+    result = CliRunner().invoke(cli, ["jacobians", "baxter", "--samples", "5",
+                                      "--json", str(tmp_path / "j.json")])
+    assert result.exit_code == 0, result.output
+    assert "max abs err" in result.output and "central" in result.output
+    methods = json.loads((tmp_path / "j.json").read_text())["methods"]
+    assert set(methods) == {"exact", "forward", "central"}
+    assert "max_rel_error" not in methods["exact"]
+    forward, central = methods["forward"], methods["central"]
+    # Truncation error: O(h) at h = sqrt(eps) for forward, O(h^2) at h = cbrt(eps) for central.
+    assert forward["max_rel_error"] < 1e-6
+    assert central["max_rel_error"] < 1e-8
+    assert central["max_rel_error"] < 0.1 * forward["max_rel_error"]
+    assert central["max_abs_error"] < forward["max_abs_error"]
+    for entry in methods.values():
+        assert entry["n_instructions"] > 0 and entry["eval_us"] > 0
+    # Central differences evaluate the dynamics about twice as often as forward ones.
+    assert methods["exact"]["n_instructions"] < forward["n_instructions"] < central["n_instructions"]
