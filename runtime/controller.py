@@ -65,7 +65,7 @@ class PythonQpSolver:
                 solver.update(Px=px, Ax=ax, q=q, l=lo, u=hi)
             else:
                 solver.update(q=q, l=lo, u=hi)
-            res = solver.solve()
+            res = solver.solve(raise_error=False)
             results.append((np.array(res.x), res.info.status, int(res.info.iter)))
         return results
 

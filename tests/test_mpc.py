@@ -1,0 +1,206 @@
+"""The MPC formulations (paper Eq. 38-40) as QP data: properties of the QPs themselves."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from linmpc.codegen.linearization import make_linearization
+from linmpc.codegen.mpc import MpcSettings, build_problem
+from linmpc.runtime.controller import Controller
+
+from conftest import robot
+
+_problems = {}
+
+
+def problem(name, method, formulation):
+    key = (name, method, formulation)
+    if key not in _problems:
+        _problems[key] = build_problem(robot(name), method, formulation)
+    return _problems[key]
+
+
+def moving_state(rob, seed, reach=0.4):
+    rng = np.random.default_rng(seed)
+    x, u = rob.equilibrium()
+    n = rob.n_joints
+    x[:n] = rng.uniform(-0.5, 0.5, n) * reach
+    x[n:2 * n] += rng.uniform(-0.5, 0.5, n) * reach
+    goal = np.clip(x[n:2 * n] + rng.uniform(-reach, reach, n), rob.q_lower, rob.q_upper)
+    return x, goal, u
+
+
+def blocks_of(pr, data):
+    p, q, a, lo, hi = (np.array(v, dtype=float).ravel() for v in data)
+    nnz_p, nnz_a, nv, nc = pr.P_sparsity.nnz(), pr.A_sparsity.nnz(), pr.n_variables, pr.n_constraints
+    for b in range(pr.n_blocks):
+        pm = sp.csc_matrix((p[b * nnz_p:(b + 1) * nnz_p], pr.P_sparsity.row(), pr.P_sparsity.colind()), (nv, nv))
+        am = sp.csc_matrix((a[b * nnz_a:(b + 1) * nnz_a], pr.A_sparsity.row(), pr.A_sparsity.colind()), (nc, nv))
+        yield pm, q[b * nv:(b + 1) * nv], am, lo[b * nc:(b + 1) * nc], hi[b * nc:(b + 1) * nc]
+
+
+def solve_accurately(pm, q, am, lo, hi):
+    """Exact minimizer by the KKT system of the equality rows, bounds checked to be inactive.
+
+    (The tests pick states where no input bound binds, so no active-set search is needed.)
+    """
+    full = (pm + sp.triu(pm, 1).T).toarray()
+    a = am.toarray()
+    eq = lo == hi
+    a_eq = a[eq]
+    kkt = np.block([[full, a_eq.T], [a_eq, np.zeros((a_eq.shape[0],) * 2)]])
+    z = np.linalg.solve(kkt, np.concatenate([-q, lo[eq]]))[:len(q)]
+    rows = a[~eq] @ z
+    assert np.all(rows > lo[~eq]) and np.all(rows < hi[~eq]), "a bound binds: pick another state"
+    return z
+
+
+def first_inputs(pr, data):
+    u = np.empty(pr.n_inputs)
+    for (pm, q, am, lo, hi), inputs in zip(blocks_of(pr, data), pr.input_map):
+        u[inputs] = solve_accurately(pm, q, am, lo, hi)[:len(inputs)]
+    return u
+
+
+@pytest.mark.parametrize("name", ["baxter", "nightcrawler"])
+@pytest.mark.parametrize("method", ["ts", "fs", "ct"])
+def test_condensed_and_sparse_give_the_same_first_input(name, method):
+    rob = robot(name)
+    condensed, sparse = problem(name, method, "condensed"), problem(name, method, "sparse")
+    scale = 1.0 if rob.actuation.gravity_compensated else 400.0   # rad, or kPa over the range
+    for seed in range(3):
+        x, goal, u = moving_state(rob, seed, reach=0.05)   # near the goal: no bound binds
+        args = (x, goal, u)
+        u_c = first_inputs(condensed, condensed.qp_data(*args))
+        u_s = first_inputs(sparse, sparse.qp_data(*args))
+        assert np.max(np.abs(u_c - u_s)) < 1e-6 * scale
+
+
+def explicit_cost(rob, settings, blocks, inputs_per_step, x, goal, u_prev):
+    """Eq. 38/39 evaluated by simulating each block's linear model with numpy."""
+    n = rob.n_joints
+    w = settings.weights
+    total = 0.0
+    for (a, b, c), (states, inputs) in blocks:
+        xk = x[states]
+        last = u_prev[inputs]
+        for k, uk in enumerate(inputs_per_step):
+            uk = uk[inputs]
+            step = uk - last
+            total += np.sum(w["input_rate"][inputs % n] * step ** 2)
+            last = uk
+            xk = a @ xk + b @ uk + c
+            for row, s in enumerate(states):
+                joint = s % n
+                if n <= s < 2 * n:
+                    total += w["tracking"][joint] * (xk[row] - goal[joint]) ** 2
+                elif s < n:
+                    weight = w["velocity"][joint]
+                    if k == settings.horizon - 1:
+                        weight += w["terminal_velocity"][joint]
+                    total += weight * xk[row] ** 2
+    return total
+
+
+@pytest.mark.parametrize("name,method", [("baxter", "fs"), ("baxter", "ct"), ("nightcrawler", "ct")])
+def test_condensed_qp_is_the_paper_cost(name, method):
+    """1/2 z'Pz + q'z differs from the explicit cost by a constant, over random input sequences."""
+    rob = robot(name)
+    settings = MpcSettings.from_robot(rob, method, "condensed")
+    pr = problem(name, method, "condensed")
+    lin = make_linearization(rob, method)
+    x, goal, u_prev = moving_state(rob, 7)
+    blocks = list(zip(lin.evaluate(x, u_prev), [(b.states, b.inputs) for b in lin.blocks]))
+    data = list(blocks_of(pr, pr.qp_data(x, goal, u_prev)))
+    distinct = settings.horizon - settings.hold_last
+    rng = np.random.default_rng(0)
+    gaps = []
+    for _ in range(4):
+        v = rng.normal(size=(distinct, rob.n_inputs)) * (0.1 if rob.actuation.gravity_compensated else 20)
+        v += u_prev
+        sequence = [v[min(k, distinct - 1)] for k in range(settings.horizon)]
+        qp_value = 0.0
+        for (pm, q, _, _, _), inputs in zip(data, pr.input_map):
+            z = v[:, inputs].ravel()
+            full = pm + sp.triu(pm, 1).T
+            qp_value += 0.5 * z @ full @ z + q @ z
+        gaps.append(explicit_cost(rob, settings, blocks, sequence, x, goal, u_prev) - qp_value)
+    assert np.ptp(gaps) < 1e-8 * max(1.0, abs(gaps[0]))
+
+
+def test_sparse_constraints_are_the_linear_prediction():
+    rob = robot("baxter")
+    pr = problem("baxter", "fs", "sparse")
+    settings = MpcSettings.from_robot(rob, "fs", "sparse")
+    x, goal, u_prev = moving_state(rob, 3)
+    (ad, bd, cd), = make_linearization(rob, "fs").evaluate(x, u_prev)
+    v = np.random.default_rng(1).normal(size=(settings.horizon, rob.n_inputs)) * 0.1 + u_prev
+    states, xk = [], x
+    for uk in v:
+        xk = ad @ xk + bd @ uk + cd
+        states.append(xk)
+    z = np.concatenate([v.ravel(), np.concatenate(states)])
+    (pm, q, am, lo, hi), = blocks_of(pr, pr.qp_data(x, goal, u_prev))
+    rows = slice(v.size, None)
+    assert np.allclose((am @ z)[rows], lo[rows], atol=1e-10)
+    assert np.array_equal(lo[rows], hi[rows])
+
+
+def test_effort_bounds_on_qdes():
+    rob = robot("baxter")
+    pr = problem("baxter", "ct", "condensed")
+    x, goal, u_prev = moving_state(rob, 4)
+    q0 = x[rob.n_joints:]
+    reach = rob.effort_limit / rob.actuation.kp
+    for (_, _, am, lo, hi), inputs in zip(blocks_of(pr, pr.qp_data(x, goal, u_prev)), pr.input_map):
+        j = inputs[0]
+        assert np.allclose(lo, q0[j] - reach[j]) and np.allclose(hi, q0[j] + reach[j])
+        assert np.allclose(am.toarray(), np.eye(pr.n_variables))
+
+
+def test_pressure_bounds_and_hold_last():
+    rob = robot("nightcrawler")
+    settings = MpcSettings.from_robot(rob, "ct")
+    pr = problem("nightcrawler", "ct", "condensed")
+    assert pr.n_variables == 2 * (settings.horizon - settings.hold_last)
+    x, goal, u_prev = moving_state(rob, 5)
+    for _, _, _, lo, hi in blocks_of(pr, pr.qp_data(x, goal, u_prev)):
+        assert np.all(lo == rob.actuation.p_min[0]) and np.all(hi == rob.actuation.p_max[0])
+
+
+def test_which_matrices_change():
+    assert problem("baxter", "ct", "condensed").matrices_change       # P holds Ad, Bd
+    assert problem("baxter", "fs", "sparse").matrices_change          # A holds Ad, Bd
+    assert problem("baxter", "ct", "condensed").n_blocks == 3
+    assert problem("baxter", "fs", "sparse").n_blocks == 1
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda t: t.pop("mpc"), "has no \\[mpc\\] section"),
+    (lambda t: t["mpc"].update(horizon=1), "horizon must be an integer >= 2"),
+    (lambda t: t["mpc"].update(hold_last=30), "hold_last must be an integer"),
+    (lambda t: t["mpc"].update(formulation="dense"), "formulation must be one of condensed, sparse"),
+    (lambda t: t["mpc"].update(input_bounds="pressure"), "needs a pneumatic robot"),
+    (lambda t: t["mpc"]["weights"].update(velocity=[1.0, 2.0]), "weights.velocity must be"),
+    (lambda t: t["mpc"]["weights"].update(tracking=-1.0), "weights.tracking must be"),
+])
+def test_bad_mpc_settings_are_named(edit, message):
+    import copy
+    rob = copy.copy(robot("baxter"))
+    rob.table = copy.deepcopy(rob.table)
+    edit(rob.table)
+    with pytest.raises(ValueError, match=message):
+        MpcSettings.from_robot(rob, "fs")
+
+
+def test_controller_rejects_bad_input():
+    rob = robot("baxter")
+    controller = Controller(rob, "ct")
+    x, _ = rob.equilibrium()
+    with pytest.raises(ValueError, match=r"state x must have shape \(6,\)"):
+        controller.step(np.zeros(4), rob.q_start)
+    with pytest.raises(ValueError, match="non-finite entries at \\[2\\]"):
+        controller.step(np.where(np.arange(6) == 2, np.nan, x), rob.q_start)
+    with pytest.raises(ValueError, match="outside the joint limits for right_s0"):
+        controller.step(x, rob.q_start + np.array([3.0, 0, 0]))
+    with pytest.raises(ValueError, match=r"q_goal must have shape \(3,\)"):
+        controller.step(x, np.zeros(2))
