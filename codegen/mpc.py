@@ -136,6 +136,57 @@ def _blocked_inputs(horizon: int, hold_last: int, v, m: int):
     return [v[m * min(k, distinct - 1): m * min(k, distinct - 1) + m] for k in range(horizon)]
 
 
+def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
+    """OSQP's (P, q) of the cost over the distinct inputs, states eliminated by the prediction.
+
+    x_k = s_k + sum_{j<k} L_{k-1-j} u_j with L_l = A^l B and s_k the free response. The Hessian
+    blocks H_ij = sum_{k>j} L_{k-1-i}' W_k L_{k-1-j} (i <= j) depend on d = j - i and on how many
+    terms the sum has, so they come from running sums over the offset: O(N^2 m^2 n) operations,
+    against O(N^3) for AD through the prediction (a tenth of the expression at 4 states/joint).
+    """
+    stage, extra_terminal = ca.DM(cost.stage), ca.DM(cost.terminal)
+    m = block.B.shape[1]
+    powers = [block.B]                                  # L_0 .. L_{N-1}
+    for _ in range(1, horizon):
+        powers.append(block.A @ powers[-1])
+    free, residual = x0, []                             # W_k (s_k - target), k = 1..N
+    for k in range(1, horizon + 1):
+        free = block.A @ free + block.c
+        weight = stage + (extra_terminal if k == horizon else 0)
+        residual.append(weight * (free - target))
+    hess = [[None] * horizon for _ in range(horizon)]
+    for d in range(horizon):
+        running = ca.SX.zeros(m, m)
+        for t in range(horizon - d):                  # t = N-1-j: the number of terms less one
+            running = running + powers[t + d].T @ (stage * powers[t])
+            j = horizon - 1 - t
+            hess[j - d][j] = running + powers[t + d].T @ (extra_terminal * powers[t])
+    grad = [sum((powers[k - 1 - j].T @ residual[k - 1] for k in range(j + 1, horizon + 1)),
+                ca.SX.zeros(m)) for j in range(horizon)]
+    # input-rate terms on u_0 - u_prev, u_1 - u_0, ...
+    rate = ca.DM(cost.rate)
+    for k in range(horizon):
+        hess[k][k] = hess[k][k] + ca.diag(rate * (2 if k < horizon - 1 else 1))
+        if k + 1 < horizon:
+            hess[k][k + 1] = hess[k][k + 1] - ca.diag(rate)
+    grad[0] = grad[0] - rate * u_last
+    # move blocking: the last hold_last inputs share the variable of the one before them
+    distinct = horizon - hold_last
+    var = [min(k, distinct - 1) for k in range(horizon)]
+    blocked = [[ca.SX.zeros(m, m) for _ in range(distinct)] for _ in range(distinct)]
+    blocked_grad = [ca.SX.zeros(m) for _ in range(distinct)]
+    for i in range(horizon):
+        blocked_grad[var[i]] = blocked_grad[var[i]] + grad[i]
+        for j in range(i, horizon):
+            a, b = var[i], var[j]
+            blocked[a][b] = blocked[a][b] + hess[i][j]
+            if a == b and i != j:                       # a lower block folded onto the diagonal
+                blocked[a][b] = blocked[a][b] + hess[i][j].T
+    upper = ca.vertcat(*[ca.horzcat(*[blocked[a][b] if b >= a else ca.SX.zeros(m, m)
+                                      for b in range(distinct)]) for a in range(distinct)])
+    return ca.sparsify(ca.triu(2 * upper)), 2 * ca.vertcat(*blocked_grad)
+
+
 def _block_qp(robot, settings, block, x, goal, u_prev):
     """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular."""
     horizon, hold_last = settings.horizon, settings.hold_last
@@ -151,28 +202,22 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     lower, upper = _input_bounds(robot, settings, x, block.inputs)
 
     if settings.formulation == "condensed":
-        states = []
-        xk = x0
-        for k in range(horizon):
-            xk = block.A @ xk + block.B @ us[k] + block.c
-            states.append(xk)
-        z = v
-        constraint = v
+        p_mat, q_vec = _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last)
         lo = ca.repmat(lower, distinct, 1)
         hi = ca.repmat(upper, distinct, 1)
-    else:
-        xs = ca.SX.sym("xs", ns * horizon)
-        states = [xs[ns * k: ns * (k + 1)] for k in range(horizon)]
-        z = ca.vertcat(v, xs)
-        # x_{k+1} - A x_k - B u_k = c, with the measured x_0 moved to the right-hand side
-        rows = [states[0] - block.B @ us[0]]
-        rhs = [block.A @ x0 + block.c]
-        for k in range(1, horizon):
-            rows.append(states[k] - block.A @ states[k - 1] - block.B @ us[k])
-            rhs.append(block.c)
-        constraint = ca.vertcat(v, *rows)
-        lo = ca.vertcat(ca.repmat(lower, distinct, 1), *rhs)
-        hi = ca.vertcat(ca.repmat(upper, distinct, 1), *rhs)
+        return p_mat, q_vec, ca.DM.eye(m * distinct), lo, hi
+    xs = ca.SX.sym("xs", ns * horizon)
+    states = [xs[ns * k: ns * (k + 1)] for k in range(horizon)]
+    z = ca.vertcat(v, xs)
+    # x_{k+1} - A x_k - B u_k = c, with the measured x_0 moved to the right-hand side
+    rows = [states[0] - block.B @ us[0]]
+    rhs = [block.A @ x0 + block.c]
+    for k in range(1, horizon):
+        rows.append(states[k] - block.A @ states[k - 1] - block.B @ us[k])
+        rhs.append(block.c)
+    constraint = ca.vertcat(v, *rows)
+    lo = ca.vertcat(ca.repmat(lower, distinct, 1), *rhs)
+    hi = ca.vertcat(ca.repmat(upper, distinct, 1), *rhs)
     objective = 0
     for k, xk in enumerate(states):
         weight = cost.stage + (cost.terminal if k == horizon - 1 else 0)
@@ -181,7 +226,7 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     for k in range(horizon):
         step = us[k] - (u_last if k == 0 else us[k - 1])
         objective += ca.dot(step, ca.DM(cost.rate) * step)
-    # OSQP's cost is 1/2 z'Pz + q'z
+    # OSQP's cost is 1/2 z'Pz + q'z; P is constant here, so AD of the objective is cheap
     hessian, gradient = ca.hessian(objective, z)
     zero = ca.DM.zeros(z.numel())
     p_mat = ca.sparsify(ca.triu(ca.substitute(hessian, z, zero)))
