@@ -1,0 +1,68 @@
+"""Compile a generated folder with its own Makefile, offline: the static and shared library and the
+C example. No network and no pybind11: the Python side loads the shared library with ctypes.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+BUILD_DIR = "build"
+
+
+class BuildError(RuntimeError):
+    """The C build of a generated folder failed; the message holds the compiler's complaint."""
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    shared_library: Path
+    static_library: Path
+    example: Path
+    seconds: float
+
+
+def library_name(robot_name: str) -> str:
+    """The C prefix and library name of a robot: every exported symbol starts with it."""
+    return f"linmpc_{robot_name}"
+
+
+def built_files(folder: Path, robot_name: str) -> tuple[Path, Path, Path]:
+    """(shared library, static library, example program) of a generated folder."""
+    build = Path(folder) / BUILD_DIR
+    lib = library_name(robot_name)
+    return build / f"lib{lib}.so", build / f"lib{lib}.a", build / "example_main"
+
+
+def compiler() -> str:
+    """The C compiler the generated Makefile uses (make's $(CC): the environment's CC or cc)."""
+    return os.environ.get("CC", "cc")
+
+
+def compiler_version() -> str:
+    try:
+        result = subprocess.run([compiler(), "-dumpfullversion", "-dumpversion"],
+                                capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError) as err:
+        raise BuildError(f"no working C compiler '{compiler()}' (set CC): {err}") from None
+    return f"{Path(compiler()).name} {result.stdout.strip()}"
+
+
+def build(folder: Path, robot_name: str, jobs: int | None = None) -> BuildResult:
+    """Run the folder's Makefile; raise BuildError with the end of the compiler's output on failure."""
+    make = shutil.which("make")
+    if make is None:
+        raise BuildError("GNU make is not installed; it builds the generated C")
+    jobs = jobs or os.cpu_count() or 1
+    start = time.perf_counter()
+    result = subprocess.run([make, "-C", str(folder), f"-j{jobs}", "all"],
+                            capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if result.returncode != 0:
+        tail = "\n".join((result.stdout + result.stderr).strip().splitlines()[-30:])
+        raise BuildError(f"building {folder} failed (make exit status {result.returncode}):\n{tail}")
+    shared, static, example = built_files(folder, robot_name)
+    return BuildResult(shared, static, example, seconds)

@@ -1,0 +1,422 @@
+"""Code generation: one robot's MPC methods as one C library.
+
+``generate(robot, problems)`` writes ``generated/<robot>/``:
+
+    manifest.json              what was generated from what (input hashes, tool versions); written last
+    include/linmpc_<robot>.h   the C API: init, and per method one step and one reset
+    src/                       the C glue, rendered from codegen/templates/
+    casadi/                    CasADi's C, one file per Function: each method's qp_data, dynamics, extras
+    osqp/                      OSQP's embedded sources, and per method its generated solver workspace
+    Makefile, CMakeLists.txt   two equivalent offline builds of build/liblinmpc_<robot>.{a,so}
+    example_main.c             a closed loop in C against an RK4 simulation of the generated dynamics
+    build/                     the compiled libraries and example (not part of the deterministic output)
+
+Every exported C symbol starts with ``linmpc_<robot>_``; each method's solver is linked into one
+object whose other symbols are made local, so methods and robots never collide. Generation
+happens in a hidden sibling folder that replaces the old one only once everything, the build
+included, has succeeded.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import logging
+import os
+import re
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+import jinja2
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .build import BUILD_DIR, build, compiler_version, library_name
+from .qp_problem import QpProblem
+
+log = logging.getLogger(__name__)
+
+CODEGEN_DIR = Path(__file__).resolve().parent
+TEMPLATES_DIR = CODEGEN_DIR / "templates"
+GENERATED_DIR = CODEGEN_DIR.parent / "generated"
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = 1
+METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+
+# The C example: a step of every joint from the start configuration, held for a while.
+EXAMPLE_STEP_RAD = float(np.deg2rad(20.0))
+EXAMPLE_DURATION_S = 2.0
+EXAMPLE_TOLERANCE_RAD = 0.01
+
+
+class GenerationError(ValueError):
+    """A problem or function that cannot be generated; the message names what is wrong."""
+
+
+# --- what the output depends on ----------------------------------------------------------------
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _model_digest(robot) -> str:
+    """Digest of the parameters a Robot holds in memory (``with_changes`` alters them, not its files)."""
+    h = hashlib.sha256()
+    h.update(repr((robot.name, robot.dt, robot.actuation.name)).encode())
+    for key in sorted(robot.actuation.values):
+        h.update(key.encode())
+        h.update(np.ascontiguousarray(robot.actuation.values[key], dtype=float).tobytes())
+    model = robot.pinocchio_model
+    for i in range(1, model.njoints):
+        inertia = model.inertias[i]
+        h.update(np.concatenate([[inertia.mass], np.ravel(inertia.lever),
+                                 np.ravel(inertia.inertia)]).astype(float).tobytes())
+    return h.hexdigest()
+
+
+def codegen_sources() -> list[Path]:
+    """The files that define the generated code: linmpc's codegen package and its templates."""
+    files = [p for p in CODEGEN_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+             and (p.suffix == ".py" or TEMPLATES_DIR in p.parents)]
+    return sorted(files, key=lambda p: p.relative_to(CODEGEN_DIR).as_posix())
+
+
+def generation_inputs(robot) -> dict:
+    """Hashes of everything a robot's generated code is made from; the runtime compares them."""
+    return {
+        "robot.toml": _sha256(robot.path.read_bytes()),
+        "urdf": {"file": robot.urdf_path.name, "sha256": _sha256(robot.urdf_path.read_bytes())},
+        "model": _model_digest(robot),
+        "codegen": {p.relative_to(CODEGEN_DIR).as_posix(): _sha256(p.read_bytes())
+                    for p in codegen_sources()},
+    }
+
+
+def inputs_digest(inputs: dict) -> str:
+    return _sha256(json.dumps(inputs, sort_keys=True).encode())
+
+
+# --- checking the problems -----------------------------------------------------------------------
+
+def _check_problem(robot, problem: QpProblem) -> None:
+    where = f"QpProblem {problem.method!r} of {problem.robot!r}"
+
+    def fail(message):
+        raise GenerationError(f"{where}: {message}")
+
+    if problem.robot != robot.name:
+        fail(f"is for robot {problem.robot!r}, not {robot.name!r}")
+    if not METHOD_PATTERN.match(problem.method):
+        fail(f"method must match {METHOD_PATTERN.pattern} (it names C functions)")
+    f = problem.qp_data
+    if (f.n_in(), f.n_out()) != (3, 5):
+        fail(f"qp_data must map (x, goal, u_prev) to (P, q, A, l, u); it has {f.n_in()} inputs "
+             f"and {f.n_out()} outputs")
+    expected_in = (robot.n_states, robot.n_joints, robot.n_inputs)
+    for i, (name, size) in enumerate(zip(("x", "goal", "u_prev"), expected_in)):
+        if f.sparsity_in(i).shape != (size, 1):
+            fail(f"qp_data input {name} must be a ({size}, 1) vector, not {f.sparsity_in(i).shape}")
+    P_sp, A_sp, blocks = problem.P_sparsity, problem.A_sparsity, problem.n_blocks
+    if not isinstance(blocks, int) or blocks < 1:
+        fail(f"n_blocks must be a positive integer, not {blocks!r}")
+    if not (P_sp.is_square() and P_sp.is_triu()):
+        fail("P_sparsity must be square and upper triangular")
+    if A_sp.size2() != P_sp.size1():
+        fail(f"A_sparsity has {A_sp.size2()} columns for {P_sp.size1()} variables")
+    sizes = (P_sp.nnz(), problem.n_variables, A_sp.nnz(), problem.n_constraints,
+             problem.n_constraints)
+    for i, (name, size) in enumerate(zip(("P", "q", "A", "l", "u"), sizes)):
+        sparsity = f.sparsity_out(i)
+        if not sparsity.is_dense() or sparsity.shape != (blocks * size, 1):
+            fail(f"qp_data output {name} must be a dense ({blocks * size}, 1) vector "
+                 f"({blocks} blocks of {size}), not {sparsity.shape} with {sparsity.nnz()} nonzeros")
+    input_map = np.asarray(problem.input_map)
+    if (input_map.ndim != 2 or input_map.shape[0] != blocks
+            or not 1 <= input_map.shape[1] <= problem.n_variables):
+        fail(f"input_map must have shape ({blocks}, inputs per block), not {input_map.shape}")
+    if sorted(input_map.ravel().tolist()) != list(range(robot.n_inputs)):
+        fail(f"input_map must place every one of the {robot.n_inputs} inputs exactly once: "
+             f"{input_map.tolist()}")
+    if not problem.matrices_change:
+        for i, name in ((0, "P"), (2, "A")):
+            for j in range(3):
+                if f.jac_sparsity(i, j).nnz():
+                    fail(f"matrices_change is False but {name} depends on qp_data input "
+                         f"{f.name_in(j)}")
+    if not isinstance(problem.horizon, int) or problem.horizon < 1:
+        fail(f"horizon must be a positive integer, not {problem.horizon!r}")
+
+
+def reference_point(robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, goal, u_prev) at which the solvers are set up: at rest at the start, goal = start."""
+    x0, u0 = robot.equilibrium()
+    n = robot.n_joints
+    return x0, x0[n:2 * n].copy(), u0
+
+
+def _qp_data_at(problem: QpProblem, point) -> list[np.ndarray]:
+    values = [np.asarray(v, dtype=float).ravel() for v in problem.qp_data(*point)]
+    for name, v in zip(("P", "q", "A", "l", "u"), values):
+        if not np.all(np.isfinite(v)):
+            raise GenerationError(f"QpProblem {problem.method!r}: qp_data output {name} is not finite "
+                                  "at the robot's equilibrium (infinite bounds must be +-OSQP_INFTY)")
+    return values
+
+
+def _csc(sparsity: ca.Sparsity, values: np.ndarray) -> sp.csc_matrix:
+    """The matrix with CasADi's pattern kept whole: entries that happen to be 0.0 stay stored, so
+    OSQP's generated pattern takes every later value (OSQP keeps explicit zeros in CSC input)."""
+    return sp.csc_matrix((values, np.array(sparsity.row()), np.array(sparsity.colind())),
+                         shape=sparsity.shape)
+
+
+def _block(values: np.ndarray, size: int, b: int) -> np.ndarray:
+    return values[b * size:(b + 1) * size]
+
+
+def _solver_mode(problem: QpProblem, data) -> str:
+    """OSQP codegen 'parameters': 'matrices' when P or A change between steps or between blocks."""
+    if problem.matrices_change:
+        return "matrices"
+    P, _, A, _, _ = data
+    for size, values, name in ((problem.P_sparsity.nnz(), P, "P"), (problem.A_sparsity.nnz(), A, "A")):
+        first = _block(values, size, 0)
+        if any(not np.array_equal(first, _block(values, size, b)) for b in range(1, problem.n_blocks)):
+            raise GenerationError(
+                f"QpProblem {problem.method!r}: matrices_change is False but its blocks have "
+                f"different {name}; one OSQP solver serves every block, so it must update the "
+                "matrices between blocks: set matrices_change=True")
+    return "vectors"
+
+
+# --- emitting C --------------------------------------------------------------------------------
+
+def _renamed(function: ca.Function, name: str) -> ca.Function:
+    """The same Function under a C name (SX is re-traced inline, MX wraps a call)."""
+    if function.name() == name:
+        return function
+    symbols = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+    return ca.Function(name, symbols, function.call(symbols),
+                       function.name_in(), function.name_out())
+
+
+def _emit_casadi(function: ca.Function, name: str, folder: Path) -> None:
+    # The per-file prefix keeps CasADi's helper symbols (e.g. <prefix>_casadi_version) unique.
+    generator = ca.CodeGenerator(f"{name}.c", {"prefix": name, "with_header": True})
+    generator.add(_renamed(function, name))
+    generator.generate(str(folder) + os.sep)
+
+
+_OSQP_TIMESTAMP = re.compile(r"(autogenerated by OSQP) on [^\n]*")
+
+
+def _copy_without_timestamp(source: Path, target: Path) -> None:
+    target.write_text(_OSQP_TIMESTAMP.sub(r"\1", source.read_text()))
+
+
+def _emit_osqp(problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> None:
+    """OSQP's generated solver for block 0's data at the reference point, into folder/osqp/."""
+    P, q, A, l, u = data
+    P_nnz, A_nnz = spec["P_nnz"], spec["A_nnz"]
+    nv, nc = spec["n_variables"], spec["n_constraints"]
+    solver = osqp.OSQP()
+    solver.setup(_csc(problem.P_sparsity, P[:P_nnz]), q[:nv], _csc(problem.A_sparsity, A[:A_nnz]),
+                 l[:nc], u[:nc], **{"verbose": False, **problem.osqp_settings})
+    # extension_name=None: no OSQP Python wrapper (its build fetches pybind11 from the network);
+    # the library has its own C API. The prefix names the solver's workspace variables.
+    out = scratch / spec["method"]
+    solver.codegen(str(out), parameters=spec["osqp_parameters"], prefix=spec["osqp_prefix"],
+                   extension_name=None, force_rewrite=True, compile=False)
+    osqp_dir = folder / "osqp"
+    if not (osqp_dir / "src").exists():
+        shutil.copytree(out / "src", osqp_dir / "src")
+        shutil.copytree(out / "inc", osqp_dir / "inc")
+    method_dir = osqp_dir / spec["method"]
+    method_dir.mkdir()
+    workspace = f"{spec['osqp_prefix']}workspace"
+    for name in ("osqp_configure.h", f"{workspace}.c", f"{workspace}.h"):
+        _copy_without_timestamp(out / name, method_dir / name)
+    # The step updates P and A by position: OSQP must have kept the whole pattern.
+    text = (method_dir / f"{workspace}.c").read_text()
+    for matrix, nnz in (("P", P_nnz), ("A", A_nnz)):
+        found = re.search(rf"{spec['osqp_prefix']}data_{matrix}_csc_x\[(\d+)\]", text)
+        if found is None or int(found.group(1)) != nnz:
+            raise GenerationError(
+                f"OSQP's generated solver for {spec['method']!r} does not store {matrix} with "
+                f"{nnz} nonzeros ({found.group(0) if found else 'no data array found'})")
+
+
+def _c_double(value: float) -> str:
+    return repr(float(value))  # shortest text that reads back to the same double
+
+
+def _solver_spec(robot, problem: QpProblem, data) -> dict:
+    name = library_name(robot.name)
+    _, u0 = robot.equilibrium()
+    warm_starting = problem.osqp_settings.get("warm_starting", True)
+    mode = _solver_mode(problem, data)
+    return {
+        "method": problem.method,
+        "qp_data": f"{name}_{problem.method}_qp_data",
+        "step": f"{name}_{problem.method}_step",
+        "osqp_prefix": f"{name}_{problem.method}_osqp_",
+        "osqp_parameters": mode,
+        "update_matrices": mode == "matrices",
+        "matrices_change": problem.matrices_change,
+        "horizon": problem.horizon,
+        "n_blocks": problem.n_blocks,
+        "n_variables": problem.n_variables,
+        "n_constraints": problem.n_constraints,
+        "P_nnz": problem.P_sparsity.nnz(),
+        "A_nnz": problem.A_sparsity.nnz(),
+        "input_map": np.asarray(problem.input_map).astype(int).tolist(),
+        "inputs_per_block": int(np.asarray(problem.input_map).shape[1]),
+        "per_block_warm_start": bool(warm_starting) and problem.n_blocks > 1,
+        "u_equilibrium": [_c_double(v) for v in u0],
+        "osqp_settings": dict(sorted(problem.osqp_settings.items())),
+    }
+
+
+def _example(robot) -> dict:
+    from linmpc.runtime.plant import Plant
+    x0, q0, _ = reference_point(robot)
+    up = q0 + EXAMPLE_STEP_RAD
+    goal = np.where(up <= robot.q_upper, up, q0 - EXAMPLE_STEP_RAD)
+    return {"x_start": [_c_double(v) for v in x0], "goal": [_c_double(v) for v in goal],
+            "substeps": Plant(robot).substeps, "duration": _c_double(EXAMPLE_DURATION_S),
+            "tolerance": _c_double(EXAMPLE_TOLERANCE_RAD)}
+
+
+def _templates() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
+                              undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True)
+
+
+def _function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
+    """C name -> Function for everything CasADi emits; dynamics is always there (the example needs it)."""
+    name = library_name(robot.name)
+    functions = {f"{name}_{p.method}_qp_data": p.qp_data for p in problems}
+    extras = {"dynamics": robot.symbolic.dynamics}
+    for f in extra_functions:
+        if f.name() in extras and f.name() != "dynamics":
+            raise GenerationError(f"two extra functions are named {f.name()!r}")
+        extras[f.name()] = f
+    for short, f in extras.items():
+        if not METHOD_PATTERN.match(short):
+            raise GenerationError(f"extra function name {short!r} must match {METHOD_PATTERN.pattern}")
+        if f"{name}_{short}" in functions:
+            raise GenerationError(f"extra function {short!r} clashes with a method's qp_data")
+        functions[f"{name}_{short}"] = f
+    return functions
+
+
+def write_sources(robot, problems: list[QpProblem], folder: Path, extra_functions=()) -> dict:
+    """Every generated source file into an empty folder; returns the manifest (not yet written)."""
+    problems = list(problems)
+    if not problems:
+        raise GenerationError("no QpProblems to generate")
+    methods = [p.method for p in problems]
+    if len(set(methods)) != len(methods):
+        raise GenerationError(f"methods must be unique, got {methods}")
+    for problem in problems:
+        _check_problem(robot, problem)
+    functions = _function_names(robot, problems, extra_functions)
+    point = reference_point(robot)
+    data = {p.method: _qp_data_at(p, point) for p in problems}
+    solvers = [_solver_spec(robot, p, data[p.method]) for p in problems]
+
+    casadi_dir = folder / "casadi"
+    casadi_dir.mkdir(parents=True)
+    for c_name, function in functions.items():
+        _emit_casadi(function, c_name, casadi_dir)
+    scratch = folder / ".osqp_scratch"
+    for problem, spec in zip(problems, solvers):
+        _emit_osqp(problem, spec, data[problem.method], folder, scratch)
+    shutil.rmtree(scratch)
+
+    inputs = generation_inputs(robot)
+    digest = inputs_digest(inputs)
+    name = library_name(robot.name)
+    context = {
+        "robot": robot.name, "ROBOT": robot.name.upper(), "description": robot.description,
+        "linmpc_version": importlib.metadata.version("linmpc"), "dt_repr": _c_double(robot.dt),
+        "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
+        "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
+        "solvers": solvers, "functions": list(functions), "dynamics": f"{name}_dynamics",
+        "osqp_sources": sorted(p.relative_to(folder).as_posix()
+                               for p in (folder / "osqp" / "src").glob("*.c")),
+        "inputs_digest": digest, "example": _example(robot),
+    }
+    env = _templates()
+    outputs = [(f"include/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
+               ("Makefile", "Makefile.j2", {}), ("CMakeLists.txt", "CMakeLists.txt.j2", {}),
+               ("example_main.c", "example_main.c.j2", {})]
+    outputs += [(f"src/{name}_{s['method']}.c", "method.c.j2", {"s": s}) for s in solvers]
+    for path, template, per_file in outputs:
+        target = folder / path
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(env.get_template(template).render(**context, **per_file))
+
+    return {
+        "format": MANIFEST_FORMAT,
+        "robot": robot.name,
+        "library": name,
+        "dt": robot.dt,
+        "n_states": robot.n_states,
+        "n_inputs": robot.n_inputs,
+        "n_goal": robot.n_joints,
+        "methods": {s["method"]: {k: s[k] for k in (
+            "horizon", "n_blocks", "n_variables", "n_constraints", "P_nnz", "A_nnz",
+            "matrices_change", "osqp_parameters", "input_map", "osqp_settings", "step", "qp_data")}
+            for s in solvers},
+        "functions": list(functions),
+        "example": {k: context["example"][k] for k in ("goal", "duration", "tolerance")},
+        "inputs": inputs,
+        "inputs_digest": digest,
+        "tools": {"casadi": ca.__version__, "osqp": osqp.__version__,
+                  "linmpc": importlib.metadata.version("linmpc"), "compiler": compiler_version()},
+    }
+
+
+def _replace(staging: Path, target: Path) -> None:
+    """Put the finished staging folder at target; the old folder (if any) is removed only after."""
+    if target.exists():
+        retired = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
+        os.rename(target, retired / target.name)
+        os.rename(staging, target)
+        shutil.rmtree(retired)
+    else:
+        os.rename(staging, target)
+
+
+def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
+             extra_functions=()) -> Path:
+    """Generate and build ``<out_dir>/<robot.name>/`` (default: the repository's generated/).
+
+    ``problems``: one QpProblem per MPC method; ``extra_functions``: more CasADi Functions to
+    emit as ``linmpc_<robot>_<name>`` (``dynamics`` is always emitted). Returns the folder.
+    """
+    out_dir = Path(out_dir) if out_dir is not None else GENERATED_DIR
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # A hidden sibling: the runtime never loads it, and the final rename stays on one filesystem.
+    staging = Path(tempfile.mkdtemp(prefix=f".{robot.name}.", suffix=".partial", dir=out_dir))
+    try:
+        start = time.perf_counter()
+        manifest = write_sources(robot, problems, staging, extra_functions)
+        generated = time.perf_counter() - start
+        result = build(staging, robot.name)
+        log.info("%s: generated C in %.1f s, compiled in %.1f s", robot.name, generated,
+                 result.seconds)
+        (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        target = out_dir / robot.name
+        _replace(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return target
+
