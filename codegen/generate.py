@@ -218,8 +218,9 @@ def _copy_without_timestamp(source: Path, target: Path) -> None:
     target.write_text(_OSQP_TIMESTAMP.sub(r"\1", source.read_text()))
 
 
-def _emit_osqp(problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> None:
-    """OSQP's generated solver for block 0's data at the reference point, into folder/osqp/."""
+def _emit_osqp(problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> str:
+    """OSQP's generated solver for block 0's data at the reference point, into folder/osqp/;
+    returns the rho it was set up with (a reset returns to it), as C text."""
     P, q, A, l, u = data
     P_nnz, A_nnz = spec["P_nnz"], spec["A_nnz"]
     nv, nc = spec["n_variables"], spec["n_constraints"]
@@ -248,6 +249,7 @@ def _emit_osqp(problem: QpProblem, spec: dict, data, folder: Path, scratch: Path
             raise GenerationError(
                 f"OSQP's generated solver for {spec['method']!r} does not store {matrix} with "
                 f"{nnz} nonzeros ({found.group(0) if found else 'no data array found'})")
+    return _c_double(solver.settings.rho)
 
 
 def _c_double(value: float) -> str:
@@ -275,7 +277,7 @@ def _solver_spec(robot, problem: QpProblem, data) -> dict:
         "A_nnz": problem.A_sparsity.nnz(),
         "input_map": np.asarray(problem.input_map).astype(int).tolist(),
         "inputs_per_block": int(np.asarray(problem.input_map).shape[1]),
-        "per_block_warm_start": bool(warm_starting) and problem.n_blocks > 1,
+        "explicit_warm_start": bool(warm_starting) and (problem.n_blocks > 1 or mode == "matrices"),
         "u_equilibrium": [_c_double(v) for v in u0],
         "osqp_settings": dict(sorted(problem.osqp_settings.items())),
     }
@@ -336,7 +338,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         _emit_casadi(function, c_name, casadi_dir)
     scratch = folder / ".osqp_scratch"
     for problem, spec in zip(problems, solvers):
-        _emit_osqp(problem, spec, data[problem.method], folder, scratch)
+        spec["initial_rho"] = _emit_osqp(problem, spec, data[problem.method], folder, scratch)
     shutil.rmtree(scratch)
 
     inputs = generation_inputs(robot)

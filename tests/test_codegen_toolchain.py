@@ -1,0 +1,293 @@
+"""The code generation toolchain: generated C against the CasADi and OSQP Python references,
+isolation of solvers and robots, determinism, stale and failed generations, the C example.
+
+The QpProblems are small stand-ins (tests/codegen_problems.py) so the builds stay quick; the
+toolchain only sees the QpProblem contract.
+"""
+import ctypes
+import shutil
+import subprocess
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+
+from linmpc.codegen.build import BuildError, built_files
+from linmpc.codegen.generate import GenerationError, generate, reference_point
+from linmpc.runtime.compiled import (CompiledLibrary, CompiledMpc, GeneratedCodeError, Status,
+                                     check_manifest, default_folder, regenerate_command)
+from linmpc.runtime.plant import Plant
+from linmpc.runtime.robot import load_robot
+
+from codegen_problems import coupled_problem, per_joint_problem
+from conftest import random_states, robot
+
+BAXTER_METHODS = ("coupled", "perjoint", "fixed")
+
+
+def baxter_problems():
+    rob = robot("baxter")
+    return [coupled_problem(rob), per_joint_problem(rob),
+            coupled_problem(rob, "fixed", matrices_change=False)]
+
+
+def nightcrawler_problems():
+    rob = robot("nightcrawler")
+    # Two iterations cannot reach 1e-8: every step is a solver failure.
+    capped = coupled_problem(rob, "capped", matrices_change=False, settings={"max_iter": 2})
+    return [coupled_problem(rob), capped]
+
+
+@pytest.fixture(scope="module")
+def baxter_folder(tmp_path_factory):
+    return generate(robot("baxter"), baxter_problems(), out_dir=tmp_path_factory.mktemp("gen"))
+
+
+@pytest.fixture(scope="module")
+def nightcrawler_folder(tmp_path_factory):
+    return generate(robot("nightcrawler"), nightcrawler_problems(),
+                    out_dir=tmp_path_factory.mktemp("gen"))
+
+
+def problem_by_method(problems, method):
+    return next(p for p in problems if p.method == method)
+
+
+def python_solution(problem, x, goal, u_prev, **settings):
+    """The first-step inputs from OSQP's Python interface, solved as the generated solver does:
+    each block's solver set up with block 0's data at the equilibrium, then updated with the
+    block's data at (x, goal, u_prev). OSQP's 'vectors' embedded mode never refactors, so it has
+    no adaptive rho: the Python solver has none either for such a problem."""
+    if not problem.matrices_change:
+        settings = {"adaptive_rho": False, **settings}
+    settings = {"verbose": False, **problem.osqp_settings, **settings}
+    nP, nA = problem.P_sparsity.nnz(), problem.A_sparsity.nnz()
+    nv, nc = problem.n_variables, problem.n_constraints
+
+    def blocks(point):
+        P, q, A, l, u = (np.array(v).ravel() for v in problem.qp_data(*point))
+        return [(P[b * nP:(b + 1) * nP], q[b * nv:(b + 1) * nv], A[b * nA:(b + 1) * nA],
+                 l[b * nc:(b + 1) * nc], u[b * nc:(b + 1) * nc]) for b in range(problem.n_blocks)]
+
+    def csc(sparsity, values):
+        return sp.csc_matrix((values, sparsity.row(), sparsity.colind()), shape=sparsity.shape)
+
+    P0, q0, A0, l0, u0 = blocks(reference_point(robot(problem.robot)))[0]
+    result = np.empty(np.asarray(problem.input_map).size)
+    iterations = 0
+    for inputs, (P, q, A, l, u) in zip(problem.input_map, blocks((x, goal, u_prev))):
+        solver = osqp.OSQP()
+        solver.setup(csc(problem.P_sparsity, P0), q0, csc(problem.A_sparsity, A0), l0, u0,
+                     **settings)
+        solver.update(q=q, l=l, u=u, **({"Px": P, "Ax": A} if problem.matrices_change else {}))
+        solution = solver.solve(raise_error=False)
+        assert solution.info.status == "solved"
+        result[inputs] = solution.x[:len(inputs)]
+        iterations += solution.info.iter
+    return result, iterations
+
+
+def test_generated_functions_equal_casadi(baxter_folder, nightcrawler_folder):
+    for name, folder, problems in (("baxter", baxter_folder, baxter_problems()),
+                                   ("nightcrawler", nightcrawler_folder, nightcrawler_problems())):
+        rob = robot(name)
+        library = CompiledLibrary(rob, folder)
+        states, inputs = random_states(rob, 5, seed=1)
+        goals = states[:, rob.n_joints:2 * rob.n_joints] + 0.3
+        references = {f"{p.method}_qp_data": p.qp_data for p in problems}
+        references["dynamics"] = rob.symbolic.dynamics
+        for fname, reference in references.items():
+            compiled = library.function(fname)
+            for x, goal, u in zip(states, goals, inputs):
+                args = (x, u) if fname == "dynamics" else (x, goal, u)
+                for c_out, ref in zip(compiled(*args), reference.call(list(args))):
+                    ref = np.array(ref)
+                    np.testing.assert_allclose(c_out, ref, rtol=1e-12,
+                                               atol=1e-12 * max(1.0, np.abs(ref).max()))
+
+
+@pytest.mark.parametrize("method", BAXTER_METHODS)
+def test_generated_solver_equals_osqp_python(baxter_folder, method):
+    rob = robot("baxter")
+    problem = problem_by_method(baxter_problems(), method)
+    controller = CompiledMpc(rob, method, baxter_folder)
+    x0, u0 = rob.equilibrium()
+    states, _ = random_states(rob, 4, seed=2)
+    for x in states:
+        # Near the start, so the input bounds are active for some states and not for others.
+        x = x0 + 0.1 * (x - x0)
+        goal = x[rob.n_joints:2 * rob.n_joints] + 0.2
+        controller.reset()   # a cold start, like a fresh Python solver; u_prev = u0
+        u, status, iterations = controller.step(x, goal)
+        reference, reference_iterations = python_solution(problem, x, goal, u0)
+        accurate, _ = python_solution(problem, x, goal, u0, eps_abs=1e-12, eps_rel=1e-12,
+                                      polishing=True)
+        assert status == Status.OK
+        # The same algorithm on the same data: equal up to rounding, in as many iterations.
+        np.testing.assert_allclose(u, reference, rtol=0, atol=1e-12)
+        assert iterations == reference_iterations
+        # eps 1e-8 on a problem whose inputs are of order 1: well within 1e-6
+        np.testing.assert_allclose(u, accurate, rtol=0, atol=1e-6)
+
+
+def test_warm_started_steps_follow_the_python_path(baxter_folder):
+    """Over a closed loop, each step's input equals a fresh Python solve within the tolerance."""
+    rob = robot("baxter")
+    plant = Plant(rob)
+    x, u_prev = rob.equilibrium()
+    goal = x[rob.n_joints:2 * rob.n_joints] + 0.3
+    for method in ("perjoint", "coupled"):
+        controller = CompiledMpc(rob, method, baxter_folder)
+        problem = problem_by_method(baxter_problems(), method)
+        x, u_prev = rob.equilibrium()
+        for _ in range(30):
+            u, status, _ = controller.step(x, goal)
+            reference, _ = python_solution(problem, x, goal, u_prev)
+            assert status == Status.OK
+            np.testing.assert_allclose(u, reference, rtol=0, atol=1e-6)
+            u_prev, x = u, plant.step(x, u)
+
+
+def test_methods_and_robots_do_not_collide(baxter_folder, nightcrawler_folder):
+    """Interleaved steps of three solvers of one library and one of another agree with Python."""
+    controllers = [(robot("baxter"), m, baxter_problems(), baxter_folder) for m in BAXTER_METHODS]
+    controllers.append((robot("nightcrawler"), "coupled", nightcrawler_problems(),
+                        nightcrawler_folder))
+    loaded = [CompiledMpc(rob, m, folder) for rob, m, _, folder in controllers]
+    for step in range(3):
+        for controller, (rob, method, problems, _) in zip(loaded, controllers):
+            x, u0 = rob.equilibrium()
+            x[:rob.n_joints] = 0.2 * (step + 1)
+            goal = x[rob.n_joints:2 * rob.n_joints] + 0.1 * (step + 1)
+            controller.reset()
+            u, status, _ = controller.step(x, goal)
+            reference, _ = python_solution(problem_by_method(problems, method), x, goal, u0)
+            assert status == Status.OK
+            np.testing.assert_allclose(u, reference, rtol=0, atol=1e-9)
+    # Only the robot's own prefix leaves each shared library (OSQP's names are all local).
+    for name, folder in (("baxter", baxter_folder), ("nightcrawler", nightcrawler_folder)):
+        shared, _, _ = built_files(folder, name)
+        symbols = subprocess.run(["nm", "-D", "--defined-only", str(shared)], capture_output=True,
+                                 text=True, check=True).stdout.split("\n")
+        names = [line.split()[-1] for line in symbols if line.strip()]
+        assert names and all(n.startswith(f"linmpc_{name}_") for n in names), names
+
+
+def test_invalid_state_and_solver_failure_hold_the_last_input(baxter_folder, nightcrawler_folder):
+    rob = robot("baxter")
+    controller = CompiledMpc(rob, "coupled", baxter_folder)
+    x, u0 = rob.equilibrium()
+    goal = x[rob.n_joints:2 * rob.n_joints] + 0.2
+    u_good, status, _ = controller.step(x, goal)
+    assert status == Status.OK and not np.allclose(u_good, u0)
+    for bad_x, bad_goal in ((np.where(np.arange(x.size) == 2, np.nan, x), goal),
+                            (x, np.where(np.arange(goal.size) == 0, np.inf, goal))):
+        u, status, iterations = controller.step(bad_x, bad_goal)
+        assert status == Status.INVALID_ARGUMENT and iterations == 0
+        np.testing.assert_array_equal(u, u_good)
+    with pytest.raises(ValueError, match="shape"):
+        controller.step(x[:-1], goal)
+
+    night = robot("nightcrawler")
+    capped = CompiledMpc(night, "capped", nightcrawler_folder)
+    x, u0 = night.equilibrium()
+    u, status, iterations = capped.step(x, x[night.n_joints:2 * night.n_joints] + 0.2)
+    assert status == Status.SOLVER_FAILED and iterations == 2
+    assert capped.info.solver_status == 7 and capped.info.failed_block == 0   # OSQP_MAX_ITER_REACHED
+    np.testing.assert_array_equal(u, u0)
+
+
+def test_generating_twice_gives_identical_files(baxter_folder, tmp_path):
+    again = generate(robot("baxter"), baxter_problems(), out_dir=tmp_path)
+
+    def sources(folder):
+        return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+                if p.is_file() and p.relative_to(folder).parts[0] != "build"}
+    first, second = sources(baxter_folder), sources(again)
+    assert first.keys() == second.keys()
+    assert [name for name in first if first[name] != second[name]] == []
+    assert not [p for p in tmp_path.iterdir() if p.name != "baxter"]   # no staging left
+
+
+def test_stale_manifest_is_refused(baxter_folder, tmp_path):
+    rob = robot("baxter")
+    original = rob.path.read_text()
+    copy = tmp_path / "baxter" / "robot.toml"
+    copy.parent.mkdir()
+    copy.write_text(original.replace("kp = { value = [30.0, 30.0, 15.0]",
+                                     "kp = { value = [31.0, 30.0, 15.0]"))
+    changed = load_robot(copy)
+    with pytest.raises(GeneratedCodeError, match=r"is stale: .*robot\.toml.* changed since it was generated; regenerate it with `linmpc generate"):
+        CompiledMpc(changed, "coupled", baxter_folder)
+    with pytest.raises(GeneratedCodeError, match=r"the robot's parameters .* changed"):
+        check_manifest(rob.with_changes(inertia_scale=1.1), baxter_folder)
+    with pytest.raises(GeneratedCodeError, match=r"no generated controller for baxter in .*missing"):
+        check_manifest(rob, tmp_path / "nothing")
+    assert regenerate_command(rob, default_folder(rob)) == \
+        "`make generate ROBOT=baxter` or `linmpc generate baxter`"
+    assert check_manifest(rob, baxter_folder)["robot"] == "baxter"
+
+
+def test_failed_build_leaves_no_loadable_folder(baxter_folder, tmp_path, monkeypatch):
+    rob = robot("baxter")
+    problems = baxter_problems()[:1]
+    monkeypatch.setenv("CFLAGS", "-Werror=this-is-no-gcc-option")
+    with pytest.raises(BuildError, match="this-is-no-gcc-option"):
+        generate(rob, problems, out_dir=tmp_path / "fresh")
+    assert list((tmp_path / "fresh").iterdir()) == []
+    with pytest.raises(GeneratedCodeError, match="no generated controller"):
+        CompiledMpc(rob, "coupled", tmp_path / "fresh" / "baxter")
+    # A failed regeneration keeps the previous complete folder as it was.
+    kept = tmp_path / "kept"
+    shutil.copytree(baxter_folder, kept / "baxter", symlinks=True)
+    with pytest.raises(BuildError):
+        generate(rob, problems, out_dir=kept)
+    assert sorted(p.name for p in kept.iterdir()) == ["baxter"]
+    assert check_manifest(rob, kept / "baxter")["methods"].keys() == set(BAXTER_METHODS)
+
+
+def test_problem_contract_is_checked(tmp_path):
+    rob = robot("baxter")
+    problem = coupled_problem(rob)
+    for change, message in (({"matrices_change": False}, "P depends on qp_data input x"),
+                            ({"input_map": np.array([[0, 1, 1]])}, "every one of the 3 inputs"),
+                            ({"n_blocks": 2}, "must be a dense")):
+        broken = type(problem)(**{**problem.__dict__, **change})
+        with pytest.raises(GenerationError, match=message):
+            generate(rob, [broken], out_dir=tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_c_example_reaches_the_goal(baxter_folder):
+    _, _, example = built_files(baxter_folder, "baxter")
+    result = subprocess.run([str(example)], capture_output=True, text=True, timeout=120)
+    lines = result.stdout.strip().splitlines()
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert [line.split(":")[0] for line in lines] == list(BAXTER_METHODS)
+    assert all(line.endswith("reached the goal") and "0 steps not solved" in line for line in lines)
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_c_example_is_clean_under_valgrind(baxter_folder):
+    _, _, example = built_files(baxter_folder, "baxter")
+    result = subprocess.run(["valgrind", "--error-exitcode=1", "--leak-check=full", str(example)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "ERROR SUMMARY: 0 errors" in result.stderr
+
+
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")
+def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
+    build = tmp_path / "cmake-build"
+    for command in (["cmake", "-S", str(baxter_folder), "-B", str(build)],
+                    ["cmake", "--build", str(build), "-j2"]):
+        result = subprocess.run(command, capture_output=True, text=True)
+        assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert (build / "liblinmpc_baxter.a").is_file()
+    example = subprocess.run([str(build / "example_main")], capture_output=True, text=True)
+    assert example.returncode == 0, example.stdout
+    library = ctypes.CDLL(str(build / "liblinmpc_baxter.so"))
+    library.linmpc_baxter_generation_id.restype = ctypes.c_char_p
+    assert library.linmpc_baxter_generation_id().decode() == \
+        check_manifest(robot("baxter"), baxter_folder)["inputs_digest"]
