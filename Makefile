@@ -21,5 +21,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# generated/$(ROBOT)/: the robot's controllers as a compiled C library (make generate ROBOT=nightcrawler)
+generate: $(STAMP)
+	$(VENV)/bin/linmpc generate $(ROBOT)
+
 clean:
 	rm -rf $(VENV) results build *.egg-info

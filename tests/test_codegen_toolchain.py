@@ -7,16 +7,20 @@ toolchain only sees the QpProblem contract.
 import ctypes
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sp
+from click.testing import CliRunner
 
+import linmpc.codegen.mpc
 from linmpc.codegen.build import BuildError, built_files
 from linmpc.codegen.generate import GenerationError, generate, reference_point
 from linmpc.runtime.compiled import (CompiledLibrary, CompiledMpc, GeneratedCodeError, Status,
                                      check_manifest, default_folder, regenerate_command)
+from linmpc.runtime.cli import cli
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.robot import load_robot
 
@@ -291,3 +295,16 @@ def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
     library.linmpc_baxter_generation_id.restype = ctypes.c_char_p
     assert library.linmpc_baxter_generation_id().decode() == \
         check_manifest(robot("baxter"), baxter_folder)["inputs_digest"]
+
+
+def test_generate_command(tmp_path, monkeypatch):
+    monkeypatch.setattr(linmpc.codegen.mpc, "build_problems", lambda rob: baxter_problems()[:1])
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert f"baxter: coupled in {tmp_path / 'baxter'}" in result.output
+    assert check_manifest(robot("baxter"), tmp_path / "baxter")["methods"].keys() == {"coupled"}
+
+    monkeypatch.setitem(sys.modules, "linmpc.codegen.mpc", None)   # as if it did not exist
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path / "none")])
+    assert result.exit_code == 1
+    assert "linmpc.codegen.mpc.build_problems is not available" in result.output
