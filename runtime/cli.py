@@ -98,6 +98,8 @@ def demo_command(out):
 
 from .studies.commands import accuracy_command; cli.add_command(accuracy_command)  # noqa: E402,E702
 from .studies.commands import jacobians_command; cli.add_command(jacobians_command)  # noqa: E402,E702
+from .studies.steps import steps_command; cli.add_command(steps_command)  # noqa: E402,E702
+from .studies.robustness import robustness_command; cli.add_command(robustness_command)  # noqa: E402,E702
 from .generate_command import generate_command; cli.add_command(generate_command)  # noqa: E402,E702
 
 

@@ -17,6 +17,7 @@ from linmpc.codegen.qp_problem import QpProblem
 
 # OSQP statuses whose solution is used; anything else holds the last safe input.
 USABLE_STATUSES = ("solved", "solved inaccurate")
+INFEASIBLE_BOUNDS = "primal infeasible (lower bound above upper bound)"
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class PythonQpSolver:
         p, a = problem.P_sparsity, problem.A_sparsity
         self._p_index = (np.array(p.row()), np.array(p.colind()))
         self._a_index = (np.array(a.row()), np.array(a.colind()))
+        self.last_solutions: list[np.ndarray] = []   # z of each block at the last solve
 
     def _csc(self, values, index, shape):
         rows, colind = index
@@ -54,23 +56,35 @@ class PythonQpSolver:
             ax = a_all[b * nnz_a:(b + 1) * nnz_a]
             q = q_all[b * nv:(b + 1) * nv]
             lo, hi = l_all[b * nc:(b + 1) * nc], u_all[b * nc:(b + 1) * nc]
+            # OSQP raises on l > u at setup and silently keeps the old bounds at update, so
+            # crossed bounds are reported here as the infeasible QP they are.
+            if np.any(lo > hi):
+                results.append((np.full(nv, np.nan), INFEASIBLE_BOUNDS, 0))
+                continue
             solver = self.solvers[b]
-            if solver is None:
-                solver = osqp.OSQP()
-                solver.setup(self._csc(px, self._p_index, (nv, nv)), q,
-                             self._csc(ax, self._a_index, (nc, nv)), lo, hi,
-                             **pr.osqp_settings)
-                self.solvers[b] = solver
-            elif pr.matrices_change:
-                solver.update(Px=px, Ax=ax, q=q, l=lo, u=hi)
-            else:
-                solver.update(q=q, l=lo, u=hi)
+            try:
+                if solver is None:
+                    solver = osqp.OSQP()
+                    solver.setup(self._csc(px, self._p_index, (nv, nv)), q,
+                                 self._csc(ax, self._a_index, (nc, nv)), lo, hi,
+                                 **pr.osqp_settings)
+                    self.solvers[b] = solver
+                elif pr.matrices_change:
+                    solver.update(Px=px, Ax=ax, q=q, l=lo, u=hi)
+                else:
+                    solver.update(q=q, l=lo, u=hi)
+            except osqp.OSQPException as err:   # data OSQP rejects (e.g. non-finite): a failed step
+                self.solvers[b] = None
+                results.append((np.full(nv, np.nan), f"osqp rejected the data (error {err})", 0))
+                continue
             res = solver.solve(raise_error=False)
             results.append((np.array(res.x), res.info.status, int(res.info.iter)))
+        self.last_solutions = [z for z, _, _ in results]
         return results
 
     def reset(self):
         self.solvers = [None] * self.problem.n_blocks
+        self.last_solutions = []
 
 
 class Controller:

@@ -1,44 +1,229 @@
-"""`make demo`: the study, written to a results folder as a Markdown report, PNGs and JSON."""
+"""`make demo`: the paper's study, written to a results folder as a Markdown report, PNGs and JSON.
+
+Sections: model accuracy (Sec. V, Fig. 3) on the three paper robots, Baxter step tests (Sec. VI,
+Table I, Fig. 4), robustness (Sec. VII, Fig. 5), Nightcrawler (Sec. VIII-B, Fig. 8) and the
+7-DoF Baxter (Sec. VIII-A). Every comparison with the paper in the report is computed from the
+measured data against the paper's published numbers (PAPER_TABLE_I) and statements.
+"""
 from __future__ import annotations
 
-import json
+import time
 from pathlib import Path
 
 import click
 import numpy as np
 
-from .open_loop import plot_step_response, step_response
 from .robot import load_robot
+from .studies import accuracy
+from .studies.robustness import plot_robustness, robustness_tables, run_robustness
+from .studies.steps import (METHOD_LABELS, metrics_table, plot_responses, run_steps, step_tests,
+                            steps_result, timing_table, with_input_bounds, write_json)
 
-DEMO_ROBOTS = ("baxter", "baxter7", "nightcrawler")
+ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
+METHODS = ("ts", "fs", "ct")
+# Table I's rise times need several times Baxter's 50 N*m (robots/baxter/robot.toml): the paper's
+# simulation did not limit the torque, so its reproduction (and Sec. VII's) runs unbounded.
+PAPER_INPUT_BOUNDS = "none"
+# Table I of the paper (rise s, settle s, overshoot %, per link); it gives no steady-state error.
+PAPER_TABLE_I = {
+    "ts": {"rise_s": [0.11, 0.08, 0.07], "settle_s": [0.12, 0.12, 0.09], "overshoot_pct": [0.6, 8.6, 0.0]},
+    "fs": {"rise_s": [0.10, 0.10, 0.06], "settle_s": [0.28, 0.23, 0.19], "overshoot_pct": [62.2, 5.0, 22.4]},
+    "ct": {"rise_s": [0.11, 0.14, 0.11], "settle_s": [0.16, 0.23, 0.23], "overshoot_pct": [11.7, 7.8, 7.6]},
+}
+
+
+def _mean(values) -> float:
+    return float(np.mean(np.asarray(values, dtype=float)))
+
+
+def _table_i_comparison(result: dict) -> list[str]:
+    lines = ["| method | metric | paper (links 1-3) | measured (links 1-3) |", "|---|---|---|---|"]
+    for method, paper in PAPER_TABLE_I.items():
+        if method not in result["methods"]:
+            continue
+        ours = result["methods"][method]
+        for metric, values in paper.items():
+            measured = ", ".join("—" if not np.isfinite(v) else f"{v:.3g}" for v in ours[metric])
+            lines.append(f"| {METHOD_LABELS[method]} | {metric} | {', '.join(f'{v:g}' for v in values)} "
+                         f"| {measured} |")
+    methods = [m for m in PAPER_TABLE_I if m in result["methods"]]
+    ours_os = {m: _mean(result["methods"][m]["overshoot_pct"]) for m in methods}
+    paper_os = {m: _mean(PAPER_TABLE_I[m]["overshoot_pct"]) for m in methods}
+    ours_rise = {m: _mean(result["methods"][m]["rise_s"]) for m in methods}
+    most, paper_most = max(ours_os, key=ours_os.get), max(paper_os, key=paper_os.get)
+    fastest = min(ours_rise, key=ours_rise.get)
+    paper_rise = ", ".join(f"{METHOD_LABELS[m]} {_mean(PAPER_TABLE_I[m]['rise_s']):.3f} s" for m in methods)
+    lines += ["", f"- Largest mean overshoot: {METHOD_LABELS[most]} ({ours_os[most]:.1f} %); in the paper "
+              f"{METHOD_LABELS[paper_most]} ({paper_os[paper_most]:.1f} %)"
+              + (" — agrees." if most == paper_most else " — **disagrees**."),
+              f"- Fastest mean rise: {METHOD_LABELS[fastest]} ({ours_rise[fastest]:.3f} s); the paper's "
+              f"means are {paper_rise}."]
+    gap = {m: abs(ours_os[m] - paper_os[m]) for m in methods}
+    lines.append("- Overshoot, measured vs paper (mean over links): "
+                 + "; ".join(f"{METHOD_LABELS[m]} {ours_os[m]:.1f} % vs {paper_os[m]:.1f} %" for m in methods)
+                 + f". The largest gap is {METHOD_LABELS[max(gap, key=gap.get)]}'s.")
+    ts, fs = result["methods"].get("ts"), result["methods"].get("fs")
+    if ts and fs:
+        diff = max(float(np.max(np.abs(np.asarray(ts[k]) - np.asarray(fs[k])) / np.maximum(1e-9, np.abs(ts[k]))))
+                   for k in ("rise_s", "settle_s"))
+        lines.append(f"- TS and FS differ by at most {100 * diff:.0f} % in rise and settling time here; "
+                     "the paper's FS overshot far more than its TS (62 % vs 0.6 % on link 1).")
+    return lines
+
+
+def _robustness_findings(result: dict) -> list[str]:
+    variants = result["variants"]
+    methods = list(next(iter(variants.values()))["methods"])
+    lines = []
+    inertia = [k for k in variants if k.startswith("inertia_")]
+    for m in methods:
+        unstable = [variants[k]["label"] for k in inertia if not variants[k]["methods"][m]["stable"]]
+        lines.append(f"- {METHOD_LABELS[m]} with the mass/inertia sweep: "
+                     + (f"unstable with {', '.join(unstable)}." if unstable else "stable at every scale."))
+    ts_unstable = any(not variants[k]["methods"]["ts"]["stable"] for k in inertia) if "ts" in methods else None
+    if ts_unstable is not None:
+        lines.append("- The paper found TS-MPC unstable under the +-100 % perturbation and FS/CT almost "
+                     "unaffected: " + ("agrees for TS." if ts_unstable else "**disagrees** — TS stayed stable here."))
+    nominal = variants.get("inertia_x1")
+    kd = next((v for k, v in variants.items() if k.startswith("kd_")), None)
+    if nominal and kd:
+        rows = []
+        for m in methods:
+            a, b = nominal["methods"][m], kd["methods"][m]
+            rows.append(f"{METHOD_LABELS[m]}: rise {_mean(a['rise_s']):.3f} -> {_mean(b['rise_s']):.3f} s, "
+                        f"settle {_mean(a['settle_s']):.3f} -> {_mean(b['settle_s']):.3f} s, "
+                        f"overshoot {_mean(a['overshoot_pct']):.1f} -> {_mean(b['overshoot_pct']):.1f} %")
+        lines.append("- Kd x3 vs nominal (means over links): " + "; ".join(rows) + ". The paper: overshoot "
+                     "and settling got worse for every method, rise time barely changed, TS did best.")
+    return lines
+
+
+def _nightcrawler_findings(result: dict) -> list[str]:
+    lines = []
+    for m, s in result["methods"].items():
+        lines.append(f"- {METHOD_LABELS[m]}: reached {sum(s['reached'])}/{len(s['reached'])} goals within 1 deg, "
+                     f"worst final error {max(float(np.max(e)) for e in s['final_error_deg']):.2f} deg, "
+                     f"mean overshoot {_mean(s['overshoot_pct']):.1f} %, "
+                     f"{s['control_rate_hz']:.0f} Hz sustained (median step {s['step_time_ms']['median']:.2f} ms; "
+                     f"the robot runs at {result['control_rate_robot_hz']:.0f} Hz).")
+    if "fs" in result["methods"]:
+        fs = result["methods"]["fs"]
+        sse = max(float(np.max(e)) for e in fs["final_error_deg"])
+        lines.append(f"- The paper's FS-MPC kept over 30 deg of steady-state error and ran at most at 20 Hz; "
+                     f"here FS ends within {sse:.2f} deg at {fs['control_rate_hz']:.0f} Hz"
+                     + (" — **disagrees** (our model is a stand-in for the real robot, "
+                        "with no unmodelled nonlinearities)." if sse < 30 else " — agrees."))
+    return lines
+
+
+def _seven_dof_findings(result: dict, three_dof: dict) -> list[str]:
+    lines = []
+    for m, s in result["methods"].items():
+        small = three_dof["methods"].get(m)
+        ratio = (f", {s['step_time_ms']['median'] / small['step_time_ms']['median']:.1f}x its 3-DoF step"
+                 if small else "")
+        lines.append(f"- {METHOD_LABELS[m]}: median step {s['step_time_ms']['median']:.2f} ms{ratio}; "
+                     f"reached {sum(s['reached'])}/{len(s['reached'])} goals; "
+                     f"mean rise {_mean(s['rise_s']):.3f} s, mean overshoot {_mean(s['overshoot_pct']):.1f} %.")
+    if {"ts", "ct"} <= set(result["methods"]):
+        ts, ct = (result["methods"][m]["step_time_ms"]["median"] for m in ("ts", "ct"))
+        lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's at 7 DoF (Python OSQP path). The paper "
+                     "ran only CT on the 7-DoF arm because TS and FS did not scale.")
+    return lines
 
 
 def run_demo(out: Path) -> None:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    lines = ["# linmpc results", "", "## Open-loop step responses (no controller)", "",
-             "| robot | joint | target (deg) | final (deg) | peak overshoot (%) |",
-             "|---|---|---|---|---|"]
-    summary = {}
-    for name in DEMO_ROBOTS:
-        click.echo(f"[demo] open-loop step response: {name}")
+    started = time.perf_counter()
+    say = click.echo
+
+    def stamp(message):
+        say(f"[demo {time.perf_counter() - started:5.0f} s] {message}")
+
+    report = ["# linmpc: reproduction of Terry, Rupert, Killpack 2017", "",
+              "Generated by `make demo` (`linmpc demo --out results`). Controllers: the Python OSQP path; "
+              "all times are wall-clock on the machine that ran this.", ""]
+
+    report += ["## Model accuracy (Sec. V, Fig. 3)", ""]
+    for name in ACCURACY_ROBOTS:
+        stamp(f"accuracy: {name}")
         robot = load_robot(name)
-        result = step_response(robot, 20.0, 3.0)
-        plot_step_response(robot, result, out / f"{name}_open_loop.png")
-        q0 = robot.q_start
-        rows = []
-        for i, joint in enumerate(robot.joint_names):
-            travel = result["target"][i] - q0[i]
-            peak = np.max((result["q"][:, i] - q0[i]) / travel) if travel else 0.0
-            rows.append({"joint": joint, "target_deg": float(np.rad2deg(result["target"][i])),
-                         "final_deg": float(np.rad2deg(result["q"][-1, i])),
-                         "overshoot_pct": float(100 * (peak - 1))})
-            lines.append(f"| {name} | {joint} | {rows[-1]['target_deg']:.1f} | "
-                         f"{rows[-1]['final_deg']:.1f} | {rows[-1]['overshoot_pct']:.0f} |")
-        lines.append("")
-        lines.append(f"![{name}]({name}_open_loop.png)")
-        lines.append("")
-        summary[name] = rows
-    (out / "open_loop.json").write_text(json.dumps(summary, indent=2))
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    click.echo(f"[demo] wrote {out / 'report.md'}")
+        study = accuracy.run_accuracy_study(robot, progress=say)
+        result = study.to_json()
+        write_json(out / f"accuracy_{name}.json", result)
+        accuracy.plot_predictions(study, out / f"accuracy_{name}.png")
+        accuracy.plot_horizon_sweep(result, accuracy.horizon_plot_path(out / f"accuracy_{name}.png"))
+        report += [f"### {name}", "", accuracy.format_table(result), "",
+                   f"![{name} accuracy](accuracy_{name}.png)", ""]
+
+    stamp("step tests: baxter (Table I, Fig. 4)")
+    baxter_file = load_robot("baxter")
+    baxter = with_input_bounds(baxter_file, PAPER_INPUT_BOUNDS)
+    tests = step_tests(baxter)
+    runs = run_steps(baxter, METHODS, tests, progress=say)
+    baxter_result = steps_result(baxter, runs, tests)
+    write_json(out / "steps_baxter.json", baxter_result)
+    plot_responses(baxter, {m: r[0] for m, r in runs.items()}, out / "steps_baxter.png",
+                   "baxter: MPC on three links (Fig. 4 step)")
+    stamp("step tests: baxter with the URDF effort limit")
+    bounded_runs = run_steps(baxter_file, METHODS, tests, progress=say)
+    bounded_result = steps_result(baxter_file, bounded_runs, tests)
+    write_json(out / "steps_baxter_effort_bounded.json", bounded_result)
+    report += ["## Baxter step tests (Sec. VI, Table I, Fig. 4)", "",
+               "Mean over the four step tests: " + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})"
+                                                          for t in tests) + ".",
+               "No torque limit on qdes, as in the paper's simulation (`--input-bounds none`):", "",
+               metrics_table([(METHOD_LABELS[m], s) for m, s in baxter_result["methods"].items()],
+                             baxter.joint_names), "",
+               "Against the paper's Table I:", "", *_table_i_comparison(baxter_result), "",
+               "![baxter steps](steps_baxter.png)", "",
+               "With the robot file's default, qdes bounded so Kp (qdes - q) stays within the URDF's "
+               "effort limit (50 N*m):", "",
+               metrics_table([(METHOD_LABELS[m], s) for m, s in bounded_result["methods"].items()],
+                             baxter.joint_names), ""]
+
+    stamp("robustness: baxter (Sec. VII, Fig. 5)")
+    robust, robust_runs = run_robustness(baxter, METHODS, progress=say)
+    write_json(out / "robustness_baxter.json", robust)
+    sweep = plot_robustness(baxter, robust_runs, out / "robustness_baxter.png")
+    report += ["## Robustness (Sec. VII, Fig. 5)", "",
+               "Unbounded qdes as in Table I. Controller model's masses and inertias scaled (the paper's +-100 % read as x0.25 .. x2: "
+               "-100 % would be massless) and, separately, its Kd tripled; the plant stays nominal. "
+               f"Stable: bounded, and within {robust['stable_deg']:g} deg of the goal over the last "
+               f"{robust['stable_window_s']:g} s of every step test.", "",
+               robustness_tables(robust), "", *_robustness_findings(robust), "",
+               "![Kd x3](robustness_baxter.png)", "", f"![inertia sweep]({sweep.name})", ""]
+
+    stamp("Nightcrawler (Sec. VIII-B, Fig. 8)")
+    nc = load_robot("nightcrawler")
+    nc_tests = step_tests(nc)
+    nc_runs = run_steps(nc, METHODS, nc_tests, progress=say)
+    nc_result = steps_result(nc, nc_runs, nc_tests)
+    write_json(out / "nightcrawler.json", nc_result)
+    plot_responses(nc, {m: r[0] for m, r in nc_runs.items()}, out / "nightcrawler.png",
+                   "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)")
+    report += ["## Nightcrawler (Sec. VIII-B, Fig. 8)", "",
+               "Stand-in parameters (robots/nightcrawler/robot.toml); mean over four step tests, the first "
+               "Fig. 8's 30/20/30 deg.", "",
+               metrics_table([(METHOD_LABELS[m], s) for m, s in nc_result["methods"].items()], nc.joint_names),
+               "", *_nightcrawler_findings(nc_result), "", "![nightcrawler](nightcrawler.png)", ""]
+
+    stamp("7 DoF: baxter7 (Sec. VIII-A)")
+    b7 = load_robot("baxter7")
+    b7_tests = step_tests(b7)
+    b7_runs = run_steps(b7, METHODS, b7_tests, progress=say)
+    b7_result = steps_result(b7, b7_runs, b7_tests)
+    write_json(out / "steps_baxter7.json", b7_result)
+    plot_responses(b7, {m: r[0] for m, r in b7_runs.items()}, out / "steps_baxter7.png",
+                   "baxter7: all seven joints stepping 20 deg")
+    report += ["## 7-DoF Baxter (Sec. VIII-A)", "",
+               metrics_table([(METHOD_LABELS[m], s) for m, s in b7_result["methods"].items()], b7.joint_names),
+               "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
+
+    report += ["## Compute time per control step", "",
+               timing_table([("baxter", baxter_result), ("baxter, effort-bounded", bounded_result),
+                             ("nightcrawler", nc_result), ("baxter7", b7_result)]),
+               "", f"The whole demo took {time.perf_counter() - started:.0f} s.", ""]
+    (out / "report.md").write_text("\n".join(report))
+    stamp(f"wrote {out / 'report.md'}")

@@ -1,0 +1,84 @@
+"""Step-response metrics of Table I, per joint, from a sampled response.
+
+Definitions (the paper names the metrics but does not define them; these are the usual ones):
+
+- rise time: the paper's "90% rise time", the time from the step until the joint first reaches
+  90% of the step (0-90%, not 10-90%), interpolated linearly between samples;
+- settling time: the time after which the joint stays within +-5% of the step size around the
+  goal (interpolated at the last exit from that band);
+- overshoot: the largest travel past the goal, in % of the step size (0 if it never passes it);
+- steady-state error: |q_goal - q| at the end of the response, in degrees.
+
+A metric that does not exist in the response (never reached 90%, never settled) is NaN.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+RISE_FRACTION = 0.9
+SETTLING_BAND = 0.05
+METRIC_NAMES = ("rise_s", "settle_s", "overshoot_pct", "sse_deg")
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """Table I's metrics, one value per joint."""
+
+    rise_s: np.ndarray
+    settle_s: np.ndarray
+    overshoot_pct: np.ndarray
+    sse_deg: np.ndarray
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in METRIC_NAMES}
+
+
+def _first_crossing(t: np.ndarray, y: np.ndarray, level: float) -> float:
+    """First time y reaches level (y rising from below), interpolated; NaN if never."""
+    above = np.flatnonzero(y >= level)
+    if above.size == 0:
+        return float("nan")
+    k = above[0]
+    if k == 0:
+        return float(t[0])
+    return float(t[k - 1] + (level - y[k - 1]) / (y[k] - y[k - 1]) * (t[k] - t[k - 1]))
+
+
+def _settling_time(t: np.ndarray, error: np.ndarray, band: float) -> float:
+    """Time after which |error| <= band for good; NaN if it is outside the band at the end."""
+    outside = np.flatnonzero(np.abs(error) > band)
+    if outside.size == 0:
+        return float(t[0])
+    k = outside[-1]
+    if k == len(t) - 1:
+        return float("nan")
+    # interpolate where |error| comes back to the band between samples k and k+1
+    e0, e1 = abs(error[k]), abs(error[k + 1])
+    return float(t[k] + (e0 - band) / (e0 - e1) * (t[k + 1] - t[k]))
+
+
+def step_metrics(t, q, q_start, q_goal) -> StepMetrics:
+    """Metrics of a step response q (samples x joints, or one joint's samples) at times t (s, 0 = the step).
+
+    Every joint must have a step (q_goal != q_start): the metrics are fractions of its size.
+    """
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    q = q[:, None] if q.ndim == 1 else q
+    q_start = np.broadcast_to(np.asarray(q_start, dtype=float), q.shape[1:])
+    q_goal = np.broadcast_to(np.asarray(q_goal, dtype=float), q.shape[1:])
+    if q.shape[0] != t.shape[0]:
+        raise ValueError(f"response has {q.shape[0]} samples but t has {t.shape[0]}")
+    step = q_goal - q_start
+    if np.any(step == 0):
+        raise ValueError(f"joints {np.flatnonzero(step == 0).tolist()} have no step (goal = start)")
+    # progress: 0 at the start, 1 at the goal, whichever direction the joint steps
+    progress = (q - q_start) / step
+    n = q.shape[1]
+    rise = np.array([_first_crossing(t, progress[:, j], RISE_FRACTION) for j in range(n)])
+    settle = np.array([_settling_time(t, progress[:, j] - 1.0, SETTLING_BAND) for j in range(n)])
+    overshoot = 100.0 * np.maximum(0.0, progress.max(axis=0) - 1.0)
+    sse = np.rad2deg(np.abs(q_goal - q[-1]))
+    return StepMetrics(rise, settle, overshoot, sse)

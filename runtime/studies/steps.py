@@ -1,0 +1,320 @@
+"""Closed-loop step tests (paper Sec. VI, Table I, Fig. 4; Sec. VIII-B, Fig. 8; the 7-DoF case).
+
+`linmpc steps ROBOT` runs each method's controller against the nonlinear plant on the robot's
+four step tests and reports Table I's metrics averaged over them, the compute time per control
+step and the control rate it sustains. The same command is the Nightcrawler study (its first
+test is Fig. 8's 30/20/30 deg step) and the 7-DoF study (baxter7).
+
+The step tests, per robot (degrees; every joint steps in every test):
+
+- baxter: Fig. 4's step (link 1 0 -> 20, link 2 -50 -> -30, link 3 50 -> 70), the same step
+  back, a step with the joints moving in mixed directions, and a larger 30/30/40 deg step.
+- baxter7: Fig. 4's step with the other four joints each stepping 20 deg from their locked
+  angles in baxter (the 7-DoF version of Fig. 4), the step back, mixed directions, a larger step.
+- nightcrawler: Fig. 8's step (30, 20, 30 from the stretched-out pose), the step back, the
+  mirrored step, and a step across zero.
+- any other robot: 20 deg steps around its start pose (out, back, mixed, wider).
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import click
+import numpy as np
+
+from linmpc.codegen.linearization import METHODS
+from linmpc.codegen.mpc import INPUT_BOUNDS
+
+from ..controller import Controller
+from ..plant import Plant
+from ..robot import Robot, RobotFileError, load_robot
+from .closed_loop import ClosedLoopRun, run_closed_loop
+from .metrics import METRIC_NAMES
+
+# A test "reaches" its goal when every joint ends within this many degrees of it.
+REACHED_DEG = 1.0
+METHOD_LABELS = {"ts": "TS-MPC", "fs": "FS-MPC", "ct": "CT-MPC"}
+METRIC_HEADERS = {"rise_s": "90% rise (s)", "settle_s": "±5% settle (s)",
+                  "overshoot_pct": "overshoot (%)", "sse_deg": "ss error (deg)"}
+
+
+@dataclass(frozen=True)
+class StepTest:
+    start_deg: tuple[float, ...]
+    goal_deg: tuple[float, ...]
+    note: str
+
+    @property
+    def start(self) -> np.ndarray:
+        return np.deg2rad(self.start_deg)
+
+    @property
+    def goal(self) -> np.ndarray:
+        return np.deg2rad(self.goal_deg)
+
+
+FIG4_START = (0.0, -50.0, 50.0)
+FIG4_GOAL = (20.0, -30.0, 70.0)
+BAXTER7_LOCKED = (57.29577951308232, 0.0, 28.64788976, 0.0)   # baxter's e1, w0, w1, w2 (1, 0, 0.5, 0 rad)
+STEP_TESTS = {
+    "baxter": [
+        StepTest(FIG4_START, FIG4_GOAL, "paper Fig. 4"),
+        StepTest(FIG4_GOAL, FIG4_START, "Fig. 4's step back"),
+        StepTest(FIG4_START, (-20.0, -30.0, 30.0), "mixed directions"),
+        StepTest((-10.0, -40.0, 30.0), (20.0, -10.0, 70.0), "larger: 30, 30, 40 deg"),
+    ],
+    "baxter7": [
+        StepTest(FIG4_START + BAXTER7_LOCKED, FIG4_GOAL + tuple(a + 20 for a in BAXTER7_LOCKED),
+                 "Fig. 4, all seven joints +20 deg"),
+        StepTest(FIG4_GOAL + tuple(a + 20 for a in BAXTER7_LOCKED), FIG4_START + BAXTER7_LOCKED,
+                 "the step back"),
+        StepTest(FIG4_START + BAXTER7_LOCKED, (-20.0, -30.0, 30.0, 77.3, -20.0, 48.6, -20.0),
+                 "mixed directions"),
+        StepTest((-10.0, -40.0, 30.0, 40.0, -15.0, 10.0, -15.0), (20.0, -10.0, 70.0, 80.0, 15.0, 50.0, 15.0),
+                 "larger: 30 to 40 deg"),
+    ],
+    "nightcrawler": [
+        StepTest((0.0, 0.0, 0.0), (30.0, 20.0, 30.0), "paper Fig. 8: 30, 20, 30 deg"),
+        StepTest((30.0, 20.0, 30.0), (0.0, 0.0, 0.0), "Fig. 8's step back"),
+        StepTest((0.0, 0.0, 0.0), (-30.0, -20.0, -30.0), "mirrored"),
+        StepTest((-15.0, 10.0, -15.0), (15.0, -10.0, 15.0), "across zero, mixed directions"),
+    ],
+}
+# Simulated time per test: enough for the slowest method to settle (Nightcrawler's pressure
+# time constants are about 0.3 s and its links swing slowly).
+DURATION_S = {"baxter": 1.0, "baxter7": 1.5, "nightcrawler": 4.0}
+DEFAULT_DURATION_S = 1.5
+
+
+def generic_tests(robot: Robot) -> list[StepTest]:
+    """20 deg steps around the start pose for robots without their own tests."""
+    start = np.rad2deg(robot.q_start)
+    step = 20.0 * np.where(np.arange(robot.n_joints) % 2 == 0, 1.0, -1.0)
+    lower, upper = np.rad2deg(robot.q_lower) + 1.0, np.rad2deg(robot.q_upper) - 1.0
+
+    def test(a, b, note):
+        a, b = np.clip(a, lower, upper), np.clip(b, lower, upper)
+        if np.any(np.abs(b - a) < 1.0):
+            raise ValueError(f"{robot.name}: start pose too close to the joint limits for 20 deg "
+                             f"step tests (joints {np.flatnonzero(np.abs(b - a) < 1.0).tolist()})")
+        return StepTest(tuple(a.tolist()), tuple(b.tolist()), note)
+
+    return [test(start, start + step, "out"), test(start + step, start, "back"),
+            test(start, start - step, "mixed, the other way"),
+            test(start - step / 2, start + step, "wider: 30 deg")]
+
+
+def step_tests(robot: Robot) -> list[StepTest]:
+    tests = STEP_TESTS.get(robot.name) or generic_tests(robot)
+    for test in tests:
+        if len(test.start_deg) != robot.n_joints or len(test.goal_deg) != robot.n_joints:
+            raise ValueError(f"{robot.name}: step test '{test.note}' has the wrong number of joints")
+    return tests
+
+
+def with_input_bounds(robot: Robot, bounds: str | None) -> Robot:
+    """A copy of robot whose MPC uses ``bounds`` for every method (None: as the robot file says)."""
+    if bounds is None:
+        return robot
+    other = copy.copy(robot)
+    other.table = copy.deepcopy(robot.table)
+    other.table["mpc"]["input_bounds"] = bounds
+    for method in METHODS:
+        other.table["mpc"].get(method, {}).pop("input_bounds", None)
+    return other
+
+
+def duration_for(robot: Robot) -> float:
+    return DURATION_S.get(robot.name, DEFAULT_DURATION_S)
+
+
+def run_method(controller: Controller, plant: Plant, tests: list[StepTest], duration: float,
+               progress: Callable[[str], None] | None = None) -> list[ClosedLoopRun]:
+    runs = []
+    for i, test in enumerate(tests):
+        if progress:
+            progress(f"  {plant.robot.name} {controller.method}: test {i + 1}/{len(tests)} ({test.note})")
+        runs.append(run_closed_loop(controller, plant, test.start, test.goal, duration, progress))
+    return runs
+
+
+def summarize(runs: list[ClosedLoopRun]) -> dict:
+    """One method's results over its tests: Table I metrics averaged, per-test values, timing."""
+    per_test = [run.metrics().as_dict() for run in runs]
+    times = np.concatenate([run.step_time_s for run in runs])
+    p99 = float(np.percentile(times, 99))
+    summary = {name: np.mean([m[name] for m in per_test], axis=0) for name in METRIC_NAMES}
+    summary.update({
+        "reached": [bool(np.all(run.final_error_deg() <= REACHED_DEG)) for run in runs],
+        "final_error_deg": [run.final_error_deg() for run in runs],
+        "diverged": [run.diverged for run in runs],
+        "solver_failures": [run.failures() for run in runs],
+        "step_time_ms": {"median": 1e3 * float(np.median(times)), "p99": 1e3 * p99,
+                         "max": 1e3 * float(np.max(times))},
+        # the rate the controller sustains on this machine: 1 / step time (median; and the
+        # worst-case-ish rate from the 99th percentile, which a loaded machine inflates)
+        "control_rate_hz": 1.0 / float(np.median(times)),
+        "control_rate_p99_hz": 1.0 / p99,
+        "iterations_median": float(np.median(np.concatenate([run.iterations for run in runs]))),
+        "tests": per_test,
+    })
+    return summary
+
+
+def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Robot | None = None,
+              progress: Callable[[str], None] | None = None) -> dict[str, list[ClosedLoopRun]]:
+    """Every method on every test; the plant is ``plant_robot`` (default: the controller's robot)."""
+    tests = tests if tests is not None else step_tests(robot)
+    duration = duration if duration is not None else duration_for(robot)
+    plant = Plant(plant_robot if plant_robot is not None else robot)
+    return {method: run_method(Controller(robot, method), plant, tests, duration, progress)
+            for method in methods}
+
+
+def steps_result(robot: Robot, runs: dict[str, list[ClosedLoopRun]], tests: list[StepTest]) -> dict:
+    return {"robot": robot.name, "joints": robot.joint_names, "dt_s": robot.dt,
+            "control_rate_robot_hz": 1.0 / robot.dt,
+            "duration_s": float(next(iter(runs.values()))[0].t[-1]) if runs else 0.0,
+            "tests": [{"start_deg": list(t.start_deg), "goal_deg": list(t.goal_deg), "note": t.note}
+                      for t in tests],
+            "methods": {method: summarize(method_runs) for method, method_runs in runs.items()}}
+
+
+# --- output: one table printer, one response plot, JSON --------------------------------------
+
+def _cell(value: float, digits: int) -> str:
+    return "—" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def metrics_table(blocks: list[tuple[str, dict]], joint_names: list[str]) -> str:
+    """Table I as Markdown: one block of link rows per (label, summary)."""
+    digits = {"rise_s": 3, "settle_s": 3, "overshoot_pct": 1, "sse_deg": 2}
+    lines = ["| method | link | " + " | ".join(METRIC_HEADERS[m] for m in METRIC_NAMES) + " |",
+             "|---|---|" + "---:|" * len(METRIC_NAMES)]
+    for label, summary in blocks:
+        for j, joint in enumerate(joint_names):
+            cells = [_cell(float(summary[m][j]), digits[m]) for m in METRIC_NAMES]
+            first = label if j == 0 else ""
+            lines.append(f"| {first} | Link {j + 1} ({joint}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def timing_table(results: list[tuple[str, dict]]) -> str:
+    """Compute time per control step and the rate it sustains, one row per (robot, method)."""
+    headers = ["robot", "method", "robot rate (Hz)", "step median (ms)", "step p99 (ms)",
+               "step max (ms)", "rate = 1/median (Hz)", "1/p99 (Hz)", "median iterations",
+               "solver failures", "tests reached (≤1 deg)"]
+    lines = ["| " + " | ".join(headers) + " |", "|---|---|" + "---:|" * (len(headers) - 2)]
+    for name, result in results:
+        for method, s in result["methods"].items():
+            t = s["step_time_ms"]
+            cells = [name, METHOD_LABELS.get(method, method), f"{result['control_rate_robot_hz']:.0f}",
+                     f"{t['median']:.2f}", f"{t['p99']:.2f}", f"{t['max']:.2f}",
+                     f"{s['control_rate_hz']:.0f}", f"{s['control_rate_p99_hz']:.0f}",
+                     f"{s['iterations_median']:.0f}", f"{sum(s['solver_failures'])}",
+                     f"{sum(s['reached'])}/{len(s['reached'])}"]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, title: str) -> None:
+    """Fig. 4 / 5 / 8 style: one panel per link, the goal and each method's joint angle."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    n = robot.n_joints
+    fig, axes = plt.subplots(n, 1, figsize=(6.5, 1.7 * n + 0.6), sharex=True, squeeze=False)
+    styles = {"ts": ("tab:blue", "-"), "fs": ("tab:orange", "--"), "ct": ("tab:green", "-.")}
+    for j, ax in enumerate(axes[:, 0]):
+        first = next(iter(runs.values()))
+        ax.plot(first.t, np.full_like(first.t, np.rad2deg(first.q_goal[j])), "k:", label="$q_{goal}$")
+        for method, run in runs.items():
+            color, ls = styles.get(method, (None, "-"))
+            ax.plot(run.t, np.rad2deg(run.q[:, j]), color=color, ls=ls,
+                    label=f"$q_{{{method.upper()}}}$")
+        ax.set_ylabel(f"Link {j + 1}\n(deg)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8, ncol=4)
+    axes[0, 0].set_title(title, fontsize=10)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def jsonable(value):
+    """numpy to lists, non-finite floats to null (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [jsonable(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def write_json(path: Path, data: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(jsonable(data), indent=1))
+
+
+# --- command -----------------------------------------------------------------------------------
+
+def robot_argument(ctx, param, value):
+    try:
+        return load_robot(value)
+    except RobotFileError as err:
+        raise click.BadParameter(str(err), ctx, param) from None
+
+
+def methods_option(ctx, param, value):
+    methods = [m.strip() for m in value.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
+                                 f"choose from {', '.join(METHODS)}", ctx, param)
+    return methods
+
+
+@click.command("steps")
+@click.argument("robot", callback=robot_argument)
+@click.option("--methods", default="ts,fs,ct", show_default=True, callback=methods_option,
+              help="Comma-separated methods.")
+@click.option("--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
+              help="Override the robot file's MPC input bounds (baxter: 'none' is the paper's "
+                   "torque-unlimited simulation).")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Simulated time per test, s (default per robot: baxter 1, baxter7 1.5, nightcrawler 4).")
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write metrics per method and link, per test, and step times here.")
+@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Fig. 4-style PNG of the first step test.")
+def steps_command(robot, methods, input_bounds, duration, json_file, plot_file):
+    """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII)."""
+    robot = with_input_bounds(robot, input_bounds)
+    tests = step_tests(robot)
+    runs = run_steps(robot, methods, tests, duration, progress=click.echo)
+    result = steps_result(robot, runs, tests)
+    click.echo(f"\n{robot.name}: mean over {len(tests)} step tests")
+    click.echo(metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()],
+                             robot.joint_names))
+    click.echo("")
+    click.echo(timing_table([(robot.name, result)]))
+    if json_file:
+        write_json(json_file, result)
+        click.echo(f"wrote {json_file}")
+    if plot_file:
+        plot_responses(robot, {m: r[0] for m, r in runs.items()}, plot_file,
+                       f"{robot.name}: closed-loop step ({tests[0].note})")
+        click.echo(f"wrote {plot_file}")

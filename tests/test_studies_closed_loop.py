@@ -1,0 +1,194 @@
+"""Closed-loop MPC: every method reaches a step goal on baxter, baxter7 and nightcrawler;
+Nightcrawler's pressure bounds and last-5-steps hold in every QP solution; Table I's metrics on
+analytic responses; solver failures reported and handled by holding the last safe input."""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import linmpc
+from linmpc.codegen.linearization import METHODS
+from linmpc.codegen.mpc import MpcSettings, _blocked_inputs
+from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSolver
+from linmpc.runtime.plant import Plant
+from linmpc.runtime.studies.closed_loop import run_closed_loop
+from linmpc.runtime.studies.metrics import step_metrics
+from linmpc.runtime.studies.steps import step_tests
+
+# Simulated time that every method needs to come within 1 deg on the robot's first step test
+# (Fig. 4 for the Baxters, Fig. 8 for Nightcrawler).
+REACH_DURATION_S = {"baxter": 1.0, "baxter7": 1.5, "nightcrawler": 2.5}
+_controllers: dict = {}
+_robots: dict = {}
+
+
+def robot(name):
+    if name not in _robots:
+        _robots[name] = linmpc.load_robot(name)
+    return _robots[name]
+
+
+def controller(name, method):
+    """Built once per module: building the QP Functions is the slow part."""
+    if (name, method) not in _controllers:
+        _controllers[(name, method)] = Controller(robot(name), method)
+    return _controllers[(name, method)]
+
+
+@pytest.mark.parametrize("name", list(REACH_DURATION_S))
+@pytest.mark.parametrize("method", METHODS)
+def test_each_method_reaches_the_step_goal_within_one_degree(name, method):
+    r = robot(name)
+    test = step_tests(r)[0]
+    run = run_closed_loop(controller(name, method), Plant(r), test.start, test.goal,
+                          REACH_DURATION_S[name])
+    assert not run.diverged
+    assert run.failures() == 0, sorted(set(run.status))
+    assert np.max(run.final_error_deg()) < 1.0, run.final_error_deg()
+    # it moved the whole step, not just ended near a goal it started at
+    assert np.all(np.abs(test.goal - test.start) > np.deg2rad(15))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_nightcrawler_pressures_within_bounds_and_last_five_held_in_every_solution(method):
+    r = robot("nightcrawler")
+    c = controller("nightcrawler", method)
+    settings = MpcSettings.from_robot(r, method)
+    assert settings.hold_last == 5
+    p_min, p_max = r.actuation.values["p_min"], r.actuation.values["p_max"]
+    plant = Plant(r)
+    test = step_tests(r)[0]
+    x, _ = r.equilibrium(test.start)
+    c.reset()
+    tol = 1e-3  # kPa: OSQP's primal tolerance at eps 1e-6 on ~400 kPa
+    saw_bound = False
+    for _ in range(int(0.6 / r.dt)):
+        step = c.step(x, test.goal)
+        assert step.ok, step.status
+        for z, inputs in zip(c.solver.last_solutions, c.problem.input_map):
+            m = len(inputs)
+            # the QP's inputs are the distinct ones; the horizon's inputs are rebuilt from them
+            sequence = np.array([np.asarray(u, dtype=float) for u in
+                                 _blocked_inputs(settings.horizon, settings.hold_last, z, m)])
+            assert sequence.shape == (settings.horizon, m)
+            joints = np.asarray(inputs) % r.n_joints
+            assert np.all(sequence >= p_min[joints] - tol) and np.all(sequence <= p_max[joints] + tol)
+            held = sequence[-settings.hold_last - 1:]
+            assert np.allclose(held, held[0], atol=0.0), "the last 5 inputs must repeat the one before"
+            saw_bound |= bool(np.any(sequence < p_min[joints] + 1.0) or np.any(sequence > p_max[joints] - 1.0))
+        u = step.u
+        assert np.all(u >= np.tile(p_min, 2) - tol) and np.all(u <= np.tile(p_max, 2) + tol)
+        x = plant.step(x, u)
+    # the pressure bounds were active at some point, so the check above was not vacuous
+    assert saw_bound
+
+
+# --- metrics on analytic second-order and first-order responses -----------------------------
+
+def second_order(t, zeta, wn):
+    wd = wn * math.sqrt(1 - zeta ** 2)
+    return 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta ** 2) * np.sin(wd * t))
+
+
+@pytest.mark.parametrize("zeta, wn", [(0.2, 10.0), (0.5, 25.0), (0.7, 4.0)])
+def test_metrics_of_an_underdamped_second_order_step(zeta, wn):
+    wd = wn * math.sqrt(1 - zeta ** 2)
+    peak_time = math.pi / wd
+    overshoot = 100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta ** 2))
+    # 0-90% rise: the first crossing of 0.9, before the peak (closed form, root-found)
+    rise = brentq(lambda s: second_order(s, zeta, wn) - 0.9, 1e-9, peak_time)
+    # 5% settling: the last time |y - 1| = 0.05, found on a fine grid and refined
+    fine = np.linspace(0, 12 / (zeta * wn), 400001)
+    last_out = np.flatnonzero(np.abs(second_order(fine, zeta, wn) - 1) > 0.05)[-1]
+    settle = brentq(lambda s: abs(second_order(s, zeta, wn) - 1) - 0.05, fine[last_out], fine[last_out + 1])
+    dt = 1e-3 * peak_time
+    t = np.arange(0, 12 / (zeta * wn), dt)
+    y = second_order(t, zeta, wn)
+    # three joints: rad, stepping up, down, and from a non-zero start
+    start = np.array([0.0, 0.5, -0.8])
+    goal = np.array([0.35, -0.1, -0.45])
+    q = start + (goal - start) * y[:, None]
+    m = step_metrics(t, q, start, goal)
+    np.testing.assert_allclose(m.rise_s, rise, atol=dt * 0.1)
+    np.testing.assert_allclose(m.overshoot_pct, overshoot, rtol=1e-4)
+    np.testing.assert_allclose(m.settle_s, settle, atol=dt * 0.1)
+    np.testing.assert_allclose(m.sse_deg, np.rad2deg(np.abs(goal - start) * abs(1 - y[-1])), rtol=1e-9)
+
+
+def test_metrics_of_a_first_order_step_and_of_a_response_that_never_arrives():
+    tau, dt = 0.1, 1e-4
+    t = np.arange(0, 1.0, dt)
+    y = 1 - np.exp(-t / tau)
+    m = step_metrics(t, 0.2 * y, 0.0, 0.2)
+    assert m.rise_s[0] == pytest.approx(-tau * math.log(0.1), abs=dt * 0.01)
+    assert m.settle_s[0] == pytest.approx(-tau * math.log(0.05), abs=dt * 0.01)
+    assert m.overshoot_pct[0] == 0.0
+    assert m.sse_deg[0] == pytest.approx(np.rad2deg(0.2 * math.exp(-t[-1] / tau)), rel=1e-9)
+    stalled = step_metrics(t, 0.2 * 0.8 * y, 0.0, 0.2)
+    assert math.isnan(stalled.rise_s[0]) and math.isnan(stalled.settle_s[0])
+    assert stalled.sse_deg[0] == pytest.approx(np.rad2deg(0.2 - 0.16 * y[-1]))
+    with pytest.raises(ValueError, match="no step"):
+        step_metrics(t, np.zeros_like(t), 0.1, 0.1)
+
+
+# --- solver failures --------------------------------------------------------------------------
+
+def with_osqp_settings(r, **settings):
+    other = copy.copy(r)
+    other.table = copy.deepcopy(r.table)
+    other.table["mpc"].setdefault("osqp", {}).update(settings)
+    return other
+
+
+@pytest.mark.parametrize("method", ["ts", "ct"])
+def test_unconverged_solves_are_reported_and_the_last_safe_input_held(method):
+    r = robot("baxter")
+    c = Controller(with_osqp_settings(r, max_iter=1, check_termination=1), method)
+    test = step_tests(r)[0]
+    run = run_closed_loop(c, Plant(r), test.start, test.goal, 0.05)
+    assert len(run.status) == int(round(0.05 / r.dt))
+    assert run.failures() == len(run.status)
+    assert set(run.status) == {"maximum iterations reached"}
+    # no solution was ever usable: the input holding the start pose stays applied
+    hold = r.equilibrium(test.start)[1]
+    np.testing.assert_array_equal(run.u, np.tile(hold, (len(run.u), 1)))
+
+
+@pytest.mark.parametrize("method", ["fs", "ct"])
+def test_infeasible_bounds_are_reported_and_the_last_safe_input_held(method):
+    r = robot("nightcrawler")
+    crossed = r.with_changes(p_min=450.0)          # above p_max = 400 kPa: no feasible pressure
+    c = Controller(crossed, method)
+    test = step_tests(r)[0]
+    run = run_closed_loop(c, Plant(r), test.start, test.goal, 0.05)
+    assert run.failures() == len(run.status) > 0
+    assert set(run.status) == {INFEASIBLE_BOUNDS}
+    hold = crossed.equilibrium(test.start)[1]
+    np.testing.assert_array_equal(run.u, np.tile(hold, (len(run.u), 1)))
+
+
+def test_a_failure_mid_run_holds_the_input_of_the_last_good_step():
+    r = robot("baxter")
+    c = Controller(r, "ct")
+    test = step_tests(r)[0]
+    plant = Plant(r)
+    x, _ = r.equilibrium(test.start)
+    for _ in range(10):
+        step = c.step(x, test.goal)
+        assert step.ok
+        x = plant.step(x, step.u)
+    last_good = step.u
+    # the same controller, its solver now limited to one iteration: every step fails and holds
+    c.problem = dataclasses.replace(c.problem, osqp_settings=dict(c.problem.osqp_settings,
+                                                                  max_iter=1, check_termination=1))
+    c.solver = PythonQpSolver(c.problem)
+    for _ in range(3):
+        step = c.step(x, test.goal)
+        assert not step.ok and step.status == "maximum iterations reached"
+        np.testing.assert_array_equal(step.u, last_good)
+        x = plant.step(x, step.u)
