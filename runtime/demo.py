@@ -43,7 +43,8 @@ def _table_i_comparison(result: dict) -> list[str]:
             continue
         ours = result["methods"][method]
         for metric, values in paper.items():
-            measured = ", ".join("—" if not np.isfinite(v) else f"{v:.3g}" for v in ours[metric])
+            fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
+            measured = ", ".join("—" if not np.isfinite(v) else fmt.format(v) for v in ours[metric])
             lines.append(f"| {METHOD_LABELS[method]} | {metric} | {', '.join(f'{v:g}' for v in values)} "
                          f"| {measured} |")
     methods = [m for m in PAPER_TABLE_I if m in result["methods"]]
