@@ -376,6 +376,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
             "horizon", "n_blocks", "n_variables", "n_constraints", "P_nnz", "A_nnz",
             "matrices_change", "osqp_parameters", "input_map", "osqp_settings", "step", "qp_data")}
             for s in solvers},
+        "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),
         "example": {k: context["example"][k] for k in ("goal", "duration", "tolerance")},
         "inputs": inputs,
