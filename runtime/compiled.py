@@ -172,10 +172,6 @@ class CompiledLibrary:
                 f"dynamic loader keeps the first; restart the process) or the folder was altered "
                 f"(regenerate it with {command})")
 
-    @property
-    def methods(self) -> list[str]:
-        return list(self.manifest["methods"])
-
     def function(self, name: str) -> CompiledFunction:
         """An emitted CasADi function by its name without the prefix: 'dynamics', '<method>_qp_data'."""
         full = f"{self.prefix}_{name}"
@@ -188,8 +184,9 @@ class CompiledLibrary:
 class CompiledMpc:
     """One MPC method of the generated library: ``step(x, goal) -> (u, status, iterations)``.
 
-    The C workspace is static: every CompiledMpc of the same library and method in a process
-    shares it, so use one per method at a time. Construction resets it.
+    ``info`` holds the last step's details (OSQP status, error code, failed block). The C
+    workspace is static: every CompiledMpc of the same library and method in a process shares
+    it, so use one per method at a time. Construction resets it.
     """
 
     def __init__(self, robot, method: str, folder: Path | None = None):
