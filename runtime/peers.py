@@ -1,0 +1,171 @@
+"""The tools people would otherwise use to solve linmpc's MPC problems, for the benchmark.
+
+Each peer solves exactly the QPs of a ``QpProblem`` (the same blocks, weights and bounds) and is
+timed on its solve call only: the QP data (or, for CVXPY, the linear model) is handed to it for
+free, so the ratios against linmpc's full step are, if anything, flattering to the peers.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from linmpc.codegen.mpc import MpcSettings
+from linmpc.codegen.qp_problem import OSQP_INFTY, QpProblem
+
+from .controller import PythonQpSolver
+
+
+def split_blocks(problem: QpProblem, data):
+    """Per block: (P upper nonzeros, q, A nonzeros, l, u) as numpy arrays."""
+    p_all, q_all, a_all, l_all, u_all = (np.array(v, dtype=float).ravel() for v in data)
+    nnz_p, nnz_a = problem.P_sparsity.nnz(), problem.A_sparsity.nnz()
+    nv, nc = problem.n_variables, problem.n_constraints
+    return [(p_all[b * nnz_p:(b + 1) * nnz_p], q_all[b * nv:(b + 1) * nv],
+             a_all[b * nnz_a:(b + 1) * nnz_a], l_all[b * nc:(b + 1) * nc],
+             u_all[b * nc:(b + 1) * nc]) for b in range(problem.n_blocks)]
+
+
+def first_inputs(problem: QpProblem, solutions) -> np.ndarray:
+    u = np.empty(problem.n_inputs)
+    for z, inputs in zip(solutions, problem.input_map):
+        u[inputs] = z[:len(inputs)]
+    return u
+
+
+class OsqpPython:
+    """OSQP's Python interface, one warm-started instance per block (update + solve timed)."""
+
+    name = "osqp-python"
+
+    def __init__(self, problem: QpProblem, settings: dict | None = None):
+        if settings:
+            problem = type(problem)(**{**problem.__dict__,
+                                       "osqp_settings": {**problem.osqp_settings, **settings}})
+        self.problem = problem
+        self.solver = PythonQpSolver(problem)
+
+    def solve(self, data):
+        results = self.solver.solve(data)
+        ok = all(status in ("solved", "solved inaccurate") for _, status, _ in results)
+        return first_inputs(self.problem, [z for z, _, _ in results]), sum(i for *_, i in results), ok
+
+
+class CasadiConic:
+    """CasADi's ``conic`` interface with a QP plugin (osqp or hpipm), warm-started per block."""
+
+    def __init__(self, problem: QpProblem, plugin: str):
+        self.name = f"casadi-{plugin}"
+        self.problem = problem
+        upper = problem.P_sparsity
+        full = upper + upper.T
+        self.h_sparsity, self.a_sparsity = full, problem.A_sparsity
+        # where each nonzero of the full H comes from in the upper-triangular P
+        index = ca.DM(upper, ca.DM(np.arange(upper.nnz(), dtype=float)).nz[:])
+        symmetric = ca.triu(index) + ca.triu(index, False).T
+        self.h_from_p = np.array(ca.project(symmetric, full).nz[:], dtype=float).astype(int).ravel()
+        options = {"osqp": {"osqp": {"verbose": False, "eps_abs": problem.osqp_settings["eps_abs"],
+                                     "eps_rel": problem.osqp_settings["eps_rel"],
+                                     "max_iter": problem.osqp_settings["max_iter"],
+                                     "polishing": False},
+                           "warm_start_primal": True, "warm_start_dual": True},
+                   # HPIPM through CasADi needs a stage structure: one stage of inputs only
+                   "hpipm": {"N": 1, "nx": [0, 0], "nu": [problem.n_variables, 0],
+                             "ng": [problem.n_constraints, 0],
+                             "hpipm": {"mode": "speed", "iter_max": 100, "res_g_max": 1e-6,
+                                       "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}}}[plugin]
+        options.update({"error_on_fail": False, "print_time": False})
+        self.solver = ca.conic(self.name.replace("-", "_"), plugin,
+                               {"h": full, "a": problem.A_sparsity}, options)
+        self.warm = [None] * problem.n_blocks
+
+    def solve(self, data):
+        solutions, iterations, ok = [], 0, True
+        for b, (px, q, ax, lo, hi) in enumerate(split_blocks(self.problem, data)):
+            args = {"h": ca.DM(self.h_sparsity, px[self.h_from_p]), "g": q,
+                    "a": ca.DM(self.a_sparsity, ax),
+                    "lba": np.where(lo <= -OSQP_INFTY, -np.inf, lo),
+                    "uba": np.where(hi >= OSQP_INFTY, np.inf, hi)}
+            if self.warm[b] is not None:
+                args["x0"], args["lam_a0"] = self.warm[b]
+            result = self.solver(**args)
+            stats = self.solver.stats()
+            ok = ok and bool(stats.get("success", False))
+            iterations += max(0, int(stats.get("iter_count", 0)))
+            z = np.array(result["x"], dtype=float).ravel()
+            self.warm[b] = (result["x"], result["lam_a"])
+            solutions.append(z)
+        return first_inputs(self.problem, solutions), iterations, ok
+
+
+class CvxpyOsqp:
+    """The MPC written in CVXPY, as a user would (sparse form, parameters), solved by OSQP.
+
+    DPP keeps the canonicalization cached: only the parameters change between steps. It is
+    given each step's linear blocks, so it shares linmpc's linearization but not its QP.
+    """
+
+    name = "cvxpy"
+
+    def __init__(self, problem: QpProblem, robot, linearization):
+        import cvxpy as cp
+        self.cp, self.problem, self.linearization = cp, problem, linearization
+        settings = MpcSettings.from_robot(robot, problem.method)
+        n = robot.n_joints
+        self.instances = []
+        eps = problem.osqp_settings
+        self.solve_options = {"solver": cp.OSQP, "warm_start": True, "eps_abs": eps["eps_abs"],
+                              "eps_rel": eps["eps_rel"], "max_iter": eps["max_iter"]}
+        horizon, distinct = settings.horizon, settings.horizon - settings.hold_last
+        w = settings.weights
+        for block in linearization.blocks:
+            ns, m = len(block.states), len(block.inputs)
+            par = {"A": cp.Parameter((ns, ns)), "B": cp.Parameter((ns, m)), "c": cp.Parameter(ns),
+                   "x0": cp.Parameter(ns), "goal": cp.Parameter(ns), "u_last": cp.Parameter(m),
+                   "lo": cp.Parameter(m), "hi": cp.Parameter(m)}
+            inputs = cp.Variable((m, distinct))
+            states = cp.Variable((ns, horizon + 1))
+            joint = block.states % n
+            angle = (block.states >= n) & (block.states < 2 * n)
+            velocity = block.states < n
+            stage = np.where(angle, w["tracking"][joint], np.where(velocity, w["velocity"][joint], 0))
+            terminal = np.where(velocity, w["terminal_velocity"][joint], 0)
+            rate = w["input_rate"][block.inputs % n]
+            u_at = [inputs[:, min(k, distinct - 1)] for k in range(horizon)]
+            cost, constraints = 0, [states[:, 0] == par["x0"]]
+            for k in range(horizon):
+                constraints.append(states[:, k + 1] == par["A"] @ states[:, k] + par["B"] @ u_at[k] + par["c"])
+                err = cp.multiply(angle, states[:, k + 1] - par["goal"]) + cp.multiply(~angle, states[:, k + 1])
+                weight = stage + (terminal if k == horizon - 1 else 0)
+                cost += cp.sum(cp.multiply(weight, cp.square(err)))
+                step = u_at[k] - (par["u_last"] if k == 0 else u_at[k - 1])
+                cost += cp.sum(cp.multiply(rate, cp.square(step)))
+            for j in range(distinct):
+                constraints += [inputs[:, j] >= par["lo"], inputs[:, j] <= par["hi"]]
+            self.instances.append((cp.Problem(cp.Minimize(cost), constraints), par, inputs, block))
+
+    def solve(self, model_blocks, x, goal, u_prev, bounds):
+        """``model_blocks``: the linearization's numeric (Ad, Bd, c); ``bounds``: per block (lo, hi)."""
+        n = len(goal)
+        u = np.empty(self.problem.n_inputs)
+        ok = True
+        for (prob, par, inputs, block), (a, b, c), (lo, hi) in zip(self.instances, model_blocks, bounds):
+            par["A"].value, par["B"].value, par["c"].value = a, b, c
+            par["x0"].value = x[block.states]
+            target = np.zeros(len(block.states))
+            angle = (block.states >= n) & (block.states < 2 * n)
+            target[angle] = goal[block.states[angle] - n]
+            par["goal"].value = target
+            par["u_last"].value = u_prev[block.inputs]
+            par["lo"].value, par["hi"].value = lo, hi
+            prob.solve(**self.solve_options)
+            ok = ok and prob.status == "optimal"
+            u[block.inputs] = inputs.value[:, 0] if inputs.value is not None else np.nan
+        return u, 0, ok
+
+
+def high_accuracy_inputs(problem: QpProblem, data) -> np.ndarray:
+    """The first inputs of the QPs solved to 1e-10 with polishing: the u0 accuracy reference."""
+    reference = OsqpPython(problem, {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000,
+                                     "warm_starting": False})
+    u, _, _ = reference.solve(data)
+    return u
