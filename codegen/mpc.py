@@ -34,6 +34,9 @@ from .qp_problem import OSQP_INFTY, QpProblem
 FORMULATIONS = ("condensed", "sparse")
 INPUT_BOUNDS = ("effort", "pressure", "none")
 WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
+# Above this many scalar operations the QP data stay an MX graph (compile time grows with the
+# size of scalar C: ~1e5 operations compile in seconds, ~1e6 in minutes).
+SX_INSTRUCTION_LIMIT = 300_000
 DEFAULT_OSQP_SETTINGS = {
     "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": False,
     "warm_starting": True, "verbose": False, "check_termination": 5,
@@ -154,15 +157,20 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
         free = block.A @ free + block.c
         weight = stage + (extra_terminal if k == horizon else 0)
         residual.append(weight * (free - target))
+    kind = type(block.A)                                # SX, or MX for large problems
+    # transposed and weighted powers once each, reused by every offset d
+    transposed = [power.T for power in powers]
+    weighted = [stage * power for power in powers]
+    weighted_end = [extra_terminal * power for power in powers]
     hess = [[None] * horizon for _ in range(horizon)]
     for d in range(horizon):
-        running = ca.SX.zeros(m, m)
+        running = kind(m, m)
         for t in range(horizon - d):                  # t = N-1-j: the number of terms less one
-            running = running + powers[t + d].T @ (stage * powers[t])
+            running = running + transposed[t + d] @ weighted[t]
             j = horizon - 1 - t
-            hess[j - d][j] = running + powers[t + d].T @ (extra_terminal * powers[t])
-    grad = [sum((powers[k - 1 - j].T @ residual[k - 1] for k in range(j + 1, horizon + 1)),
-                ca.SX.zeros(m)) for j in range(horizon)]
+            hess[j - d][j] = running + transposed[t + d] @ weighted_end[t]
+    grad = [sum((transposed[k - 1 - j] @ residual[k - 1] for k in range(j + 1, horizon + 1)),
+                kind(m, 1)) for j in range(horizon)]
     # input-rate terms on u_0 - u_prev, u_1 - u_0, ...
     rate = ca.DM(cost.rate)
     for k in range(horizon):
@@ -173,8 +181,8 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     # move blocking: the last hold_last inputs share the variable of the one before them
     distinct = horizon - hold_last
     var = [min(k, distinct - 1) for k in range(horizon)]
-    blocked = [[ca.SX.zeros(m, m) for _ in range(distinct)] for _ in range(distinct)]
-    blocked_grad = [ca.SX.zeros(m) for _ in range(distinct)]
+    blocked = [[kind(m, m) for _ in range(distinct)] for _ in range(distinct)]
+    blocked_grad = [kind(m, 1) for _ in range(distinct)]
     for i in range(horizon):
         blocked_grad[var[i]] = blocked_grad[var[i]] + grad[i]
         for j in range(i, horizon):
@@ -182,9 +190,9 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
             blocked[a][b] = blocked[a][b] + hess[i][j]
             if a == b and i != j:                       # a lower block folded onto the diagonal
                 blocked[a][b] = blocked[a][b] + hess[i][j].T
-    upper = ca.vertcat(*[ca.horzcat(*[blocked[a][b] if b >= a else ca.SX.zeros(m, m)
+    upper = ca.vertcat(*[ca.horzcat(*[blocked[a][b] if b >= a else kind(m, m)
                                       for b in range(distinct)]) for a in range(distinct)])
-    return ca.sparsify(ca.triu(2 * upper)), 2 * ca.vertcat(*blocked_grad)
+    return ca.triu(2 * upper), 2 * ca.vertcat(*blocked_grad)
 
 
 def _block_qp(robot, settings, block, x, goal, u_prev):
@@ -194,9 +202,10 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     distinct = horizon - hold_last
     cost = _BlockCost(robot, settings, block.states, block.inputs)
     x0 = x[list(block.states)]
-    target = ca.SX.zeros(ns)
+    kind = type(x)
+    target = kind.zeros(ns)
     target[list(cost.angle_rows)] = goal[list(cost.angle_joints)]
-    v = ca.SX.sym("v", m * distinct)
+    v = kind.sym("v", m * distinct)
     us = _blocked_inputs(horizon, hold_last, v, m)
     u_last = u_prev[list(block.inputs)]
     lower, upper = _input_bounds(robot, settings, x, block.inputs)
@@ -206,7 +215,7 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
         lo = ca.repmat(lower, distinct, 1)
         hi = ca.repmat(upper, distinct, 1)
         return p_mat, q_vec, ca.DM.eye(m * distinct), lo, hi
-    xs = ca.SX.sym("xs", ns * horizon)
+    xs = kind.sym("xs", ns * horizon)
     states = [xs[ns * k: ns * (k + 1)] for k in range(horizon)]
     z = ca.vertcat(v, xs)
     # x_{k+1} - A x_k - B u_k = c, with the measured x_0 moved to the right-hand side
@@ -229,9 +238,9 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     # OSQP's cost is 1/2 z'Pz + q'z; P is constant here, so AD of the objective is cheap
     hessian, gradient = ca.hessian(objective, z)
     zero = ca.DM.zeros(z.numel())
-    p_mat = ca.sparsify(ca.triu(ca.substitute(hessian, z, zero)))
+    p_mat = ca.triu(ca.substitute(hessian, z, zero))
     q_vec = ca.substitute(gradient, z, zero)
-    a_mat = ca.sparsify(ca.jacobian(constraint, z))
+    a_mat = ca.jacobian(constraint, z)
     return p_mat, q_vec, a_mat, lo, hi
 
 
@@ -240,9 +249,11 @@ def build_problem(robot, method: str, formulation: str | None = None,
     """The QpProblem of one method (ts, fs, ct) on a robot, as the robot file configures it."""
     settings = MpcSettings.from_robot(robot, method, formulation)
     lin = linearization or make_linearization(robot, method)
-    x = ca.SX.sym("x", robot.n_states)
-    goal = ca.SX.sym("goal", robot.n_joints)
-    u_prev = ca.SX.sym("u_prev", robot.n_inputs)
+    # Built as an MX graph of matrix operations, so a large condensed QP stays a few thousand
+    # nodes of generated loops; expanded to SX scalar code where that stays small (faster C).
+    x = ca.MX.sym("x", robot.n_states)
+    goal = ca.MX.sym("goal", robot.n_joints)
+    u_prev = ca.MX.sym("u_prev", robot.n_inputs)
     evaluated = lin.function(x, u_prev)
     evaluated = evaluated if isinstance(evaluated, (list, tuple)) else [evaluated]
     blocks = [type(b)(evaluated[3 * i], evaluated[3 * i + 1], evaluated[3 * i + 2], b.states, b.inputs)
@@ -259,8 +270,10 @@ def build_problem(robot, method: str, formulation: str | None = None,
                ca.vertcat(*[p[4] for p in parts])]
     qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev], outputs,
                           ["x", "goal", "u_prev"], ["P", "q", "A", "l", "u"])
-    arguments = ca.vertcat(x, goal, u_prev)
-    matrices_change = bool(ca.depends_on(outputs[0], arguments) or ca.depends_on(outputs[2], arguments))
+    expanded = qp_data.expand()
+    if expanded.n_instructions() <= SX_INSTRUCTION_LIMIT:
+        qp_data = expanded
+    matrices_change = any(qp_data.sparsity_jac(i, o).nnz() > 0 for o in (0, 2) for i in range(3))
     input_map = np.array([b.inputs for b in blocks], dtype=int)
     return QpProblem(robot=robot.name, method=method, qp_data=qp_data, P_sparsity=p_pattern,
                      A_sparsity=a_pattern, n_blocks=len(blocks), input_map=input_map,

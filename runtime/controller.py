@@ -87,23 +87,90 @@ class PythonQpSolver:
         self.last_solutions = []
 
 
-class Controller:
-    """``Controller(robot, method).step(x, q_goal)`` -> StepResult.
+class PythonBackend:
+    """The QP data from the CasADi Function, solved by OSQP's Python interface."""
 
-    method: "ts", "fs" or "ct". The first step's input-rate term starts from the input that
-    holds the arm at rest at the measured configuration.
-    """
+    name = "python"
 
-    def __init__(self, robot, method: str, formulation: str | None = None):
-        self.robot = robot
-        self.method = method
-        self.problem = build_problem(robot, method, formulation)
-        self.solver = PythonQpSolver(self.problem)
+    def __init__(self, robot, problem: QpProblem):
+        self.robot, self.problem = robot, problem
+        self.solver = PythonQpSolver(problem)
         self.u_applied: np.ndarray | None = None
 
     def reset(self):
         self.u_applied = None
         self.solver.reset()
+
+    def step(self, x, q_goal) -> tuple[np.ndarray, str, bool, int]:
+        n = self.robot.n_joints
+        if self.u_applied is None:
+            self.u_applied = self.robot.equilibrium(x[n:2 * n])[1]
+        results = self.solver.solve(self.problem.qp_data(x, q_goal, self.u_applied))
+        u = self.u_applied.copy()
+        statuses = [status for _, status, _ in results]
+        ok = all(s in USABLE_STATUSES for s in statuses) and all(np.all(np.isfinite(z)) for z, _, _ in results)
+        if ok:
+            for (z, _, _), inputs in zip(results, self.problem.input_map):
+                u[inputs] = z[:len(inputs)]
+            self.u_applied = u
+        failed = [s for s in statuses if s not in USABLE_STATUSES]
+        status = failed[0] if failed else max(statuses, key=USABLE_STATUSES.index)
+        return u, status, ok, sum(i for _, _, i in results)
+
+
+class CompiledBackend:
+    """The generated C step of ``generated/<robot>/`` (one foreign call a step)."""
+
+    name = "compiled"
+
+    def __init__(self, robot, method: str, folder=None):
+        from .compiled import CompiledMpc
+        self.mpc = CompiledMpc(robot, method, folder)
+
+    def reset(self):
+        self.mpc.reset()
+
+    def step(self, x, q_goal) -> tuple[np.ndarray, str, bool, int]:
+        from .compiled import Status
+        u, status, iterations = self.mpc.step(x, q_goal)
+        ok = status == Status.OK
+        text = "solved" if ok else f"{status.name.lower()} (osqp status {self.mpc.info.solver_status})"
+        return u, text, ok, iterations
+
+
+BACKENDS = ("auto", "compiled", "python")
+
+
+class Controller:
+    """``Controller(robot, method).step(x, q_goal)`` -> StepResult.
+
+    method: "ts", "fs" or "ct". backend: "compiled" runs the generated C library of
+    ``generated/<robot>/`` (`linmpc generate ROBOT`), refusing a stale one; "python" evaluates the
+    same QP data Function with CasADi and solves with OSQP's Python interface; "auto" (default)
+    takes the compiled library when one is current for this robot, else Python. ``formulation``
+    overrides the robot file's (Python backend only: the library is built from the file).
+    The first step's input-rate term starts from the input that holds the arm at rest: at the
+    measured configuration (Python) or at the robot's start pose (compiled).
+    """
+
+    def __init__(self, robot, method: str, formulation: str | None = None, backend: str = "auto"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.robot = robot
+        self.method = method
+        self.problem = build_problem(robot, method, formulation)
+        if backend == "auto":
+            backend = "compiled" if formulation is None and _generated_is_current(robot, method) else "python"
+        if backend == "compiled":
+            if formulation is not None:
+                raise ValueError("the compiled backend uses the robot file's formulation; "
+                                 "drop formulation= or use backend='python'")
+            self.backend = CompiledBackend(robot, method)
+        else:
+            self.backend = PythonBackend(robot, self.problem)
+
+    def reset(self):
+        self.backend.reset()
 
     def _check(self, x, q_goal):
         r = self.robot
@@ -126,18 +193,15 @@ class Controller:
     def step(self, x, q_goal) -> StepResult:
         start = time.perf_counter()
         x, q_goal = self._check(x, q_goal)
-        if self.u_applied is None:
-            self.u_applied = self.robot.equilibrium(x[self.robot.n_joints:2 * self.robot.n_joints])[1]
-        data = self.problem.qp_data(x, q_goal, self.u_applied)
-        results = self.solver.solve(data)
-        u = self.u_applied.copy()
-        statuses = [status for _, status, _ in results]
-        ok = all(s in USABLE_STATUSES for s in statuses) and all(np.all(np.isfinite(z)) for z, _, _ in results)
-        if ok:
-            for (z, _, _), inputs in zip(results, self.problem.input_map):
-                u[inputs] = z[:len(inputs)]
-            self.u_applied = u
-        failed = [s for s in statuses if s not in USABLE_STATUSES]
-        status = failed[0] if failed else max(statuses, key=USABLE_STATUSES.index)
-        return StepResult(u=u, status=status, ok=ok, iterations=sum(i for _, _, i in results),
+        u, status, ok, iterations = self.backend.step(x, q_goal)
+        return StepResult(u=u, status=status, ok=ok, iterations=iterations,
                           time_s=time.perf_counter() - start)
+
+
+def _generated_is_current(robot, method: str) -> bool:
+    from .compiled import GeneratedCodeError, check_manifest, default_folder
+    try:
+        manifest = check_manifest(robot, default_folder(robot))
+    except GeneratedCodeError:
+        return False
+    return method in manifest["methods"]

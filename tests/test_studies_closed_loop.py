@@ -36,7 +36,7 @@ def robot(name):
 def controller(name, method):
     """Built once per module: building the QP Functions is the slow part."""
     if (name, method) not in _controllers:
-        _controllers[(name, method)] = Controller(robot(name), method)
+        _controllers[(name, method)] = Controller(robot(name), method, backend="python")
     return _controllers[(name, method)]
 
 
@@ -70,7 +70,7 @@ def test_nightcrawler_pressures_within_bounds_and_last_five_held_in_every_soluti
     for _ in range(int(0.6 / r.dt)):
         step = c.step(x, test.goal)
         assert step.ok, step.status
-        for z, inputs in zip(c.solver.last_solutions, c.problem.input_map):
+        for z, inputs in zip(c.backend.solver.last_solutions, c.problem.input_map):
             m = len(inputs)
             # the QP's inputs are the distinct ones; the horizon's inputs are rebuilt from them
             sequence = np.array([np.asarray(u, dtype=float) for u in
@@ -148,7 +148,7 @@ def with_osqp_settings(r, **settings):
 @pytest.mark.parametrize("method", ["ts", "ct"])
 def test_unconverged_solves_are_reported_and_the_last_safe_input_held(method):
     r = robot("baxter")
-    c = Controller(with_osqp_settings(r, max_iter=1, check_termination=1), method)
+    c = Controller(with_osqp_settings(r, max_iter=1, check_termination=1), method, backend="python")
     test = step_tests(r)[0]
     run = run_closed_loop(c, Plant(r), test.start, test.goal, 0.05)
     assert len(run.status) == int(round(0.05 / r.dt))
@@ -163,7 +163,7 @@ def test_unconverged_solves_are_reported_and_the_last_safe_input_held(method):
 def test_infeasible_bounds_are_reported_and_the_last_safe_input_held(method):
     r = robot("nightcrawler")
     crossed = r.with_changes(p_min=450.0)          # above p_max = 400 kPa: no feasible pressure
-    c = Controller(crossed, method)
+    c = Controller(crossed, method, backend="python")
     test = step_tests(r)[0]
     run = run_closed_loop(c, Plant(r), test.start, test.goal, 0.05)
     assert run.failures() == len(run.status) > 0
@@ -174,7 +174,7 @@ def test_infeasible_bounds_are_reported_and_the_last_safe_input_held(method):
 
 def test_a_failure_mid_run_holds_the_input_of_the_last_good_step():
     r = robot("baxter")
-    c = Controller(r, "ct")
+    c = Controller(r, "ct", backend="python")
     test = step_tests(r)[0]
     plant = Plant(r)
     x, _ = r.equilibrium(test.start)
@@ -184,9 +184,10 @@ def test_a_failure_mid_run_holds_the_input_of_the_last_good_step():
         x = plant.step(x, step.u)
     last_good = step.u
     # the same controller, its solver now limited to one iteration: every step fails and holds
-    c.problem = dataclasses.replace(c.problem, osqp_settings=dict(c.problem.osqp_settings,
-                                                                  max_iter=1, check_termination=1))
-    c.solver = PythonQpSolver(c.problem)
+    backend = c.backend
+    backend.problem = dataclasses.replace(backend.problem, osqp_settings=dict(
+        backend.problem.osqp_settings, max_iter=1, check_termination=1))
+    backend.solver = PythonQpSolver(backend.problem)
     for _ in range(3):
         step = c.step(x, test.goal)
         assert not step.ok and step.status == "maximum iterations reached"

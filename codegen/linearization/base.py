@@ -49,7 +49,8 @@ class Linearization(ABC):
         self.blocks = self.build_blocks(sym, self.x0, self.u0)
         outputs, names = [], []
         for b, block in enumerate(self.blocks):
-            outputs += [block.A, block.B, block.c]
+            # constant zeros become structural, so the QPs built on these blocks are sparse
+            outputs += [ca.sparsify(block.A), ca.sparsify(block.B), ca.sparsify(block.c)]
             names += [f"A{b}", f"B{b}", f"c{b}"]
         self.function = ca.Function(f"{self.name}_model", [self.x0, self.u0], outputs,
                                     ["x0", "u0"], names)
