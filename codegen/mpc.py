@@ -264,10 +264,10 @@ def build_problem(robot, method: str, formulation: str | None = None,
     for p_mat, _, a_mat, _, _ in parts[1:]:
         p_pattern, a_pattern = p_pattern.unite(p_mat.sparsity()), a_pattern.unite(a_mat.sparsity())
     outputs = [ca.vertcat(*[ca.project(p[0], p_pattern).nz[:] for p in parts]),
-               ca.vertcat(*[p[1] for p in parts]),
+               ca.densify(ca.vertcat(*[p[1] for p in parts])),
                ca.vertcat(*[ca.project(p[2], a_pattern).nz[:] for p in parts]),
-               ca.vertcat(*[p[3] for p in parts]),
-               ca.vertcat(*[p[4] for p in parts])]
+               ca.densify(ca.vertcat(*[p[3] for p in parts])),
+               ca.densify(ca.vertcat(*[p[4] for p in parts]))]
     qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev], outputs,
                           ["x", "goal", "u_prev"], ["P", "q", "A", "l", "u"])
     expanded = qp_data.expand()

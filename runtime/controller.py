@@ -147,25 +147,28 @@ class Controller:
     method: "ts", "fs" or "ct". backend: "compiled" runs the generated C library of
     ``generated/<robot>/`` (`linmpc generate ROBOT`), refusing a stale one; "python" evaluates the
     same QP data Function with CasADi and solves with OSQP's Python interface; "auto" (default)
-    takes the compiled library when one is current for this robot, else Python. ``formulation``
-    overrides the robot file's (Python backend only: the library is built from the file).
+    takes the compiled library when one is current for this robot, else Python. ``folder``: a
+    generated folder other than ``generated/<robot>/``. ``formulation`` overrides the robot
+    file's (Python backend only: the library is built from the file).
     The first step's input-rate term starts from the input that holds the arm at rest: at the
     measured configuration (Python) or at the robot's start pose (compiled).
     """
 
-    def __init__(self, robot, method: str, formulation: str | None = None, backend: str = "auto"):
+    def __init__(self, robot, method: str, formulation: str | None = None, backend: str = "auto",
+                 folder=None):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.robot = robot
         self.method = method
         self.problem = build_problem(robot, method, formulation)
         if backend == "auto":
-            backend = "compiled" if formulation is None and _generated_is_current(robot, method) else "python"
+            current = formulation is None and _generated_is_current(robot, method, folder)
+            backend = "compiled" if current else "python"
         if backend == "compiled":
             if formulation is not None:
                 raise ValueError("the compiled backend uses the robot file's formulation; "
                                  "drop formulation= or use backend='python'")
-            self.backend = CompiledBackend(robot, method)
+            self.backend = CompiledBackend(robot, method, folder)
         else:
             self.backend = PythonBackend(robot, self.problem)
 
@@ -198,10 +201,10 @@ class Controller:
                           time_s=time.perf_counter() - start)
 
 
-def _generated_is_current(robot, method: str) -> bool:
+def _generated_is_current(robot, method: str, folder=None) -> bool:
     from .compiled import GeneratedCodeError, check_manifest, default_folder
     try:
-        manifest = check_manifest(robot, default_folder(robot))
+        manifest = check_manifest(robot, folder or default_folder(robot))
     except GeneratedCodeError:
         return False
     return method in manifest["methods"]

@@ -1,0 +1,104 @@
+"""The real MPC methods through the generated C (issue 5): the emitted QP data against CasADi,
+the generated solver against OSQP's Python interface and a high-accuracy solution, and closed
+loops through the generated path against the Python path.
+
+Generating baxter and nightcrawler (all three methods each) is part of this file's cost.
+"""
+import time
+
+import numpy as np
+import pytest
+
+from linmpc.codegen.generate import generate
+from linmpc.codegen.mpc import build_problems
+from linmpc.runtime.compiled import CompiledLibrary
+from linmpc.runtime.controller import Controller, PythonQpSolver
+from linmpc.runtime.peers import high_accuracy_inputs
+from linmpc.runtime.plant import Plant
+
+from conftest import random_states, robot
+
+ROBOTS = ("baxter", "nightcrawler")
+METHODS = ("ts", "fs", "ct")
+_generated = {}
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    """Per robot: (folder, problems, seconds to generate and build)."""
+    out = tmp_path_factory.mktemp("generated")
+    for name in ROBOTS:
+        start = time.perf_counter()
+        problems = build_problems(robot(name))
+        folder = generate(robot(name), problems, out_dir=out)
+        _generated[name] = (folder, {p.method: p for p in problems}, time.perf_counter() - start)
+    return _generated
+
+
+def near_goal_states(rob, count, seed):
+    """Moving states near the start pose, with goals a little away from it."""
+    rng = np.random.default_rng(seed)
+    xs, us = random_states(rob, count, seed)
+    n = rob.n_joints
+    x_rest, u_rest = rob.equilibrium()
+    xs = x_rest + 0.05 * (xs - x_rest)
+    goals = np.clip(rob.q_start + rng.uniform(-0.3, 0.3, (count, n)), rob.q_lower, rob.q_upper)
+    return xs, goals, u_rest + 0.05 * (us - u_rest)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("method", METHODS)
+def test_generated_qp_data_equal_casadi(generated, name, method):
+    folder, problems, _ = generated[name]
+    rob = robot(name)
+    emitted = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
+    reference = problems[method].qp_data
+    xs, goals, us = near_goal_states(rob, 20, seed=3)
+    for x, goal, u in zip(xs, goals, us):
+        for c_out, ref_out in zip(emitted(x, goal, u), reference(x, goal, u)):
+            ref_out = np.array(ref_out, dtype=float).ravel()
+            c_out = np.asarray(c_out, dtype=float).ravel()
+            assert np.max(np.abs(c_out - ref_out)) <= 1e-12 * max(1.0, np.max(np.abs(ref_out)))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("method", METHODS)
+def test_closed_loop_through_generated_code_matches_python_path(generated, name, method):
+    """Same step test through both paths: the trajectories agree to the solver's tolerance,
+    each first input agrees with a high-accuracy solution of the same QP, and the goal is reached."""
+    folder, problems, _ = generated[name]
+    rob = robot(name)
+    compiled = Controller(rob, method, backend="compiled", folder=folder)
+    python = Controller(rob, method, backend="python")
+    assert compiled.backend.name == "compiled" and python.backend.name == "python"
+    plant = Plant(rob)
+    n = rob.n_joints
+    goal = np.clip(rob.q_start + np.deg2rad(10.0), rob.q_lower, rob.q_upper)
+    duration = 1.0 if rob.actuation.gravity_compensated else 3.0
+    x_c, _ = rob.equilibrium()
+    x_p = x_c.copy()
+    u_prev = rob.equilibrium()[1]
+    worst_gap, worst_ref = 0.0, 0.0
+    scale = 1.0 if rob.actuation.gravity_compensated else 400.0    # rad, or kPa over the range
+    for k in range(int(round(duration / rob.dt))):
+        step_c = compiled.step(x_c, goal)
+        step_p = python.step(x_p, goal)
+        assert step_c.ok and step_p.ok, (step_c.status, step_p.status)
+        if k % 10 == 0:
+            reference = high_accuracy_inputs(problems[method], problems[method].qp_data(x_c, goal, u_prev))
+            worst_ref = max(worst_ref, np.max(np.abs(step_c.u - reference)) / scale)
+        u_prev = step_c.u
+        x_c, x_p = plant.step(x_c, step_c.u), plant.step(x_p, step_p.u)
+        worst_gap = max(worst_gap, np.max(np.abs(x_c[n:2 * n] - x_p[n:2 * n])))
+    assert worst_gap < np.deg2rad(0.01)
+    # OSQP stops at eps 1e-6 on a cost that is flat in u, so u0 is known to ~1e-3 (rad, or of the
+    # pressure range); the benchmark reports this error (u0_err_p99) for the chosen settings
+    assert worst_ref < 1e-2
+    assert np.max(np.abs(np.rad2deg(x_c[n:2 * n] - goal))) < 1.0
+
+
+def test_generation_time_is_reported(generated, capsys):
+    with capsys.disabled():
+        for name, (_, _, seconds) in generated.items():
+            print(f"\n  generate + build {name}: {seconds:.1f} s")
+    assert all(seconds > 0 for _, _, seconds in generated.values())
