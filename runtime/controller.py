@@ -162,7 +162,7 @@ class Controller:
         self.method = method
         self.problem = build_problem(robot, method, formulation)
         if backend == "auto":
-            current = formulation is None and _generated_is_current(robot, method, folder)
+            current = formulation is None and generated_is_current(robot, method, folder)
             backend = "compiled" if current else "python"
         if backend == "compiled":
             if formulation is not None:
@@ -201,7 +201,7 @@ class Controller:
                           time_s=time.perf_counter() - start)
 
 
-def _generated_is_current(robot, method: str, folder=None) -> bool:
+def generated_is_current(robot, method: str, folder=None) -> bool:
     from .compiled import GeneratedCodeError, check_manifest, default_folder
     try:
         manifest = check_manifest(robot, folder or default_folder(robot))

@@ -146,8 +146,8 @@ def test_sparse_constraints_are_the_linear_prediction():
 
 
 def test_effort_bounds_on_qdes():
-    rob = robot("baxter")
-    pr = problem("baxter", "ct", "condensed")
+    rob = robot("baxter7")
+    pr = problem("baxter7", "ct", "condensed")
     x, goal, u_prev = moving_state(rob, 4)
     q0 = x[rob.n_joints:]
     reach = rob.effort_limit / rob.actuation.kp
