@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 ROBOT  ?= baxter
 
-.PHONY: install demo test generate clean
+.PHONY: install demo test generate bench clean
 
 install: $(STAMP)
 
@@ -24,6 +24,16 @@ test: $(STAMP)
 # generated/$(ROBOT)/: the robot's controllers as a compiled C library (make generate ROBOT=nightcrawler)
 generate: $(STAMP)
 	$(VENV)/bin/linmpc generate $(ROBOT)
+
+# results/bench.{json,md}, results/bench_scaling.png: every method's step in generated C, from Python
+# and by the peers (OSQP Python, CasADi conic, CVXPY) on recorded closed-loop data (~15 min, 2 cores)
+BENCH_STAMP := $(VENV)/.bench-installed
+$(BENCH_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[test,bench]'
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
+	$(VENV)/bin/linmpc bench --out results
 
 clean:
 	rm -rf $(VENV) results build *.egg-info

@@ -43,7 +43,9 @@ class StepInfo(ctypes.Structure):
     """linmpc_<robot>_info: what the last step did (see the generated header)."""
 
     _fields_ = [("status", _int), ("solver_status", _int), ("solver_error", _int),
-                ("iterations", _int), ("failed_block", _int)]
+                ("iterations", _int), ("failed_block", _int), ("qp_data_s", ctypes.c_double),
+                ("update_s", ctypes.c_double), ("solve_s", ctypes.c_double),
+                ("step_s", ctypes.c_double)]
 
 
 def default_folder(robot) -> Path:

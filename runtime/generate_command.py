@@ -1,35 +1,82 @@
-"""``linmpc generate ROBOT``: the robot's MPC methods as a compiled C library in generated/<robot>/."""
+"""``linmpc generate ROBOT``: the robot's MPC methods as a compiled C library in generated/<robot>/.
+
+``generate_robot`` is the one place that decides what a robot's library holds: every method's QP
+data and solver and, with ``timing=True`` (``linmpc bench``, ``linmpc generate --timing``), the
+linearization and the discretization alone, so the QP data's time can be split into linearization,
+discretization and QP construction.
+"""
 from __future__ import annotations
 
 import logging
 import time
 from pathlib import Path
 
+import casadi as ca
 import click
 
 from .cli import ROBOT
+
+# What each method linearizes by, the name of its emitted linearization Function; the
+# discretization is "<name>_zoh". FS and CT share the state-space form (and its C).
+TIMING_FUNCTIONS = {"ts": "jacobians", "fs": "state_space", "ct": "state_space"}
+
+
+def timing_functions(robot, problems) -> list[ca.Function]:
+    """For the problems of linmpc's methods: ``<kind>`` (x, u_prev) -> (A, B, w), the continuous
+    affine model, and ``<kind>_zoh`` (A, B, w) -> (Ad, Bd, cd), the method's zero-order hold."""
+    from linmpc.codegen.linearization import make_linearization
+
+    x, u = ca.SX.sym("x", robot.n_states), ca.SX.sym("u", robot.n_inputs)
+    kinds = {}
+    for problem in problems:
+        if problem.method in TIMING_FUNCTIONS:
+            kinds.setdefault(TIMING_FUNCTIONS[problem.method], problem.method)
+    functions = []
+    for kind, method in kinds.items():
+        lin = make_linearization(robot, method)
+        if kind == "jacobians":
+            f0, jx, ju = lin.continuous(x, u)
+            continuous = [jx, ju, f0 - jx @ x - ju @ u]   # the affine form TS discretizes
+        else:
+            continuous = list(robot.symbolic.state_space(x))
+        functions.append(ca.Function(kind, [x, u], continuous, ["x", "u_prev"], ["A", "B", "w"]))
+        a, b, w = (ca.SX.sym(name, e.sparsity()) for name, e in zip("ABw", continuous))
+        functions.append(ca.Function(f"{kind}_zoh", [a, b, w], list(lin.discretize(a, b, w)),
+                                     ["A", "B", "w"], ["Ad", "Bd", "cd"]))
+    return functions
+
+
+def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bool = False):
+    """Generate and build the robot's library (default problems: every method as the robot file
+    configures it); returns (folder, problems). ImportError if the MPC problems cannot be built."""
+    from linmpc.codegen.generate import generate
+    from linmpc.codegen.mpc import build_problems
+
+    problems = build_problems(robot) if problems is None else list(problems)
+    extras = timing_functions(robot, problems) if timing else ()
+    folder = generate(robot, problems, out_dir=out_dir, extra_functions=extras)
+    return folder, problems
 
 
 @click.command("generate")
 @click.argument("robot", type=ROBOT)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Parent folder of the generated <robot>/ folder  [default: generated/ in the repository]")
-def generate_command(robot, out):
+@click.option("--timing", is_flag=True,
+              help="Also emit the linearization and discretization alone (as `linmpc bench` does).")
+def generate_command(robot, out, timing):
     """Generate and build the robot's controllers as C: CasADi's C, OSQP's solvers, a C API."""
+    from linmpc.codegen.build import BuildError, built_files
+    from linmpc.codegen.generate import GenerationError
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    start = time.perf_counter()
     try:
-        from linmpc.codegen.mpc import build_problems
+        folder, problems = generate_robot(robot, out_dir=out, timing=timing)
     except ImportError as err:
         raise click.ClickException(
             f"cannot build the MPC problems: linmpc.codegen.mpc.build_problems is not available "
             f"({err})") from None
-    from linmpc.codegen.build import BuildError, built_files
-    from linmpc.codegen.generate import GenerationError, generate
-
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    start = time.perf_counter()
-    problems = build_problems(robot)
-    try:
-        folder = generate(robot, problems, out_dir=out)
     except (BuildError, GenerationError) as err:
         raise click.ClickException(str(err)) from None
     shared, static, example = built_files(folder, robot.name)

@@ -1,0 +1,51 @@
+"""`linmpc bench` smoke test (tiny sizes, baxter) and the step's per-phase times; no timing claims."""
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from linmpc.runtime.bench import IMPLS, ROW_KEYS
+from linmpc.runtime.cli import cli
+from linmpc.runtime.compiled import CompiledMpc
+from linmpc.runtime.robot import load_robot
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bench")
+    result = CliRunner().invoke(cli, [
+        "bench", "--robots", "baxter", "--chain", "", "--out", str(root / "results"),
+        "--work", str(root / "work"), "--repeats", "1", "--peer-steps", "4", "--tests", "1",
+        "--duration", "0.03"])
+    assert result.exit_code == 0, result.output
+    return root, json.loads((root / "results" / "bench.json").read_text())
+
+
+def test_bench_rows(bench):
+    root, result = bench
+    rows = result["rows"]
+    assert {(r["method"], r["impl"]) for r in rows} >= {(m, "linmpc-c") for m in ("ts", "fs", "ct")}
+    for row in rows:
+        assert set(ROW_KEYS) <= set(row)
+        assert row["robot"] == "baxter" and row["impl"] in IMPLS
+        for key in ("median_us", "p99_us", "u0_err_p99", "iters_median"):
+            assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (row, key)
+    assert (root / "results" / "bench.md").read_text().startswith("# linmpc benchmark")
+
+
+def test_step_phase_times(bench):
+    root, _ = bench
+    robot = load_robot("baxter")
+    x, u = robot.equilibrium()
+    goal = robot.q_start + 0.2
+    for method in ("ts", "fs", "ct"):
+        mpc = CompiledMpc(robot, method, root / "work" / "baxter")
+        for _ in range(3):
+            mpc.step(x, goal)
+            info = mpc.info
+            phases = [info.qp_data_s, info.update_s, info.solve_s]
+            assert all(t >= 0 for t in phases) and info.step_s > 0
+            assert sum(phases) <= info.step_s
+            assert np.isfinite(info.step_s)
