@@ -125,13 +125,20 @@ class CompiledBackend:
 
     def __init__(self, robot, method: str, folder=None):
         from .compiled import CompiledMpc
+        self.robot = robot
         self.mpc = CompiledMpc(robot, method, folder)
+        self.started = False
 
     def reset(self):
         self.mpc.reset()
+        self.started = False
 
     def step(self, x, q_goal) -> tuple[np.ndarray, str, bool, int]:
         from .compiled import Status
+        if not self.started:     # as the Python path: start from the input holding the arm at x
+            n = self.robot.n_joints
+            self.mpc.set_last_input(self.robot.equilibrium(x[n:2 * n])[1])
+            self.started = True
         u, status, iterations = self.mpc.step(x, q_goal)
         ok = status == Status.OK
         text = "solved" if ok else f"{status.name.lower()} (osqp status {self.mpc.info.solver_status})"
@@ -150,8 +157,8 @@ class Controller:
     takes the compiled library when one is current for this robot, else Python. ``folder``: a
     generated folder other than ``generated/<robot>/``. ``formulation`` overrides the robot
     file's (Python backend only: the library is built from the file).
-    The first step's input-rate term starts from the input that holds the arm at rest: at the
-    measured configuration (Python) or at the robot's start pose (compiled).
+    The first step's input-rate term starts from the input that holds the arm at rest at the
+    measured configuration.
     """
 
     def __init__(self, robot, method: str, formulation: str | None = None, backend: str = "auto",
