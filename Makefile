@@ -35,5 +35,12 @@ $(BENCH_STAMP): $(STAMP)
 bench: $(BENCH_STAMP)
 	$(VENV)/bin/linmpc bench --out results
 
+# results/longrun_baxter7.json: 100,000 closed-loop steps per method of baxter7's generated C
+# controllers against the plant: holds, NaN, memory, slowdown (~15 min; `make test` runs 2,000 on baxter)
+.PHONY: longrun
+longrun: $(STAMP)
+	$(VENV)/bin/linmpc generate baxter7
+	$(VENV)/bin/linmpc longrun baxter7 --steps 100000 --json results/longrun_baxter7.json
+
 clean:
 	rm -rf $(VENV) results build *.egg-info

@@ -9,6 +9,7 @@
     osqp/                      OSQP's embedded sources, and per method its generated solver workspace
     Makefile, CMakeLists.txt   two equivalent offline builds of build/liblinmpc_<robot>.{a,so}
     example_main.c             a closed loop in C against an RK4 simulation of the generated dynamics
+    fuzz_main.c                a fuzz driver of every step (`make fuzz`; `make sanitize`: ASan + UBSan)
     build/                     the compiled libraries and example (not part of the deterministic output)
 
 Every exported C symbol starts with ``linmpc_<robot>_``; each method's solver is linked into one
@@ -252,6 +253,12 @@ def _emit_osqp(problem: QpProblem, spec: dict, data, folder: Path, scratch: Path
     return _c_double(solver.settings.rho)
 
 
+def _comment_text(text: str) -> str:
+    """Text from a user's file made safe inside a C block comment: one line, and no ``*/`` that
+    would end the comment (or ``/*`` that would nest one)."""
+    return re.sub(r"[\x00-\x1f\x7f]", " ", text).replace("*/", "* /").replace("/*", "/ *")
+
+
 def _c_double(value: float) -> str:
     return repr(float(value))  # shortest text that reads back to the same double
 
@@ -345,7 +352,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
     digest = inputs_digest(inputs)
     name = library_name(robot.name)
     context = {
-        "robot": robot.name, "ROBOT": robot.name.upper(), "description": robot.description,
+        "robot": robot.name, "ROBOT": robot.name.upper(), "description": _comment_text(robot.description),
         "linmpc_version": importlib.metadata.version("linmpc"), "dt_repr": _c_double(robot.dt),
         "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
@@ -353,11 +360,13 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "osqp_sources": sorted(p.relative_to(folder).as_posix()
                                for p in (folder / "osqp" / "src").glob("*.c")),
         "inputs_digest": digest, "example": _example(robot),
+        "fuzz": {"q_lower": [_c_double(v) for v in robot.q_lower],
+                 "q_upper": [_c_double(v) for v in robot.q_upper]},
     }
     env = _templates()
     outputs = [(f"include/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
                ("Makefile", "Makefile.j2", {}), ("CMakeLists.txt", "CMakeLists.txt.j2", {}),
-               ("example_main.c", "example_main.c.j2", {})]
+               ("example_main.c", "example_main.c.j2", {}), ("fuzz_main.c", "fuzz_main.c.j2", {})]
     outputs += [(f"src/{name}_{s['method']}.c", "method.c.j2", {"s": s}) for s in solvers]
     for path, template, per_file in outputs:
         target = folder / path

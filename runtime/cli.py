@@ -102,6 +102,7 @@ from .studies.steps import steps_command; cli.add_command(steps_command)  # noqa
 from .studies.robustness import robustness_command; cli.add_command(robustness_command)  # noqa: E402,E702
 from .generate_command import generate_command; cli.add_command(generate_command)  # noqa: E402,E702
 from .bench import bench_command; cli.add_command(bench_command)  # noqa: E402,E702
+from .longrun import longrun_command; cli.add_command(longrun_command)  # noqa: E402,E702
 
 
 def main():

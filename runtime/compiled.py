@@ -218,11 +218,19 @@ class CompiledMpc:
         self._reset()
 
     def step(self, x, goal) -> tuple[np.ndarray, Status, int]:
-        """The input to apply now (always finite), the step's status and its OSQP iterations."""
+        """The input to apply now (always finite), the step's status and its OSQP iterations.
+
+        A NaN or infinity in x or goal is the C step's to report (Status.INVALID_ARGUMENT, the
+        last input held); a finite goal outside the joint limits is refused, as Controller does.
+        """
         x, goal = np.asarray(x, dtype=float), np.asarray(goal, dtype=float)
         if x.shape != self._x.shape or goal.shape != self._goal.shape:
             raise ValueError(f"step needs x of shape {self._x.shape} and goal of shape "
                              f"{self._goal.shape}, got {x.shape} and {goal.shape}")
+        outside = np.isfinite(goal) & ((goal < self.robot.q_lower) | (goal > self.robot.q_upper))
+        if np.any(outside):
+            names = [self.robot.joint_names[i] for i in np.flatnonzero(outside)]
+            raise ValueError(f"goal is outside the joint limits for {', '.join(names)}")
         self._x[:] = x
         self._goal[:] = goal
         status = self._step(*self._pointers)

@@ -103,6 +103,8 @@ class _Reader:
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
             self.fail(key, f"value must be a number or a list of numbers, got {raw!r}")
         array = np.array(values, dtype=float)
+        if shape is None and array.size != 1:
+            self.fail(key, f"must be a single number, got {raw!r}")
         if shape is not None:
             if not isinstance(raw, list) and array.size == 1:
                 array = np.full(shape, array[0])
@@ -157,6 +159,11 @@ class Robot:
         for key, spec in cls.parameters.items():
             values[key] = r.quantity(f"parameters.{key}", spec.unit, n if spec.per_joint else None,
                                      allow_zero=spec.allow_zero)
+        known = ["dt", *cls.parameters]
+        for key in r.get("parameters", dict):
+            if key not in known:   # most likely a misspelt name, whose value would be ignored
+                r.fail(f"parameters.{key}", f"is not a parameter of the {model_kind} model; "
+                                            f"known: {', '.join(known)}")
         self.actuation: ActuationModel = cls(values)
         if model_kind == "pneumatic" and np.any(values["p_min"] >= values["p_max"]):
             r.fail("parameters.p_min", "must be below parameters.p_max")
@@ -213,6 +220,10 @@ class Robot:
             jmodel = full.joints[full.getJointId(joint)]
             if jmodel.nq != 1:
                 r.fail(f"joints.locked.{joint}", "locks a joint with more than one coordinate")
+            lower, upper = full.lowerPositionLimit[jmodel.idx_q], full.upperPositionLimit[jmodel.idx_q]
+            if not lower <= value[0] <= upper:
+                r.fail(f"joints.locked.{joint}",
+                       f"is {value[0]:g} rad, outside the URDF joint limits [{lower:g}, {upper:g}]")
             q_ref[jmodel.idx_q] = value[0]
         lock_ids = [full.getJointId(nm) for nm in names[1:] if nm not in self.free_joints]
         reduced = pin.buildReducedModel(full, lock_ids, q_ref)

@@ -1,0 +1,169 @@
+"""Long closed-loop runs of the generated controllers: ``linmpc longrun ROBOT``.
+
+Each method's compiled C step (CompiledMpc) drives the nonlinear plant for many steps towards
+random reachable goals, a new one every 1-2 s, drawn within the joint limits shrunk by a margin.
+Per method it counts the steps by status (a step that is not OK holds the last input), checks
+every input and state for NaN or infinity, reads the process's resident memory at the start, the
+middle and the end, and compares the median step time of the first and the last 1000 steps: a
+controller that leaks or slows down over time shows it here.
+"""
+from __future__ import annotations
+
+import json
+import resource
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .cli import ROBOT
+from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
+from .plant import Plant
+
+GOAL_PERIOD_S = (1.0, 2.0)
+GOAL_MARGIN = 0.1         # of each joint's range, on each side
+REACHED_RAD = 0.05        # a goal counts as reached when every joint ends its period this close
+TIMING_WINDOW = 1000      # steps at the start and at the end whose median step time is compared
+PROGRESS_PARTS = 10
+
+
+def rss_kib() -> int:
+    """The process's resident set size now (Linux /proc), else its peak (getrusage), in KiB."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
+
+def goal_schedule(robot, steps: int, rng) -> list[tuple[int, np.ndarray]]:
+    """(first step, goal) per goal period, covering ``steps`` control steps."""
+    span = robot.q_upper - robot.q_lower
+    lower, upper = robot.q_lower + GOAL_MARGIN * span, robot.q_upper - GOAL_MARGIN * span
+    schedule, step = [], 0
+    while step < steps:
+        schedule.append((step, rng.uniform(lower, upper)))
+        step += max(1, round(rng.uniform(*GOAL_PERIOD_S) / robot.dt))
+    return schedule
+
+
+def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progress=None) -> dict:
+    """One method's closed loop of ``steps`` control steps; the figures as a dict."""
+    method = controller.method
+    plant = Plant(robot)
+    schedule = goal_schedule(robot, steps, np.random.default_rng(seed))
+    starts = [s for s, _ in schedule] + [steps]
+    x, _ = robot.equilibrium()
+    n = robot.n_joints
+    # Filled now, so their pages are resident before the first RSS reading (fresh pages of an
+    # empty array would count as growth as the loop writes them).
+    times = np.full(steps, np.nan)
+    statuses = np.full(steps, -1)
+    iterations = np.full(steps, -1)
+    nonfinite_inputs = nonfinite_states = reached = 0
+    rss = {}
+    report_every = max(1, steps // PROGRESS_PARTS)
+    for g, (first, goal) in enumerate(schedule):
+        for k in range(first, starts[g + 1]):
+            start = time.perf_counter()
+            u, status, iterations[k] = controller.step(x, goal)
+            times[k] = time.perf_counter() - start
+            statuses[k] = status
+            nonfinite_inputs += not np.all(np.isfinite(u))
+            x = plant.step(x, u)
+            nonfinite_states += not np.all(np.isfinite(x))
+            if k == 0:
+                rss["start"] = rss_kib()
+            if k == steps // 2:
+                rss["middle"] = rss_kib()
+            if progress and (k + 1) % report_every == 0:
+                progress(f"{robot.name} {method}: {k + 1}/{steps} steps, "
+                         f"{int(np.sum(statuses[:k + 1] != Status.OK))} held, "
+                         f"RSS {rss_kib()} KiB")
+        reached += bool(np.max(np.abs(x[n:2 * n] - goal)) < REACHED_RAD)
+    rss["end"] = rss_kib()
+    window = min(TIMING_WINDOW, steps)
+    return {
+        "steps": steps,
+        "statuses": {s.name: int(np.sum(statuses == s)) for s in Status},
+        "held": int(np.sum(statuses != Status.OK)),
+        "nonfinite_inputs": int(nonfinite_inputs),
+        "nonfinite_states": int(nonfinite_states),
+        "goals": len(schedule),
+        "goals_reached": int(reached),
+        "rss_kib": rss,
+        "rss_growth_kib": rss["end"] - rss["start"],
+        "step_time_us": {"first_median": 1e6 * float(np.median(times[:window])),
+                         "last_median": 1e6 * float(np.median(times[-window:])),
+                         "max": 1e6 * float(np.max(times))},
+        # The two windows track different goals: equal iteration counts with a longer step time
+        # mean a slowdown, more iterations mean a harder QP.
+        "iterations_median": {"first": float(np.median(iterations[:window])),
+                              "last": float(np.median(iterations[-window:]))},
+    }
+
+
+def run_longrun(robot, methods, steps: int, seed: int = 0, folder: Path | None = None,
+                progress=None) -> dict:
+    # Every controller is loaded (and its manifest checked) before the first long loop starts.
+    controllers = [CompiledMpc(robot, m, folder) for m in methods]
+    return {"robot": robot.name, "dt": robot.dt, "steps": steps, "seed": seed,
+            "methods": {c.method: run_method(robot, c, steps, seed, progress) for c in controllers}}
+
+
+def summary_lines(result: dict) -> list[str]:
+    lines = []
+    for method, r in result["methods"].items():
+        t, rss = r["step_time_us"], r["rss_kib"]
+        lines.append(
+            f"{result['robot']} {method}: {r['steps']} steps, {r['held']} held "
+            f"({', '.join(f'{k} {v}' for k, v in r['statuses'].items() if v)}), "
+            f"{r['nonfinite_inputs']} non-finite inputs, {r['nonfinite_states']} non-finite states, "
+            f"{r['goals_reached']}/{r['goals']} goals reached; RSS {rss['start']} -> "
+            f"{rss['middle']} -> {rss['end']} KiB; median step {t['first_median']:.1f} us, "
+            f"{r['iterations_median']['first']:g} iterations (first {TIMING_WINDOW}) -> "
+            f"{t['last_median']:.1f} us, {r['iterations_median']['last']:g} iterations "
+            f"(last {TIMING_WINDOW}), max {t['max']:.0f} us")
+    return lines
+
+
+@click.command("longrun")
+@click.argument("robot", type=ROBOT)
+@click.option("--steps", type=click.IntRange(min=1), default=100_000, show_default=True,
+              help="Closed-loop control steps per method.")
+@click.option("--methods", default=None,
+              help="Comma-separated methods  [default: every method of the generated library]")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the random goals.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Parent folder of the generated <robot>/ folder  [default: generated/ in the repository]")
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write the figures here.")
+def longrun_command(robot, steps, methods, seed, out, json_file):
+    """Long closed loop of the generated C controllers against the plant: holds, NaN, memory, slowdown.
+
+    Exits with status 1 if any input or state was not finite.
+    """
+    folder = out / robot.name if out is not None else None
+    try:
+        available = list(CompiledLibrary(robot, folder).manifest["methods"])
+    except GeneratedCodeError as err:
+        raise click.ClickException(str(err)) from None
+    chosen = available if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in available]
+    if unknown or not chosen:
+        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; the "
+                                 f"generated library has {', '.join(available)}",
+                                 param_hint="'--methods'")
+    result = run_longrun(robot, chosen, steps, seed, folder, progress=click.echo)
+    for line in summary_lines(result):
+        click.echo(line)
+    if json_file:
+        json_file.parent.mkdir(parents=True, exist_ok=True)
+        json_file.write_text(json.dumps(result, indent=1) + "\n")
+        click.echo(f"wrote {json_file}")
+    if any(r["nonfinite_inputs"] or r["nonfinite_states"] for r in result["methods"].values()):
+        raise SystemExit(1)

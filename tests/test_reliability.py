@@ -1,0 +1,468 @@
+"""Reliability: the generated C under AddressSanitizer + UBSan and valgrind, bad input wherever a
+user gives it, injected solver faults, a short long run, and generated-versus-reference equality
+of the QP data over hypothesis-drawn arguments.
+
+The memory, long-run and property tests use baxter's real TS, FS and CT problems (one generation,
+about 5 s); the fault and injection tests use the small stand-ins of tests/codegen_problems.py.
+"""
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import casadi as ca
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings, strategies as st
+
+import linmpc
+from linmpc.codegen.build import built_files
+from linmpc.codegen.generate import generate
+from linmpc.codegen.mpc import build_problems
+from linmpc.runtime.cli import cli
+from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
+from linmpc.runtime.controller import Controller
+from linmpc.runtime.longrun import run_longrun
+from linmpc.runtime.robot import REPO_ROOT, RobotFileError
+
+from codegen_problems import coupled_problem, per_joint_problem
+from conftest import robot
+
+SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:halt_on_error=1",
+                 "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+FUZZ_STEPS_ASAN = 150       # per method: each status code occurs several times (see the test)
+FUZZ_STEPS_VALGRIND = 25    # valgrind runs the steps some 30x slower than ASan
+OSQP_MAX_ITER_REACHED = 7
+OSQP_DATA_VALIDATION_ERROR = 1
+
+
+@pytest.fixture(scope="module")
+def baxter_real(tmp_path_factory):
+    """(folder, problems): baxter's TS, FS and CT as the robot file configures them, generated."""
+    rob = robot("baxter")
+    problems = build_problems(rob)
+    return generate(rob, problems, out_dir=tmp_path_factory.mktemp("real")), problems
+
+
+def make(folder, target):
+    result = subprocess.run(["make", "-C", str(folder), "-j2", target], capture_output=True,
+                            text=True)
+    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
+
+
+def run(command, timeout=300, **env):
+    return subprocess.run([str(c) for c in command], capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, **env})
+
+
+def fuzz_counts(stdout):
+    """Per method, the number of steps of each status the fuzz driver printed."""
+    counts = {}
+    for method, ok, invalid, data, solver in re.findall(
+            r"^(\w+): \d+ steps, \d+ resets: (\d+) ok, (\d+) invalid argument, (\d+) qp data "
+            r"failed, (\d+) solver failed$", stdout, re.M):
+        counts[method] = [int(ok), int(invalid), int(data), int(solver)]
+    return counts
+
+
+# --- the generated C: memory safety -----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def sanitized(baxter_real):
+    folder, _ = baxter_real
+    make(folder, "sanitize")
+    return folder / "build" / "sanitize"
+
+
+def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
+    result = run([sanitized / "fuzz_main", FUZZ_STEPS_ASAN, 3], **SANITIZER_ENV)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    assert "0 violations" in result.stdout and "runtime error" not in result.stderr
+    counts = fuzz_counts(result.stdout)
+    assert sorted(counts) == ["ct", "fs", "ts"]
+    # Every status code, including both failure paths, was exercised for every method.
+    assert all(min(c) > 0 for c in counts.values()), counts
+
+
+def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
+    result = run([sanitized / "example_main"], **SANITIZER_ENV)
+    assert result.returncode == 0, result.stdout + result.stderr[-4000:]
+    assert result.stdout.count("reached the goal") == 3
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_fuzz_driver_is_clean_under_valgrind(baxter_real):
+    folder, _ = baxter_real
+    make(folder, "fuzz")
+    result = run(["valgrind", "--error-exitcode=1", "--leak-check=full",
+                  folder / "build" / "fuzz_main", FUZZ_STEPS_VALGRIND, 5])
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    assert "ERROR SUMMARY: 0 errors" in result.stderr and "0 violations" in result.stdout
+
+
+# --- solver faults --------------------------------------------------------------------------
+
+CROSS_ABOVE, POISON_BELOW = 100.0, -100.0   # joint 0's velocity that switches a fault on
+
+
+def with_faults(problem, method, block=0):
+    """The problem with two faults switched on by the state's first entry (qd of joint 0):
+    above CROSS_ABOVE, block ``block``'s first lower bound exceeds its upper bound; below
+    POISON_BELOW, the linear cost holds a NaN."""
+    f = problem.qp_data
+    args = [ca.SX.sym(f.name_in(i), f.size1_in(i)) for i in range(3)]
+    P, q, A, l, u = f(*args)
+    qd0 = args[0][0]
+    row = block * problem.n_constraints
+    l[row] = ca.if_else(qd0 > CROSS_ABOVE, u[row] + 1, l[row])
+    q = q + ca.if_else(qd0 < POISON_BELOW, float("nan"), 0)
+    qp_data = ca.Function(f"{method}_qp_data", args, [P, q, A, l, u], f.name_in(), f.name_out())
+    return type(problem)(**{**problem.__dict__, "method": method, "qp_data": qp_data})
+
+
+@pytest.fixture(scope="module")
+def faults_folder(tmp_path_factory):
+    rob = robot("baxter")
+    coupled, fixed = coupled_problem(rob), coupled_problem(rob, matrices_change=False)
+    problems = [with_faults(coupled, "faulty"), coupled_problem(rob, "twin"),
+                with_faults(fixed, "faulty_fixed"),
+                coupled_problem(rob, "twin_fixed", matrices_change=False),
+                with_faults(per_joint_problem(rob), "faulty_perjoint", block=1),
+                coupled_problem(rob, "capped", settings={"max_iter": 1})]
+    return generate(rob, problems, out_dir=tmp_path_factory.mktemp("faults"))
+
+
+def good_states(rob, count):
+    x0, _ = rob.equilibrium()
+    rng = np.random.default_rng(4)
+    states = np.tile(x0, (count, 1))
+    states[:, :rob.n_joints] = rng.uniform(-0.5, 0.5, (count, rob.n_joints))
+    return states
+
+
+@pytest.mark.parametrize("faulty,twin", [("faulty", "twin"), ("faulty_fixed", "twin_fixed")])
+def test_faults_hold_the_last_input_and_the_next_good_step_recovers(faults_folder, faulty, twin):
+    """The faulty method steps good, crossed-bounds, good, NaN-data, good states; its twin (the
+    same QPs without fault switches) only the good ones. Each fault holds the last good input
+    with its status; each good step after one gives the twin's input."""
+    rob = robot("baxter")
+    controller, reference = CompiledMpc(rob, faulty, faults_folder), CompiledMpc(rob, twin, faults_folder)
+    goal = rob.q_start + 0.2
+    states = good_states(rob, 3)
+    crossed, poisoned = states[0].copy(), states[0].copy()
+    crossed[0], poisoned[0] = 2 * CROSS_ABOVE, 2 * POISON_BELOW
+    u_last = None
+    for k, x in enumerate(states):
+        u, status, _ = controller.step(x, goal)
+        u_twin, twin_status, _ = reference.step(x, goal)
+        assert status == twin_status == Status.OK
+        # eps 1e-8 on both; the warm starts differ after a fault
+        np.testing.assert_allclose(u, u_twin, rtol=0, atol=1e-6)
+        u_last = u
+        if k == 0:
+            u, status, iterations = controller.step(crossed, goal)
+            assert status == Status.SOLVER_FAILED and iterations == 0
+            assert controller.info.solver_error == OSQP_DATA_VALIDATION_ERROR
+            assert controller.info.failed_block == 0
+        elif k == 1:
+            u, status, iterations = controller.step(poisoned, goal)
+            assert status == Status.QP_DATA_FAILED and iterations == 0
+            assert controller.info.failed_block == -1
+        else:
+            continue
+        np.testing.assert_array_equal(u, u_last)
+
+
+def test_a_failed_block_holds_every_input(faults_folder):
+    """Block 1 of the per-joint problem fails after block 0 solved: none of block 0's new inputs
+    leak out; the next good step solves every block."""
+    rob = robot("baxter")
+    controller = CompiledMpc(rob, "faulty_perjoint", faults_folder)
+    goal = rob.q_start + 0.2
+    x = good_states(rob, 1)[0]
+    u_good, status, _ = controller.step(x, goal)
+    assert status == Status.OK
+    crossed = x.copy()
+    crossed[0] = 2 * CROSS_ABOVE
+    u, status, iterations = controller.step(crossed, rob.q_start - 0.2)
+    assert status == Status.SOLVER_FAILED and controller.info.failed_block == 1
+    assert iterations > 0   # block 0 was solved
+    np.testing.assert_array_equal(u, u_good)
+    u, status, _ = controller.step(x, rob.q_start - 0.2)
+    assert status == Status.OK and np.all(np.abs(u - u_good) > 1e-3)
+
+
+def test_iteration_limit_is_a_held_step(faults_folder):
+    """max_iter = 1 never solves: every step is a solver failure at OSQP's iteration limit that
+    repeats the equilibrium input (the method never had a solution), and the other methods of
+    the library, stepped in between, are not disturbed."""
+    rob = robot("baxter")
+    capped, twin = CompiledMpc(rob, "capped", faults_folder), CompiledMpc(rob, "twin", faults_folder)
+    _, u0 = rob.equilibrium()
+    goal = rob.q_start + 0.2
+    for x in good_states(rob, 3):
+        u, status, iterations = capped.step(x, goal)
+        assert status == Status.SOLVER_FAILED and iterations == 1
+        assert capped.info.solver_status == OSQP_MAX_ITER_REACHED and capped.info.failed_block == 0
+        np.testing.assert_array_equal(u, u0)
+        assert twin.step(x, goal)[1] == Status.OK
+
+
+# --- bad input: robot files -----------------------------------------------------------------
+
+INJECTION = 'a*/ x"; system("rm -rf /"); /*'
+
+
+def write_robot(folder: Path, joints, description="two joints", free=None, locked=""):
+    """A robot folder with its own URDF: a chain of (name, type) joints about z and y."""
+    folder.mkdir(parents=True)
+    links = "".join(f"""
+  <link name="link{i}">
+    <inertial><origin xyz="0 0 0.1"/><mass value="1.0"/>
+      <inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>""" for i in range(len(joints) + 1))
+    chain = "".join(f"""
+  <joint name={quoteattr(name)} type="{kind}">
+    <parent link="link{i}"/><child link="link{i + 1}"/><origin xyz="0 0 0.2"/>
+    <axis xyz="{'0 0 1' if i % 2 == 0 else '0 1 0'}"/>
+    <limit lower="-2" upper="2" effort="50" velocity="5"/>
+  </joint>""" for i, (name, kind) in enumerate(joints))
+    (folder / "arm.urdf").write_text(f'<robot name="arm">{links}{chain}\n</robot>\n')
+    free = [name for name, _ in joints] if free is None else free
+    names = ", ".join("'" + name + "'" for name in free)   # TOML literal strings
+    n = len(free)
+    (folder / "robot.toml").write_text(f"""name = "{folder.name}"
+description = '{description}'
+model = "impedance"
+[urdf]
+path = "arm.urdf"
+[joints]
+free = [{names}]
+[joints.locked]
+{locked}
+[parameters]
+dt = {{ value = 0.005, unit = "s", source = "test" }}
+kp = {{ value = 20.0, unit = "N*m/rad", source = "test" }}
+kd = {{ value = 1.0, unit = "N*m*s/rad", source = "test" }}
+[start]
+q = {{ value = {[0.1] * n}, unit = "rad", source = "test" }}
+""")
+    return folder
+
+
+@pytest.mark.parametrize("joints,free,locked,message", [
+    ([("j1", "revolute"), ("j2", "prismatic")], None, "",
+     "joint 'j2' \\(JointModelP.\\) is not a revolute joint"),
+    ([("j1", "revolute"), ("j2", "continuous")], None, "", "joint 'j2' .* has nq=2, nv=1"),
+    ([("j1", "revolute"), ("j2", "continuous")], ["j1"],
+     'j2 = { value = 0.0, unit = "rad", source = "test" }', "locks a joint with more than one"),
+    ([("j1", "revolute"), ("j2", "fixed")], None, "", "names 'j2', which is not a joint"),
+    ([("j1", "revolute"), ("j2", "revolute")], ["j1"],
+     'j2 = { value = 2.5, unit = "rad", source = "test" }', "outside the URDF joint limits \\[-2, 2\\]"),
+])
+def test_unsupported_joints_are_named(tmp_path, joints, free, locked, message):
+    folder = write_robot(tmp_path / "arm", joints, free=free, locked=locked)
+    with pytest.raises(RobotFileError, match=message):
+        linmpc.load_robot(folder)
+
+
+@pytest.mark.parametrize("old,new,message", [
+    ('name = "baxter"', "name = 5", "'name' must be str, not int"),
+    ('free = ["right_s0", "right_s1", "right_e0"]', 'free = "right_s0"', "'joints.free' must be list"),
+    ('free = ["right_s0", "right_s1", "right_e0"]', "free = []", "must be a non-empty list"),
+    ('path = "baxter_description', 'paths = "baxter_description', "'urdf.path' is missing"),
+    ('package = "example-robot-data"', 'package = "ros"', "'urdf.package' 'ros' is not supported"),
+    ("dt = { value = 0.0033333333333333335", "dt = { value = inf", "'parameters.dt' must be finite"),
+    ("dt = { value = 0.0033333333333333335", "dt = { value = [0.1, 0.2]",
+     "'parameters.dt' must be a single number"),
+    ("kd = { value = [1.0, 1.0, 0.5]", "kd = { value = [1.0, -1.0, 0.5]", "'parameters.kd' must be non-negative"),
+    ("[parameters]", '[parameters]\nKd = { value = 1.0, unit = "N*m*s/rad", source = "typo" }',
+     "'parameters.Kd' is not a parameter of the impedance model; known: dt, kp, kd"),
+    ("q = { value = [0.0, -0.8726646259971648, 0.8726646259971648]", "q = { value = [true, false, true]",
+     "'start.q' value must be a number"),
+    ('right_e1 = { value = 1.0, unit = "rad", source = "chosen: elbow bent mid-range (paper gives none)" }',
+     "right_e1 = 1.0", "'joints.locked.right_e1' must be dict, not float"),
+    ('right_e1 = { value = 1.0, unit = "rad"', 'right_e1 = { value = [1.0, 2.0], unit = "rad"',
+     "'joints.locked.right_e1' must be a single number"),
+    ('right_e1 = { value = 1.0, unit = "rad"', 'right_e1 = { value = 9.0, unit = "rad"',
+     "'joints.locked.right_e1' is 9 rad, outside the URDF joint limits \\[-0.05, 2.618\\]"),
+    ('right_e1 = { value = 1.0, unit = "rad"', 'right_s0 = { value = 1.0, unit = "rad"',
+     "'joints.locked.right_s0' is also listed as free"),
+    ('description = "Baxter', "description = 5 #", "'description' must be str, not int"),
+    ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = [30.0, 30.0, 1e309]', "'parameters.kp' must be finite"),
+])
+def test_bad_robot_file_values_are_named(tmp_path, old, new, message):
+    folder = tmp_path / "baxter"
+    shutil.copytree(REPO_ROOT / "robots" / "baxter", folder)
+    text = (folder / "robot.toml").read_text()
+    assert old in text
+    (folder / "robot.toml").write_text(text.replace(old, new, 1))
+    with pytest.raises(RobotFileError, match=message):
+        linmpc.load_robot(folder)
+
+
+def code_outside_comments_and_strings(text: str) -> str:
+    """C text with comments, string and character literals removed (what the compiler parses)."""
+    token = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\\n])*"|\'(?:\\.|[^\'\\\n])*\'', re.S)
+    return token.sub(" ", text)
+
+
+def test_names_from_user_files_cannot_inject_c(tmp_path):
+    """URDF joint names and the robot's description with comment ends, quotes and C code in
+    them: the library builds, and no byte of them reaches the compiler outside a comment."""
+    folder = write_robot(tmp_path / "robots" / "evil", [(INJECTION, "revolute"), ("j2 */", "revolute")],
+                         description=INJECTION)
+    rob = linmpc.load_robot(folder)
+    assert rob.joint_names[0] == INJECTION
+    generated = generate(rob, [coupled_problem(rob, horizon=3)], out_dir=tmp_path / "out")
+    make(generated, "fuzz")
+    sources = [p for p in generated.rglob("*") if p.suffix in (".c", ".h")
+               and p.relative_to(generated).parts[0] not in ("osqp", "build")]
+    assert len(sources) > 5
+    for path in sources:
+        code = code_outside_comments_and_strings(path.read_text())
+        assert "system" not in code and "rm -rf" not in code, path
+    header = (generated / "include" / "linmpc_evil.h").read_text()
+    assert "(a* / x\"; system(\"rm -rf /\"); / *)" in header
+
+
+def test_no_shell_commands():
+    """linmpc runs programs with argument lists only: nothing a user names can reach a shell."""
+    pattern = re.compile(r"shell\s*=\s*True|os\.system\(|os\.popen\(|subprocess\.getoutput")
+    sources = [p for folder in ("codegen", "runtime", "linmpc") for p in (REPO_ROOT / folder).rglob("*.py")]
+    assert sources
+    assert [str(p) for p in sources if pattern.search(p.read_text())] == []
+
+
+# --- bad input: the command line ------------------------------------------------------------
+
+@pytest.mark.parametrize("arguments,message", [
+    (["generate", "nosuch"], "unknown robot 'nosuch'"),
+    (["longrun", "nosuch"], "unknown robot 'nosuch'"),
+    (["steps", "baxter", "--methods", "ts,xx"], "unknown method(s) xx; choose from ts, fs, ct"),
+    (["steps", "baxter", "--methods", ","], "unknown method(s) (none)"),
+    (["longrun", "baxter", "--steps", "0"], "0 is not in the range x>=1"),
+    (["longrun", "baxter", "--steps", "many"], "'many' is not a valid integer"),
+    (["longrun", "baxter", "--seed", "-1"], "-1 is not in the range x>=0"),
+    (["simulate", "baxter", "--duration", "0"], "0 is not in the range x>0"),
+])
+def test_bad_command_line_arguments_are_usage_errors(arguments, message):
+    result = CliRunner().invoke(cli, arguments)
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+
+
+def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
+    folder, _ = baxter_real
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(tmp_path)])
+    assert result.exit_code == 1
+    assert "no generated controller for baxter" in result.output and "linmpc generate" in result.output
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(folder.parent),
+                                      "--methods", "ts,nope"])
+    assert result.exit_code == 2
+    assert "unknown method(s) nope; the generated library has ct, fs, ts" in result.output.replace("\n", " ")
+
+
+def test_longrun_command_writes_json(baxter_real, tmp_path):
+    folder, _ = baxter_real
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(folder.parent), "--steps",
+                                      "20", "--methods", "ct", "--json", str(tmp_path / "r.json")])
+    assert result.exit_code == 0, result.output
+    assert "baxter ct: 20 steps, 0 held" in result.output
+    assert (tmp_path / "r.json").read_text().count('"steps": 20') == 2
+
+
+# --- bad input: the Python step APIs ----------------------------------------------------------
+
+def test_controller_step_names_bad_input():
+    rob = robot("baxter")
+    controller = Controller(rob, "ct")
+    x, _ = rob.equilibrium()
+    goal = rob.q_start
+    for bad_x, bad_goal, message in (
+            (x[:-1], goal, r"state x must have shape \(6,\), got \(5,\)"),
+            (x[None, :], goal, r"state x must have shape \(6,\), got \(1, 6\)"),
+            (x, goal[:2], r"q_goal must have shape \(3,\)"),
+            (np.where(np.arange(6) == 4, np.nan, x), goal, r"non-finite entries at \[4\]"),
+            (np.where(np.arange(6) == 0, -np.inf, x), goal, r"non-finite entries at \[0\]"),
+            (x, np.array([np.nan, 0, 0]), "q_goal has non-finite entries"),
+            (x, goal + [0, 0, 10], "q_goal is outside the joint limits for right_e0")):
+        with pytest.raises(ValueError, match=message):
+            controller.step(bad_x, bad_goal)
+
+
+def test_compiled_step_names_bad_input(faults_folder):
+    rob = robot("baxter")
+    controller = CompiledMpc(rob, "twin", faults_folder)
+    x, u0 = rob.equilibrium()
+    goal = rob.q_start
+    for bad_x, bad_goal, message in (
+            (x[:-1], goal, r"x of shape \(6,\) and goal of shape \(3,\), got \(5,\) and \(3,\)"),
+            (x[:, None], goal, r"got \(6, 1\) and \(3,\)"),
+            (x, goal + [-10, 0, 10], "goal is outside the joint limits for right_s0, right_e0"),
+            (["a"] * 6, goal, "could not convert string to float")):
+        with pytest.raises(ValueError, match=message):
+            controller.step(bad_x, bad_goal)
+    # Non-finite values are the C step's to report: the last input is held.
+    u, status, _ = controller.step(x, np.array([np.inf, 0, 0]))
+    assert status == Status.INVALID_ARGUMENT
+    np.testing.assert_array_equal(u, u0)
+    with pytest.raises(GeneratedCodeError, match="has no method 'ts'; it has capped, faulty, faulty_fixed"):
+        CompiledMpc(rob, "ts", faults_folder)
+
+
+# --- long runs --------------------------------------------------------------------------------
+
+SHORT_RUN_STEPS = 2000
+# The C workspaces are static and the loop preallocates: a leak of 512 bytes a step would show.
+RSS_GROWTH_BOUND_KIB = 1024
+
+
+def test_short_long_run(baxter_real):
+    folder, _ = baxter_real
+    result = run_longrun(robot("baxter"), ["ts", "fs", "ct"], SHORT_RUN_STEPS, seed=1, folder=folder)
+    for method, r in result["methods"].items():
+        assert r["nonfinite_inputs"] == r["nonfinite_states"] == 0, method
+        assert r["held"] == 0 and r["statuses"]["OK"] == SHORT_RUN_STEPS, (method, r["statuses"])
+        # every goal but the last (which may be cut short) reached within its 1-2 s
+        assert r["goals_reached"] >= r["goals"] - 1, (method, r)
+        assert r["rss_growth_kib"] < RSS_GROWTH_BOUND_KIB, (method, r["rss_kib"])
+
+
+# --- generated versus reference, over random arguments ----------------------------------------
+
+@st.composite
+def qp_arguments(draw):
+    """(x, goal, u_prev) for baxter: velocities up to 3 rad/s, angles and goals within the limits,
+    the previous input anywhere in a wide band around the equilibrium."""
+    rob = robot("baxter")
+    n = rob.n_joints
+
+    def within(lo, hi):
+        return np.array([draw(st.floats(lo[j], hi[j])) for j in range(n)])
+
+    qd = within(np.full(n, -3.0), np.full(n, 3.0))
+    q = within(rob.q_lower, rob.q_upper)
+    goal = within(rob.q_lower, rob.q_upper)
+    u_prev = rob.equilibrium()[1] + within(np.full(n, -2.0), np.full(n, 2.0))
+    return np.concatenate([qd, q]), goal, u_prev
+
+
+@pytest.mark.parametrize("method", ["ts", "fs", "ct"])
+def test_generated_qp_data_equals_casadi(baxter_real, method):
+    folder, problems = baxter_real
+    reference = next(p for p in problems if p.method == method).qp_data
+    compiled = CompiledLibrary(robot("baxter"), folder).function(f"{method}_qp_data")
+
+    @settings(max_examples=40, deadline=None, derandomize=True)
+    @given(qp_arguments())
+    def check(arguments):
+        for c_out, ref in zip(compiled(*arguments), reference.call(list(arguments))):
+            ref = np.array(ref)
+            np.testing.assert_allclose(c_out, ref, rtol=1e-12,
+                                       atol=1e-12 * max(1.0, np.abs(ref).max()))
+
+    check()
