@@ -205,6 +205,8 @@ class CompiledMpc:
         self._step.restype = _int
         self._reset = self.library.cdll[f"{prefix}_reset"]
         self._reset.argtypes, self._reset.restype = [], None
+        self._set_last_input = self.library.cdll[f"{prefix}_set_last_input"]
+        self._set_last_input.argtypes, self._set_last_input.restype = [ctypes.c_void_p], _int
         self._x = np.zeros(robot.n_states)
         self._goal = np.zeros(self.library.manifest["n_goal"])
         self._u = np.zeros(robot.n_inputs)
@@ -212,6 +214,14 @@ class CompiledMpc:
         self._pointers = (self._x.ctypes.data, self._goal.ctypes.data, self._u.ctypes.data,
                           ctypes.addressof(self.info))
         self.reset()
+
+    def set_last_input(self, u) -> None:
+        """Make u the last input, where the next step's input-rate term starts."""
+        u = np.ascontiguousarray(u, dtype=float)
+        if u.shape != self._u.shape:
+            raise ValueError(f"u must have shape {self._u.shape}, got {u.shape}")
+        if self._set_last_input(u.ctypes.data) != Status.OK:
+            raise ValueError(f"u must be finite, got {u}")
 
     def reset(self) -> None:
         """Forget the warm start; the equilibrium input becomes the last input again."""

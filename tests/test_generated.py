@@ -75,9 +75,11 @@ def test_closed_loop_through_generated_code_matches_python_path(generated, name,
     n = rob.n_joints
     goal = np.clip(rob.q_start + np.deg2rad(10.0), rob.q_lower, rob.q_upper)
     duration = 1.0 if rob.actuation.gravity_compensated else 3.0
-    x_c, _ = rob.equilibrium()
+    # away from the pose the library was generated at: both paths start from the input that
+    # holds the arm where it is (set_last_input in C)
+    start = np.clip(rob.q_start - np.deg2rad(5.0), rob.q_lower, rob.q_upper)
+    x_c, u_prev = rob.equilibrium(start)
     x_p = x_c.copy()
-    u_prev = rob.equilibrium()[1]
     worst_gap, worst_ref = 0.0, 0.0
     scale = 1.0 if rob.actuation.gravity_compensated else 400.0    # rad, or kPa over the range
     for k in range(int(round(duration / rob.dt))):
