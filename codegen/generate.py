@@ -68,6 +68,8 @@ def _model_digest(robot) -> str:
     """Digest of the parameters a Robot holds in memory (``with_changes`` alters them, not its files)."""
     h = hashlib.sha256()
     h.update(repr((robot.name, robot.dt, robot.actuation.name)).encode())
+    # the MPC settings as held in memory (a study may change them without touching the file)
+    h.update(json.dumps(robot.table.get("mpc", {}), sort_keys=True).encode())
     for key in sorted(robot.actuation.values):
         h.update(key.encode())
         h.update(np.ascontiguousarray(robot.actuation.values[key], dtype=float).tobytes())

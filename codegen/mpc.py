@@ -12,7 +12,8 @@ Eq. 39 is tracking (alpha), pressure rate (beta, on both chambers' inputs) and t
 repeat the one before them, by sharing one decision variable (move blocking), so it holds in
 every solution by construction. Inputs are bounded per step: pressures within [p_min, p_max];
 qdes so that the impedance torque Kp (qdes - q0) stays within the URDF's effort limit at the
-measured q0 (the default; ``input_bounds = "none"`` drops it).
+measured q0 (the default; ``input_bounds = "none"`` drops the torque limit and keeps only a
+sanity box: the joint range widened by pi on each side).
 
 Each linearization block becomes one QP in OSQP's form, either
 - condensed: z = the distinct inputs; states eliminated by the prediction; P dense and
@@ -29,7 +30,7 @@ import casadi as ca
 import numpy as np
 
 from .linearization import METHODS, Linearization, make_linearization
-from .qp_problem import OSQP_INFTY, QpProblem
+from .qp_problem import QpProblem
 
 FORMULATIONS = ("condensed", "sparse")
 INPUT_BOUNDS = ("effort", "pressure", "none")
@@ -110,8 +111,10 @@ def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray):
         reach = ca.DM(robot.effort_limit[joints] / robot.actuation.kp[joints])
         q0 = x[list(n + joints)]
         return q0 - reach, q0 + reach
-    size = len(inputs)
-    return ca.DM.ones(size) * -OSQP_INFTY, ca.DM.ones(size) * OSQP_INFTY
+    # "none": no torque limit, but qdes stays within the joint range widened by pi each side, a
+    # box that never binds in operation and keeps an absurd measured state from producing an
+    # absurd command that the next steps' input-rate terms would then chase
+    return (ca.DM(robot.q_lower[joints] - np.pi), ca.DM(robot.q_upper[joints] + np.pi))
 
 
 class _BlockCost:

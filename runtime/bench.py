@@ -39,6 +39,7 @@ from linmpc.codegen.linearization import METHODS, make_linearization
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .controller import PythonQpSolver, StepResult
 from .plant import Plant
+from .cli_types import POSITIVE
 from .robot import REPO_ROOT, load_robot
 
 BENCH_DIR = REPO_ROOT / "build" / "bench"
@@ -463,7 +464,7 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
 
 def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file: Path | None,
               progress: Callable[[str], None] = click.echo, work: Path = BENCH_DIR) -> dict:
-    from .studies.steps import jsonable
+    from .studies.output import jsonable
     start = time.perf_counter()
     rows, skipped = [], {}
     for name in robots:
@@ -526,7 +527,7 @@ def _ints(ctx, param, value):
               show_default=True, help="Steps the peers, the Python paths and the u0 accuracy run on.")
 @click.option("--tests", type=click.IntRange(min=1), default=BenchSettings.tests, show_default=True,
               help="Closed-loop step tests recorded per robot.")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--duration", type=POSITIVE, default=None,
               help="Simulated time per step test, s [default: the robot's step-test duration].")
 @click.option("--work", type=click.Path(file_okay=False, path_type=Path), default=BENCH_DIR,
               show_default=True, help="Generated libraries and chain robots, kept between runs.")

@@ -10,24 +10,10 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .robot import RobotFileError, available_robots, load_robot
+from .cli_types import FINITE, POSITIVE, ROBOT
+from .robot import available_robots, load_robot
 
 
-class RobotType(click.ParamType):
-    """A robot name (folder under robots/) or a path to a robot folder or robot.toml."""
-
-    name = "ROBOT"
-
-    def convert(self, value, param, ctx):
-        if not isinstance(value, str):
-            return value
-        try:
-            return load_robot(value)
-        except RobotFileError as err:
-            self.fail(str(err), param, ctx)
-
-
-ROBOT = RobotType()
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -67,9 +53,9 @@ def info_command(robot):
 
 @cli.command("simulate")
 @click.argument("robot", type=ROBOT)
-@click.option("--step-deg", type=float, default=20.0, show_default=True,
+@click.option("--step-deg", type=FINITE, default=20.0, show_default=True,
               help="Step added to every joint's desired angle (impedance) or held equilibrium input.")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=2.0,
+@click.option("--duration", type=POSITIVE, default=2.0,
               show_default=True, help="Simulated time, s.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path))
@@ -96,14 +82,17 @@ def demo_command(out):
     run_demo(out)
 
 
-from .studies.commands import accuracy_command; cli.add_command(accuracy_command)  # noqa: E402,E702
-from .studies.commands import jacobians_command; cli.add_command(jacobians_command)  # noqa: E402,E702
-from .studies.steps import steps_command; cli.add_command(steps_command)  # noqa: E402,E702
-from .studies.robustness import robustness_command; cli.add_command(robustness_command)  # noqa: E402,E702
-from .generate_command import generate_command; cli.add_command(generate_command)  # noqa: E402,E702
-from .bench import bench_command; cli.add_command(bench_command)  # noqa: E402,E702
-from .longrun import longrun_command; cli.add_command(longrun_command)  # noqa: E402,E702
+# Each study or tool is its own module with one click command.
+from .bench import bench_command  # noqa: E402
+from .generate_command import generate_command  # noqa: E402
+from .longrun import longrun_command  # noqa: E402
+from .studies.commands import accuracy_command, jacobians_command  # noqa: E402
+from .studies.robustness import robustness_command  # noqa: E402
+from .studies.steps import steps_command  # noqa: E402
 
+for command in (accuracy_command, jacobians_command, steps_command, robustness_command,
+                generate_command, bench_command, longrun_command):
+    cli.add_command(command)
 
 def main():
     cli()

@@ -68,7 +68,7 @@ def _changes(old: dict, new: dict, robot) -> list[str]:
     if old.get("urdf") != new["urdf"]:
         changed.append(f"the URDF {robot.urdf_path}")
     if old.get("model") != new["model"]:
-        changed.append("the robot's parameters (masses, inertias, actuation)")
+        changed.append("the robot's parameters (masses, inertias, actuation, MPC settings)")
     old_code, new_code = old.get("codegen", {}), new["codegen"]
     changed += [f"codegen/{name}" for name in sorted(set(old_code) | set(new_code))
                 if old_code.get(name) != new_code.get(name)]

@@ -17,9 +17,10 @@ from .controller import generated_is_current
 from .generate_command import generate_robot
 from .robot import load_robot
 from .studies import accuracy
+from .studies.output import write_json
 from .studies.robustness import plot_robustness, robustness_tables, run_robustness
 from .studies.steps import (METHOD_LABELS, metrics_table, plot_responses, run_steps, step_tests,
-                            steps_result, timing_table, with_input_bounds, write_json)
+                            steps_result, timing_table, with_input_bounds)
 
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 METHODS = ("ts", "fs", "ct")

@@ -14,7 +14,7 @@ from pathlib import Path
 import casadi as ca
 import click
 
-from .cli import ROBOT
+from .cli_types import ROBOT
 
 # What each method linearizes by, the name of its emitted linearization Function; the
 # discretization is "<name>_zoh". FS and CT share the state-space form (and its C).

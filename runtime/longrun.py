@@ -17,7 +17,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .cli import ROBOT
+from .cli_types import ROBOT
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .plant import Plant
 

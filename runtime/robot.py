@@ -28,6 +28,7 @@ else:  # pragma: no cover
 REPO_ROOT = Path(__file__).resolve().parent.parent
 ROBOTS_DIR = Path(os.environ.get("LINMPC_ROBOTS", REPO_ROOT / "robots"))
 ROBOT_FILE = "robot.toml"
+MAX_DT = 1.0   # s
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 
 
@@ -154,6 +155,9 @@ class Robot:
 
         n = self.n_joints
         self.dt = float(r.quantity("parameters.dt", "s", None, allow_zero=False)[0])
+        if self.dt > MAX_DT:
+            r.fail("parameters.dt", f"is {self.dt} s; a control period above {MAX_DT} s is not a "
+                                    "real-time controller (and the plant would take forever)")
         cls = MODELS[model_kind]
         values = {}
         for key, spec in cls.parameters.items():

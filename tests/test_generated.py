@@ -104,3 +104,19 @@ def test_generation_time_is_reported(generated, capsys):
         for name, (_, _, seconds) in generated.items():
             print(f"\n  generate + build {name}: {seconds:.1f} s")
     assert all(seconds > 0 for _, _, seconds in generated.values())
+
+
+def test_changed_mpc_settings_make_the_library_stale(generated):
+    """A model whose MPC settings differ in memory (as a study's override does) must not run the
+    library generated from the file: the compiled backend refuses it, auto falls back to Python."""
+    import copy
+
+    from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError
+    folder, _, _ = generated["baxter"]
+    changed = copy.copy(robot("baxter"))
+    changed.table = copy.deepcopy(changed.table)
+    changed.table["mpc"]["input_bounds"] = "effort"
+    with pytest.raises(GeneratedCodeError, match="MPC settings"):
+        CompiledMpc(changed, "ct", folder)
+    assert Controller(changed, "ct", folder=folder).backend.name == "python"
+    assert Controller(robot("baxter"), "ct", folder=folder).backend.name == "compiled"

@@ -347,7 +347,11 @@ def test_no_shell_commands():
     (["longrun", "baxter", "--steps", "0"], "0 is not in the range x>=1"),
     (["longrun", "baxter", "--steps", "many"], "'many' is not a valid integer"),
     (["longrun", "baxter", "--seed", "-1"], "-1 is not in the range x>=0"),
-    (["simulate", "baxter", "--duration", "0"], "0 is not in the range x>0"),
+    (["simulate", "baxter", "--duration", "0"], "'0' must be positive"),
+    (["simulate", "baxter", "--duration", "nan"], "'nan' is not finite"),
+    (["steps", "baxter", "--duration", "inf"], "'inf' is not finite"),
+    (["simulate", "baxter", "--step-deg", "nan"], "'nan' is not finite"),
+    (["accuracy", "baxter", "--dt", "-0.1"], "'-0.1' must be positive"),
 ])
 def test_bad_command_line_arguments_are_usage_errors(arguments, message):
     result = CliRunner().invoke(cli, arguments)

@@ -1,43 +1,26 @@
-"""The studies' click commands, registered in runtime/cli.py.
-
-They load the robot themselves (rather than importing cli's ROBOT type) so that importing a study
-never imports the CLI module that registers it.
-"""
+"""The accuracy and jacobians studies' click commands, registered in runtime/cli.py."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
 
-from ..robot import RobotFileError, load_robot
+from ..cli_types import POSITIVE, ROBOT
 from . import accuracy, jacobians
-
-
-def _robot(ctx, param, value):
-    try:
-        return load_robot(value)
-    except RobotFileError as err:
-        raise click.BadParameter(str(err), ctx, param) from None
-
-
-def _write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1))
-    click.echo(f"wrote {path}")
+from .output import write_json
 
 
 @click.command("accuracy")
-@click.argument("robot", callback=_robot)
+@click.argument("robot", type=ROBOT)
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Write the errors (per method and joint, per horizon, horizon sweep) here.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Fig. 3-style PNG; the horizon-growth plot goes beside it as *_horizons.png.")
 @click.option("--horizon", type=click.IntRange(min=1), default=accuracy.PAPER_HORIZON,
               show_default=True, help="Prediction steps between restarts from the true state.")
-@click.option("--dt", type=click.FloatRange(min=0, min_open=True), default=accuracy.PAPER_DT,
+@click.option("--dt", type=POSITIVE, default=accuracy.PAPER_DT,
               show_default=True, help="Prediction step, s (the paper's Fig. 3 used 0.005 s).")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True),
+@click.option("--duration", type=POSITIVE,
               default=accuracy.DEFAULT_DURATION, show_default=True,
               help="Simulated time, s; only whole horizons are evaluated.")
 def accuracy_command(robot, json_file, plot_file, horizon, dt, duration):
@@ -50,7 +33,8 @@ def accuracy_command(robot, json_file, plot_file, horizon, dt, duration):
     result = study.to_json()
     click.echo(accuracy.format_table(result))
     if json_file:
-        _write_json(json_file, result)
+        write_json(json_file, result)
+        click.echo(f"wrote {json_file}")
     if plot_file:
         accuracy.plot_predictions(study, plot_file)
         sweep_file = accuracy.horizon_plot_path(plot_file)
@@ -59,7 +43,7 @@ def accuracy_command(robot, json_file, plot_file, horizon, dt, duration):
 
 
 @click.command("jacobians")
-@click.argument("robot", callback=_robot)
+@click.argument("robot", type=ROBOT)
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--samples", type=click.IntRange(min=1), default=jacobians.DEFAULT_SAMPLES,
               show_default=True, help="Random states to compare the Jacobians at.")
@@ -68,4 +52,5 @@ def jacobians_command(robot, json_file, samples):
     result = jacobians.run_jacobian_study(robot, samples=samples, progress=click.echo)
     click.echo(jacobians.format_table(result))
     if json_file:
-        _write_json(json_file, result)
+        write_json(json_file, result)
+        click.echo(f"wrote {json_file}")

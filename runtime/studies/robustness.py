@@ -21,8 +21,10 @@ import numpy as np
 from ..robot import Robot
 from linmpc.codegen.mpc import INPUT_BOUNDS
 
-from .steps import (METHOD_LABELS, metrics_table, methods_option, plot_responses, robot_argument,
-                    run_steps, step_tests, steps_result, with_input_bounds, write_json)
+from ..cli_types import ROBOT
+from .output import write_json
+from .steps import (METHOD_LABELS, metrics_table, methods_option, plot_responses, run_steps,
+                    step_tests, steps_result, with_input_bounds)
 
 INERTIA_SCALES = (0.25, 0.5, 1.0, 1.5, 2.0)
 KD_FACTOR = 3.0
@@ -123,7 +125,7 @@ def plot_robustness(robot: Robot, all_runs: dict, path: Path) -> Path:
 
 
 @click.command("robustness")
-@click.argument("robot", callback=robot_argument)
+@click.argument("robot", type=ROBOT)
 @click.option("--methods", default="ts,fs,ct", show_default=True, callback=methods_option,
               help="Comma-separated methods.")
 @click.option("--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,

@@ -18,7 +18,6 @@ The step tests, per robot (degrees; every joint steps in every test):
 from __future__ import annotations
 
 import copy
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +31,9 @@ from linmpc.codegen.mpc import INPUT_BOUNDS
 
 from ..controller import Controller
 from ..plant import Plant
-from ..robot import Robot, RobotFileError, load_robot
+from ..cli_types import POSITIVE, ROBOT
+from ..robot import Robot
+from .output import write_json
 from .closed_loop import ClosedLoopRun, run_closed_loop
 from .metrics import METRIC_NAMES
 
@@ -248,35 +249,7 @@ def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, tit
     plt.close(fig)
 
 
-def jsonable(value):
-    """numpy to lists, non-finite floats to null (JSON has no NaN)."""
-    if isinstance(value, dict):
-        return {k: jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [jsonable(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
-def write_json(path: Path, data: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(jsonable(data), indent=1))
-
-
 # --- command -----------------------------------------------------------------------------------
-
-def robot_argument(ctx, param, value):
-    try:
-        return load_robot(value)
-    except RobotFileError as err:
-        raise click.BadParameter(str(err), ctx, param) from None
-
 
 def methods_option(ctx, param, value):
     methods = [m.strip() for m in value.split(",") if m.strip()]
@@ -288,13 +261,13 @@ def methods_option(ctx, param, value):
 
 
 @click.command("steps")
-@click.argument("robot", callback=robot_argument)
+@click.argument("robot", type=ROBOT)
 @click.option("--methods", default="ts,fs,ct", show_default=True, callback=methods_option,
               help="Comma-separated methods.")
 @click.option("--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
               help="Override the robot file's MPC input bounds (baxter: 'none' is the paper's "
                    "torque-unlimited simulation).")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--duration", type=POSITIVE, default=None,
               help="Simulated time per test, s (default per robot: baxter 1, baxter7 1.5, nightcrawler 4).")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Write metrics per method and link, per test, and step times here.")

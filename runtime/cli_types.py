@@ -1,0 +1,47 @@
+"""Click parameter types shared by the ``linmpc`` commands (kept apart from cli.py so that a
+command module can be imported on its own)."""
+from __future__ import annotations
+
+import math
+
+import click
+
+from .robot import RobotFileError, load_robot
+
+
+class RobotType(click.ParamType):
+    """A robot name (folder under robots/) or a path to a robot folder or robot.toml."""
+
+    name = "ROBOT"
+
+    def convert(self, value, param, ctx):
+        if not isinstance(value, str):
+            return value
+        try:
+            return load_robot(value)
+        except RobotFileError as err:
+            self.fail(str(err), param, ctx)
+
+
+class FiniteFloat(click.ParamType):
+    """A finite number (click's FloatRange lets nan and inf through), optionally > 0."""
+
+    def __init__(self, positive: bool = False):
+        self.positive = positive
+        self.name = "POSITIVE_FLOAT" if positive else "FLOAT"
+
+    def convert(self, value, param, ctx):
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not finite", param, ctx)
+        if self.positive and number <= 0:
+            self.fail(f"{value!r} must be positive", param, ctx)
+        return number
+
+
+ROBOT = RobotType()
+FINITE = FiniteFloat()
+POSITIVE = FiniteFloat(positive=True)
