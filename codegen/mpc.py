@@ -13,7 +13,7 @@ repeat the one before them, by sharing one decision variable (move blocking), so
 every solution by construction. Inputs are bounded per step: pressures within [p_min, p_max];
 qdes so that the impedance torque Kp (qdes - q0) stays within the URDF's effort limit at the
 measured q0 (the default; ``input_bounds = "none"`` drops the torque limit and keeps only a
-sanity box: the joint range widened by pi on each side).
+sanity box: the joint range widened by 50 rad on each side).
 
 Each linearization block becomes one QP in OSQP's form, either
 - condensed: z = the distinct inputs; states eliminated by the prediction; P dense and
@@ -33,6 +33,7 @@ from .linearization import METHODS, Linearization, make_linearization
 from .qp_problem import QpProblem
 
 FORMULATIONS = ("condensed", "sparse")
+QDES_SANITY_MARGIN_RAD = 50.0
 INPUT_BOUNDS = ("effort", "pressure", "none")
 WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 # Above this many scalar operations the QP data stay an MX graph (compile time grows with the
@@ -111,10 +112,11 @@ def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray):
         reach = ca.DM(robot.effort_limit[joints] / robot.actuation.kp[joints])
         q0 = x[list(n + joints)]
         return q0 - reach, q0 + reach
-    # "none": no torque limit, but qdes stays within the joint range widened by pi each side, a
-    # box that never binds in operation and keeps an absurd measured state from producing an
-    # absurd command that the next steps' input-rate terms would then chase
-    return (ca.DM(robot.q_lower[joints] - np.pi), ca.DM(robot.q_upper[joints] + np.pi))
+    # "none": no torque limit, but qdes stays within the joint range widened by a margin far
+    # beyond any useful command (CT's unbounded steps reach ~5 rad past the limits), so an absurd
+    # measured state cannot produce an absurd command that later input-rate terms would chase
+    margin = QDES_SANITY_MARGIN_RAD
+    return (ca.DM(robot.q_lower[joints] - margin), ca.DM(robot.q_upper[joints] + margin))
 
 
 class _BlockCost:

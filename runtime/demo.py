@@ -135,6 +135,17 @@ def _seven_dof_findings(result: dict, three_dof: dict) -> list[str]:
     return lines
 
 
+def step_study(robot, out: Path, name: str, title: str | None = None) -> dict:
+    """Every method on the robot's step tests: ``<name>.json`` and, with a title, ``<name>.png``."""
+    tests = step_tests(robot)
+    runs = run_steps(robot, METHODS, tests, progress=click.echo)
+    result = steps_result(robot, runs, tests)
+    write_json(out / f"{name}.json", result)
+    if title:
+        plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png", title)
+    return result
+
+
 def run_demo(out: Path) -> None:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -175,16 +186,9 @@ def run_demo(out: Path) -> None:
     stamp("step tests: baxter (Table I, Fig. 4)")
     baxter = load_robot("baxter")      # unbounded qdes, as in the paper (its robot file says why)
     tests = step_tests(baxter)
-    runs = run_steps(baxter, METHODS, tests, progress=say)
-    baxter_result = steps_result(baxter, runs, tests)
-    write_json(out / "steps_baxter.json", baxter_result)
-    plot_responses(baxter, {m: r[0] for m, r in runs.items()}, out / "steps_baxter.png",
-                   "baxter: MPC on three links (Fig. 4 step)")
+    baxter_result = step_study(baxter, out, "steps_baxter", "baxter: MPC on three links (Fig. 4 step)")
     stamp("step tests: baxter with the URDF effort limit")
-    bounded = with_input_bounds(baxter, "effort")
-    bounded_runs = run_steps(bounded, METHODS, tests, progress=say)
-    bounded_result = steps_result(bounded, bounded_runs, tests)
-    write_json(out / "steps_baxter_effort_bounded.json", bounded_result)
+    bounded_result = step_study(with_input_bounds(baxter, "effort"), out, "steps_baxter_effort_bounded")
     report += ["## Baxter step tests (Sec. VI, Table I, Fig. 4)", "",
                "Mean over the four step tests: " + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})"
                                                           for t in tests) + ".",
@@ -212,12 +216,7 @@ def run_demo(out: Path) -> None:
 
     stamp("Nightcrawler (Sec. VIII-B, Fig. 8)")
     nc = load_robot("nightcrawler")
-    nc_tests = step_tests(nc)
-    nc_runs = run_steps(nc, METHODS, nc_tests, progress=say)
-    nc_result = steps_result(nc, nc_runs, nc_tests)
-    write_json(out / "nightcrawler.json", nc_result)
-    plot_responses(nc, {m: r[0] for m, r in nc_runs.items()}, out / "nightcrawler.png",
-                   "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)")
+    nc_result = step_study(nc, out, "nightcrawler", "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)")
     report += ["## Nightcrawler (Sec. VIII-B, Fig. 8)", "",
                "Stand-in parameters (robots/nightcrawler/robot.toml); mean over four step tests, the first "
                "Fig. 8's 30/20/30 deg.", "",
@@ -226,12 +225,7 @@ def run_demo(out: Path) -> None:
 
     stamp("7 DoF: baxter7 (Sec. VIII-A)")
     b7 = load_robot("baxter7")
-    b7_tests = step_tests(b7)
-    b7_runs = run_steps(b7, METHODS, b7_tests, progress=say)
-    b7_result = steps_result(b7, b7_runs, b7_tests)
-    write_json(out / "steps_baxter7.json", b7_result)
-    plot_responses(b7, {m: r[0] for m, r in b7_runs.items()}, out / "steps_baxter7.png",
-                   "baxter7: all seven joints stepping 20 deg")
+    b7_result = step_study(b7, out, "steps_baxter7", "baxter7: all seven joints stepping 20 deg")
     report += ["## 7-DoF Baxter (Sec. VIII-A)", "",
                metrics_table([(METHOD_LABELS[m], s) for m, s in b7_result["methods"].items()], b7.joint_names),
                "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
