@@ -130,7 +130,7 @@ def _seven_dof_findings(result: dict, three_dof: dict) -> list[str]:
                      f"mean rise {_mean(s['rise_s']):.3f} s, mean overshoot {_mean(s['overshoot_pct']):.1f} %.")
     if {"ts", "ct"} <= set(result["methods"]):
         ts, ct = (result["methods"][m]["step_time_ms"]["median"] for m in ("ts", "ct"))
-        lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's at 7 DoF (Python OSQP path). The paper "
+        lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's at 7 DoF (generated C). The paper "
                      "ran only CT on the 7-DoF arm because TS and FS did not scale.")
     return lines
 
