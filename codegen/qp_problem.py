@@ -61,5 +61,14 @@ class QpProblem:
     def n_inputs(self) -> int:
         return self.qp_data.size1_in(2)
 
+    def split(self, data) -> list[tuple[np.ndarray, ...]]:
+        """``qp_data``'s outputs cut into blocks: (P nonzeros, q, A nonzeros, l, u) each."""
+        p_all, q_all, a_all, l_all, u_all = (np.array(v, dtype=float).ravel() for v in data)
+        nnz_p, nnz_a = self.P_sparsity.nnz(), self.A_sparsity.nnz()
+        nv, nc = self.n_variables, self.n_constraints
+        return [(p_all[b * nnz_p:(b + 1) * nnz_p], q_all[b * nv:(b + 1) * nv],
+                 a_all[b * nnz_a:(b + 1) * nnz_a], l_all[b * nc:(b + 1) * nc],
+                 u_all[b * nc:(b + 1) * nc]) for b in range(self.n_blocks)]
+
 
 OSQP_INFTY = 1e30

@@ -261,7 +261,7 @@ def make_peers(robot, problem, progress):
 
 
 def time_peer(peer, problem, qps, robot, cpu):
-    from .peers import CvxpyOsqp, split_blocks
+    from .peers import CvxpyOsqp
     lin = make_linearization(robot, problem.method) if isinstance(peer, CvxpyOsqp) else None
     times, u0, iterations, failures = [], [], [], 0
     with pinned(cpu):
@@ -269,7 +269,7 @@ def time_peer(peer, problem, qps, robot, cpu):
             if lin is not None:
                 blocks = lin.evaluate(x, u_prev)
                 bounds = [(lo[:len(inputs)], hi[:len(inputs)]) for (_, _, _, lo, hi), inputs
-                          in zip(split_blocks(problem, data), problem.input_map)]
+                          in zip(problem.split(data), problem.input_map)]
                 t = time.perf_counter()
                 u, it, ok = peer.solve(blocks, x, goal, u_prev, bounds)
             else:

@@ -47,15 +47,9 @@ class PythonQpSolver:
     def solve(self, data) -> list[tuple[np.ndarray, str, int]]:
         """Solve every block; (solution, status, iterations) each."""
         pr = self.problem
-        p_all, q_all, a_all, l_all, u_all = (np.array(v, dtype=float).ravel() for v in data)
-        nnz_p, nnz_a = pr.P_sparsity.nnz(), pr.A_sparsity.nnz()
         nv, nc = pr.n_variables, pr.n_constraints
         results = []
-        for b in range(pr.n_blocks):
-            px = p_all[b * nnz_p:(b + 1) * nnz_p]
-            ax = a_all[b * nnz_a:(b + 1) * nnz_a]
-            q = q_all[b * nv:(b + 1) * nv]
-            lo, hi = l_all[b * nc:(b + 1) * nc], u_all[b * nc:(b + 1) * nc]
+        for b, (px, q, ax, lo, hi) in enumerate(pr.split(data)):
             # OSQP raises on l > u at setup and silently keeps the old bounds at update, so
             # crossed bounds are reported here as the infeasible QP they are.
             if np.any(lo > hi):

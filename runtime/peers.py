@@ -15,16 +15,6 @@ from linmpc.codegen.qp_problem import OSQP_INFTY, QpProblem
 from .controller import PythonQpSolver
 
 
-def split_blocks(problem: QpProblem, data):
-    """Per block: (P upper nonzeros, q, A nonzeros, l, u) as numpy arrays."""
-    p_all, q_all, a_all, l_all, u_all = (np.array(v, dtype=float).ravel() for v in data)
-    nnz_p, nnz_a = problem.P_sparsity.nnz(), problem.A_sparsity.nnz()
-    nv, nc = problem.n_variables, problem.n_constraints
-    return [(p_all[b * nnz_p:(b + 1) * nnz_p], q_all[b * nv:(b + 1) * nv],
-             a_all[b * nnz_a:(b + 1) * nnz_a], l_all[b * nc:(b + 1) * nc],
-             u_all[b * nc:(b + 1) * nc]) for b in range(problem.n_blocks)]
-
-
 def first_inputs(problem: QpProblem, solutions) -> np.ndarray:
     u = np.empty(problem.n_inputs)
     for z, inputs in zip(solutions, problem.input_map):
@@ -80,7 +70,7 @@ class CasadiConic:
 
     def solve(self, data):
         solutions, iterations, ok = [], 0, True
-        for b, (px, q, ax, lo, hi) in enumerate(split_blocks(self.problem, data)):
+        for b, (px, q, ax, lo, hi) in enumerate(self.problem.split(data)):
             args = {"h": ca.DM(self.h_sparsity, px[self.h_from_p]), "g": q,
                     "a": ca.DM(self.a_sparsity, ax),
                     "lba": np.where(lo <= -OSQP_INFTY, -np.inf, lo),

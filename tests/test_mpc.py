@@ -30,12 +30,11 @@ def moving_state(rob, seed, reach=0.4):
 
 
 def blocks_of(pr, data):
-    p, q, a, lo, hi = (np.array(v, dtype=float).ravel() for v in data)
-    nnz_p, nnz_a, nv, nc = pr.P_sparsity.nnz(), pr.A_sparsity.nnz(), pr.n_variables, pr.n_constraints
-    for b in range(pr.n_blocks):
-        pm = sp.csc_matrix((p[b * nnz_p:(b + 1) * nnz_p], pr.P_sparsity.row(), pr.P_sparsity.colind()), (nv, nv))
-        am = sp.csc_matrix((a[b * nnz_a:(b + 1) * nnz_a], pr.A_sparsity.row(), pr.A_sparsity.colind()), (nc, nv))
-        yield pm, q[b * nv:(b + 1) * nv], am, lo[b * nc:(b + 1) * nc], hi[b * nc:(b + 1) * nc]
+    nv, nc = pr.n_variables, pr.n_constraints
+    for px, q, ax, lo, hi in pr.split(data):
+        pm = sp.csc_matrix((px, pr.P_sparsity.row(), pr.P_sparsity.colind()), (nv, nv))
+        am = sp.csc_matrix((ax, pr.A_sparsity.row(), pr.A_sparsity.colind()), (nc, nv))
+        yield pm, q, am, lo, hi
 
 
 def solve_accurately(pm, q, am, lo, hi):
