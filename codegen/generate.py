@@ -408,6 +408,28 @@ def _replace(staging: Path, target: Path) -> None:
         os.rename(staging, target)
 
 
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # someone else's process: alive
+        return True
+    return True
+
+
+def remove_abandoned_stagings(out_dir: Path, robot_name: str) -> list[Path]:
+    """Delete staging folders of ``robot_name`` left by generations whose process is gone
+    (killed mid-way); those of running generations stay. Returns what was removed."""
+    removed = []
+    for path in Path(out_dir).glob(f".{robot_name}.*.partial"):
+        owner = path.name[len(robot_name) + 2:].split(".")[0]
+        if owner.isdigit() and not _process_alive(int(owner)):
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    return removed
+
+
 def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
              extra_functions=()) -> Path:
     """Generate and build ``<out_dir>/<robot.name>/`` (default: the repository's generated/).
@@ -417,8 +439,11 @@ def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
     """
     out_dir = Path(out_dir) if out_dir is not None else GENERATED_DIR
     out_dir.mkdir(parents=True, exist_ok=True)
-    # A hidden sibling: the runtime never loads it, and the final rename stays on one filesystem.
-    staging = Path(tempfile.mkdtemp(prefix=f".{robot.name}.", suffix=".partial", dir=out_dir))
+    remove_abandoned_stagings(out_dir, robot.name)
+    # A hidden sibling named after this process: the runtime never loads it, the final rename
+    # stays on one filesystem, and a later run can tell when its owner died mid-generation.
+    staging = Path(tempfile.mkdtemp(prefix=f".{robot.name}.{os.getpid()}.", suffix=".partial",
+                                    dir=out_dir))
     try:
         start = time.perf_counter()
         manifest = write_sources(robot, problems, staging, extra_functions)

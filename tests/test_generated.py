@@ -120,3 +120,21 @@ def test_changed_mpc_settings_make_the_library_stale(generated):
         CompiledMpc(changed, "ct", folder)
     assert Controller(changed, "ct", folder=folder).backend.name == "python"
     assert Controller(robot("baxter"), "ct", folder=folder).backend.name == "compiled"
+
+
+def test_abandoned_staging_folders_are_removed(tmp_path):
+    """A generation killed mid-way leaves its hidden staging folder; the next one removes it,
+    but not a staging folder whose generating process is still running."""
+    import os
+    import subprocess
+
+    from linmpc.codegen.generate import remove_abandoned_stagings
+    finished = subprocess.Popen(["true"])
+    finished.wait()              # its pid now names no process
+    abandoned = tmp_path / f".baxter.{finished.pid}.x1.partial"
+    running = tmp_path / f".baxter.{os.getpid()}.x2.partial"
+    other_robot = tmp_path / f".ur5.{finished.pid}.x3.partial"
+    for folder in (abandoned, running, other_robot):
+        folder.mkdir()
+    assert remove_abandoned_stagings(tmp_path, "baxter") == [abandoned]
+    assert not abandoned.exists() and running.exists() and other_robot.exists()
