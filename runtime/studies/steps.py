@@ -265,8 +265,8 @@ def methods_option(ctx, param, value):
 @click.option("--methods", default="ts,fs,ct", show_default=True, callback=methods_option,
               help="Comma-separated methods.")
 @click.option("--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
-              help="Override the robot file's MPC input bounds (baxter: 'none' is the paper's "
-                   "torque-unlimited simulation).")
+              help="Override the robot file's MPC input bounds (baxter's file says 'none', the "
+                   "paper's torque-unlimited simulation; 'effort' keeps Kp (qdes - q) in the URDF limit).")
 @click.option("--duration", type=POSITIVE, default=None,
               help="Simulated time per test, s (default per robot: baxter 1, baxter7 1.5, nightcrawler 4).")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
