@@ -42,6 +42,16 @@ class FiniteFloat(click.ParamType):
         return number
 
 
+def parse_methods(text: str, allowed, offered: str = "choose from") -> list[str]:
+    """Comma-separated method names, each one of ``allowed``; a usage error lists them."""
+    methods = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in allowed]
+    if unknown or not methods:
+        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
+                                 f"{offered} {', '.join(allowed)}", param_hint="'--methods'")
+    return methods
+
+
 ROBOT = RobotType()
 FINITE = FiniteFloat()
 POSITIVE = FiniteFloat(positive=True)

@@ -161,7 +161,6 @@ class Controller:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.robot = robot
         self.method = method
-        self.problem = build_problem(robot, method, formulation)
         if backend == "auto":
             current = formulation is None and generated_is_current(robot, method, folder)
             backend = "compiled" if current else "python"
@@ -171,7 +170,8 @@ class Controller:
                                  "drop formulation= or use backend='python'")
             self.backend = CompiledBackend(robot, method, folder)
         else:
-            self.backend = PythonBackend(robot, self.problem)
+            # the QP data Function is only built where Python evaluates it
+            self.backend = PythonBackend(robot, build_problem(robot, method, formulation))
 
     def reset(self):
         self.backend.reset()

@@ -17,7 +17,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .cli_types import ROBOT
+from .cli_types import ROBOT, parse_methods
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .plant import Plant
 
@@ -152,12 +152,7 @@ def longrun_command(robot, steps, methods, seed, out, json_file):
         available = list(CompiledLibrary(robot, folder).manifest["methods"])
     except GeneratedCodeError as err:
         raise click.ClickException(str(err)) from None
-    chosen = available if methods is None else [m.strip() for m in methods.split(",") if m.strip()]
-    unknown = [m for m in chosen if m not in available]
-    if unknown or not chosen:
-        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; the "
-                                 f"generated library has {', '.join(available)}",
-                                 param_hint="'--methods'")
+    chosen = available if methods is None else parse_methods(methods, available, "the generated library has")
     result = run_longrun(robot, chosen, steps, seed, folder, progress=click.echo)
     for line in summary_lines(result):
         click.echo(line)

@@ -70,7 +70,7 @@ def test_nightcrawler_pressures_within_bounds_and_last_five_held_in_every_soluti
     for _ in range(int(0.6 / r.dt)):
         step = c.step(x, test.goal)
         assert step.ok, step.status
-        for z, inputs in zip(c.backend.solver.last_solutions, c.problem.input_map):
+        for z, inputs in zip(c.backend.solver.last_solutions, c.backend.problem.input_map):
             m = len(inputs)
             # the QP's inputs are the distinct ones; the horizon's inputs are rebuilt from them
             sequence = np.array([np.asarray(u, dtype=float) for u in

@@ -19,11 +19,9 @@ import click
 import numpy as np
 
 from ..robot import Robot
-from linmpc.codegen.mpc import INPUT_BOUNDS
 
-from ..cli_types import ROBOT
 from .output import write_json
-from .steps import (METHOD_LABELS, metrics_table, methods_option, plot_responses, run_steps,
+from .steps import (METHOD_LABELS, closed_loop_arguments, metrics_table, plot_responses, run_steps,
                     step_tests, steps_result, with_input_bounds)
 
 INERTIA_SCALES = (0.25, 0.5, 1.0, 1.5, 2.0)
@@ -125,11 +123,7 @@ def plot_robustness(robot: Robot, all_runs: dict, path: Path) -> Path:
 
 
 @click.command("robustness")
-@click.argument("robot", type=ROBOT)
-@click.option("--methods", default="ts,fs,ct", show_default=True, callback=methods_option,
-              help="Comma-separated methods.")
-@click.option("--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
-              help="Override the robot file's MPC input bounds (as for `linmpc steps`).")
+@closed_loop_arguments
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Write stability and metrics per variant, method and link here.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),

@@ -31,7 +31,7 @@ from linmpc.codegen.mpc import INPUT_BOUNDS
 
 from ..controller import Controller
 from ..plant import Plant
-from ..cli_types import POSITIVE, ROBOT
+from ..cli_types import POSITIVE, ROBOT, parse_methods
 from ..robot import Robot
 from .output import write_json
 from .closed_loop import ClosedLoopRun, run_closed_loop
@@ -251,22 +251,20 @@ def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, tit
 
 # --- command -----------------------------------------------------------------------------------
 
-def methods_option(ctx, param, value):
-    methods = [m.strip() for m in value.split(",") if m.strip()]
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown or not methods:
-        raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
-                                 f"choose from {', '.join(METHODS)}", ctx, param)
-    return methods
+def closed_loop_arguments(command):
+    """ROBOT, --methods and --input-bounds: what every closed-loop study command takes."""
+    command = click.option(
+        "--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
+        help="Override the robot file's MPC input bounds (baxter's file says 'none', the paper's "
+             "torque-unlimited simulation; 'effort' keeps Kp (qdes - q) in the URDF limit).")(command)
+    command = click.option(
+        "--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
+        callback=lambda ctx, param, value: parse_methods(value, METHODS))(command)
+    return click.argument("robot", type=ROBOT)(command)
 
 
 @click.command("steps")
-@click.argument("robot", type=ROBOT)
-@click.option("--methods", default="ts,fs,ct", show_default=True, callback=methods_option,
-              help="Comma-separated methods.")
-@click.option("--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
-              help="Override the robot file's MPC input bounds (baxter's file says 'none', the "
-                   "paper's torque-unlimited simulation; 'effort' keeps Kp (qdes - q) in the URDF limit).")
+@closed_loop_arguments
 @click.option("--duration", type=POSITIVE, default=None,
               help="Simulated time per test, s (default per robot: baxter 1, baxter7 1.5, nightcrawler 4).")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
