@@ -63,8 +63,23 @@ def zoh(a, b, dt: float, squarings: int):
     return phi, gamma
 
 
+def zoh_function(a_sparsity: ca.Sparsity, b_sparsity: ca.Sparsity, dt: float,
+                 squarings: int) -> ca.Function:
+    """``zoh`` as a Function of matrix operations that callers keep as one call, never inlined.
+
+    Its C is a few kilobytes of loops over dense products. Inlined into scalar SX code it is
+    ~10^5 straight-line instructions (14 states): as fast in a hot loop, but the rest of a control
+    step evicts it from the instruction cache, and cold it runs 4x slower (measured).
+    """
+    a, b = ca.MX.sym("A", a_sparsity), ca.MX.sym("B", b_sparsity)
+    return ca.Function("zoh", [a, b], list(zoh(a, b, dt, squarings)), ["A", "B"], ["Ad", "Gamma"],
+                       {"never_inline": True})
+
+
 def zoh_affine(a, b, w, dt: float, squarings: int):
-    """(Ad, Bd, cd) of xdot = A x + B u + w with u and w held over the step."""
+    """(Ad, Bd, cd) of xdot = A x + B u + w with u and w held over the step, by one call of
+    ``zoh_function`` (any CasADi type, numeric included)."""
     m = b.shape[1]
-    ad, gamma = zoh(a, ca.horzcat(b, w), dt, squarings)
+    bw = ca.horzcat(b, w)
+    ad, gamma = zoh_function(a.sparsity(), bw.sparsity(), dt, squarings)(a, bw)
     return ad, gamma[:, :m], gamma[:, m]

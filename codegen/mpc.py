@@ -283,7 +283,15 @@ def build_problem(robot, method: str, formulation: str | None = None,
     return QpProblem(robot=robot.name, method=method, qp_data=qp_data, P_sparsity=p_pattern,
                      A_sparsity=a_pattern, n_blocks=len(blocks), input_map=input_map,
                      matrices_change=matrices_change, horizon=settings.horizon,
-                     osqp_settings=dict(settings.osqp_settings))
+                     osqp_settings=dict(settings.osqp_settings),
+                     stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
+
+
+def _stages(settings, n_states: int, n_inputs: int) -> tuple[tuple[int, int], ...]:
+    """The stage layout ``_block_qp`` gives z and the constraint rows: the distinct inputs (and
+    their bound rows), then for the sparse form the predicted states (and the dynamics rows)."""
+    inputs = (settings.horizon - settings.hold_last, n_inputs)
+    return (inputs,) if settings.formulation == "condensed" else (inputs, (settings.horizon, n_states))
 
 
 def build_problems(robot, methods=tuple(METHODS)) -> list[QpProblem]:

@@ -32,6 +32,10 @@ class QpProblem:
     vector at indices ``input_map[b]``. Every robot input appears in exactly one block.
     ``matrices_change`` says whether P or A depend on the arguments (OSQP 'matrices' mode) or
     only q, l and u do ('vectors' mode).
+
+    ``stages`` lays out z and, the same, the constraint rows: segments in turn, each ``count``
+    stages of ``size`` entries, as (count, size) pairs (entries after them are stage-less). A
+    solver warm-starts the next step from its last solution shifted one stage on, in both.
     """
 
     robot: str
@@ -44,6 +48,24 @@ class QpProblem:
     matrices_change: bool
     horizon: int
     osqp_settings: dict = field(default_factory=dict)
+    stages: tuple[tuple[int, int], ...] = ()
+
+    def __post_init__(self):
+        laid_out = sum(count * size for count, size in self.stages)
+        if any(count < 1 or size < 1 for count, size in self.stages) or \
+                laid_out > min(self.n_variables, self.n_constraints):
+            raise ValueError(f"stages {self.stages} do not fit {self.n_variables} variables and "
+                             f"{self.n_constraints} constraints")
+
+    def shift_stages(self, v: np.ndarray) -> np.ndarray:
+        """v (a block's z or constraint duals) moved one stage earlier in every segment, the
+        last stage repeated."""
+        shifted, offset = np.array(v, dtype=float), 0
+        for count, size in self.stages:
+            segment = shifted[offset:offset + count * size]
+            segment[:-size] = segment[size:].copy()
+            offset += count * size
+        return shifted
 
     @property
     def n_variables(self) -> int:

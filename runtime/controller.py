@@ -30,11 +30,13 @@ class StepResult:
 
 
 class PythonQpSolver:
-    """One OSQP instance per block, through OSQP's Python interface (warm-started)."""
+    """One OSQP instance per block, through OSQP's Python interface, each warm-started from its
+    last solution shifted one stage on (``QpProblem.stages``), as the generated C does."""
 
     def __init__(self, problem: QpProblem):
         self.problem = problem
         self.solvers: list[osqp.OSQP | None] = [None] * problem.n_blocks
+        self._warm: list[tuple[np.ndarray, np.ndarray] | None] = [None] * problem.n_blocks
         p, a = problem.P_sparsity, problem.A_sparsity
         self._p_index = (np.array(p.row()), np.array(p.colind()))
         self._a_index = (np.array(a.row()), np.array(a.colind()))
@@ -71,13 +73,21 @@ class PythonQpSolver:
                 self.solvers[b] = None
                 results.append((np.full(nv, np.nan), f"osqp rejected the data (error {err})", 0))
                 continue
+            warm_starting = pr.osqp_settings.get("warm_starting", True)
+            if warm_starting and self._warm[b] is not None:
+                solver.warm_start(x=self._warm[b][0], y=self._warm[b][1])
             res = solver.solve(raise_error=False)
+            solved = res.info.status in USABLE_STATUSES
+            # a failed solve's iterates are no warm start: the next one starts cold
+            self._warm[b] = (pr.shift_stages(res.x), pr.shift_stages(res.y)) if solved else \
+                (np.zeros(nv), np.zeros(nc))
             results.append((np.array(res.x), res.info.status, int(res.info.iter)))
         self.last_solutions = [z for z, _, _ in results]
         return results
 
     def reset(self):
         self.solvers = [None] * self.problem.n_blocks
+        self._warm = [None] * self.problem.n_blocks
         self.last_solutions = []
 
 

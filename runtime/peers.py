@@ -12,7 +12,7 @@ import numpy as np
 from linmpc.codegen.mpc import MpcSettings
 from linmpc.codegen.qp_problem import OSQP_INFTY, QpProblem
 
-from .controller import PythonQpSolver
+from .controller import USABLE_STATUSES, PythonQpSolver
 
 
 def first_inputs(problem: QpProblem, solutions) -> np.ndarray:
@@ -36,7 +36,7 @@ class OsqpPython:
 
     def solve(self, data):
         results = self.solver.solve(data)
-        ok = all(status in ("solved", "solved inaccurate") for _, status, _ in results)
+        ok = all(status in USABLE_STATUSES for _, status, _ in results)
         return first_inputs(self.problem, [z for z, _, _ in results]), sum(i for *_, i in results), ok
 
 
@@ -82,7 +82,9 @@ class CasadiConic:
             ok = ok and bool(stats.get("success", False))
             iterations += max(0, int(stats.get("iter_count", 0)))
             z = np.array(result["x"], dtype=float).ravel()
-            self.warm[b] = (result["x"], result["lam_a"])
+            # shifted one stage on, as linmpc warm-starts
+            self.warm[b] = (self.problem.shift_stages(np.array(result["x"]).ravel()),
+                            self.problem.shift_stages(np.array(result["lam_a"]).ravel()))
             solutions.append(z)
         return first_inputs(self.problem, solutions), iterations, ok
 

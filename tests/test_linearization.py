@@ -75,6 +75,26 @@ def test_zoh_affine_is_input_held_over_step():
     assert np.allclose(np.array(cd).ravel(), expected[:4, 6], atol=1e-13)
 
 
+@pytest.mark.parametrize("method", list(METHODS))
+def test_zoh_is_one_call_not_inlined_scalar_code(method):
+    """Every method's model keeps the hold as one call of a matrix-operation Function (compact C
+    that stays in the instruction cache), and that call equals the hold written out in SX."""
+    rob = robot("baxter7")
+    lin = make_linearization(rob, method)
+    f = lin.function
+    calls = [k for k in range(f.n_instructions()) if f.instruction_id(k) == ca.OP_CALL]
+    assert len(calls) == 1
+    a, b, w = (ca.SX.sym(name, *shape) for name, shape in
+               (("a", (rob.n_states,) * 2), ("b", (rob.n_states, rob.n_inputs)), ("w", (rob.n_states, 1))))
+    called = ca.Function("called", [a, b, w], list(zoh_affine(a, b, w, rob.dt, lin.squarings)))
+    phi, gamma = zoh(a, ca.horzcat(b, w), rob.dt, lin.squarings)
+    inlined = ca.Function("inlined", [a, b, w], [phi, gamma[:, :rob.n_inputs], gamma[:, rob.n_inputs]])
+    x = random_states(rob, 1, seed=8)[0]
+    continuous = [np.array(v, dtype=float) for v in rob.symbolic.state_space(x)]
+    for got, expected in zip(called(*continuous), inlined(*continuous)):
+        assert np.allclose(np.array(got), np.array(expected), rtol=1e-12, atol=1e-12)
+
+
 def test_squarings_rejects_bad_bound():
     with pytest.raises(ValueError, match="norm bound"):
         squarings_for(float("nan"))

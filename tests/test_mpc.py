@@ -144,6 +144,38 @@ def test_sparse_constraints_are_the_linear_prediction():
     assert np.array_equal(lo[rows], hi[rows])
 
 
+def test_stages_are_the_layout_of_z_and_the_rows():
+    """The sparse z is [inputs per stage, predicted states per stage], its rows the input bounds
+    then the dynamics; shifting moves stage k+1 to k, the last stage repeated."""
+    rob = robot("baxter")
+    pr = problem("baxter", "fs", "sparse")
+    settings = MpcSettings.from_robot(rob, "fs", "sparse")
+    n, m, horizon = rob.n_states, rob.n_inputs, settings.horizon
+    assert pr.stages == ((horizon - settings.hold_last, m), (horizon, n))
+    assert sum(c * s for c, s in pr.stages) == pr.n_variables == pr.n_constraints
+    x, goal, u_prev = moving_state(rob, 3)
+    (ad, bd, cd), = make_linearization(rob, "fs").evaluate(x, u_prev)
+    (pm, q, am, lo, hi), = blocks_of(pr, pr.qp_data(x, goal, u_prev))
+    z = solve_accurately(pm, q, am, lo, hi)
+    inputs, states = z[:horizon * m].reshape(horizon, m), z[horizon * m:].reshape(horizon, n)
+    assert np.allclose(states[0], ad @ x + bd @ inputs[0] + cd, atol=1e-9)
+    shifted = pr.shift_stages(z)
+    assert np.array_equal(shifted[:(horizon - 1) * m], z[m:horizon * m])
+    assert np.array_equal(shifted[(horizon - 1) * m:horizon * m], inputs[-1])
+    assert np.array_equal(shifted[horizon * m:horizon * m + (horizon - 1) * n], z[horizon * m + n:])
+    assert np.array_equal(shifted[-n:], states[-1])
+    condensed = problem("nightcrawler", "ct", "condensed")
+    assert condensed.stages == ((condensed.n_variables // 2, 2),)
+
+
+def test_stages_that_do_not_fit_are_rejected():
+    pr = problem("baxter", "ct", "condensed")
+    with pytest.raises(ValueError, match="do not fit"):
+        type(pr)(**{**pr.__dict__, "stages": ((pr.n_variables, 2),)})
+    with pytest.raises(ValueError, match="do not fit"):
+        type(pr)(**{**pr.__dict__, "stages": ((0, 1),)})
+
+
 def test_effort_bounds_on_qdes():
     rob = robot("baxter7")
     pr = problem("baxter7", "ct", "condensed")
