@@ -35,6 +35,7 @@ import numpy as np
 
 from linmpc.codegen.build import built_files, compiler, library_name
 from linmpc.codegen.linearization import METHODS, make_linearization
+from linmpc.codegen.mpc import build_problem
 
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .controller import PythonQpSolver, StepResult
@@ -48,8 +49,9 @@ IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "ca
 ROW_KEYS = ("robot", "method", "impl", "median_us", "p99_us", "u0_err_p99", "iters_median")
 DEFAULT_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14)
-# TS's and FS's scalar C (AD through the dynamics, dense 2n x 2n zero-order hold) grows about as
-# n^3 and compiles in minutes beyond this many joints; CT runs the whole chain.
+# TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
+# as n^3 and compiles in minutes beyond this many joints (14 joints, FS alone: 525 s, 8 min of it
+# gcc on one 2.5 MB file); CT runs the whole chain.
 COUPLED_MAX_JOINTS = 8
 GENERATE_TIMEOUT_S = 420
 
@@ -250,7 +252,8 @@ def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, 
 def make_peers(robot, problem, progress):
     from . import peers
     made = [peers.OsqpPython(problem), peers.CasadiConic(problem, "osqp")]
-    for factory, label in ((lambda: peers.CasadiConic(problem, "hpipm"), "casadi-hpipm"),
+    condensed = None if len(problem.stages) < 2 else build_problem(robot, problem.method, "condensed")
+    for factory, label in ((lambda: peers.CasadiConic(problem, "hpipm", condensed), "casadi-hpipm"),
                            (lambda: peers.CvxpyOsqp(problem, robot, make_linearization(robot, problem.method)),
                             "cvxpy")):
         try:
@@ -273,6 +276,7 @@ def time_peer(peer, problem, qps, robot, cpu):
                 t = time.perf_counter()
                 u, it, ok = peer.solve(blocks, x, goal, u_prev, bounds)
             else:
+                data = peer.data_for(x, goal, u_prev, data)
                 t = time.perf_counter()
                 u, it, ok = peer.solve(data)
             times.append(time.perf_counter() - t)

@@ -34,6 +34,9 @@ class OsqpPython:
         self.problem = problem
         self.solver = PythonQpSolver(problem)
 
+    def data_for(self, x, goal, u_prev, data):
+        return data
+
     def solve(self, data):
         results = self.solver.solve(data)
         ok = all(status in USABLE_STATUSES for _, status, _ in results)
@@ -41,10 +44,18 @@ class OsqpPython:
 
 
 class CasadiConic:
-    """CasADi's ``conic`` interface with a QP plugin (osqp or hpipm), warm-started per block."""
+    """CasADi's ``conic`` interface with a QP plugin (osqp or hpipm), warm-started per block.
 
-    def __init__(self, problem: QpProblem, plugin: str):
+    ``own_problem``: the same MPC in another formulation that suits the plugin better, whose QP
+    data ``data_for`` evaluates (untimed) at each step. HPIPM's dense IPM gets the condensed
+    form: CasADi hands it one stage, and the sparse form as one stage is a dense 420-variable
+    KKT system at 7 DoF, 140 ms a step.
+    """
+
+    def __init__(self, problem: QpProblem, plugin: str, own_problem: QpProblem | None = None):
         self.name = f"casadi-{plugin}"
+        self.own_problem = own_problem
+        problem = own_problem or problem
         self.problem = problem
         upper = problem.P_sparsity
         full = upper + upper.T
@@ -67,6 +78,12 @@ class CasadiConic:
         self.solver = ca.conic(self.name.replace("-", "_"), plugin,
                                {"h": full, "a": problem.A_sparsity}, options)
         self.warm = [None] * problem.n_blocks
+
+    def data_for(self, x, goal, u_prev, data):
+        """The QP data this peer solves at a step: linmpc's, or its own formulation's."""
+        if self.own_problem is None:
+            return data
+        return [np.array(v, dtype=float).ravel() for v in self.own_problem.qp_data(x, goal, u_prev)]
 
     def solve(self, data):
         solutions, iterations, ok = [], 0, True
