@@ -21,9 +21,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-# generated/$(ROBOT)/: the robot's controllers as a compiled C library (make generate ROBOT=nightcrawler)
+# generated/$(ROBOT)/: the robot's controllers as a compiled C library (make generate ROBOT=nightcrawler
+# [METHODS=ct]: some methods only)
 generate: $(STAMP)
-	$(VENV)/bin/linmpc generate $(ROBOT)
+	$(VENV)/bin/linmpc generate $(ROBOT) $(if $(METHODS),--methods $(METHODS))
 
 # results/bench.{json,md}, results/bench_scaling.png: every method's step in generated C, from Python
 # and by the peers (OSQP Python, CasADi conic, CVXPY) on recorded closed-loop data (~15 min, 2 cores)

@@ -22,6 +22,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -106,14 +107,16 @@ def timing_kinds() -> dict:
     return TIMING_FUNCTIONS
 
 
-def ensure_library(robot, parent: Path, progress) -> Path:
-    """build/bench/<robot>/ with the timing functions, regenerated only when stale."""
+def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS)) -> Path:
+    """build/bench/<robot>/ with ``methods`` and the timing functions, regenerated only when
+    stale or short of a method."""
     folder = parent / robot.name
     try:
         manifest = CompiledLibrary(robot, folder).manifest
-        kinds = {timing_kinds()[m] for m in manifest["methods"] if m in timing_kinds()}
+        kinds = {timing_kinds()[m] for m in methods}
         prefix = library_name(robot.name)
-        if all(f"{prefix}_{k}_zoh" in manifest["functions"] for k in kinds):
+        if set(methods) <= set(manifest["methods"]) and \
+                all(f"{prefix}_{k}_zoh" in manifest["functions"] for k in kinds):
             progress(f"{robot.name}: library up to date in {folder}")
             return folder
     except GeneratedCodeError:
@@ -124,13 +127,18 @@ def ensure_library(robot, parent: Path, progress) -> Path:
     # process never sees an old build of the same path.
     command = [sys.executable, "-c", "from linmpc.runtime.cli import main; main()", "generate",
                str(robot.folder),
-               "--out", str(parent), "--timing"]
+               "--out", str(parent), "--timing", "--methods", ",".join(methods)]
+    # Its own process group, so a timeout stops make's compilers too, not only the generator.
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True)
     try:
-        result = subprocess.run(command, capture_output=True, text=True, timeout=GENERATE_TIMEOUT_S)
+        _, stderr = process.communicate(timeout=GENERATE_TIMEOUT_S)
     except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.communicate()
         raise GeneratedCodeError(f"{robot.name}: generation took over {GENERATE_TIMEOUT_S} s") from None
-    if result.returncode != 0:
-        raise GeneratedCodeError(f"{robot.name}: generation failed:\n{result.stderr[-2000:]}")
+    if process.returncode != 0:
+        raise GeneratedCodeError(f"{robot.name}: generation failed:\n{stderr[-2000:]}")
     progress(f"{robot.name}: generated in {time.perf_counter() - start:.0f} s")
     return folder
 
@@ -313,9 +321,8 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
     from linmpc.codegen.mpc import build_problem
     from .peers import high_accuracy_inputs
 
-    folder = ensure_library(robot, parent, progress)
-    manifest = CompiledLibrary(robot, folder).manifest
-    methods = [m for m in (methods or METHODS) if m in manifest["methods"]]
+    methods = list(methods or METHODS)
+    folder = ensure_library(robot, parent, progress, methods)
     data = record(robot, folder, settings, progress)
     cpu = bench_cpu(settings)
     driver = build_driver(robot, folder, methods)

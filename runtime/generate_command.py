@@ -14,7 +14,9 @@ from pathlib import Path
 import casadi as ca
 import click
 
-from .cli_types import ROBOT
+from linmpc.codegen.linearization import METHODS
+
+from .cli_types import ROBOT, parse_methods
 
 # What each method linearizes by, the name of its emitted linearization Function; the
 # discretization is "<name>_zoh". FS and CT share the state-space form (and its C).
@@ -46,13 +48,17 @@ def timing_functions(robot, problems) -> list[ca.Function]:
     return functions
 
 
-def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bool = False):
-    """Generate and build the robot's library (default problems: every method as the robot file
-    configures it); returns (folder, problems). ImportError if the MPC problems cannot be built."""
+def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bool = False,
+                   methods=None):
+    """Generate and build the robot's library (default problems: ``methods``, default every
+    method, as the robot file configures them); returns (folder, problems). ImportError if the
+    MPC problems cannot be built."""
     from linmpc.codegen.generate import generate
     from linmpc.codegen.mpc import build_problems
 
-    problems = build_problems(robot) if problems is None else list(problems)
+    if problems is None:
+        problems = build_problems(robot, tuple(methods or METHODS))
+    problems = list(problems)
     extras = timing_functions(robot, problems) if timing else ()
     folder = generate(robot, problems, out_dir=out_dir, extra_functions=extras)
     return folder, problems
@@ -64,7 +70,11 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
               help="Parent folder of the generated <robot>/ folder  [default: generated/ in the repository]")
 @click.option("--timing", is_flag=True,
               help="Also emit the linearization and discretization alone (as `linmpc bench` does).")
-def generate_command(robot, out, timing):
+@click.option("--methods", default=",".join(METHODS), show_default=True,
+              callback=lambda ctx, param, value: parse_methods(value, METHODS),
+              help="Comma-separated methods to generate (CT alone compiles in seconds where TS and "
+                   "FS take minutes, e.g. beyond 8 joints).")
+def generate_command(robot, out, timing, methods):
     """Generate and build the robot's controllers as C: CasADi's C, OSQP's solvers, a C API."""
     from linmpc.codegen.build import BuildError, built_files
     from linmpc.codegen.generate import GenerationError
@@ -72,7 +82,7 @@ def generate_command(robot, out, timing):
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     start = time.perf_counter()
     try:
-        folder, problems = generate_robot(robot, out_dir=out, timing=timing)
+        folder, problems = generate_robot(robot, out_dir=out, timing=timing, methods=methods)
     except ImportError as err:
         raise click.ClickException(
             f"cannot build the MPC problems: linmpc.codegen.mpc.build_problems is not available "

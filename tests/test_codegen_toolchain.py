@@ -297,8 +297,14 @@ def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
         check_manifest(robot("baxter"), baxter_folder)["inputs_digest"]
 
 
+def test_generate_command_with_some_methods(tmp_path):
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path), "--methods", "ct"])
+    assert result.exit_code == 0, result.output
+    assert check_manifest(robot("baxter"), tmp_path / "baxter")["methods"].keys() == {"ct"}
+
+
 def test_generate_command(tmp_path, monkeypatch):
-    monkeypatch.setattr(linmpc.codegen.mpc, "build_problems", lambda rob: baxter_problems()[:1])
+    monkeypatch.setattr(linmpc.codegen.mpc, "build_problems", lambda rob, methods: baxter_problems()[:1])
     result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     assert f"baxter: coupled in {tmp_path / 'baxter'}" in result.output

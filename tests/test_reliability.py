@@ -344,6 +344,7 @@ def test_no_shell_commands():
     (["longrun", "nosuch"], "unknown robot 'nosuch'"),
     (["steps", "baxter", "--methods", "ts,xx"], "unknown method(s) xx; choose from ts, fs, ct"),
     (["steps", "baxter", "--methods", ","], "unknown method(s) (none)"),
+    (["generate", "baxter", "--methods", "ct,xx"], "unknown method(s) xx; choose from ts, fs, ct"),
     (["longrun", "baxter", "--steps", "0"], "0 is not in the range x>=1"),
     (["longrun", "baxter", "--steps", "many"], "'many' is not a valid integer"),
     (["longrun", "baxter", "--seed", "-1"], "-1 is not in the range x>=0"),
