@@ -52,10 +52,13 @@ class QpProblem:
 
     def __post_init__(self):
         laid_out = sum(count * size for count, size in self.stages)
+        inputs_per_block = np.asarray(self.input_map).shape[1]
         if any(count < 1 or size < 1 for count, size in self.stages) or \
-                laid_out > min(self.n_variables, self.n_constraints):
+                laid_out > min(self.n_variables, self.n_constraints) or \
+                (self.stages and self.stages[0][1] != inputs_per_block):
             raise ValueError(f"stages {self.stages} do not fit {self.n_variables} variables and "
-                             f"{self.n_constraints} constraints")
+                             f"{self.n_constraints} constraints with the inputs first "
+                             f"({inputs_per_block} a stage)")
 
     def shift_stages(self, v: np.ndarray) -> np.ndarray:
         """v (a block's z or constraint duals) moved one stage earlier in every segment, the

@@ -18,6 +18,7 @@ C step's timing used for the ratios against the peers, come from those same step
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -133,10 +134,13 @@ def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS)) -> Pat
                                start_new_session=True)
     try:
         _, stderr = process.communicate(timeout=GENERATE_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
+    except BaseException as err:   # the timeout, Ctrl-C (the group no longer sees it) or any other
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
         process.communicate()
-        raise GeneratedCodeError(f"{robot.name}: generation took over {GENERATE_TIMEOUT_S} s") from None
+        if isinstance(err, subprocess.TimeoutExpired):
+            raise GeneratedCodeError(f"{robot.name}: generation took over {GENERATE_TIMEOUT_S} s") from None
+        raise
     if process.returncode != 0:
         raise GeneratedCodeError(f"{robot.name}: generation failed:\n{stderr[-2000:]}")
     progress(f"{robot.name}: generated in {time.perf_counter() - start:.0f} s")
@@ -168,11 +172,13 @@ class RecordingController:
                           time_s=time.perf_counter() - t)
 
 
-def record(robot, folder: Path, settings: BenchSettings, progress) -> Recording:
+def record(robot, folder: Path, settings: BenchSettings, progress, methods) -> Recording:
+    """Closed-loop step tests under the first of ``methods`` (TS where timed): the states every
+    method is then timed on."""
     from .studies.closed_loop import run_closed_loop
     from .studies.steps import duration_for, step_tests
 
-    method = "ts" if "ts" in CompiledLibrary(robot, folder).manifest["methods"] else "ct"
+    method = "ts" if "ts" in methods else methods[0]
     controller = RecordingController(robot, method, folder)
     plant = Plant(robot)
     duration = settings.duration or duration_for(robot)
@@ -260,8 +266,10 @@ def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, 
 def make_peers(robot, problem, progress):
     from . import peers
     made = [peers.OsqpPython(problem), peers.CasadiConic(problem, "osqp")]
-    condensed = None if len(problem.stages) < 2 else build_problem(robot, problem.method, "condensed")
-    for factory, label in ((lambda: peers.CasadiConic(problem, "hpipm", condensed), "casadi-hpipm"),
+    has_states = len(problem.stages) > 1          # the sparse form: predicted states in z
+    for factory, label in ((lambda: peers.CasadiConic(problem, "hpipm", build_problem(
+                                robot, problem.method, "condensed") if has_states else None),
+                            "casadi-hpipm"),
                            (lambda: peers.CvxpyOsqp(problem, robot, make_linearization(robot, problem.method)),
                             "cvxpy")):
         try:
@@ -276,15 +284,15 @@ def time_peer(peer, problem, qps, robot, cpu):
     lin = make_linearization(robot, problem.method) if isinstance(peer, CvxpyOsqp) else None
     times, u0, iterations, failures = [], [], [], 0
     with pinned(cpu):
-        for x, goal, u_prev, data in qps:
+        for x, goal, u_prev, qp in qps:
             if lin is not None:
                 blocks = lin.evaluate(x, u_prev)
                 bounds = [(lo[:len(inputs)], hi[:len(inputs)]) for (_, _, _, lo, hi), inputs
-                          in zip(problem.split(data), problem.input_map)]
+                          in zip(problem.split(qp), problem.input_map)]
                 t = time.perf_counter()
                 u, it, ok = peer.solve(blocks, x, goal, u_prev, bounds)
             else:
-                data = peer.data_for(x, goal, u_prev, data)
+                data = peer.data_for(x, goal, u_prev, qp)
                 t = time.perf_counter()
                 u, it, ok = peer.solve(data)
             times.append(time.perf_counter() - t)
@@ -318,12 +326,11 @@ def p99(values) -> float:
 
 def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: Path = BENCH_DIR,
                 peers_too: bool = True) -> list[dict]:
-    from linmpc.codegen.mpc import build_problem
     from .peers import high_accuracy_inputs
 
     methods = list(methods or METHODS)
     folder = ensure_library(robot, parent, progress, methods)
-    data = record(robot, folder, settings, progress)
+    data = record(robot, folder, settings, progress, methods)
     cpu = bench_cpu(settings)
     driver = build_driver(robot, folder, methods)
     progress(f"{robot.name}: C driver, {settings.repeats} passes over {len(data.x)} steps on core {cpu}")

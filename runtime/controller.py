@@ -31,7 +31,9 @@ class StepResult:
 
 class PythonQpSolver:
     """One OSQP instance per block, through OSQP's Python interface, each warm-started from its
-    last solution shifted one stage on (``QpProblem.stages``), as the generated C does."""
+    last solution shifted one stage on (``QpProblem.stages``) and cold after a failure, as the
+    generated C does. (C stops at the first block that fails, a failed step either way; here the
+    later blocks are still solved, so their next warm start is one step fresher.)"""
 
     def __init__(self, problem: QpProblem):
         self.problem = problem
@@ -56,6 +58,7 @@ class PythonQpSolver:
             # crossed bounds are reported here as the infeasible QP they are.
             if np.any(lo > hi):
                 results.append((np.full(nv, np.nan), INFEASIBLE_BOUNDS, 0))
+                self._warm[b] = None
                 continue
             solver = self.solvers[b]
             try:
@@ -71,6 +74,7 @@ class PythonQpSolver:
                     solver.update(q=q, l=lo, u=hi)
             except osqp.OSQPException as err:   # data OSQP rejects (e.g. non-finite): a failed step
                 self.solvers[b] = None
+                self._warm[b] = None
                 results.append((np.full(nv, np.nan), f"osqp rejected the data (error {err})", 0))
                 continue
             warm_starting = pr.osqp_settings.get("warm_starting", True)

@@ -158,7 +158,7 @@ def run_demo(out: Path) -> None:
     generation = []
     for name in GENERATED_ROBOTS:
         robot = load_robot(name)
-        if not generated_is_current(robot, METHODS[0]):
+        if not all(generated_is_current(robot, method) for method in METHODS):
             stamp(f"generating and compiling the C controllers of {name}")
             start = time.perf_counter()
             generate_robot(robot)

@@ -1,7 +1,7 @@
 """``linmpc generate ROBOT``: the robot's MPC methods as a compiled C library in generated/<robot>/.
 
-``generate_robot`` is the one place that decides what a robot's library holds: every method's QP
-data and solver and, with ``timing=True`` (``linmpc bench``, ``linmpc generate --timing``), the
+``generate_robot`` is the one place that decides what a robot's library holds: every method's (or
+the chosen methods') QP data and solver and, with ``timing=True`` (``linmpc bench``, ``linmpc generate --timing``), the
 linearization and the discretization alone, so the QP data's time can be split into linearization,
 discretization and QP construction.
 """

@@ -99,9 +99,10 @@ class CasadiConic:
             ok = ok and bool(stats.get("success", False))
             iterations += max(0, int(stats.get("iter_count", 0)))
             z = np.array(result["x"], dtype=float).ravel()
-            # shifted one stage on, as linmpc warm-starts
+            # shifted one stage on, and cold after a failure, as linmpc warm-starts
             self.warm[b] = (self.problem.shift_stages(np.array(result["x"]).ravel()),
-                            self.problem.shift_stages(np.array(result["lam_a"]).ravel()))
+                            self.problem.shift_stages(np.array(result["lam_a"]).ravel())) \
+                if stats.get("success", False) else None
             solutions.append(z)
         return first_inputs(self.problem, solutions), iterations, ok
 

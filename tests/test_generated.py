@@ -11,7 +11,7 @@ import pytest
 
 from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problems
-from linmpc.runtime.compiled import CompiledLibrary
+from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc
 from linmpc.runtime.controller import Controller, PythonQpSolver
 from linmpc.runtime.peers import high_accuracy_inputs
 from linmpc.runtime.plant import Plant
@@ -138,3 +138,26 @@ def test_abandoned_staging_folders_are_removed(tmp_path):
         folder.mkdir()
     assert remove_abandoned_stagings(tmp_path, "baxter") == [abandoned]
     assert not abandoned.exists() and running.exists() and other_robot.exists()
+
+
+@pytest.mark.parametrize("method", ["fs", "ct"])
+def test_generated_and_python_solvers_take_the_same_iterations(generated, method):
+    """The C step and PythonQpSolver run one algorithm (settings, shifted warm starts): on the
+    same closed loop their OSQP iteration counts agree step by step, past the first steps (the
+    generated solver starts from the data and scaling of its generation point)."""
+    folder, problems, _ = generated["baxter"]
+    rob = robot("baxter")
+    mpc = CompiledMpc(rob, method, folder)
+    python = PythonQpSolver(problems[method])
+    plant = Plant(rob)
+    x, u_prev = rob.equilibrium()
+    goal = np.clip(rob.q_start + np.deg2rad(10.0), rob.q_lower, rob.q_upper)
+    compiled_iterations, python_iterations = [], []
+    for _ in range(150):
+        u, _, iterations = mpc.step(x, goal)
+        results = python.solve(problems[method].qp_data(x, goal, u_prev))
+        compiled_iterations.append(iterations)
+        python_iterations.append(sum(i for *_, i in results))
+        u_prev, x = u, plant.step(x, u)
+    same = np.array(compiled_iterations[5:]) == np.array(python_iterations[5:])
+    assert same.mean() >= 0.95, (compiled_iterations, python_iterations)

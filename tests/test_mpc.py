@@ -151,18 +151,22 @@ def test_stages_are_the_layout_of_z_and_the_rows():
     pr = problem("baxter", "fs", "sparse")
     settings = MpcSettings.from_robot(rob, "fs", "sparse")
     n, m, horizon = rob.n_states, rob.n_inputs, settings.horizon
-    assert pr.stages == ((horizon - settings.hold_last, m), (horizon, n))
-    assert sum(c * s for c, s in pr.stages) == pr.n_variables == pr.n_constraints
+    (count, size), (n_stages, n_size) = pr.stages
+    assert (size, n_stages, n_size) == (m, horizon, n)
+    v = count * m                                       # the distinct inputs
     x, goal, u_prev = moving_state(rob, 3)
     (ad, bd, cd), = make_linearization(rob, "fs").evaluate(x, u_prev)
     (pm, q, am, lo, hi), = blocks_of(pr, pr.qp_data(x, goal, u_prev))
+    # rows: the bounds of the distinct inputs, then one dynamics row block per predicted state
+    assert np.array_equal(am[:v].toarray(), np.eye(v, pr.n_variables))
     z = solve_accurately(pm, q, am, lo, hi)
-    inputs, states = z[:horizon * m].reshape(horizon, m), z[horizon * m:].reshape(horizon, n)
+    inputs, states = z[:v].reshape(count, m), z[v:].reshape(horizon, n)
     assert np.allclose(states[0], ad @ x + bd @ inputs[0] + cd, atol=1e-9)
+    assert np.allclose(states[1], ad @ states[0] + bd @ inputs[min(1, count - 1)] + cd, atol=1e-9)
     shifted = pr.shift_stages(z)
-    assert np.array_equal(shifted[:(horizon - 1) * m], z[m:horizon * m])
-    assert np.array_equal(shifted[(horizon - 1) * m:horizon * m], inputs[-1])
-    assert np.array_equal(shifted[horizon * m:horizon * m + (horizon - 1) * n], z[horizon * m + n:])
+    assert np.array_equal(shifted[:v - m], z[m:v])
+    assert np.array_equal(shifted[v - m:v], inputs[-1])
+    assert np.array_equal(shifted[v:v + (horizon - 1) * n], z[v + n:])
     assert np.array_equal(shifted[-n:], states[-1])
     condensed = problem("nightcrawler", "ct", "condensed")
     assert condensed.stages == ((condensed.n_variables // 2, 2),)
