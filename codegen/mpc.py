@@ -65,9 +65,10 @@ class MpcSettings:
             raise ValueError(f"{robot.path}: has no [mpc] section (horizon, weights, ...)")
         merged = {k: v for k, v in table.items() if k not in METHODS}
         override = table.get(method, {})
-        merged.update({k: v for k, v in override.items() if k != "weights"})
-        weights_table = dict(table.get("weights", {}))
-        weights_table.update(override.get("weights", {}))
+        merged.update({k: v for k, v in override.items() if k not in ("weights", "osqp")})
+        # a method's weights and OSQP settings override the common ones key by key
+        weights_table = {**table.get("weights", {}), **override.get("weights", {})}
+        osqp_table = {**table.get("osqp", {}), **override.get("osqp", {})}
         horizon = merged.get("horizon")
         if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 2:
             raise ValueError(f"{where} horizon must be an integer >= 2, got {horizon!r}")
@@ -96,8 +97,7 @@ class MpcSettings:
             weights[name] = array
         if not np.any(weights["tracking"] > 0):
             raise ValueError(f"{where} weights.tracking must be positive for some joint")
-        osqp = dict(DEFAULT_OSQP_SETTINGS)
-        osqp.update(merged.get("osqp", {}))
+        osqp = {**DEFAULT_OSQP_SETTINGS, **osqp_table}
         return cls(horizon, hold_last, weights, bounds, formulation, osqp)
 
 

@@ -209,6 +209,20 @@ def test_which_matrices_change():
     assert problem("baxter", "fs", "sparse").n_blocks == 1
 
 
+def test_method_tables_override_weights_and_osqp_settings_key_by_key():
+    import copy
+    rob = copy.copy(robot("baxter"))
+    rob.table = copy.deepcopy(rob.table)
+    rob.table["mpc"]["osqp"] = {"eps_abs": 1e-7, "alpha": 1.3}
+    rob.table["mpc"]["ct"] = {"osqp": {"alpha": 1.2}, "weights": {"velocity": 2.0}}
+    ct, fs = MpcSettings.from_robot(rob, "ct"), MpcSettings.from_robot(rob, "fs")
+    assert (ct.osqp_settings["eps_abs"], ct.osqp_settings["alpha"]) == (1e-7, 1.2)
+    assert (fs.osqp_settings["eps_abs"], fs.osqp_settings["alpha"]) == (1e-7, 1.3)
+    assert ct.osqp_settings["max_iter"] == fs.osqp_settings["max_iter"] == 4000   # the default
+    assert np.all(ct.weights["velocity"] == 2.0)
+    assert np.array_equal(ct.weights["tracking"], fs.weights["tracking"])
+
+
 @pytest.mark.parametrize("edit,message", [
     (lambda t: t.pop("mpc"), "has no \\[mpc\\] section"),
     (lambda t: t["mpc"].update(horizon=1), "horizon must be an integer >= 2"),
