@@ -449,7 +449,11 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
              f"One core, medians and p99 over {settings.repeats} passes of recorded closed-loop data "
              f"(linmpc-c); peers and Python paths over the first {settings.peer_steps} steps of the "
              "first run, timed on their solve call only. Ratio: median over linmpc-c's median on the "
-             "same steps. u0 error: p99 of max|u0 - u0_ref|, u0_ref solved by OSQP at 1e-10.", "",
+             "same steps. u0 error: p99 of max|u0 - u0_ref|, u0_ref solved by OSQP at 1e-10. "
+             "linmpc-python: the generated step called from Python; linmpc-python-casadi: CasADi's "
+             "QP data Function from Python, then OSQP's Python interface. The peers get the QP data "
+             "free; casadi-hpipm gets the condensed form of the same MPC (CasADi gives HPIPM one "
+             "stage, a dense IPM).", "",
              "| robot | method | impl | median (us) | p99 (us) | ratio vs linmpc-c | u0 err p99 (rad) | iterations |",
              "|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:

@@ -1,8 +1,9 @@
 """The tools people would otherwise use to solve linmpc's MPC problems, for the benchmark.
 
-Each peer solves exactly the QPs of a ``QpProblem`` (the same blocks, weights and bounds) and is
-timed on its solve call only: the QP data (or, for CVXPY, the linear model) is handed to it for
-free, so the ratios against linmpc's full step are, if anything, flattering to the peers.
+Each peer solves the QPs of a ``QpProblem`` (the same blocks, weights and bounds; HPIPM the
+condensed form of the same MPC, see ``CasadiConic``) and is timed on its solve call only: the QP
+data (or, for CVXPY, the linear model) is handed to it for free, so the ratios against linmpc's
+full step are, if anything, flattering to the peers.
 """
 from __future__ import annotations
 
