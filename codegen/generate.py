@@ -286,7 +286,7 @@ def _solver_spec(robot, problem: QpProblem, data) -> dict:
         "A_nnz": problem.A_sparsity.nnz(),
         "input_map": np.asarray(problem.input_map).astype(int).tolist(),
         "inputs_per_block": int(np.asarray(problem.input_map).shape[1]),
-        "explicit_warm_start": bool(warm_starting),
+        "warm_start": bool(warm_starting),
         "stages": [list(map(int, segment)) for segment in problem.stages],
         "u_equilibrium": [_c_double(v) for v in u0],
         "osqp_settings": dict(sorted(problem.osqp_settings.items())),

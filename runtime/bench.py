@@ -2,8 +2,8 @@
 otherwise use, on the same recorded closed-loop data; and its growth with the number of joints.
 
 Per robot: generate its library with the timing functions (``generate_robot(timing=True)``) into
-build/bench/, record closed-loop data (the TS controller of that library against the nonlinear
-plant on the robot's step tests), then, on that data:
+build/bench/, record closed-loop data (the library's TS controller, or the first timed method's,
+against the nonlinear plant on the robot's step tests), then, on that data:
 
 - linmpc-c: the generated C step, replayed by a C driver on one core (bench_main.c.j2): full step
   and its phases (QP data, OSQP update, solve; linearization and discretization timed alone);
@@ -41,6 +41,7 @@ from linmpc.codegen.mpc import build_problem
 
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .controller import PythonQpSolver, StepResult
+from .generate_command import TIMING_FUNCTIONS
 from .plant import Plant
 from .cli_types import POSITIVE
 from .robot import REPO_ROOT, load_robot
@@ -102,19 +103,13 @@ class pinned:
 
 # --- generate, record --------------------------------------------------------------------------
 
-def timing_kinds() -> dict:
-    # imported late: generate_command imports the CLI, which registers this module's command
-    from .generate_command import TIMING_FUNCTIONS
-    return TIMING_FUNCTIONS
-
-
 def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS)) -> Path:
     """build/bench/<robot>/ with ``methods`` and the timing functions, regenerated only when
     stale or short of a method."""
     folder = parent / robot.name
     try:
         manifest = CompiledLibrary(robot, folder).manifest
-        kinds = {timing_kinds()[m] for m in methods}
+        kinds = {TIMING_FUNCTIONS[m] for m in methods}
         prefix = library_name(robot.name)
         if set(methods) <= set(manifest["methods"]) and \
                 all(f"{prefix}_{k}_zoh" in manifest["functions"] for k in kinds):
@@ -193,7 +188,7 @@ def record(robot, folder: Path, settings: BenchSettings, progress, methods) -> R
 
 def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     from linmpc.codegen.generate import _templates
-    prefix, kind = library_name(robot.name), timing_kinds()
+    prefix, kind = library_name(robot.name), TIMING_FUNCTIONS
     kinds = sorted({kind[m] for m in methods})
     context = {"robot": robot.name, "ROBOT": robot.name.upper(), "n_states": robot.n_states,
                "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,

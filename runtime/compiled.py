@@ -237,10 +237,9 @@ class CompiledMpc:
         if x.shape != self._x.shape or goal.shape != self._goal.shape:
             raise ValueError(f"step needs x of shape {self._x.shape} and goal of shape "
                              f"{self._goal.shape}, got {x.shape} and {goal.shape}")
-        outside = np.isfinite(goal) & ((goal < self.robot.q_lower) | (goal > self.robot.q_upper))
-        if np.any(outside):
-            names = [self.robot.joint_names[i] for i in np.flatnonzero(outside)]
-            raise ValueError(f"goal is outside the joint limits for {', '.join(names)}")
+        outside = self.robot.joints_outside_limits(goal)
+        if outside:
+            raise ValueError(f"goal is outside the joint limits for {', '.join(outside)}")
         self._x[:] = x
         self._goal[:] = goal
         status = self._step(*self._pointers)

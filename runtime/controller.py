@@ -52,13 +52,16 @@ class PythonQpSolver:
         """Solve every block; (solution, status, iterations) each."""
         pr = self.problem
         nv, nc = pr.n_variables, pr.n_constraints
+        # a failed block's next solve starts cold (a zero warm start), as in C
+        cold = (np.zeros(nv), np.zeros(nc))
+        warm_starting = pr.osqp_settings.get("warm_starting", True)
         results = []
         for b, (px, q, ax, lo, hi) in enumerate(pr.split(data)):
             # OSQP raises on l > u at setup and silently keeps the old bounds at update, so
             # crossed bounds are reported here as the infeasible QP they are.
             if np.any(lo > hi):
                 results.append((np.full(nv, np.nan), INFEASIBLE_BOUNDS, 0))
-                self._warm[b] = None
+                self._warm[b] = cold
                 continue
             solver = self.solvers[b]
             try:
@@ -74,17 +77,14 @@ class PythonQpSolver:
                     solver.update(q=q, l=lo, u=hi)
             except osqp.OSQPException as err:   # data OSQP rejects (e.g. non-finite): a failed step
                 self.solvers[b] = None
-                self._warm[b] = None
+                self._warm[b] = cold
                 results.append((np.full(nv, np.nan), f"osqp rejected the data (error {err})", 0))
                 continue
-            warm_starting = pr.osqp_settings.get("warm_starting", True)
             if warm_starting and self._warm[b] is not None:
                 solver.warm_start(x=self._warm[b][0], y=self._warm[b][1])
             res = solver.solve(raise_error=False)
             solved = res.info.status in USABLE_STATUSES
-            # a failed solve's iterates are no warm start: the next one starts cold
-            self._warm[b] = (pr.shift_stages(res.x), pr.shift_stages(res.y)) if solved else \
-                (np.zeros(nv), np.zeros(nc))
+            self._warm[b] = (pr.shift_stages(res.x), pr.shift_stages(res.y)) if solved else cold
             results.append((np.array(res.x), res.info.status, int(res.info.iter)))
         self.last_solutions = [z for z, _, _ in results]
         return results
@@ -202,10 +202,9 @@ class Controller:
             raise ValueError(f"state x has non-finite entries at {np.flatnonzero(~np.isfinite(x)).tolist()}")
         if not np.all(np.isfinite(q_goal)):
             raise ValueError("q_goal has non-finite entries")
-        outside = (q_goal < r.q_lower) | (q_goal > r.q_upper)
-        if np.any(outside):
-            names = [r.joint_names[i] for i in np.flatnonzero(outside)]
-            raise ValueError(f"q_goal is outside the joint limits for {', '.join(names)}")
+        outside = r.joints_outside_limits(q_goal)
+        if outside:
+            raise ValueError(f"q_goal is outside the joint limits for {', '.join(outside)}")
         return x, q_goal
 
     def step(self, x, q_goal) -> StepResult:

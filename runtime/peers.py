@@ -101,7 +101,7 @@ class CasadiConic:
             iterations += max(0, int(stats.get("iter_count", 0)))
             z = np.array(result["x"], dtype=float).ravel()
             # shifted one stage on, and cold after a failure, as linmpc warm-starts
-            self.warm[b] = (self.problem.shift_stages(np.array(result["x"]).ravel()),
+            self.warm[b] = (self.problem.shift_stages(z),
                             self.problem.shift_stages(np.array(result["lam_a"]).ravel())) \
                 if stats.get("success", False) else None
             solutions.append(z)

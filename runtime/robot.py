@@ -178,10 +178,9 @@ class Robot:
         self.q_upper = np.array(self.pinocchio_model.upperPositionLimit)
         self.effort_limit = np.array(self.pinocchio_model.effortLimit)
         self.q_start = r.quantity("start.q", "rad", n, allow_zero=True, allow_negative=True)
-        outside = (self.q_start < self.q_lower) | (self.q_start > self.q_upper)
-        if np.any(outside):
-            names = [self.joint_names[i] for i in np.flatnonzero(outside)]
-            r.fail("start.q", f"is outside the URDF joint limits for {', '.join(names)}")
+        outside = self.joints_outside_limits(self.q_start)
+        if outside:
+            r.fail("start.q", f"is outside the URDF joint limits for {', '.join(outside)}")
         # Sections later stages read (MPC weights, study settings) are kept as parsed.
         self.table = table
         self._reader = r
@@ -295,6 +294,13 @@ class Robot:
         if array.shape != (size,):
             raise ValueError(f"{what} must have shape ({size},), got {array.shape}")
         return array
+
+    def joints_outside_limits(self, q) -> list[str]:
+        """The names of the joints whose finite entry of q is outside the URDF limits (a
+        non-finite entry is not counted: callers report those as such)."""
+        q = np.asarray(q, dtype=float)
+        outside = np.isfinite(q) & ((q < self.q_lower) | (q > self.q_upper))
+        return [self.joint_names[i] for i in np.flatnonzero(outside)]
 
     def split_state(self, x):
         """(qd, q, z) views of a state vector."""

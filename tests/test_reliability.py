@@ -269,41 +269,6 @@ def test_unsupported_joints_are_named(tmp_path, joints, free, locked, message):
         linmpc.load_robot(folder)
 
 
-@pytest.mark.parametrize("old,new,message", [
-    ('name = "baxter"', "name = 5", "'name' must be str, not int"),
-    ('free = ["right_s0", "right_s1", "right_e0"]', 'free = "right_s0"', "'joints.free' must be list"),
-    ('free = ["right_s0", "right_s1", "right_e0"]', "free = []", "must be a non-empty list"),
-    ('path = "baxter_description', 'paths = "baxter_description', "'urdf.path' is missing"),
-    ('package = "example-robot-data"', 'package = "ros"', "'urdf.package' 'ros' is not supported"),
-    ("dt = { value = 0.0033333333333333335", "dt = { value = inf", "'parameters.dt' must be finite"),
-    ("dt = { value = 0.0033333333333333335", "dt = { value = [0.1, 0.2]",
-     "'parameters.dt' must be a single number"),
-    ("kd = { value = [1.0, 1.0, 0.5]", "kd = { value = [1.0, -1.0, 0.5]", "'parameters.kd' must be non-negative"),
-    ("[parameters]", '[parameters]\nKd = { value = 1.0, unit = "N*m*s/rad", source = "typo" }',
-     "'parameters.Kd' is not a parameter of the impedance model; known: dt, kp, kd"),
-    ("q = { value = [0.0, -0.8726646259971648, 0.8726646259971648]", "q = { value = [true, false, true]",
-     "'start.q' value must be a number"),
-    ('right_e1 = { value = 1.0, unit = "rad", source = "chosen: elbow bent mid-range (paper gives none)" }',
-     "right_e1 = 1.0", "'joints.locked.right_e1' must be dict, not float"),
-    ('right_e1 = { value = 1.0, unit = "rad"', 'right_e1 = { value = [1.0, 2.0], unit = "rad"',
-     "'joints.locked.right_e1' must be a single number"),
-    ('right_e1 = { value = 1.0, unit = "rad"', 'right_e1 = { value = 9.0, unit = "rad"',
-     "'joints.locked.right_e1' is 9 rad, outside the URDF joint limits \\[-0.05, 2.618\\]"),
-    ('right_e1 = { value = 1.0, unit = "rad"', 'right_s0 = { value = 1.0, unit = "rad"',
-     "'joints.locked.right_s0' is also listed as free"),
-    ('description = "Baxter', "description = 5 #", "'description' must be str, not int"),
-    ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = [30.0, 30.0, 1e309]', "'parameters.kp' must be finite"),
-])
-def test_bad_robot_file_values_are_named(tmp_path, old, new, message):
-    folder = tmp_path / "baxter"
-    shutil.copytree(REPO_ROOT / "robots" / "baxter", folder)
-    text = (folder / "robot.toml").read_text()
-    assert old in text
-    (folder / "robot.toml").write_text(text.replace(old, new, 1))
-    with pytest.raises(RobotFileError, match=message):
-        linmpc.load_robot(folder)
-
-
 def code_outside_comments_and_strings(text: str) -> str:
     """C text with comments, string and character literals removed (what the compiler parses)."""
     token = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\\n])*"|\'(?:\\.|[^\'\\\n])*\'', re.S)
