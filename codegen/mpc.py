@@ -24,6 +24,7 @@ Both are CasADi Functions of (x, goal, u_prev) and give the same minimizer.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -31,6 +32,8 @@ import numpy as np
 
 from .linearization import METHODS, Linearization, make_linearization
 from .qp_problem import QpProblem
+from .solvers import BACKENDS, SolverError, backend
+from .solvers.osqp import OSQP
 
 FORMULATIONS = ("condensed", "sparse")
 QDES_SANITY_MARGIN_RAD = 50.0
@@ -39,10 +42,6 @@ WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 # Above this many scalar operations the QP data stay an MX graph (compile time grows with the
 # size of scalar C: ~1e5 operations compile in seconds, ~1e6 in minutes).
 SX_INSTRUCTION_LIMIT = 300_000
-DEFAULT_OSQP_SETTINGS = {
-    "eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 4000, "polishing": False,
-    "warm_starting": True, "verbose": False, "check_termination": 5,
-}
 
 
 @dataclass(frozen=True)
@@ -55,6 +54,8 @@ class MpcSettings:
     input_bounds: str
     formulation: str
     osqp_settings: dict = field(default_factory=dict)
+    solver: str | None = None               # None: the first backend that can solve the QP
+    solver_tables: dict[str, dict] = field(default_factory=dict)   # [mpc.<solver>] per backend
 
     @classmethod
     def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
@@ -65,10 +66,16 @@ class MpcSettings:
             raise ValueError(f"{robot.path}: has no [mpc] section (horizon, weights, ...)")
         merged = {k: v for k, v in table.items() if k not in METHODS}
         override = table.get(method, {})
-        merged.update({k: v for k, v in override.items() if k not in ("weights", "osqp")})
-        # a method's weights and OSQP settings override the common ones key by key
+        merged.update({k: v for k, v in override.items() if k != "weights" and k not in BACKENDS})
+        # a method's weights and solver settings override the common ones key by key
         weights_table = {**table.get("weights", {}), **override.get("weights", {})}
-        osqp_table = {**table.get("osqp", {}), **override.get("osqp", {})}
+        solver_tables = {name: {**table.get(name, {}), **override.get(name, {})} for name in BACKENDS}
+        solver = merged.get("solver")
+        if solver is not None:
+            try:
+                backend(solver)
+            except SolverError as err:
+                raise ValueError(f"{where} solver: {err}") from None
         horizon = merged.get("horizon")
         if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 2:
             raise ValueError(f"{where} horizon must be an integer >= 2, got {horizon!r}")
@@ -97,8 +104,8 @@ class MpcSettings:
             weights[name] = array
         if not np.any(weights["tracking"] > 0):
             raise ValueError(f"{where} weights.tracking must be positive for some joint")
-        osqp = {**DEFAULT_OSQP_SETTINGS, **osqp_table}
-        return cls(horizon, hold_last, weights, bounds, formulation, osqp)
+        osqp = OSQP.settings(solver_tables["osqp"], f"{where} osqp")
+        return cls(horizon, hold_last, weights, bounds, formulation, osqp, solver, solver_tables)
 
 
 def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray):
@@ -280,11 +287,31 @@ def build_problem(robot, method: str, formulation: str | None = None,
         qp_data = expanded
     matrices_change = any(qp_data.sparsity_jac(i, o).nnz() > 0 for o in (0, 2) for i in range(3))
     input_map = np.array([b.inputs for b in blocks], dtype=int)
-    return QpProblem(robot=robot.name, method=method, qp_data=qp_data, P_sparsity=p_pattern,
-                     A_sparsity=a_pattern, n_blocks=len(blocks), input_map=input_map,
-                     matrices_change=matrices_change, horizon=settings.horizon,
-                     osqp_settings=dict(settings.osqp_settings),
-                     stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
+    problem = QpProblem(robot=robot.name, method=method, qp_data=qp_data, P_sparsity=p_pattern,
+                        A_sparsity=a_pattern, n_blocks=len(blocks), input_map=input_map,
+                        matrices_change=matrices_change, horizon=settings.horizon,
+                        osqp_settings=dict(settings.osqp_settings),
+                        stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
+    return with_solver(robot, problem, settings)
+
+
+def with_solver(robot, problem: QpProblem, settings: MpcSettings) -> QpProblem:
+    """The problem with its solver: the robot file's choice, checked against the QP, or the first
+    backend that can solve it; settings from ``[mpc.<solver>]`` over the backend's defaults."""
+    x0, u0 = robot.equilibrium()
+    n = robot.n_joints
+    data = [np.asarray(v, dtype=float).ravel() for v in problem.qp_data(x0, x0[n:2 * n], u0)]
+    where = f"{robot.path}: [mpc] (method {problem.method})"
+    if settings.solver is not None:
+        chosen = backend(settings.solver)
+        reason = chosen.unsupported(problem, data)
+        if reason:
+            raise ValueError(f"{where} solver {chosen.name!r} cannot solve this QP: {reason}")
+    else:
+        chosen = next(b for b in BACKENDS.values() if b.unsupported(problem, data) is None)
+    solver_settings = chosen.settings(settings.solver_tables.get(chosen.name, {}),
+                                      f"{where} {chosen.name}")
+    return dataclasses.replace(problem, solver=chosen.name, solver_settings=solver_settings)
 
 
 def _stages(settings, n_states: int, n_inputs: int) -> tuple[tuple[int, int], ...]:

@@ -33,6 +33,9 @@ class QpProblem:
     ``matrices_change`` says whether P or A depend on the arguments (OSQP 'matrices' mode) or
     only q, l and u do ('vectors' mode).
 
+    ``solver`` names the backend (``codegen.solvers``) the generated controller solves the QPs
+    with, and ``solver_settings`` its settings.
+
     ``stages`` lays out z and, the same, the constraint rows: segments in turn, each ``count``
     stages of ``size`` entries, as (count, size) pairs (entries after them are stage-less). A
     solver warm-starts the next step from its last solution shifted one stage on, in both.
@@ -47,8 +50,10 @@ class QpProblem:
     input_map: np.ndarray            # shape (n_blocks, inputs per block), int
     matrices_change: bool
     horizon: int
-    osqp_settings: dict = field(default_factory=dict)
+    osqp_settings: dict = field(default_factory=dict)   # the OSQP oracle's (and backend's)
     stages: tuple[tuple[int, int], ...] = ()
+    solver: str = "osqp"                     # the backend of codegen.solvers that solves it in C
+    solver_settings: dict = field(default_factory=dict)
 
     def __post_init__(self):
         laid_out = sum(count * size for count, size in self.stages)

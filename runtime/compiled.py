@@ -36,7 +36,7 @@ class Status(enum.IntEnum):
     OK = 0                 # every QP block solved: the input is new
     INVALID_ARGUMENT = 1   # the state or goal is not finite: the last input is repeated
     QP_DATA_FAILED = 2     # the QP data did not evaluate or is not finite: last input repeated
-    SOLVER_FAILED = 3      # OSQP did not solve a block: last input repeated
+    SOLVER_FAILED = 3      # the solver did not solve a block: last input repeated
 
 
 class StepInfo(ctypes.Structure):
@@ -186,7 +186,8 @@ class CompiledLibrary:
 class CompiledMpc:
     """One MPC method of the generated library: ``step(x, goal) -> (u, status, iterations)``.
 
-    ``info`` holds the last step's details (OSQP status, error code, failed block). The C
+    ``info`` holds the last step's details (solver status, error code, failed block); ``solver``
+    names the method's QP solver (the robot file's choice, as the manifest records it). The C
     workspace is static: every CompiledMpc of the same library and method in a process shares
     it, so use one per method at a time. Construction resets it.
     """
@@ -199,6 +200,7 @@ class CompiledMpc:
                                      f"{', '.join(methods)}")
         self.robot, self.method = robot, method
         self.spec = methods[method]
+        self.solver = self.spec["solver"]
         prefix = f"{self.library.prefix}_{method}"
         self._step = self.library.cdll[f"{prefix}_step"]
         self._step.argtypes = [ctypes.c_void_p] * 4
@@ -215,6 +217,12 @@ class CompiledMpc:
                           ctypes.addressof(self.info))
         self.reset()
 
+    def solver_status_text(self) -> str:
+        """The last step's solver status as text, with the solver's name and code."""
+        code = self.info.solver_status
+        text = self.spec["solver_statuses"].get(str(code), "no status")
+        return f"{self.solver} status {code}: {text}"
+
     def set_last_input(self, u) -> None:
         """Make u the last input, where the next step's input-rate term starts."""
         u = np.ascontiguousarray(u, dtype=float)
@@ -228,7 +236,7 @@ class CompiledMpc:
         self._reset()
 
     def step(self, x, goal) -> tuple[np.ndarray, Status, int]:
-        """The input to apply now (always finite), the step's status and its OSQP iterations.
+        """The input to apply now (always finite), the step's status and its solver iterations.
 
         A NaN or infinity in x or goal is the C step's to report (Status.INVALID_ARGUMENT, the
         last input held); a finite goal outside the joint limits is refused, as Controller does.

@@ -149,7 +149,7 @@ class CompiledBackend:
             self.started = True
         u, status, iterations = self.mpc.step(x, q_goal)
         ok = status == Status.OK
-        text = "solved" if ok else f"{status.name.lower()} (osqp status {self.mpc.info.solver_status})"
+        text = "solved" if ok else f"{status.name.lower()} ({self.mpc.solver_status_text()})"
         return u, text, ok, iterations
 
 

@@ -140,7 +140,46 @@ def test_abandoned_staging_folders_are_removed(tmp_path):
     assert not abandoned.exists() and running.exists() and other_robot.exists()
 
 
-@pytest.mark.parametrize("method", ["fs", "ct"])
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("method", METHODS)
+def test_active_set_steps_equal_a_high_accuracy_solution(generated, name, method):
+    """Where DAQP solves (the condensed problems), every step's u0 is the QP's exact minimizer:
+    within 1e-7 of OSQP at 1e-10 with polishing, on a step test whose bounds are active on some
+    steps (Nightcrawler's pressures). 1e-7, not tighter: the reference itself is known to ~1e-8
+    on a cost this flat in u."""
+    folder, problems, _ = generated[name]
+    problem = problems[method]
+    if problem.solver != "daqp":
+        pytest.skip(f"{name} {method} is solved by {problem.solver}")
+    rob = robot(name)
+    mpc = CompiledMpc(rob, method, folder)
+    assert mpc.solver == "daqp"
+    qp_data = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
+    plant = Plant(rob)
+    x, u_prev = rob.equilibrium()
+    mpc.set_last_input(u_prev)
+    goal = np.clip(rob.q_start + np.deg2rad(30.0), rob.q_lower, rob.q_upper)
+    scale = 1.0 if rob.actuation.gravity_compensated else 400.0    # rad, or kPa over the range
+    errors, on_bound = [], 0
+    for k in range(150):
+        data = qp_data(x, goal, u_prev)
+        u, status, _ = mpc.step(x, goal)
+        assert status == 0, mpc.solver_status_text()
+        if k % 3 == 0:
+            errors.append(np.max(np.abs(u - high_accuracy_inputs(problem, data))) / scale)
+        lower, upper = (np.ravel(v) for v in data[3:5])
+        z_first = np.concatenate([u[inputs] for inputs in problem.input_map])
+        rows = np.concatenate([np.arange(len(inputs)) + b * problem.n_constraints
+                               for b, inputs in enumerate(problem.input_map)])
+        on_bound += bool(np.any(np.isclose(z_first, lower[rows], atol=1e-9)
+                                | np.isclose(z_first, upper[rows], atol=1e-9)))
+        u_prev, x = u, plant.step(x, u)
+    assert max(errors) < 1e-7, max(errors)
+    if name == "nightcrawler":
+        assert on_bound > 0     # the check covered constrained steps
+
+
+@pytest.mark.parametrize("method", ["ts", "fs"])
 def test_generated_and_python_solvers_take_the_same_iterations(generated, method):
     """The C step and PythonQpSolver run one algorithm (settings, shifted warm starts): on the
     same closed loop their OSQP iteration counts agree step by step, past the first steps (the
@@ -148,6 +187,7 @@ def test_generated_and_python_solvers_take_the_same_iterations(generated, method
     folder, problems, _ = generated["baxter"]
     rob = robot("baxter")
     mpc = CompiledMpc(rob, method, folder)
+    assert mpc.solver == "osqp"
     python = PythonQpSolver(problems[method])
     plant = Plant(rob)
     x, u_prev = rob.equilibrium()

@@ -1,0 +1,77 @@
+"""What a QP solver backend of the generated controllers is: one small declarative class each.
+
+A backend says which ``QpProblem`` it can solve (``unsupported``), which settings it takes and
+their defaults, how its status codes read, which C sources and include folders each method's
+object is built from, and which template renders its part of the method's C (setup, reset,
+the solve of every block). ``emit`` writes its sources into the generated folder and returns
+what the template needs beyond the common solver spec. Nothing downstream switches on its name.
+"""
+from __future__ import annotations
+
+import difflib
+from pathlib import Path
+
+import numpy as np
+
+from ..qp_problem import QpProblem
+
+
+class SolverError(ValueError):
+    """A solver that cannot serve a problem, or settings it does not take; the message says which."""
+
+
+def close_match(key: str, known) -> str:
+    """' (did you mean 'x'?)' for a misspelt key, else ''."""
+    found = difflib.get_close_matches(key, list(known), n=1)
+    return f" (did you mean {found[0]!r}?)" if found else ""
+
+
+class SolverBackend:
+    """The interface every backend module implements (class attributes are data, not state)."""
+
+    name: str = ""
+    description: str = ""              # one line, for the header and the manifest
+    license: str = ""                  # the solver's license, stated in the generated folder
+    template: str = ""                 # the C partial the method template includes
+    defaults: dict = {}                # every setting it takes, with its default
+    statuses: dict[int, str] = {}      # its status codes as text
+    usable_statuses: tuple[int, ...] = ()   # codes whose solution a step applies
+
+    def unsupported(self, problem: QpProblem, data) -> str | None:
+        """Why this backend cannot solve ``problem`` (data: qp_data at the reference point), or None."""
+        raise NotImplementedError
+
+    def settings(self, table: dict, where: str) -> dict:
+        """The defaults overridden by a robot file's table; unknown keys and wrong types refused."""
+        merged = dict(self.defaults)
+        for key, value in table.items():
+            if key not in self.defaults:
+                raise SolverError(f"{where}: unknown {self.name} setting {key!r}"
+                                  f"{close_match(key, self.defaults)}; it takes "
+                                  f"{', '.join(sorted(self.defaults))}")
+            default = self.defaults[key]
+            kind = type(default)
+            ok = isinstance(value, bool) if kind is bool else (
+                isinstance(value, (int, float)) and not isinstance(value, bool)
+                and (kind is float or float(value).is_integer()))
+            if not ok or (kind is not bool and not np.isfinite(float(value))):
+                raise SolverError(f"{where}: {self.name} setting {key!r} must be "
+                                  f"{'true or false' if kind is bool else 'a finite ' + kind.__name__}"
+                                  f", got {value!r}")
+            merged[key] = kind(value)
+        return merged
+
+    def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
+        """Write the solver's sources for ``spec['method']`` into ``folder``; returns the extra
+        template context (merged into the spec as ``spec['solver']``'s fields)."""
+        raise NotImplementedError
+
+    def sources(self, spec: dict) -> list[str]:
+        """The C sources (relative to the folder) compiled into the method's object, glue excluded."""
+        raise NotImplementedError
+
+    def include_dirs(self, spec: dict) -> list[str]:
+        raise NotImplementedError
+
+    def status_text(self, code: int) -> str:
+        return self.statuses.get(code, f"{self.name} status {code}")

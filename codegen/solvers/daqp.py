@@ -1,0 +1,145 @@
+"""DAQP, the dual active-set solver for small dense QPs (Arnstrom et al.), for condensed problems.
+
+Each block gets its own DAQP workspace, so its working set carries from one step to the next,
+shifted one stage on as the QP's stages are (``QpProblem.stages``); when the last solve had no
+active bound the update first tries the unconstrained optimum, which costs one Cholesky
+factorization and two triangular solves. DAQP allocates only when it is set up (at init).
+
+Its C sources come from the ``daqp`` source distribution on PyPI (MIT), fetched once through
+pip into a user cache (``LINMPC_DAQP_SOURCE`` names a folder that already holds them) and copied
+into every generated folder, which then builds without Python.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..qp_problem import QpProblem
+from .base import SolverBackend, SolverError
+
+log = logging.getLogger(__name__)
+
+DAQP_VERSION = "0.11.0"
+DAQP_SDIST = f"daqp-{DAQP_VERSION}.tar.gz"
+DAQP_SDIST_SHA256 = "2f27baf18d2acca14186498e651b34e0bed455627e777d3fd8ba655e7e40f920"
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "linmpc" / f"daqp-{DAQP_VERSION}"
+
+
+def _has_sources(folder: Path) -> bool:
+    return (folder / "include" / "api.h").is_file() and (folder / "src" / "api.c").is_file()
+
+
+def source_dir() -> Path:
+    """A folder with DAQP's ``include/``, ``src/`` and ``LICENSE``, fetched on first use."""
+    given = os.environ.get("LINMPC_DAQP_SOURCE")
+    if given:
+        if not _has_sources(Path(given)):
+            raise SolverError(f"LINMPC_DAQP_SOURCE={given} holds no DAQP sources "
+                              "(include/api.h and src/api.c)")
+        return Path(given)
+    cached = _cache_dir() / "csrc"
+    if _has_sources(cached):
+        return cached
+    log.warning("fetching DAQP %s's C sources from PyPI (once, into %s)", DAQP_VERSION, cached.parent)
+    cached.parent.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cached.parent.parent) as tmp:
+        result = subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--no-binary",
+                                 ":all:", "--no-deps", f"daqp=={DAQP_VERSION}", "-d", tmp],
+                                capture_output=True, text=True)
+        sdist = Path(tmp) / DAQP_SDIST
+        if result.returncode != 0 or not sdist.is_file():
+            raise SolverError(f"could not fetch DAQP {DAQP_VERSION}'s sources with pip "
+                              f"({result.stderr.strip()[-400:]}); download {DAQP_SDIST} from PyPI "
+                              "and set LINMPC_DAQP_SOURCE to its csrc/ folder")
+        digest = hashlib.sha256(sdist.read_bytes()).hexdigest()
+        if digest != DAQP_SDIST_SHA256:
+            raise SolverError(f"{DAQP_SDIST} from PyPI has sha256 {digest}, not {DAQP_SDIST_SHA256}")
+        staging = Path(tmp) / "unpacked"
+        with tarfile.open(sdist) as archive:
+            archive.extractall(staging, filter="data")
+        root = staging / f"daqp-{DAQP_VERSION}"
+        shutil.copy(root / "LICENSE", root / "csrc" / "LICENSE")
+        target = _cache_dir()
+        target.mkdir(exist_ok=True)
+        try:
+            os.rename(root / "csrc", cached)     # atomic: a concurrent fetch may have won
+        except OSError:
+            if not _has_sources(cached):
+                raise
+    return cached
+
+
+class DaqpBackend(SolverBackend):
+    name = "daqp"
+    description = f"DAQP {DAQP_VERSION} (dual active-set, dense)"
+    license = "DAQP: MIT (daqp/LICENSE)"
+    template = "solver_daqp.c.j2"
+    # DAQP's own defaults (daqp_default_settings), and linmpc's warm start of the working set.
+    defaults = {"primal_tol": 1e-6, "dual_tol": 1e-12, "zero_tol": 1e-11, "pivot_tol": 1e-8,
+                "progress_tol": 1e-14, "cycle_tol": 10, "iter_limit": 10000, "sing_tol": 3.7e-11,
+                "refactor_tol": 1e-9, "warm_start": True}
+    statuses = {1: "optimal", 2: "soft optimal", 3: "constrained point", 4: "optimal inexact",
+                5: "feasible", -1: "infeasible", -2: "cycling", -3: "unbounded",
+                -4: "iteration limit", -5: "non-convex", -6: "overdetermined initial working set",
+                -7: "time limit", -8: "unsupported"}
+    usable_statuses = (1, 4)
+
+    def unsupported(self, problem: QpProblem, data) -> str | None:
+        _, _, _, lower, upper = data
+        if np.any(lower == upper):
+            return ("it has equality rows (the sparse formulation's dynamics); DAQP solves dense "
+                    "QPs: use the condensed formulation")
+        return None
+
+    @staticmethod
+    def _simple_bounds(problem: QpProblem, data) -> bool:
+        """A is the identity at every step: DAQP's simple bounds, no constraint matrix."""
+        a = problem.A_sparsity
+        n = problem.n_variables
+        identity_pattern = (a.shape == (n, n) and a.nnz() == n
+                            and list(a.row()) == list(range(n)) and list(a.colind()) == list(range(n + 1)))
+        constant = all(problem.qp_data.sparsity_jac(i, 2).nnz() == 0 for i in range(3))
+        return identity_pattern and constant and bool(np.all(data[2] == 1.0))
+
+    def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
+        target = folder / "daqp"
+        if not target.exists():
+            source = source_dir()
+            shutil.copytree(source / "include", target / "include")
+            shutil.copytree(source / "src", target / "src", ignore=shutil.ignore_patterns("CMakeLists.txt"))
+            shutil.copy(source / "LICENSE", target / "LICENSE")
+        n = problem.n_variables
+        p = problem.P_sparsity
+        rows, cols = np.array(p.get_triplet()[0]), np.array(p.get_triplet()[1])
+        simple = self._simple_bounds(problem, data)
+        a_rows, a_cols = (np.array(v) for v in problem.A_sparsity.get_triplet())
+        return {"simple_bounds": simple,
+                "h_upper": (rows * n + cols).tolist(), "h_lower": (cols * n + rows).tolist(),
+                "a_index": [] if simple else (a_rows * n + a_cols).tolist(),
+                "warm_start": problem.solver_settings["warm_start"],
+                "settings": {k: repr(v) if isinstance(v, float) else int(v)
+                             for k, v in problem.solver_settings.items() if k != "warm_start"},
+                "sources": sorted(f"daqp/src/{p.name}" for p in (target / "src").glob("*.c")),
+                "include_dirs": ["daqp/include"]}
+
+    def sources(self, spec: dict) -> list[str]:
+        return spec["solver"]["sources"]
+
+    def include_dirs(self, spec: dict) -> list[str]:
+        return spec["solver"]["include_dirs"]
+
+
+DAQP = DaqpBackend()
