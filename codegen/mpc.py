@@ -88,7 +88,7 @@ class MpcSettings:
             raise ValueError(f"{where} input_bounds must be one of {', '.join(INPUT_BOUNDS)}, got {bounds!r}")
         if bounds == "pressure" and robot.actuation.name != "pneumatic":
             raise ValueError(f"{where} input_bounds = 'pressure' needs a pneumatic robot")
-        default_formulation = "condensed" if method == "ct" else "sparse"
+        default_formulation = "condensed"
         formulation = formulation or merged.get("formulation", default_formulation)
         if formulation not in FORMULATIONS:
             raise ValueError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
@@ -159,7 +159,9 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     terms the sum has, so they come from running sums over the offset: O(N^2 m^2 n) operations,
     against O(N^3) for AD through the prediction (a tenth of the expression at 4 states/joint).
     """
-    stage, extra_terminal = ca.DM(cost.stage), ca.DM(cost.terminal)
+    # sparse weights: the products with states that carry no weight (pressures, a zero terminal
+    # weight) vanish from the graph instead of being computed as zeros
+    stage, extra_terminal = ca.sparsify(ca.DM(cost.stage)), ca.sparsify(ca.DM(cost.terminal))
     m = block.B.shape[1]
     powers = [block.B]                                  # L_0 .. L_{N-1}
     for _ in range(1, horizon):

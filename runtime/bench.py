@@ -6,7 +6,7 @@ build/bench/, record closed-loop data (the library's TS controller, or the first
 against the nonlinear plant on the robot's step tests), then, on that data:
 
 - linmpc-c: the generated C step, replayed by a C driver on one core (bench_main.c.j2): full step
-  and its phases (QP data, OSQP update, solve; linearization and discretization timed alone);
+  and its phases (QP data, solver update, solve; linearization and discretization timed alone);
 - linmpc-python: the same step called from Python through CompiledMpc (the extra is ctypes);
 - linmpc-python-casadi: the pure-Python path (CasADi's qp_data + OSQP's Python interface), what
   the Controller does without a generated library;
@@ -49,7 +49,7 @@ from .robot import REPO_ROOT, load_robot
 BENCH_DIR = REPO_ROOT / "build" / "bench"
 IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
          "casadi-hpipm", "cvxpy")
-ROW_KEYS = ("robot", "method", "impl", "median_us", "p99_us", "u0_err_p99", "iters_median")
+ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
 DEFAULT_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14)
 # TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
@@ -347,30 +347,30 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         qp_build = s["qp_data"]["median_us"] - s["linearization"]["median_us"] \
             - s["discretization"]["median_us"]
         base = {"robot": robot.name, "method": method, "joints": robot.n_joints}
-        rows.append({**base, "impl": "linmpc-c", "median_us": s["step"]["median_us"],
+        rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "median_us": s["step"]["median_us"],
                      "p99_us": s["step"]["p99_us"], "u0_err_p99": p99(err_c),
                      "iters_median": s["iters_median"], "max_us": s["step"]["max_us"],
                      "samples": settings.repeats * len(data.x), "failures": s["failures"],
                      "phases": phases, "qp_build_us": qp_build,
                      "median_us_peer_steps": 1e6 * c_same_steps})
         wall, inside = python_step_times(robot, folder, method, data, cpu)
-        rows.append({**base, "impl": "linmpc-python", **quantiles(wall), "u0_err_p99": p99(err_c),
+        rows.append({**base, "impl": "linmpc-python", "solver": problem.solver, **quantiles(wall), "u0_err_p99": p99(err_c),
                      "iters_median": s["iters_median"],
                      "python_overhead_us": 1e6 * float(np.median(wall - inside)),
                      "ratio": float(np.median(wall)) / (1e-6 * s["step"]["median_us"])})
-        progress(f"  {method}: C step {s['step']['median_us']:.0f} us median, "
+        progress(f"  {method}: C step ({problem.solver}) {s['step']['median_us']:.0f} us median, "
                  f"{s['step']['p99_us']:.0f} us p99, {s['iters_median']:.0f} iterations, "
                  f"u0 error p99 {p99(err_c):.1e}; from Python {1e6 * np.median(wall):.0f} us")
         if not peers_too:
             continue
         times = python_path_times(problem, qps, cpu)
-        rows.append({**base, "impl": "linmpc-python-casadi", **quantiles(times),
+        rows.append({**base, "impl": "linmpc-python-casadi", "solver": "osqp", **quantiles(times),
                      "u0_err_p99": p99(err_c), "iters_median": s["iters_median"],
                      "ratio": float(np.median(times)) / c_same_steps})
         for peer in make_peers(robot, problem, progress):
             times, u0, iterations, failures = time_peer(peer, problem, qps, robot, cpu)
             err = u0_errors(u0, reference)
-            rows.append({**base, "impl": peer.name, **quantiles(times),
+            rows.append({**base, "impl": peer.name, "solver": peer.solver_name, **quantiles(times),
                          "u0_err_p99": p99(err) if np.all(np.isfinite(err)) else float("nan"),
                          "iters_median": float(np.median(iterations)), "failures": failures,
                          "ratio": float(np.median(times)) / c_same_steps})
@@ -449,23 +449,23 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
              "QP data Function from Python, then OSQP's Python interface. The peers get the QP data "
              "free; casadi-hpipm gets the condensed form of the same MPC (CasADi gives HPIPM one "
              "stage, a dense IPM).", "",
-             "| robot | method | impl | median (us) | p99 (us) | ratio vs linmpc-c | u0 err p99 (rad) | iterations |",
-             "|---|---|---|---:|---:|---:|---:|---:|"]
+             "| robot | method | impl | solver | median (us) | p99 (us) | ratio vs linmpc-c | u0 err p99 (rad) | iterations |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = 1.0 if r["impl"] == "linmpc-c" else r.get("ratio")
-        lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['impl']} | {_fmt(r['median_us'])} | "
+        lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['impl']} | {r['solver']} | {_fmt(r['median_us'])} | "
                      f"{_fmt(r['p99_us'])} | {_fmt(ratio, 2)} | {r['u0_err_p99']:.1e} | "
                      f"{_fmt(r['iters_median'])} |")
     lines += ["", "## Where linmpc-c's step goes (medians, us)", "",
-              "| robot | method | step | QP data | = linearization | + discretization | + QP build | OSQP update | OSQP solve | from Python: extra |",
-              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              "| robot | method | solver | step | QP data | = linearization | + discretization | + QP build | solver update | solver solve | from Python: extra |",
+              "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     overhead = {(r["robot"], r["method"]): r.get("python_overhead_us") for r in rows
                 if r["impl"] == "linmpc-python"}
     for r in rows:
         if r["impl"] != "linmpc-c":
             continue
         p = r["phases"]
-        lines.append(f"| {r['robot']} | {r['method'].upper()} | {_fmt(r['median_us'], 1)} | "
+        lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['solver']} | {_fmt(r['median_us'], 1)} | "
                      f"{_fmt(p['qp_data']['median_us'], 1)} | {_fmt(p['linearization']['median_us'], 1)} | "
                      f"{_fmt(p['discretization']['median_us'], 1)} | {_fmt(r['qp_build_us'], 1)} | "
                      f"{_fmt(p['update']['median_us'], 1)} | {_fmt(p['solve']['median_us'], 1)} | "

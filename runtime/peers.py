@@ -27,6 +27,7 @@ class OsqpPython:
     """OSQP's Python interface, one warm-started instance per block (update + solve timed)."""
 
     name = "osqp-python"
+    solver_name = "osqp"
 
     def __init__(self, problem: QpProblem, settings: dict | None = None):
         if settings:
@@ -55,6 +56,7 @@ class CasadiConic:
 
     def __init__(self, problem: QpProblem, plugin: str, own_problem: QpProblem | None = None):
         self.name = f"casadi-{plugin}"
+        self.solver_name = plugin
         self.own_problem = own_problem
         problem = own_problem or problem
         self.problem = problem
@@ -116,6 +118,7 @@ class CvxpyOsqp:
     """
 
     name = "cvxpy"
+    solver_name = "osqp"
 
     def __init__(self, problem: QpProblem, robot, linearization):
         import cvxpy as cp

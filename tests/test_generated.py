@@ -2,15 +2,18 @@
 the generated solver against OSQP's Python interface and a high-accuracy solution, and closed
 loops through the generated path against the Python path.
 
-Generating baxter and nightcrawler (all three methods each) is part of this file's cost.
+Generating baxter and nightcrawler (all three methods each) is part of this file's cost. Every
+real method runs DAQP (the condensed default); baxter's library also holds FS in the sparse form
+on OSQP (method "fs_osqp"), so both solvers run from one library and one process.
 """
+import dataclasses
 import time
 
 import numpy as np
 import pytest
 
 from linmpc.codegen.generate import generate
-from linmpc.codegen.mpc import build_problems
+from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc
 from linmpc.runtime.controller import Controller, PythonQpSolver
 from linmpc.runtime.peers import high_accuracy_inputs
@@ -30,6 +33,9 @@ def generated(tmp_path_factory):
     for name in ROBOTS:
         start = time.perf_counter()
         problems = build_problems(robot(name))
+        if name == "baxter":
+            sparse = build_problem(robot(name), "fs", "sparse")
+            problems.append(dataclasses.replace(sparse, method="fs_osqp"))
         folder = generate(robot(name), problems, out_dir=out)
         _generated[name] = (folder, {p.method: p for p in problems}, time.perf_counter() - start)
     return _generated
@@ -179,15 +185,15 @@ def test_active_set_steps_equal_a_high_accuracy_solution(generated, name, method
         assert on_bound > 0     # the check covered constrained steps
 
 
-@pytest.mark.parametrize("method", ["ts", "fs"])
-def test_generated_and_python_solvers_take_the_same_iterations(generated, method):
+def test_generated_and_python_solvers_take_the_same_iterations(generated):
     """The C step and PythonQpSolver run one algorithm (settings, shifted warm starts): on the
     same closed loop their OSQP iteration counts agree step by step, past the first steps (the
     generated solver starts from the data and scaling of its generation point)."""
     folder, problems, _ = generated["baxter"]
     rob = robot("baxter")
+    method = "fs_osqp"
     mpc = CompiledMpc(rob, method, folder)
-    assert mpc.solver == "osqp"
+    assert mpc.solver == "osqp" and CompiledMpc(rob, "fs", folder).solver == "daqp"
     python = PythonQpSolver(problems[method])
     plant = Plant(rob)
     x, u_prev = rob.equilibrium()

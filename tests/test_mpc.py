@@ -241,6 +241,42 @@ def test_bad_mpc_settings_are_named(edit, message):
         MpcSettings.from_robot(rob, "fs")
 
 
+def edited(name, edit):
+    import copy
+    rob = copy.copy(robot(name))
+    rob.table = copy.deepcopy(rob.table)
+    edit(rob.table)
+    return rob
+
+
+def test_solver_default_and_choice():
+    """DAQP where it can solve the QP (the condensed form), OSQP for the sparse form's equality
+    rows; a method table picks its own, and its settings override key by key."""
+    assert problem("baxter", "ct", "condensed").solver == "daqp"
+    assert problem("baxter", "fs", "sparse").solver == "osqp"
+    rob = edited("baxter", lambda t: t["mpc"].update(
+        solver="daqp", daqp={"primal_tol": 1e-7}, ct={"solver": "osqp"}, fs={"daqp": {"iter_limit": 50}}))
+    ct, fs = build_problem(rob, "ct"), build_problem(rob, "fs")
+    assert ct.solver == "osqp" and ct.solver_settings == ct.osqp_settings
+    assert fs.solver == "daqp"
+    assert (fs.solver_settings["primal_tol"], fs.solver_settings["iter_limit"]) == (1e-7, 50)
+    assert fs.solver_settings["warm_start"] is True          # the backend's default
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda t: t["mpc"].update(solver="daqpp"), r"unknown solver 'daqpp' \(did you mean 'daqp'\?\)"),
+    (lambda t: t["mpc"].update(daqp={"primal_tl": 1e-6}),
+     r"\[mpc\] \(method fs\) daqp: unknown daqp setting 'primal_tl' \(did you mean 'primal_tol'\?\)"),
+    (lambda t: t["mpc"].update(daqp={"iter_limit": 2.5}), "'iter_limit' must be a finite int"),
+    (lambda t: t["mpc"].update(osqp={"eps_abss": 1e-6}), "unknown osqp setting 'eps_abss'"),
+    (lambda t: t["mpc"].update(solver="daqp", formulation="sparse"),
+     "solver 'daqp' cannot solve this QP: it has equality rows"),
+])
+def test_bad_solver_settings_are_named(edit, message):
+    with pytest.raises(ValueError, match=message):
+        build_problem(edited("baxter", edit), "fs")
+
+
 def test_controller_rejects_bad_input():
     rob = robot("baxter")
     controller = Controller(rob, "ct")
