@@ -37,6 +37,12 @@ def built_files(folder: Path, robot_name: str) -> tuple[Path, Path, Path]:
     return build / f"lib{lib}.so", build / f"lib{lib}.a", build / "example_main"
 
 
+def functions_library(folder: Path, robot_name: str) -> Path:
+    """The shared library of CasADi's emitted functions alone (QP data, dynamics), which the
+    controller library does not export: for tests and the benchmark, not installed."""
+    return Path(folder) / BUILD_DIR / f"lib{library_name(robot_name)}_functions.so"
+
+
 def compiler() -> str:
     """The C compiler the generated Makefile uses (make's $(CC): the environment's CC or cc)."""
     return os.environ.get("CC", "cc")

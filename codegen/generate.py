@@ -195,6 +195,17 @@ def _comment_text(text: str) -> str:
     return re.sub(r"[\x00-\x1f\x7f]", " ", text).replace("*/", "* /").replace("/*", "/ *")
 
 
+def _c_string(text: str) -> str:
+    """A C string literal of any text: printable ASCII as is (quote and backslash escaped), every
+    other byte of its UTF-8, and '?' (trigraphs), as a three-digit octal escape."""
+    out = []
+    for byte in text.encode():
+        char = chr(byte)
+        out.append("\\" + char if char in '"\\' else char if 32 <= byte < 127 and char != "?"
+                   else f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
+
+
 def _c_double(value: float) -> str:
     return repr(float(value))  # shortest text that reads back to the same double
 
@@ -236,6 +247,27 @@ def _example(robot) -> dict:
     return {"x_start": [_c_double(v) for v in x0], "goal": [_c_double(v) for v in goal],
             "substeps": Plant(robot).substeps, "duration": _c_double(EXAMPLE_DURATION_S),
             "tolerance": _c_double(EXAMPLE_TOLERANCE_RAD)}
+
+
+def _robot_documentation(robot) -> dict:
+    """What the header says of the robot: joints, state and input layout, units, the model."""
+    n = robot.n_joints
+    act = robot.actuation
+    joints = [{"name": _comment_text(name), "quoted": _c_string(name), "lower": _c_double(lo),
+               "upper": _c_double(hi), "effort": _c_double(effort), "start": _c_double(start)}
+              for name, lo, hi, effort, start in zip(robot.joint_names, robot.q_lower, robot.q_upper,
+                                                      robot.effort_limit, robot.q_start)]
+    extra = [{"name": e, "unit": unit, "offset": 2 * n + k * n}
+             for k, (e, unit) in enumerate(zip(act.extra_state_names, act.extra_state_units))]
+    inputs = [{"name": i, "unit": unit, "offset": k * n}
+              for k, (i, unit) in enumerate(zip(act.input_names, act.input_units))]
+    parameters = [{"name": key, "unit": spec.unit, "description": spec.description,
+                   "numbers": [_c_double(v) for v in np.atleast_1d(act.values[key])]}
+                  for key, spec in act.parameters.items()]
+    _, u0 = robot.equilibrium()
+    return {"joints": joints, "extra_states": extra, "inputs": inputs,
+            "actuation": {"name": act.name, "law": act.law, "parameters": parameters},
+            "u_equilibrium": [_c_double(v) for v in u0]}
 
 
 def _templates() -> jinja2.Environment:
@@ -304,13 +336,14 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
         "solvers": specs, "functions": list(functions), "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
-        "inputs_digest": digest, "example": _example(robot),
+        "inputs_digest": digest, "example": _example(robot), **_robot_documentation(robot),
         "fuzz": {"q_lower": [_c_double(v) for v in robot.q_lower],
                  "q_upper": [_c_double(v) for v in robot.q_upper]},
     }
     env = _templates()
-    outputs = [(f"include/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
+    outputs = [(f"include/linmpc/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
                ("Makefile", "Makefile.j2", {}), ("CMakeLists.txt", "CMakeLists.txt.j2", {}),
+               ("exports.map", "exports.map.j2", {}), (f"{name}.pc", "library.pc.j2", {}),
                ("example_main.c", "example_main.c.j2", {}), ("fuzz_main.c", "fuzz_main.c.j2", {})]
     outputs += [(f"src/{name}_{s['method']}.c", "method.c.j2", {"s": s}) for s in specs]
     for path, template, per_file in outputs:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from linmpc.codegen.build import built_files, library_name
+from linmpc.codegen.build import built_files, functions_library, library_name
 from linmpc.codegen.generate import (GENERATED_DIR, MANIFEST, MANIFEST_FORMAT, generation_inputs,
                                      inputs_digest)
 
@@ -37,6 +37,7 @@ class Status(enum.IntEnum):
     INVALID_ARGUMENT = 1   # the state or goal is not finite: the last input is repeated
     QP_DATA_FAILED = 2     # the QP data did not evaluate or is not finite: last input repeated
     SOLVER_FAILED = 3      # the solver did not solve a block: last input repeated
+    NOT_INITIALIZED = 4    # a step before init or reset (CompiledMpc resets on construction)
 
 
 class StepInfo(ctypes.Structure):
@@ -165,6 +166,7 @@ class CompiledLibrary:
                                      f"regenerate it with {command}")
         self.prefix = library_name(robot.name)
         self.cdll = ctypes.CDLL(str(shared))
+        self._functions = None
         generation_id = self.cdll[f"{self.prefix}_generation_id"]
         generation_id.restype = ctypes.c_char_p
         if generation_id().decode() != inputs_digest(self.manifest["inputs"]):
@@ -175,12 +177,15 @@ class CompiledLibrary:
                 f"(regenerate it with {command})")
 
     def function(self, name: str) -> CompiledFunction:
-        """An emitted CasADi function by its name without the prefix: 'dynamics', '<method>_qp_data'."""
+        """An emitted CasADi function by its name without the prefix: 'dynamics', '<method>_qp_data'
+        (from the folder's functions library: the controller library exports only its API)."""
         full = f"{self.prefix}_{name}"
         if full not in self.manifest["functions"]:
             known = ", ".join(f[len(self.prefix) + 1:] for f in self.manifest["functions"])
             raise KeyError(f"{self.folder} has no function {name!r}; it has {known}")
-        return CompiledFunction(self.cdll, full)
+        if self._functions is None:
+            self._functions = ctypes.CDLL(str(functions_library(self.folder, self.robot.name)))
+        return CompiledFunction(self._functions, full)
 
 
 class CompiledMpc:

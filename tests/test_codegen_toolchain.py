@@ -169,13 +169,17 @@ def test_methods_and_robots_do_not_collide(baxter_folder, nightcrawler_folder):
             reference, _ = python_solution(problem_by_method(problems, method), x, goal, u0)
             assert status == Status.OK
             np.testing.assert_allclose(u, reference, rtol=0, atol=1e-9)
-    # Only the robot's own prefix leaves each shared library (OSQP's names are all local).
+    # Only the documented API leaves each shared library (the solvers' and CasADi's names are local).
     for name, folder in (("baxter", baxter_folder), ("nightcrawler", nightcrawler_folder)):
         shared, _, _ = built_files(folder, name)
         symbols = subprocess.run(["nm", "-D", "--defined-only", str(shared)], capture_output=True,
                                  text=True, check=True).stdout.split("\n")
-        names = [line.split()[-1] for line in symbols if line.strip()]
-        assert names and all(n.startswith(f"linmpc_{name}_") for n in names), names
+        names = {line.split()[-1] for line in symbols if line.strip()}
+        methods = check_manifest(robot(name), folder)["methods"]
+        documented = {"linmpc_status_string"} | {f"linmpc_{name}_{f}" for f in (
+            "init", "generation_id", "model_xdot")} | {f"linmpc_{name}_{m}_{f}" for m in methods
+                                                      for f in ("step", "reset", "set_last_input")}
+        assert names == documented
 
 
 def test_invalid_state_and_solver_failure_hold_the_last_input(baxter_folder, nightcrawler_folder):
@@ -284,7 +288,7 @@ def test_c_example_is_clean_under_valgrind(baxter_folder):
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")
 def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
     build = tmp_path / "cmake-build"
-    for command in (["cmake", "-S", str(baxter_folder), "-B", str(build)],
+    for command in (["cmake", "-S", str(baxter_folder), "-B", str(build), "-DLINMPC_BUILD_EXAMPLES=ON"],
                     ["cmake", "--build", str(build), "-j2"]):
         result = subprocess.run(command, capture_output=True, text=True)
         assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]

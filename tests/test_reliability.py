@@ -5,6 +5,7 @@ of the QP data over hypothesis-drawn arguments.
 The memory, long-run and property tests use baxter's real TS, FS and CT problems (one generation,
 about 5 s); the fault and injection tests use the small stand-ins of tests/codegen_problems.py.
 """
+import dataclasses
 import os
 import re
 import shutil
@@ -22,6 +23,7 @@ import linmpc
 from linmpc.codegen.build import built_files
 from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problems
+from linmpc.codegen.solvers.daqp import DAQP
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.controller import Controller
@@ -83,8 +85,11 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     assert "0 violations" in result.stdout and "runtime error" not in result.stderr
     counts = fuzz_counts(result.stdout)
     assert sorted(counts) == ["ct", "fs", "ts"]
-    # Every status code, including both failure paths, was exercised for every method.
-    assert all(min(c) > 0 for c in counts.values()), counts
+    # Every status code, both failure paths included, was exercised: each method's ok, invalid
+    # and QP data failures; solver failures, which DAQP's exact solves make rare on random states,
+    # by some method (the fault tests below fail each backend's solver on purpose).
+    assert all(min(c[:3]) > 0 for c in counts.values()), counts
+    assert sum(c[3] for c in counts.values()) > 0, counts
 
 
 def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
@@ -123,6 +128,10 @@ def with_faults(problem, method, block=0):
     return type(problem)(**{**problem.__dict__, "method": method, "qp_data": qp_data})
 
 
+def on_daqp(problem):
+    return dataclasses.replace(problem, solver="daqp", solver_settings=DAQP.settings({}, "test"))
+
+
 @pytest.fixture(scope="module")
 def faults_folder(tmp_path_factory):
     rob = robot("baxter")
@@ -131,6 +140,8 @@ def faults_folder(tmp_path_factory):
                 with_faults(fixed, "faulty_fixed"),
                 coupled_problem(rob, "twin_fixed", matrices_change=False),
                 with_faults(per_joint_problem(rob), "faulty_perjoint", block=1),
+                with_faults(on_daqp(per_joint_problem(rob)), "faulty_daqp", block=1),
+                on_daqp(per_joint_problem(rob, "twin_daqp")),
                 coupled_problem(rob, "capped", settings={"max_iter": 1})]
     return generate(rob, problems, out_dir=tmp_path_factory.mktemp("faults"))
 
@@ -174,6 +185,35 @@ def test_faults_hold_the_last_input_and_the_next_good_step_recovers(faults_folde
         else:
             continue
         np.testing.assert_array_equal(u, u_last)
+
+
+def test_daqp_faults_hold_the_last_input_and_the_next_good_step_recovers(faults_folder):
+    """DAQP's failure paths: crossed bounds in block 1 (after block 0 solved) fail the step at that
+    block with DAQP's infeasibility code and hold every input; NaN data is a QP data failure; the
+    good steps after each equal a twin that never failed."""
+    rob = robot("baxter")
+    controller = CompiledMpc(rob, "faulty_daqp", faults_folder)
+    twin = CompiledMpc(rob, "twin_daqp", faults_folder)
+    assert controller.solver == twin.solver == "daqp"
+    goal = rob.q_start + 0.2
+    states = good_states(rob, 3)
+    for k, x in enumerate(states):
+        u, status, _ = controller.step(x, goal)
+        u_twin, twin_status, _ = twin.step(x, goal)
+        assert status == twin_status == Status.OK
+        np.testing.assert_allclose(u, u_twin, rtol=0, atol=1e-12)
+        bad = x.copy()
+        bad[0] = 2 * (CROSS_ABOVE if k == 0 else POISON_BELOW)
+        if k == 2:
+            break
+        u_held, status, _ = controller.step(bad, goal)
+        if k == 0:
+            assert status == Status.SOLVER_FAILED and controller.info.failed_block == 1
+            assert controller.info.solver_error < 0 or controller.info.solver_status < 0
+            assert "daqp status" in controller.solver_status_text()
+        else:
+            assert status == Status.QP_DATA_FAILED and controller.info.failed_block == -1
+        np.testing.assert_array_equal(u_held, u)
 
 
 def test_a_failed_block_holds_every_input(faults_folder):
@@ -290,7 +330,7 @@ def test_names_from_user_files_cannot_inject_c(tmp_path):
     for path in sources:
         code = code_outside_comments_and_strings(path.read_text())
         assert "system" not in code and "rm -rf" not in code, path
-    header = (generated / "include" / "linmpc_evil.h").read_text()
+    header = (generated / "include" / "linmpc" / "linmpc_evil.h").read_text()
     assert "(a* / x\"; system(\"rm -rf /\"); / *)" in header
 
 
@@ -380,7 +420,7 @@ def test_compiled_step_names_bad_input(faults_folder):
     u, status, _ = controller.step(x, np.array([np.inf, 0, 0]))
     assert status == Status.INVALID_ARGUMENT
     np.testing.assert_array_equal(u, u0)
-    with pytest.raises(GeneratedCodeError, match="has no method 'ts'; it has capped, faulty, faulty_fixed"):
+    with pytest.raises(GeneratedCodeError, match="has no method 'ts'; it has capped, faulty, faulty_daqp"):
         CompiledMpc(rob, "ts", faults_folder)
 
 

@@ -41,7 +41,10 @@ class ActuationModel(ABC):
     gravity_compensated: bool = False
     parameters: dict[str, ParameterSpec] = {}
     input_names: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
     extra_state_names: tuple[str, ...] = ()
+    extra_state_units: tuple[str, ...] = ()
+    law: str = ""             # the model in one sentence (the generated header quotes it)
 
     def __init__(self, values: dict[str, np.ndarray]):
         self.values = values

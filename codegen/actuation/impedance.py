@@ -15,6 +15,9 @@ class ImpedanceActuation(ActuationModel):
     gravity_compensated = True
     inputs_per_joint = 1
     input_names = ("qdes",)
+    input_units = ("rad",)
+    law = ("joint impedance, tau = Kp (qdes - q) - Kd qd, gravity compensated by the robot's own "
+           "controller: M(q) qdd + C(q, qd) qd = tau (paper Eq. 2-4)")
     parameters = {
         "kp": ParameterSpec("N*m/rad", description="joint impedance stiffness Kp"),
         "kd": ParameterSpec("N*m*s/rad", allow_zero=True, description="joint impedance damping Kd"),

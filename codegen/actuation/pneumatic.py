@@ -24,7 +24,11 @@ class PneumaticActuation(ActuationModel):
     extra_states_per_joint = 2
     inputs_per_joint = 2
     input_names = ("p_plus_des", "p_minus_des")
+    input_units = ("kPa", "kPa")
     extra_state_names = ("p_plus", "p_minus")
+    extra_state_units = ("kPa", "kPa")
+    law = ("antagonistic chambers, M(q) qdd + C(q, qd) qd + G(q) = gamma_plus p_plus - gamma_minus "
+           "p_minus - Ks q - Kd qd, each chamber dp/dt = -alpha p + beta p_des (paper Eq. 10-17)")
     parameters = {
         "ks": ParameterSpec("N*m/rad", allow_zero=True, description="joint stiffness Ks"),
         "kd": ParameterSpec("N*m*s/rad", allow_zero=True, description="joint viscous damping Kd"),
