@@ -38,13 +38,14 @@ import osqp
 
 from . import solvers
 from .build import BUILD_DIR, build, compiler_version, library_name
+from .paths import generated_dir
 from .qp_problem import QpProblem
 
 log = logging.getLogger(__name__)
 
 CODEGEN_DIR = Path(__file__).resolve().parent
 TEMPLATES_DIR = CODEGEN_DIR / "templates"
-GENERATED_DIR = CODEGEN_DIR.parent / "generated"
+GENERATED_DIR = generated_dir()
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
 METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")

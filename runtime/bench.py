@@ -38,15 +38,16 @@ import numpy as np
 from linmpc.codegen.build import built_files, compiler, library_name
 from linmpc.codegen.linearization import METHODS, make_linearization
 from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.paths import work_dir
 
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .controller import PythonQpSolver, StepResult
 from .generate_command import TIMING_FUNCTIONS
 from .plant import Plant
 from .cli_types import POSITIVE
-from .robot import REPO_ROOT, load_robot
+from .robot import load_robot
 
-BENCH_DIR = REPO_ROOT / "build" / "bench"
+BENCH_DIR = work_dir("bench")
 IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
          "casadi-hpipm", "cvxpy")
 ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")

@@ -67,7 +67,8 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
 @click.command("generate")
 @click.argument("robot", type=ROBOT)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Parent folder of the generated <robot>/ folder  [default: generated/ in the repository]")
+              help="Parent folder of the generated <robot>/ folder  [default: $LINMPC_GENERATED_DIR, "
+                   "else generated/ in a checkout, else ~/.cache/linmpc/generated]")
 @click.option("--timing", is_flag=True,
               help="Also emit the linearization and discretization alone (as `linmpc bench` does).")
 @click.option("--methods", default=",".join(METHODS), show_default=True,
@@ -75,7 +76,8 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
               help="Comma-separated methods to generate (CT alone compiles in seconds where TS and "
                    "FS take minutes, e.g. beyond 8 joints).")
 def generate_command(robot, out, timing, methods):
-    """Generate and build the robot's controllers as C: CasADi's C, OSQP's solvers, a C API."""
+    """Generate and build the robot's controllers as C: CasADi's C, each method's QP solver
+    (DAQP or OSQP), a C API, a CMake package and a pkg-config file."""
     from linmpc.codegen.build import BuildError, built_files
     from linmpc.codegen.generate import GenerationError
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..paths import user_cache_dir
 from ..qp_problem import QpProblem
 from .base import SolverBackend, SolverError
 
@@ -34,8 +35,7 @@ DAQP_SDIST_SHA256 = "2f27baf18d2acca14186498e651b34e0bed455627e777d3fd8ba655e7e4
 
 
 def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "linmpc" / f"daqp-{DAQP_VERSION}"
+    return user_cache_dir() / f"daqp-{DAQP_VERSION}"
 
 
 def _has_sources(folder: Path) -> bool:
