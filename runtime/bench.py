@@ -49,7 +49,7 @@ from .robot import load_robot
 
 BENCH_DIR = work_dir("bench")
 IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
-         "casadi-hpipm", "cvxpy")
+         "casadi-daqp", "casadi-hpipm", "cvxpy")
 ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
 DEFAULT_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14)
@@ -104,9 +104,10 @@ class pinned:
 
 # --- generate, record --------------------------------------------------------------------------
 
-def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS)) -> Path:
+def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS), solver=None) -> Path:
     """build/bench/<robot>/ with ``methods`` and the timing functions, regenerated only when
-    stale or short of a method."""
+    stale or short of a method. ``solver``: every method on that solver (``robot`` must then be
+    the file's robot ``with_mpc(solver=solver)``, whose library it is)."""
     folder = parent / robot.name
     try:
         manifest = CompiledLibrary(robot, folder).manifest
@@ -125,6 +126,7 @@ def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS)) -> Pat
     command = [sys.executable, "-c", "from linmpc.runtime.cli import main; main()", "generate",
                str(robot.folder),
                "--out", str(parent), "--timing", "--methods", ",".join(methods)]
+    command += ["--solver", solver] if solver else []
     # Its own process group, so a timeout stops make's compilers too, not only the generator.
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                start_new_session=True)
@@ -263,7 +265,8 @@ def make_peers(robot, problem, progress):
     from . import peers
     made = [peers.OsqpPython(problem), peers.CasadiConic(problem, "osqp")]
     has_states = len(problem.stages) > 1          # the sparse form: predicted states in z
-    for factory, label in ((lambda: peers.CasadiConic(problem, "hpipm", build_problem(
+    for factory, label in ((lambda: peers.CasadiConic(problem, "daqp"), "casadi-daqp"),
+                           (lambda: peers.CasadiConic(problem, "hpipm", build_problem(
                                 robot, problem.method, "condensed") if has_states else None),
                             "casadi-hpipm"),
                            (lambda: peers.CvxpyOsqp(problem, robot, make_linearization(robot, problem.method)),
@@ -333,7 +336,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
     summary, per_step = run_driver(robot, driver, data, methods, settings)
     first_run = int(np.argmax(data.start[1:])) + 1 if data.start[1:].any() else len(data.x)
     steps = min(settings.peer_steps, first_run)
-    rows = []
+    rows, references = [], {}
     for method in methods:
         s = summary[method]
         u_c, t_c, it_c = per_step[method]
@@ -341,6 +344,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         qps = peer_problems(robot, problem, u_c, data, steps, folder)
         progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10)")
         reference = np.array([high_accuracy_inputs(problem, q[3]) for q in qps])
+        references[method] = reference
         err_c = u0_errors(u_c[:steps], reference)
         c_same_steps = float(np.median(t_c[:steps]))
         phases = {name: {k: s[name][k] for k in ("median_us", "p99_us")}
@@ -348,7 +352,8 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         qp_build = s["qp_data"]["median_us"] - s["linearization"]["median_us"] \
             - s["discretization"]["median_us"]
         base = {"robot": robot.name, "method": method, "joints": robot.n_joints}
-        rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "median_us": s["step"]["median_us"],
+        rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "robot_file_solver": True,
+                     "median_us": s["step"]["median_us"],
                      "p99_us": s["step"]["p99_us"], "u0_err_p99": p99(err_c),
                      "iters_median": s["iters_median"], "max_us": s["step"]["max_us"],
                      "samples": settings.repeats * len(data.x), "failures": s["failures"],
@@ -377,6 +382,53 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                          "ratio": float(np.median(times)) / c_same_steps})
             progress(f"  {method}: {peer.name} {1e6 * np.median(times):.0f} us median "
                      f"({rows[-1]['ratio']:.1f}x linmpc-c), u0 error p99 {rows[-1]['u0_err_p99']:.1e}")
+    file_medians = {r["method"]: r["median_us"] for r in rows if is_file_solver_row(r)}
+    for row in other_solver_rows(robot, settings, progress, methods, parent, data, references, steps):
+        rows.append({**row, "ratio": row["median_us"] / file_medians[row["method"]]})
+    return rows
+
+
+def is_file_solver_row(row: dict) -> bool:
+    """The generated C step with the solver the robot file chose (the bench's linmpc-c)."""
+    return row["impl"] == "linmpc-c" and row.get("robot_file_solver", True)
+
+
+def other_solver_rows(robot, settings, progress, methods, parent, data, references, steps):
+    """linmpc-c rows of the same steps with every other backend that can solve a method's QP
+    (``robot_file_solver`` False): the C step on OSQP where the file chose DAQP, and so on."""
+    from linmpc.codegen.solvers import BACKENDS
+    rows = []
+    chosen = {m: build_problem(robot, m).solver for m in methods}
+    for name in BACKENDS:
+        variant = robot.with_mpc(solver=name)
+        fits = []
+        for method in methods:
+            if chosen[method] == name:
+                continue
+            try:
+                build_problem(variant, method)
+                fits.append(method)
+            except ValueError as err:
+                progress(f"  {method}: no {name} row ({err})")
+        if not fits:
+            continue
+        try:
+            folder = ensure_library(variant, parent / f"solver-{name}", progress, fits, solver=name)
+        except GeneratedCodeError as err:
+            progress(f"{robot.name}: no {name} rows ({err})")
+            continue
+        driver = build_driver(variant, folder, fits)
+        summary, per_step = run_driver(variant, driver, data, fits, settings)
+        for method in fits:
+            s, (u_c, _, _) = summary[method], per_step[method]
+            err = u0_errors(u_c[:steps], references[method])
+            rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
+                         "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
+                         "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],
+                         "u0_err_p99": p99(err), "iters_median": s["iters_median"],
+                         "failures": s["failures"]})
+            progress(f"  {method}: C step ({name}, not the file's solver) {s['step']['median_us']:.0f} us "
+                     f"median, {s['step']['p99_us']:.0f} us p99, u0 error p99 {p99(err):.1e}")
     return rows
 
 
@@ -393,7 +445,7 @@ def fit_scaling(rows: list[dict]) -> dict:
     fits = {}
     for method in METHODS:
         points = sorted((r["joints"], r["median_us"]) for r in rows
-                        if r["method"] == method and r["impl"] == "linmpc-c")
+                        if r["method"] == method and is_file_solver_row(r))
         if len(points) < 2:
             continue
         n, t = np.log([p[0] for p in points]), np.log([p[1] for p in points])
@@ -449,11 +501,12 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
              "linmpc-python: the generated step called from Python; linmpc-python-casadi: CasADi's "
              "QP data Function from Python, then OSQP's Python interface. The peers get the QP data "
              "free; casadi-hpipm gets the condensed form of the same MPC (CasADi gives HPIPM one "
-             "stage, a dense IPM).", "",
+             "stage, a dense IPM). linmpc-c rows whose solver is not the robot file's choice time "
+             "the same C step generated with that solver instead (ratio against the file's).", "",
              "| robot | method | impl | solver | median (us) | p99 (us) | ratio vs linmpc-c | u0 err p99 (rad) | iterations |",
              "|---|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
-        ratio = 1.0 if r["impl"] == "linmpc-c" else r.get("ratio")
+        ratio = 1.0 if is_file_solver_row(r) else r.get("ratio")
         lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['impl']} | {r['solver']} | {_fmt(r['median_us'])} | "
                      f"{_fmt(r['p99_us'])} | {_fmt(ratio, 2)} | {r['u0_err_p99']:.1e} | "
                      f"{_fmt(r['iters_median'])} |")
@@ -463,7 +516,7 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
     overhead = {(r["robot"], r["method"]): r.get("python_overhead_us") for r in rows
                 if r["impl"] == "linmpc-python"}
     for r in rows:
-        if r["impl"] != "linmpc-c":
+        if not is_file_solver_row(r):
             continue
         p = r["phases"]
         lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['solver']} | {_fmt(r['median_us'], 1)} | "

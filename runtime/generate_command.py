@@ -15,6 +15,7 @@ import casadi as ca
 import click
 
 from linmpc.codegen.linearization import METHODS
+from linmpc.codegen.solvers import BACKENDS
 
 from .cli_types import ROBOT, parse_methods
 
@@ -75,7 +76,11 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
               callback=lambda ctx, param, value: parse_methods(value, METHODS),
               help="Comma-separated methods to generate (CT alone compiles in seconds where TS and "
                    "FS take minutes, e.g. beyond 8 joints).")
-def generate_command(robot, out, timing, methods):
+@click.option("--solver", type=click.Choice(list(BACKENDS)), default=None,
+              help="Solve every method's QPs with this solver instead of the robot file's choice "
+                   "(the folder then serves only a robot with that override, as `linmpc bench` "
+                   "uses it).")
+def generate_command(robot, out, timing, methods, solver):
     """Generate and build the robot's controllers as C: CasADi's C, each method's QP solver
     (DAQP or OSQP), a C API, a CMake package and a pkg-config file."""
     from linmpc.codegen.build import BuildError, built_files
@@ -83,13 +88,15 @@ def generate_command(robot, out, timing, methods):
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     start = time.perf_counter()
+    if solver is not None:
+        robot = robot.with_mpc(solver=solver)
     try:
         folder, problems = generate_robot(robot, out_dir=out, timing=timing, methods=methods)
     except ImportError as err:
         raise click.ClickException(
             f"cannot build the MPC problems: linmpc.codegen.mpc.build_problems is not available "
             f"({err})") from None
-    except (BuildError, GenerationError) as err:
+    except (BuildError, GenerationError, ValueError) as err:
         raise click.ClickException(str(err)) from None
     shared, static, example = built_files(folder, robot.name)
     click.echo(f"{robot.name}: {', '.join(p.method for p in problems)} in {folder} "

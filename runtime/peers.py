@@ -46,7 +46,7 @@ class OsqpPython:
 
 
 class CasadiConic:
-    """CasADi's ``conic`` interface with a QP plugin (osqp or hpipm), warm-started per block.
+    """CasADi's ``conic`` interface with a QP plugin (osqp, daqp or hpipm), warm-started per block.
 
     ``own_problem``: the same MPC in another formulation that suits the plugin better, whose QP
     data ``data_for`` evaluates (untimed) at each step. HPIPM's dense IPM gets the condensed
@@ -72,6 +72,7 @@ class CasadiConic:
                                      "max_iter": problem.osqp_settings["max_iter"],
                                      "polishing": False},
                            "warm_start_primal": True, "warm_start_dual": True},
+                   "daqp": {},     # DAQP's defaults, as linmpc's daqp backend
                    # HPIPM through CasADi needs a stage structure: one stage of inputs only
                    "hpipm": {"N": 1, "nx": [0, 0], "nu": [problem.n_variables, 0],
                              "ng": [problem.n_constraints, 0],

@@ -287,6 +287,19 @@ class Robot:
         other.__dict__.pop("symbolic", None)
         return other
 
+    def with_mpc(self, **settings) -> "Robot":
+        """A copy whose MPC takes these ``[mpc]`` settings (input_bounds, solver, ...) for every
+        method: the method tables' own values for the same keys are dropped."""
+        other = copy.copy(self)
+        other.table = copy.deepcopy(self.table)
+        mpc = other.table.setdefault("mpc", {})
+        mpc.update(settings)
+        for table in mpc.values():
+            if isinstance(table, dict):
+                for key in settings:
+                    table.pop(key, None)
+        return other
+
     # --- numeric quantities (Pinocchio) -----------------------------------------------------
 
     def _vector(self, value, size: int, what: str) -> np.ndarray:

@@ -32,6 +32,12 @@ def test_bench_rows(bench):
         assert row["robot"] == "baxter" and row["impl"] in IMPLS
         for key in ("median_us", "p99_us", "u0_err_p99", "iters_median"):
             assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (row, key)
+    # every row names its solver; the file's choice (DAQP) and, as extra rows, the same C step on OSQP
+    file_rows = {r["method"]: r for r in rows if r["impl"] == "linmpc-c" and r["robot_file_solver"]}
+    other_rows = {r["method"]: r for r in rows if r["impl"] == "linmpc-c" and not r["robot_file_solver"]}
+    assert {r["solver"] for r in file_rows.values()} == {"daqp"}
+    assert set(other_rows) == {"ts", "fs", "ct"} and {r["solver"] for r in other_rows.values()} == {"osqp"}
+    assert {r["solver"] for r in rows if r["impl"] == "casadi-daqp"} == {"daqp"}
     assert (root / "results" / "bench.md").read_text().startswith("# linmpc benchmark")
 
 

@@ -17,7 +17,6 @@ The step tests, per robot (degrees; every joint steps in every test):
 """
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -120,14 +119,7 @@ def step_tests(robot: Robot) -> list[StepTest]:
 
 def with_input_bounds(robot: Robot, bounds: str | None) -> Robot:
     """A copy of robot whose MPC uses ``bounds`` for every method (None: as the robot file says)."""
-    if bounds is None:
-        return robot
-    other = copy.copy(robot)
-    other.table = copy.deepcopy(robot.table)
-    other.table["mpc"]["input_bounds"] = bounds
-    for method in METHODS:
-        other.table["mpc"].get(method, {}).pop("input_bounds", None)
-    return other
+    return robot if bounds is None else robot.with_mpc(input_bounds=bounds)
 
 
 def duration_for(robot: Robot) -> float:
