@@ -22,7 +22,7 @@ from hypothesis import given, settings, strategies as st
 import linmpc
 from linmpc.codegen.build import built_files
 from linmpc.codegen.generate import generate
-from linmpc.codegen.mpc import build_problems
+from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.codegen.solvers.daqp import DAQP
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
@@ -43,9 +43,11 @@ OSQP_DATA_VALIDATION_ERROR = 1
 
 @pytest.fixture(scope="module")
 def baxter_real(tmp_path_factory):
-    """(folder, problems): baxter's TS, FS and CT as the robot file configures them, generated."""
+    """(folder, problems): baxter's TS, FS and CT as the robot file configures them (DAQP), and FS
+    in the sparse form on OSQP, so the fuzz and the sanitizers cover both solver backends."""
     rob = robot("baxter")
     problems = build_problems(rob)
+    problems.append(dataclasses.replace(build_problem(rob, "fs", "sparse"), method="fs_osqp"))
     return generate(rob, problems, out_dir=tmp_path_factory.mktemp("real")), problems
 
 
@@ -84,7 +86,7 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
     assert "0 violations" in result.stdout and "runtime error" not in result.stderr
     counts = fuzz_counts(result.stdout)
-    assert sorted(counts) == ["ct", "fs", "ts"]
+    assert sorted(counts) == ["ct", "fs", "fs_osqp", "ts"]
     # Every status code, both failure paths included, was exercised: each method's ok, invalid
     # and QP data failures; solver failures, which DAQP's exact solves make rare on random states,
     # by some method (the fault tests below fail each backend's solver on purpose).
@@ -95,7 +97,7 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
 def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
     result = run([sanitized / "example_main"], **SANITIZER_ENV)
     assert result.returncode == 0, result.stdout + result.stderr[-4000:]
-    assert result.stdout.count("reached the goal") == 3
+    assert result.stdout.count("reached the goal") == 4
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
@@ -373,7 +375,7 @@ def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
     result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(folder.parent),
                                       "--methods", "ts,nope"])
     assert result.exit_code == 2
-    assert "unknown method(s) nope; the generated library has ct, fs, ts" in result.output.replace("\n", " ")
+    assert "unknown method(s) nope; the generated library has ct, fs, fs_osqp, ts" in result.output.replace("\n", " ")
 
 
 def test_longrun_command_writes_json(baxter_real, tmp_path):
