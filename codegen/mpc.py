@@ -13,7 +13,10 @@ repeat the one before them, by sharing one decision variable (move blocking), so
 every solution by construction. Inputs are bounded per step: pressures within [p_min, p_max];
 qdes so that the impedance torque Kp (qdes - q0) stays within the URDF's effort limit at the
 measured q0 (the default; ``input_bounds = "none"`` drops the torque limit and keeps only a
-sanity box: the joint range widened by 50 rad on each side).
+sanity box: the joint range widened by 50 rad on each side). ``input_bounds = "torque"`` bounds
+the impedance torque |Kp (qdes_k - q_k) - Kd qd_k| by the URDF effort at every stage k = 0..N-1 of
+the prediction (rows of the constraint matrix: in the inputs when condensed, in inputs and
+predicted states when sparse), with the sanity box on qdes.
 
 Each linearization block becomes one QP in OSQP's form, either
 - condensed: z = the distinct inputs; states eliminated by the prediction; P dense and
@@ -37,7 +40,7 @@ from .solvers.osqp import OSQP
 
 FORMULATIONS = ("condensed", "sparse")
 QDES_SANITY_MARGIN_RAD = 50.0
-INPUT_BOUNDS = ("effort", "pressure", "none")
+INPUT_BOUNDS = ("effort", "torque", "pressure", "none")
 WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 # Above this many scalar operations the QP data stay an MX graph (compile time grows with the
 # size of scalar C: ~1e5 operations compile in seconds, ~1e6 in minutes).
@@ -88,6 +91,9 @@ class MpcSettings:
             raise ValueError(f"{where} input_bounds must be one of {', '.join(INPUT_BOUNDS)}, got {bounds!r}")
         if bounds == "pressure" and robot.actuation.name != "pneumatic":
             raise ValueError(f"{where} input_bounds = 'pressure' needs a pneumatic robot")
+        if bounds in ("effort", "torque") and robot.actuation.name != "impedance":
+            raise ValueError(f"{where} input_bounds = {bounds!r} needs an impedance-controlled robot "
+                             "(it bounds Kp (qdes - q) - Kd qd)")
         default_formulation = "condensed"
         formulation = formulation or merged.get("formulation", default_formulation)
         if formulation not in FORMULATIONS:
@@ -119,7 +125,8 @@ def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray):
         reach = ca.DM(robot.effort_limit[joints] / robot.actuation.kp[joints])
         q0 = x[list(n + joints)]
         return q0 - reach, q0 + reach
-    # "none": no torque limit, but qdes stays within the joint range widened by a margin far
+    # "none" (and "torque", whose limit is in the constraint rows): no limit here, but qdes stays
+    # within the joint range widened by a margin far
     # beyond any useful command (CT's unbounded steps reach ~5 rad past the limits), so an absurd
     # measured state cannot produce an absurd command that later input-rate terms would chase
     margin = QDES_SANITY_MARGIN_RAD
@@ -143,6 +150,28 @@ class _BlockCost:
         self.rate = w["input_rate"][inputs % n]      # on u_k - u_{k-1}
         self.angle_rows = np.flatnonzero(is_angle)
         self.angle_joints = joint_of_state[is_angle]
+
+
+def _torque_rows(robot, settings, block, x0, us, z):
+    """(G, lower, upper): the stage torques Kp (u_k - q_k) - Kd qd_k of the block's joints,
+    k = 0..N-1, as rows G z within the effort limits; x_k predicted by the block's model from the
+    measured x0 and the inputs (a function of the QP variables z in both formulations)."""
+    n = robot.n_joints
+    states = list(map(int, block.states))
+    joints = np.asarray(block.inputs) % n
+    q_rows = [states.index(n + j) for j in joints]
+    qd_rows = [states.index(j) for j in joints]
+    kp, kd = ca.DM(robot.actuation.kp[joints]), ca.DM(robot.actuation.kd[joints])
+    effort = ca.DM(robot.effort_limit[joints])
+    xk, torques = x0, []
+    for k in range(settings.horizon):
+        torques.append(kp * (us[k] - xk[q_rows]) - kd * xk[qd_rows])
+        xk = block.A @ xk + block.B @ us[k] + block.c
+    torque = ca.vertcat(*torques)
+    G = ca.jacobian(torque, z)
+    constant = ca.substitute(torque, z, ca.DM.zeros(z.numel()))
+    limit = ca.repmat(effort, settings.horizon, 1)
+    return G, -limit - constant, limit - constant
 
 
 def _blocked_inputs(horizon: int, hold_last: int, v, m: int):
@@ -226,9 +255,11 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
 
     if settings.formulation == "condensed":
         p_mat, q_vec = _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last)
-        lo = ca.repmat(lower, distinct, 1)
-        hi = ca.repmat(upper, distinct, 1)
-        return p_mat, q_vec, ca.DM.eye(m * distinct), lo, hi
+        a_mat, lo, hi = ca.DM.eye(m * distinct), ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
+        if settings.input_bounds == "torque":
+            G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, v)
+            a_mat, lo, hi = ca.vertcat(a_mat, G), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
+        return p_mat, q_vec, a_mat, lo, hi
     xs = kind.sym("xs", ns * horizon)
     states = [xs[ns * k: ns * (k + 1)] for k in range(horizon)]
     z = ca.vertcat(v, xs)
@@ -241,6 +272,9 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     constraint = ca.vertcat(v, *rows)
     lo = ca.vertcat(ca.repmat(lower, distinct, 1), *rhs)
     hi = ca.vertcat(ca.repmat(upper, distinct, 1), *rhs)
+    if settings.input_bounds == "torque":    # rows after the staged ones: not shifted
+        G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, z)
+        constraint, lo, hi = ca.vertcat(constraint, G @ z), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
     objective = 0
     for k, xk in enumerate(states):
         weight = cost.stage + (cost.terminal if k == horizon - 1 else 0)

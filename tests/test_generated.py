@@ -16,7 +16,8 @@ from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc
 from linmpc.runtime.controller import Controller, PythonQpSolver
-from linmpc.runtime.peers import high_accuracy_inputs
+from linmpc.codegen.linearization import make_linearization
+from linmpc.runtime.peers import first_inputs, high_accuracy_inputs
 from linmpc.runtime.plant import Plant
 
 from conftest import random_states, robot
@@ -207,3 +208,61 @@ def test_generated_and_python_solvers_take_the_same_iterations(generated):
         u_prev, x = u, plant.step(x, u)
     same = np.array(compiled_iterations[5:]) == np.array(python_iterations[5:])
     assert same.mean() >= 0.95, (compiled_iterations, python_iterations)
+
+
+@pytest.fixture(scope="module")
+def torque_bounded(tmp_path_factory):
+    """baxter with input_bounds = "torque": (robot, folder, problems)."""
+    rob = robot("baxter").with_mpc(input_bounds="torque")
+    problems = build_problems(rob)
+    return rob, generate(rob, problems, out_dir=tmp_path_factory.mktemp("torque")), \
+        {p.method: p for p in problems}
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_torque_bound_holds_on_the_prediction_and_the_plant(torque_bounded, method):
+    """|Kp (qdes - q) - Kd qd| <= effort: on the plant at every step of a 20 deg step test (the
+    unbounded MPC asks 20-30x the limit), and at every stage of the exact QP solution's own
+    prediction (each block's linear model run forward from x); the C step is that solution and
+    the goal is reached."""
+    rob, folder, problems = torque_bounded
+    problem = problems[method]
+    mpc = CompiledMpc(rob, method, folder)
+    lin = make_linearization(rob, method)
+    qp_data = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
+    plant = Plant(rob)
+    n = rob.n_joints
+    kp, kd, effort = rob.actuation.kp, rob.actuation.kd, rob.effort_limit
+    x, u_prev = rob.equilibrium()
+    mpc.set_last_input(u_prev)
+    goal = np.clip(rob.q_start + np.deg2rad(20.0), rob.q_lower, rob.q_upper)
+    saturated = 0
+    for k in range(int(1.0 / rob.dt)):
+        data = qp_data(x, goal, u_prev)
+        u, status, _ = mpc.step(x, goal)
+        assert status == 0, mpc.solver_status_text()
+        torque = kp * (u - x[n:2 * n]) - kd * x[:n]
+        assert np.all(np.abs(torque) <= effort * (1 + 1e-9)), (k, torque)
+        saturated += bool(np.any(np.abs(torque) > 0.99 * effort))
+        if k % 25 == 0:
+            solutions = [z for z, _, _ in accurate_solver(problem).solve(data)]
+            np.testing.assert_allclose(u, first_inputs(problem, solutions), rtol=0, atol=1e-6)
+            for (ad, bd, c), block, z in zip(lin.evaluate(x, u_prev), lin.blocks, solutions):
+                joints = np.asarray(block.inputs) % n
+                states = list(block.states)
+                xk, m = x[states], len(block.inputs)
+                for stage in range(problem.horizon):
+                    uk = z[m * min(stage, problem.stages[0][0] - 1):][:m]
+                    q, qd = xk[[states.index(n + j) for j in joints]], xk[[states.index(j) for j in joints]]
+                    assert np.all(np.abs(kp[joints] * (uk - q) - kd[joints] * qd)
+                                  <= effort[joints] * (1 + 1e-6)), (k, stage)
+                    xk = ad @ xk + bd @ uk + c
+        u_prev, x = u, plant.step(x, u)
+    assert saturated > 5                      # the bound was what shaped the response
+    assert np.max(np.abs(np.rad2deg(x[n:2 * n] - goal))) < 1.0
+
+
+def accurate_solver(problem):
+    return PythonQpSolver(dataclasses.replace(problem, osqp_settings={
+        **problem.osqp_settings, "eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000,
+        "warm_starting": False, "polishing": True}))

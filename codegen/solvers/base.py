@@ -1,10 +1,11 @@
 """What a QP solver backend of the generated controllers is: one small declarative class each.
 
 A backend says which ``QpProblem`` it can solve (``unsupported``), which settings it takes and
-their defaults, how its status codes read, which C sources and include folders each method's
-object is built from, and which template renders its part of the method's C (setup, reset,
-the solve of every block). ``emit`` writes its sources into the generated folder and returns
-what the template needs beyond the common solver spec. Nothing downstream switches on its name.
+their defaults, how its status codes read, and which template renders its part of the method's C
+(setup, reset, the solve of every block). ``emit`` writes its sources into the generated folder
+and returns what the template and the builds need beyond the common solver spec, among it
+``sources`` and ``include_dirs``: what the method's object is compiled from. Nothing downstream
+switches on its name.
 """
 from __future__ import annotations
 
@@ -63,15 +64,6 @@ class SolverBackend:
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         """Write the solver's sources for ``spec['method']`` into ``folder``; returns the extra
-        template context (merged into the spec as ``spec['solver']``'s fields)."""
+        template context (merged into ``spec['solver']``), with ``sources`` (the C files, relative
+        to the folder, compiled into the method's object besides its glue) and ``include_dirs``."""
         raise NotImplementedError
-
-    def sources(self, spec: dict) -> list[str]:
-        """The C sources (relative to the folder) compiled into the method's object, glue excluded."""
-        raise NotImplementedError
-
-    def include_dirs(self, spec: dict) -> list[str]:
-        raise NotImplementedError
-
-    def status_text(self, code: int) -> str:
-        return self.statuses.get(code, f"{self.name} status {code}")

@@ -105,14 +105,21 @@ class DaqpBackend(SolverBackend):
         return None
 
     @staticmethod
-    def _simple_bounds(problem: QpProblem, data) -> bool:
-        """A is the identity at every step: DAQP's simple bounds, no constraint matrix."""
-        a = problem.A_sparsity
+    def _simple_bound_rows(problem: QpProblem, data) -> int:
+        """How many leading constraint rows are the identity at every step (DAQP's simple bounds,
+        no matrix): all n or none."""
         n = problem.n_variables
-        identity_pattern = (a.shape == (n, n) and a.nnz() == n
-                            and list(a.row()) == list(range(n)) and list(a.colind()) == list(range(n + 1)))
-        constant = all(problem.qp_data.sparsity_jac(i, 2).nnz() == 0 for i in range(3))
-        return identity_pattern and constant and bool(np.all(data[2] == 1.0))
+        rows, cols = (np.array(v) for v in problem.A_sparsity.get_triplet())
+        leading = rows < n
+        nnz = problem.A_sparsity.nnz()
+        varying = np.zeros(nnz, dtype=bool)          # A's nonzeros that depend on the arguments
+        for i in range(3):
+            jac = problem.qp_data.sparsity_jac(i, 2)
+            varying[np.unique(np.array(jac.get_triplet()[0], dtype=int)) % nnz] = True
+        identity = (problem.n_constraints >= n and np.count_nonzero(leading) == n
+                    and np.array_equal(rows[leading], cols[leading])
+                    and np.all(data[2][:nnz][leading] == 1.0) and not np.any(varying[leading]))
+        return n if identity else 0
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         target = folder / "daqp"
@@ -122,24 +129,19 @@ class DaqpBackend(SolverBackend):
             shutil.copytree(source / "src", target / "src", ignore=shutil.ignore_patterns("CMakeLists.txt"))
             shutil.copy(source / "LICENSE", target / "LICENSE")
         n = problem.n_variables
-        p = problem.P_sparsity
-        rows, cols = np.array(p.get_triplet()[0]), np.array(p.get_triplet()[1])
-        simple = self._simple_bounds(problem, data)
+        rows, cols = (np.array(v) for v in problem.P_sparsity.get_triplet())
+        simple = self._simple_bound_rows(problem, data)
         a_rows, a_cols = (np.array(v) for v in problem.A_sparsity.get_triplet())
-        return {"simple_bounds": simple,
+        general = np.flatnonzero(a_rows >= simple)     # the nonzeros of the general rows
+        return {"simple_rows": simple, "general_rows": problem.n_constraints - simple,
                 "h_upper": (rows * n + cols).tolist(), "h_lower": (cols * n + rows).tolist(),
-                "a_index": [] if simple else (a_rows * n + a_cols).tolist(),
+                "a_nonzero": general.tolist(),
+                "a_index": ((a_rows[general] - simple) * n + a_cols[general]).tolist(),
                 "warm_start": problem.solver_settings["warm_start"],
                 "settings": {k: repr(v) if isinstance(v, float) else int(v)
                              for k, v in problem.solver_settings.items() if k != "warm_start"},
                 "sources": sorted(f"daqp/src/{p.name}" for p in (target / "src").glob("*.c")),
                 "include_dirs": ["daqp/include"]}
-
-    def sources(self, spec: dict) -> list[str]:
-        return spec["solver"]["sources"]
-
-    def include_dirs(self, spec: dict) -> list[str]:
-        return spec["solver"]["include_dirs"]
 
 
 DAQP = DaqpBackend()

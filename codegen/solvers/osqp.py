@@ -130,11 +130,5 @@ class OsqpBackend(SolverBackend):
                 + [f"osqp/{spec['method']}/{workspace}.c"],
                 "include_dirs": [f"osqp/{spec['method']}", "osqp/inc/public", "osqp/inc/private"]}
 
-    def sources(self, spec: dict) -> list[str]:
-        return spec["solver"]["sources"]
-
-    def include_dirs(self, spec: dict) -> list[str]:
-        return spec["solver"]["include_dirs"]
-
 
 OSQP = OsqpBackend()

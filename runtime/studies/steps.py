@@ -248,7 +248,9 @@ def closed_loop_arguments(command):
     command = click.option(
         "--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
         help="Override the robot file's MPC input bounds (baxter's file says 'none', the paper's "
-             "torque-unlimited simulation; 'effort' keeps Kp (qdes - q) in the URDF limit).")(command)
+             "torque-unlimited simulation; 'effort' keeps Kp (qdes - q) in the URDF limit at the "
+             "measured state; 'torque' keeps Kp (qdes - q) - Kd qd in it at every stage of the "
+             "horizon).")(command)
     command = click.option(
         "--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
         callback=lambda ctx, param, value: parse_methods(value, METHODS))(command)
