@@ -152,25 +152,44 @@ class _BlockCost:
         self.angle_joints = joint_of_state[is_angle]
 
 
-def _torque_rows(robot, settings, block, x0, us, z):
-    """(G, lower, upper): the stage torques Kp (u_k - q_k) - Kd qd_k of the block's joints,
-    k = 0..N-1, as rows G z within the effort limits; x_k predicted by the block's model from the
-    measured x0 and the inputs (a function of the QP variables z in both formulations)."""
-    n = robot.n_joints
-    states = list(map(int, block.states))
+def _torque_rows(robot, settings, block, x0, us, z, states=None):
+    """(G, lower, upper): the stage torques Kp u_k - (Kp q_k + Kd qd_k) of the block's joints,
+    k = 0..N-1, as rows G z within the effort limits. Sparse form (``states``: the predicted
+    x_1..x_N, parts of the variables z): x_k are those variables. Condensed (z = v): x_k =
+    s_k + sum_{j<k} L_{k-1-j} u_j, so G is block lower-triangular Toeplitz in S L_l, l = 0..N-2
+    (S x = Kp q + Kd qd), placed rather than differentiated."""
+    n, horizon = robot.n_joints, settings.horizon
+    rows = list(map(int, block.states))
     joints = np.asarray(block.inputs) % n
-    q_rows = [states.index(n + j) for j in joints]
-    qd_rows = [states.index(j) for j in joints]
-    kp, kd = ca.DM(robot.actuation.kp[joints]), ca.DM(robot.actuation.kd[joints])
-    effort = ca.DM(robot.effort_limit[joints])
-    xk, torques = x0, []
-    for k in range(settings.horizon):
-        torques.append(kp * (us[k] - xk[q_rows]) - kd * xk[qd_rows])
-        xk = block.A @ xk + block.B @ us[k] + block.c
-    torque = ca.vertcat(*torques)
-    G = ca.jacobian(torque, z)
-    constant = ca.substitute(torque, z, ca.DM.zeros(z.numel()))
-    limit = ca.repmat(effort, settings.horizon, 1)
+    m = len(joints)
+    select = np.zeros((m, len(rows)))
+    select[np.arange(m), [rows.index(n + j) for j in joints]] = robot.actuation.kp[joints]
+    select[np.arange(m), [rows.index(j) for j in joints]] = robot.actuation.kd[joints]
+    select, kp = ca.DM(select), ca.diag(ca.DM(robot.actuation.kp[joints]))
+    limit = ca.repmat(ca.DM(robot.effort_limit[joints]), horizon, 1)
+    if states is not None:
+        predicted = [x0] + list(states[:-1])
+        torque = ca.vertcat(*[kp @ us[k] - select @ predicted[k] for k in range(horizon)])
+        G = ca.jacobian(torque, z)
+        constant = ca.substitute(torque, z, ca.DM.zeros(z.numel()))
+        return G, -limit - constant, limit - constant
+    distinct = horizon - settings.hold_last
+    kind = type(block.A)
+    power, weighted = block.B, []                     # S L_l, l = 0..N-2
+    for _ in range(horizon - 1):
+        weighted.append(select @ power)
+        power = block.A @ power
+    free, constants = x0, []                          # -S s_k, s_0 = x0
+    for _ in range(horizon):
+        constants.append(-(select @ free))
+        free = block.A @ free + block.c
+    blocks = [[kind(m, m) for _ in range(distinct)] for _ in range(horizon)]
+    for k in range(horizon):
+        blocks[k][min(k, distinct - 1)] = blocks[k][min(k, distinct - 1)] + kp
+        for j in range(k):
+            blocks[k][min(j, distinct - 1)] = blocks[k][min(j, distinct - 1)] - weighted[k - 1 - j]
+    G = ca.vertcat(*[ca.horzcat(*row) for row in blocks])
+    constant = ca.vertcat(*constants)
     return G, -limit - constant, limit - constant
 
 
@@ -257,7 +276,7 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
         p_mat, q_vec = _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last)
         a_mat, lo, hi = ca.DM.eye(m * distinct), ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
         if settings.input_bounds == "torque":
-            G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, v)
+            G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, v)   # z = v
             a_mat, lo, hi = ca.vertcat(a_mat, G), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
         return p_mat, q_vec, a_mat, lo, hi
     xs = kind.sym("xs", ns * horizon)
@@ -273,7 +292,7 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     lo = ca.vertcat(ca.repmat(lower, distinct, 1), *rhs)
     hi = ca.vertcat(ca.repmat(upper, distinct, 1), *rhs)
     if settings.input_bounds == "torque":    # rows after the staged ones: not shifted
-        G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, z)
+        G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, z, states)
         constraint, lo, hi = ca.vertcat(constraint, G @ z), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
     objective = 0
     for k, xk in enumerate(states):

@@ -6,6 +6,7 @@ import scipy.sparse as sp
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.mpc import MpcSettings, build_problem
 from linmpc.runtime.controller import Controller
+from linmpc.runtime.peers import high_accuracy_inputs
 
 from conftest import robot
 
@@ -289,3 +290,22 @@ def test_controller_rejects_bad_input():
         controller.step(x, rob.q_start + np.array([3.0, 0, 0]))
     with pytest.raises(ValueError, match=r"q_goal must have shape \(3,\)"):
         controller.step(x, np.zeros(2))
+
+
+@pytest.mark.parametrize("method", ["ts", "ct"])
+def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method):
+    """With input_bounds = "torque" the two formulations (rows in the inputs, or in inputs and
+    predicted states) give the same first input on states far from the goal, where the bound
+    binds: the first-step torque sits on the effort limit for some joint."""
+    rob = robot("baxter").with_mpc(input_bounds="torque")
+    condensed, sparse = (build_problem(rob, method, f) for f in ("condensed", "sparse"))
+    n, binding = rob.n_joints, 0
+    for seed in range(3):
+        x, goal, u = moving_state(rob, seed, reach=0.6)
+        u_c = high_accuracy_inputs(condensed, condensed.qp_data(x, goal, u))
+        u_s = high_accuracy_inputs(sparse, sparse.qp_data(x, goal, u))
+        assert np.max(np.abs(u_c - u_s)) < 1e-6
+        torque = rob.actuation.kp * (u_c - x[n:2 * n]) - rob.actuation.kd * x[:n]
+        assert np.all(np.abs(torque) <= rob.effort_limit * (1 + 1e-6))
+        binding += bool(np.any(np.abs(torque) > rob.effort_limit * (1 - 1e-6)))
+    assert binding > 0
