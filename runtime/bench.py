@@ -152,6 +152,7 @@ class RecordingController:
     def __init__(self, robot, method: str, folder: Path):
         self.robot, self.method = robot, method
         self.mpc = CompiledMpc(robot, method, folder)
+        self.implementation = {"backend": "compiled", "solver": self.mpc.solver}
         self.x, self.goal, self.start = [], [], []
         self._new_run = True
 

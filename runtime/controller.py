@@ -99,6 +99,7 @@ class PythonBackend:
     """The QP data from the CasADi Function, solved by OSQP's Python interface."""
 
     name = "python"
+    solver_name = "osqp"
 
     def __init__(self, robot, problem: QpProblem):
         self.robot, self.problem = robot, problem
@@ -135,6 +136,7 @@ class CompiledBackend:
         from .compiled import CompiledMpc
         self.robot = robot
         self.mpc = CompiledMpc(robot, method, folder)
+        self.solver_name = self.mpc.solver
         self.started = False
 
     def reset(self):
@@ -186,6 +188,11 @@ class Controller:
         else:
             # the QP data Function is only built where Python evaluates it
             self.backend = PythonBackend(robot, build_problem(robot, method, formulation))
+
+    @property
+    def implementation(self) -> dict:
+        """What runs the step: {"backend": "compiled" or "python", "solver": "daqp", "osqp", ...}."""
+        return {"backend": self.backend.name, "solver": self.backend.solver_name}
 
     def reset(self):
         self.backend.reset()

@@ -18,7 +18,7 @@ from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSol
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.studies.closed_loop import run_closed_loop
 from linmpc.runtime.studies.metrics import step_metrics
-from linmpc.runtime.studies.steps import step_tests
+from linmpc.runtime.studies.steps import step_tests, summarize
 
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
 # (Fig. 4 for the Baxters, Fig. 8 for Nightcrawler).
@@ -50,6 +50,9 @@ def test_each_method_reaches_the_step_goal_within_one_degree(name, method):
     assert not run.diverged
     assert run.failures() == 0, sorted(set(run.status))
     assert np.max(run.final_error_deg()) < 1.0, run.final_error_deg()
+    # the run says what ran it, and the study's summary carries it into JSON and the report
+    assert run.implementation == {"backend": "python", "solver": "osqp"}
+    assert {"backend": "python", "solver": "osqp"}.items() <= summarize([run]).items()
     # it moved the whole step, not just ended near a goal it started at
     assert np.all(np.abs(test.goal - test.start) > np.deg2rad(15))
 

@@ -41,6 +41,7 @@ class ClosedLoopRun:
     iterations: np.ndarray    # (K,) solver iterations
     step_time_s: np.ndarray   # (K,) wall time of each controller step
     diverged: bool            # stopped early: a joint went DIVERGED_RAD from its goal
+    implementation: dict      # what ran the controller: {"backend": ..., "solver": ...}
 
     def metrics(self) -> StepMetrics:
         return step_metrics(self.t, self.q, self.q_start, self.q_goal)
@@ -89,4 +90,5 @@ def run_closed_loop(controller: Controller, plant: Plant, q_start, q_goal, durat
         q_start=np.asarray(q_start, dtype=float).copy(), q_goal=q_goal.copy(),
         t=np.arange(len(states)) * robot.dt, q=states[:, n:2 * n], qd=states[:, :n],
         u=np.array(inputs), status=statuses, ok=np.array(oks, dtype=bool),
-        iterations=np.array(iterations), step_time_s=np.array(times), diverged=diverged)
+        iterations=np.array(iterations), step_time_s=np.array(times), diverged=diverged,
+        implementation=dict(controller.implementation))

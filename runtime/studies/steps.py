@@ -147,6 +147,8 @@ def summarize(runs: list[ClosedLoopRun]) -> dict:
         "final_error_deg": [run.final_error_deg() for run in runs],
         "diverged": [run.diverged for run in runs],
         "solver_failures": [run.failures() for run in runs],
+        # every run of a method has one controller: its backend and solver
+        **runs[0].implementation,
         "step_time_ms": {"median": 1e3 * float(np.median(times)), "p99": 1e3 * p99,
                          "max": 1e3 * float(np.max(times))},
         # the rate the controller sustains on this machine: 1 / step time (median; and the
@@ -199,14 +201,15 @@ def metrics_table(blocks: list[tuple[str, dict]], joint_names: list[str]) -> str
 
 def timing_table(results: list[tuple[str, dict]]) -> str:
     """Compute time per control step and the rate it sustains, one row per (robot, method)."""
-    headers = ["robot", "method", "robot rate (Hz)", "step median (ms)", "step p99 (ms)",
+    headers = ["robot", "method", "backend (solver)", "robot rate (Hz)", "step median (ms)", "step p99 (ms)",
                "step max (ms)", "rate = 1/median (Hz)", "1/p99 (Hz)", "median iterations",
                "solver failures", "tests reached (≤1 deg)"]
-    lines = ["| " + " | ".join(headers) + " |", "|---|---|" + "---:|" * (len(headers) - 2)]
+    lines = ["| " + " | ".join(headers) + " |", "|---|---|---|" + "---:|" * (len(headers) - 3)]
     for name, result in results:
         for method, s in result["methods"].items():
             t = s["step_time_ms"]
-            cells = [name, METHOD_LABELS.get(method, method), f"{result['control_rate_robot_hz']:.0f}",
+            cells = [name, METHOD_LABELS.get(method, method), f"{s['backend']} ({s['solver']})",
+                     f"{result['control_rate_robot_hz']:.0f}",
                      f"{t['median']:.2f}", f"{t['p99']:.2f}", f"{t['max']:.2f}",
                      f"{s['control_rate_hz']:.0f}", f"{s['control_rate_p99_hz']:.0f}",
                      f"{s['iterations_median']:.0f}", f"{sum(s['solver_failures'])}",
