@@ -3,17 +3,20 @@
 ``generate(robot, problems)`` writes ``generated/<robot>/``:
 
     manifest.json              what was generated from what (input hashes, tool versions); written last
-    include/linmpc_<robot>.h   the C API: init, and per method one step and one reset
+    include/linmpc/linmpc_<robot>.h   the C API, documenting the robot (joints, limits, units)
     src/                       the C glue, rendered from codegen/templates/
     casadi/                    CasADi's C, one file per Function: each method's qp_data, dynamics, extras
     osqp/, daqp/               the solvers' sources (codegen/solvers/: each method's backend), with
                                their licenses; OSQP's generated workspace per method
-    Makefile, CMakeLists.txt   two equivalent offline builds of build/liblinmpc_<robot>.{a,so}
+    Makefile, CMakeLists.txt   two equivalent offline builds of build/liblinmpc_<robot>.{a,so},
+                               with install (CMake package linmpc::<robot>, pkg-config)
+    exports.map, <lib>.pc      the shared library's exported symbols; the pkg-config file
     example_main.c             a closed loop in C against an RK4 simulation of the generated dynamics
     fuzz_main.c                a fuzz driver of every step (`make fuzz`; `make sanitize`: ASan + UBSan)
     build/                     the compiled libraries and example (not part of the deterministic output)
 
-Every exported C symbol starts with ``linmpc_<robot>_``; each method's solver is linked into one
+The shared library exports only the documented API (``linmpc_<robot>_*`` and
+``linmpc_status_string``, by exports.map); each method's solver is linked into one
 object whose other symbols are made local, so methods and robots never collide. Generation
 happens in a hidden sibling folder that replaces the old one only once everything, the build
 included, has succeeded.
@@ -233,7 +236,7 @@ def _solver_spec(robot, problem: QpProblem) -> dict:
         "stages": [list(map(int, segment)) for segment in problem.stages],
         "u_equilibrium": [_c_double(v) for v in u0],
         "solver_name": chosen.name,
-        "solver_settings": dict(sorted(problem.solver_settings.items())),
+        "solver_settings": dict(sorted(chosen.effective_settings(problem).items())),
         "solver": {"name": chosen.name, "description": chosen.description,
                    "license": chosen.license, "template": chosen.template,
                    "statuses": chosen.statuses, "usable_statuses": list(chosen.usable_statuses)},

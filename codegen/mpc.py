@@ -19,10 +19,11 @@ the prediction (rows of the constraint matrix: in the inputs when condensed, in 
 predicted states when sparse), with the sanity box on qdes.
 
 Each linearization block becomes one QP in OSQP's form, either
-- condensed: z = the distinct inputs; states eliminated by the prediction; P dense and
-  state-dependent, A the identity of the input bounds (small QPs: CT's per-joint problems), or
+- condensed (every method's default): z = the distinct inputs; states eliminated by the
+  prediction; P dense and state-dependent, A the identity of the input bounds (and the stage
+  torque rows under input_bounds = "torque"), or
 - sparse: z = [inputs, x_1..x_N] with the dynamics as equality rows; P constant, A carries
-  Ad, Bd (large coupled problems, where condensing costs O(N^2) dense work).
+  Ad, Bd (condensing costs O(N^2) dense work; OSQP solves this form, DAQP does not).
 Both are CasADi Functions of (x, goal, u_prev) and give the same minimizer.
 """
 from __future__ import annotations
@@ -110,6 +111,9 @@ class MpcSettings:
             weights[name] = array
         if not np.any(weights["tracking"] > 0):
             raise ValueError(f"{where} weights.tracking must be positive for some joint")
+        # every backend's table is checked (SolverError is a ValueError), whichever backend solves
+        for name, solver_table in solver_tables.items():
+            BACKENDS[name].settings(solver_table, f"{where} (method {method}) {name}")
         osqp = OSQP.settings(solver_tables["osqp"], f"{where} osqp")
         return cls(horizon, hold_last, weights, bounds, formulation, osqp, solver, solver_tables)
 

@@ -337,7 +337,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
     summary, per_step = run_driver(robot, driver, data, methods, settings)
     first_run = int(np.argmax(data.start[1:])) + 1 if data.start[1:].any() else len(data.x)
     steps = min(settings.peer_steps, first_run)
-    rows, references = [], {}
+    rows = []
     for method in methods:
         s = summary[method]
         u_c, t_c, it_c = per_step[method]
@@ -345,7 +345,6 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         qps = peer_problems(robot, problem, u_c, data, steps, folder)
         progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10)")
         reference = np.array([high_accuracy_inputs(problem, q[3]) for q in qps])
-        references[method] = reference
         err_c = u0_errors(u_c[:steps], reference)
         c_same_steps = float(np.median(t_c[:steps]))
         phases = {name: {k: s[name][k] for k in ("median_us", "p99_us")}
@@ -384,7 +383,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
             progress(f"  {method}: {peer.name} {1e6 * np.median(times):.0f} us median "
                      f"({rows[-1]['ratio']:.1f}x linmpc-c), u0 error p99 {rows[-1]['u0_err_p99']:.1e}")
     file_medians = {r["method"]: r["median_us"] for r in rows if is_file_solver_row(r)}
-    for row in other_solver_rows(robot, settings, progress, methods, parent, data, references, steps):
+    for row in other_solver_rows(robot, settings, progress, methods, parent, data, steps):
         rows.append({**row, "ratio": row["median_us"] / file_medians[row["method"]]})
     return rows
 
@@ -394,10 +393,13 @@ def is_file_solver_row(row: dict) -> bool:
     return row["impl"] == "linmpc-c" and row.get("robot_file_solver", True)
 
 
-def other_solver_rows(robot, settings, progress, methods, parent, data, references, steps):
+def other_solver_rows(robot, settings, progress, methods, parent, data, steps):
     """linmpc-c rows of the same steps with every other backend that can solve a method's QP
-    (``robot_file_solver`` False): the C step on OSQP where the file chose DAQP, and so on."""
+    (``robot_file_solver`` False): the C step on OSQP where the file chose DAQP, and so on. u0
+    accuracy on the QPs that step itself solved (its own last inputs in the rate term)."""
     from linmpc.codegen.solvers import BACKENDS
+
+    from .peers import high_accuracy_inputs
     rows = []
     chosen = {m: build_problem(robot, m).solver for m in methods}
     for name in BACKENDS:
@@ -422,7 +424,9 @@ def other_solver_rows(robot, settings, progress, methods, parent, data, referenc
         summary, per_step = run_driver(variant, driver, data, fits, settings)
         for method in fits:
             s, (u_c, _, _) = summary[method], per_step[method]
-            err = u0_errors(u_c[:steps], references[method])
+            problem = build_problem(variant, method)
+            qps = peer_problems(variant, problem, u_c, data, steps, folder)
+            err = u0_errors(u_c[:steps], np.array([high_accuracy_inputs(problem, q[3]) for q in qps]))
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
                          "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
                          "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],

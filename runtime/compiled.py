@@ -34,7 +34,8 @@ class Status(enum.IntEnum):
     """A step's outcome (enum linmpc_status in the generated header)."""
 
     OK = 0                 # every QP block solved: the input is new
-    INVALID_ARGUMENT = 1   # the state or goal is not finite: the last input is repeated
+    INVALID_ARGUMENT = 1   # a NULL pointer, a non-finite state or goal, a goal outside the joint
+                           # limits: the last input is repeated
     QP_DATA_FAILED = 2     # the QP data did not evaluate or is not finite: last input repeated
     SOLVER_FAILED = 3      # the solver did not solve a block: last input repeated
     NOT_INITIALIZED = 4    # a step before init or reset (CompiledMpc resets on construction)

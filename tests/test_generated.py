@@ -151,7 +151,7 @@ def test_abandoned_staging_folders_are_removed(tmp_path):
 @pytest.mark.parametrize("method", METHODS)
 def test_active_set_steps_equal_a_high_accuracy_solution(generated, name, method):
     """Where DAQP solves (the condensed problems), every step's u0 is the QP's exact minimizer:
-    within 1e-7 of OSQP at 1e-10 with polishing, on a step test whose bounds are active on some
+    within 1e-7 of OSQP at 1e-10 (high_accuracy_inputs), on a step test whose bounds are active on some
     steps (Nightcrawler's pressures). 1e-7, not tighter: the reference itself is known to ~1e-8
     on a cost this flat in u."""
     folder, problems, _ = generated[name]

@@ -269,6 +269,9 @@ def test_solver_default_and_choice():
     (lambda t: t["mpc"].update(daqp={"primal_tl": 1e-6}),
      r"\[mpc\] \(method fs\) daqp: unknown daqp setting 'primal_tl' \(did you mean 'primal_tol'\?\)"),
     (lambda t: t["mpc"].update(daqp={"iter_limit": 2.5}), "'iter_limit' must be a finite int"),
+    # a misspelt table of a solver the method does not use is refused all the same
+    (lambda t: t["mpc"].update(solver="osqp", daqp={"warm_strat": False}),
+     r"unknown daqp setting 'warm_strat' \(did you mean 'warm_start'\?\)"),
     (lambda t: t["mpc"].update(osqp={"eps_abss": 1e-6}), "unknown osqp setting 'eps_abss'"),
     (lambda t: t["mpc"].update(solver="daqp", formulation="sparse"),
      "solver 'daqp' cannot solve this QP: it has equality rows"),
@@ -292,12 +295,14 @@ def test_controller_rejects_bad_input():
         controller.step(x, np.zeros(2))
 
 
+@pytest.mark.parametrize("hold_last", [0, 5])
 @pytest.mark.parametrize("method", ["ts", "ct"])
-def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method):
+def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method, hold_last):
     """With input_bounds = "torque" the two formulations (rows in the inputs, or in inputs and
     predicted states) give the same first input on states far from the goal, where the bound
-    binds: the first-step torque sits on the effort limit for some joint."""
-    rob = robot("baxter").with_mpc(input_bounds="torque")
+    binds: the first-step torque sits on the effort limit for some joint. hold_last 5: the
+    condensed rows of the held stages fold onto the last distinct input."""
+    rob = robot("baxter").with_mpc(input_bounds="torque", hold_last=hold_last)
     condensed, sparse = (build_problem(rob, method, f) for f in ("condensed", "sparse"))
     n, binding = rob.n_joints, 0
     for seed in range(3):

@@ -62,6 +62,10 @@ class SolverBackend:
             merged[key] = kind(value)
         return merged
 
+    def effective_settings(self, problem: QpProblem) -> dict:
+        """The settings the generated solver runs with: the problem's over the defaults."""
+        return {**self.defaults, **problem.solver_settings}
+
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         """Write the solver's sources for ``spec['method']`` into ``folder``; returns the extra
         template context (merged into ``spec['solver']``), with ``sources`` (the C files, relative

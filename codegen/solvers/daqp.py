@@ -69,7 +69,8 @@ def source_dir() -> Path:
             raise SolverError(f"{DAQP_SDIST} from PyPI has sha256 {digest}, not {DAQP_SDIST_SHA256}")
         staging = Path(tmp) / "unpacked"
         with tarfile.open(sdist) as archive:
-            archive.extractall(staging, filter="data")
+            # the "data" filter (no links out, no devices) where this Python has it
+            archive.extractall(staging, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
         root = staging / f"daqp-{DAQP_VERSION}"
         shutil.copy(root / "LICENSE", root / "csrc" / "LICENSE")
         target = _cache_dir()
@@ -128,6 +129,7 @@ class DaqpBackend(SolverBackend):
             shutil.copytree(source / "include", target / "include")
             shutil.copytree(source / "src", target / "src", ignore=shutil.ignore_patterns("CMakeLists.txt"))
             shutil.copy(source / "LICENSE", target / "LICENSE")
+        settings = self.effective_settings(problem)
         n = problem.n_variables
         rows, cols = (np.array(v) for v in problem.P_sparsity.get_triplet())
         simple = self._simple_bound_rows(problem, data)
@@ -137,9 +139,9 @@ class DaqpBackend(SolverBackend):
                 "h_upper": (rows * n + cols).tolist(), "h_lower": (cols * n + rows).tolist(),
                 "a_nonzero": general.tolist(),
                 "a_index": ((a_rows[general] - simple) * n + a_cols[general]).tolist(),
-                "warm_start": problem.solver_settings["warm_start"],
+                "warm_start": settings["warm_start"],
                 "settings": {k: repr(v) if isinstance(v, float) else int(v)
-                             for k, v in problem.solver_settings.items() if k != "warm_start"},
+                             for k, v in settings.items() if k != "warm_start"},
                 "sources": sorted(f"daqp/src/{p.name}" for p in (target / "src").glob("*.c")),
                 "include_dirs": ["daqp/include"]}
 

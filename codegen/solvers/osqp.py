@@ -7,6 +7,7 @@ object, whose OSQP symbols are made local, so methods and robots never collide.
 """
 from __future__ import annotations
 
+import importlib.metadata
 import re
 import shutil
 from pathlib import Path
@@ -48,7 +49,7 @@ def _block(values: np.ndarray, size: int, b: int) -> np.ndarray:
 class OsqpBackend(SolverBackend):
     name = "osqp"
     description = "OSQP embedded (ADMM, generated C)"
-    license = "OSQP: Apache-2.0 (osqp/)"
+    license = "OSQP: Apache-2.0 (osqp/LICENSE)"
     template = "solver_osqp.c.j2"
     defaults = LINMPC_DEFAULTS
     statuses = {1: "solved", 2: "solved inaccurate", 3: "primal infeasible",
@@ -67,6 +68,9 @@ class OsqpBackend(SolverBackend):
                 raise SolverError(f"{where}: unknown osqp setting {key!r}"
                                   f"{close_match(key, OSQP_SETTING_NAMES)}")
         return {**self.defaults, **table}
+
+    def effective_settings(self, problem: QpProblem) -> dict:
+        return dict(problem.osqp_settings)    # the OSQP oracle's settings are the backend's
 
     @staticmethod
     def mode(problem: QpProblem, data) -> str:
@@ -92,7 +96,7 @@ class OsqpBackend(SolverBackend):
         nv, nc = spec["n_variables"], spec["n_constraints"]
         mode = self.mode(problem, data)
         prefix = f"{spec['library']}_{spec['method']}_osqp_"
-        settings = problem.osqp_settings    # the OSQP oracle's settings are the backend's
+        settings = self.effective_settings(problem)
         solver = osqp.OSQP()
         try:
             solver.setup(csc(problem.P_sparsity, P[:P_nnz]), q[:nv], csc(problem.A_sparsity, A[:A_nnz]),
@@ -109,6 +113,11 @@ class OsqpBackend(SolverBackend):
         if not (osqp_dir / "src").exists():
             shutil.copytree(out / "src", osqp_dir / "src")
             shutil.copytree(out / "inc", osqp_dir / "inc")
+            licenses = [f for f in importlib.metadata.files("osqp") or () if f.name == "LICENSE"]
+            if not licenses:
+                raise SolverError("the installed osqp package carries no LICENSE file to ship "
+                                  "with its generated sources")
+            shutil.copy(licenses[0].locate(), osqp_dir / "LICENSE")
         method_dir = osqp_dir / spec["method"]
         method_dir.mkdir()
         workspace = f"{prefix}workspace"
