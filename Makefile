@@ -22,9 +22,9 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 # generated/$(ROBOT)/: the robot's controllers as a compiled C library (make generate ROBOT=nightcrawler
-# [METHODS=ct]: some methods only)
+# [METHODS=ct]: some methods only; NATIVE=1: compiled for this CPU only)
 generate: $(STAMP)
-	$(VENV)/bin/linmpc generate $(ROBOT) $(if $(METHODS),--methods $(METHODS))
+	$(VENV)/bin/linmpc generate $(ROBOT) $(if $(METHODS),--methods $(METHODS)) $(if $(NATIVE),--native)
 
 # results/bench.{json,md}, results/bench_scaling.png: every method's step in generated C, from Python
 # and by the peers (OSQP Python, CasADi conic, CVXPY) on recorded closed-loop data (~15 min, 2 cores)

@@ -298,8 +298,10 @@ def _function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
     return functions
 
 
-def write_sources(robot, problems: list[QpProblem], folder: Path, extra_functions=()) -> dict:
-    """Every generated source file into an empty folder; returns the manifest (not yet written)."""
+def write_sources(robot, problems: list[QpProblem], folder: Path, extra_functions=(),
+                  cpu_flags: str = "") -> dict:
+    """Every generated source file into an empty folder; returns the manifest (not yet written).
+    ``cpu_flags``: compiler flags for one CPU (e.g. -march=native), an opt-in the builds default to."""
     problems = list(problems)
     if not problems:
         raise GenerationError("no QpProblems to generate")
@@ -341,6 +343,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "solvers": specs, "functions": list(functions), "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
         "inputs_digest": digest, "example": _example(robot), **_robot_documentation(robot),
+        "cpu_flags": cpu_flags,
         "fuzz": {"q_lower": [_c_double(v) for v in robot.q_lower],
                  "q_upper": [_c_double(v) for v in robot.q_upper]},
     }
@@ -374,6 +377,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "example": {k: context["example"][k] for k in ("goal", "duration", "tolerance")},
         "inputs": inputs,
         "inputs_digest": digest,
+        "cpu_flags": cpu_flags,
         "tools": {"casadi": ca.__version__, "osqp": osqp.__version__,
                   "daqp": solvers.daqp.DAQP_VERSION,
                   "linmpc": importlib.metadata.version("linmpc"), "compiler": compiler_version()},
@@ -414,11 +418,12 @@ def remove_abandoned_stagings(out_dir: Path, robot_name: str) -> list[Path]:
 
 
 def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
-             extra_functions=()) -> Path:
-    """Generate and build ``<out_dir>/<robot.name>/`` (default: the repository's generated/).
+             extra_functions=(), cpu_flags: str = "") -> Path:
+    """Generate and build ``<out_dir>/<robot.name>/`` (default: ``paths.generated_dir()``).
 
     ``problems``: one QpProblem per MPC method; ``extra_functions``: more CasADi Functions to
-    emit as ``linmpc_<robot>_<name>`` (``dynamics`` is always emitted). Returns the folder.
+    emit as ``linmpc_<robot>_<name>`` (``dynamics`` is always emitted); ``cpu_flags``: see
+    ``write_sources`` (the folder then builds code for this CPU only). Returns the folder.
     """
     out_dir = Path(out_dir) if out_dir is not None else GENERATED_DIR
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -429,7 +434,7 @@ def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
                                     dir=out_dir))
     try:
         start = time.perf_counter()
-        manifest = write_sources(robot, problems, staging, extra_functions)
+        manifest = write_sources(robot, problems, staging, extra_functions, cpu_flags)
         generated = time.perf_counter() - start
         result = build(staging, robot.name)
         log.info("%s: generated C in %.1f s, compiled in %.1f s", robot.name, generated,

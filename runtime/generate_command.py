@@ -49,8 +49,11 @@ def timing_functions(robot, problems) -> list[ca.Function]:
     return functions
 
 
+NATIVE_FLAGS = "-march=native"
+
+
 def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bool = False,
-                   methods=None):
+                   methods=None, native: bool = False):
     """Generate and build the robot's library (default problems: ``methods``, default every
     method, as the robot file configures them); returns (folder, problems). ImportError if the
     MPC problems cannot be built."""
@@ -61,7 +64,8 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
         problems = build_problems(robot, tuple(methods or METHODS))
     problems = list(problems)
     extras = timing_functions(robot, problems) if timing else ()
-    folder = generate(robot, problems, out_dir=out_dir, extra_functions=extras)
+    folder = generate(robot, problems, out_dir=out_dir, extra_functions=extras,
+                      cpu_flags=NATIVE_FLAGS if native else "")
     return folder, problems
 
 
@@ -80,7 +84,10 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
               help="Solve every method's QPs with this solver instead of the robot file's choice "
                    "(the folder then serves only a robot with that override, as `linmpc bench` "
                    "uses it).")
-def generate_command(robot, out, timing, methods, solver):
+@click.option("--native", is_flag=True,
+              help=f"Compile for this machine's CPU ({NATIVE_FLAGS}): faster, but the library "
+                   "then runs only on CPUs with the same instruction set.")
+def generate_command(robot, out, timing, methods, solver, native):
     """Generate and build the robot's controllers as C: CasADi's C, each method's QP solver
     (DAQP or OSQP), a C API, a CMake package and a pkg-config file."""
     from linmpc.codegen.build import BuildError, built_files
@@ -91,7 +98,8 @@ def generate_command(robot, out, timing, methods, solver):
     if solver is not None:
         robot = robot.with_mpc(solver=solver)
     try:
-        folder, problems = generate_robot(robot, out_dir=out, timing=timing, methods=methods)
+        folder, problems = generate_robot(robot, out_dir=out, timing=timing, methods=methods,
+                                          native=native)
     except ImportError as err:
         raise click.ClickException(
             f"cannot build the MPC problems: linmpc.codegen.mpc.build_problems is not available "

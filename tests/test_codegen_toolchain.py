@@ -304,7 +304,25 @@ def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
 def test_generate_command_with_some_methods(tmp_path):
     result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path), "--methods", "ct"])
     assert result.exit_code == 0, result.output
-    assert check_manifest(robot("baxter"), tmp_path / "baxter")["methods"].keys() == {"ct"}
+    manifest = check_manifest(robot("baxter"), tmp_path / "baxter")
+    assert manifest["methods"].keys() == {"ct"} and manifest["cpu_flags"] == ""
+    assert "CPU_FLAGS       ?= \n" in (tmp_path / "baxter" / "Makefile").read_text()
+
+
+def test_native_generation_is_an_opt_in_recorded_everywhere(tmp_path):
+    """--native compiles for this CPU: the Makefile's and CMake's defaults, the manifest and the
+    header say so, and the library runs here."""
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path), "--methods",
+                                      "ct", "--native"])
+    assert result.exit_code == 0, result.output
+    folder = tmp_path / "baxter"
+    assert check_manifest(robot("baxter"), folder)["cpu_flags"] == "-march=native"
+    assert "CPU_FLAGS       ?= -march=native" in (folder / "Makefile").read_text()
+    assert 'set(LINMPC_CPU_FLAGS "-march=native"' in (folder / "CMakeLists.txt").read_text()
+    assert "Built for one CPU (-march=native)" in (folder / "include" / "linmpc" / "linmpc_baxter.h").read_text()
+    x, _ = robot("baxter").equilibrium()
+    _, status, _ = CompiledMpc(robot("baxter"), "ct", folder).step(x, robot("baxter").q_start + 0.1)
+    assert status == Status.OK
 
 
 def test_generate_command(tmp_path, monkeypatch):
