@@ -42,7 +42,7 @@ import osqp
 from . import solvers
 from .build import BUILD_DIR, build, compiler_version, library_name
 from .paths import generated_dir
-from .qp_problem import QpProblem
+from .qp_problem import QpProblem, reference_point
 
 log = logging.getLogger(__name__)
 
@@ -159,13 +159,6 @@ def _check_problem(robot, problem: QpProblem) -> None:
         fail(f"horizon must be a positive integer, not {problem.horizon!r}")
 
 
-def reference_point(robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x, goal, u_prev) at which the solvers are set up: at rest at the start, goal = start."""
-    x0, u0 = robot.equilibrium()
-    n = robot.n_joints
-    return x0, x0[n:2 * n].copy(), u0
-
-
 def _qp_data_at(problem: QpProblem, point) -> list[np.ndarray]:
     values = [np.asarray(v, dtype=float).ravel() for v in problem.qp_data(*point)]
     for name, v in zip(("P", "q", "A", "l", "u"), values):
@@ -217,7 +210,6 @@ def _c_double(value: float) -> str:
 def _solver_spec(robot, problem: QpProblem) -> dict:
     """What the templates need of one method, solver backend apart (``emit`` adds its part)."""
     name = library_name(robot.name)
-    _, u0 = robot.equilibrium()
     chosen = solvers.backend(problem.solver)
     return {
         "library": name,
@@ -234,8 +226,6 @@ def _solver_spec(robot, problem: QpProblem) -> dict:
         "input_map": np.asarray(problem.input_map).astype(int).tolist(),
         "inputs_per_block": int(np.asarray(problem.input_map).shape[1]),
         "stages": [list(map(int, segment)) for segment in problem.stages],
-        "u_equilibrium": [_c_double(v) for v in u0],
-        "solver_name": chosen.name,
         "solver_settings": dict(sorted(chosen.effective_settings(problem).items())),
         "solver": {"name": chosen.name, "description": chosen.description,
                    "license": chosen.license, "template": chosen.template,
@@ -344,8 +334,6 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "licenses": sorted({s["solver"]["license"] for s in specs}),
         "inputs_digest": digest, "example": _example(robot), **_robot_documentation(robot),
         "cpu_flags": cpu_flags,
-        "fuzz": {"q_lower": [_c_double(v) for v in robot.q_lower],
-                 "q_upper": [_c_double(v) for v in robot.q_upper]},
     }
     env = _templates()
     outputs = [(f"include/linmpc/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
@@ -369,7 +357,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "methods": {s["method"]: {**{k: s[k] for k in (
             "horizon", "n_blocks", "n_variables", "n_constraints", "P_nnz", "A_nnz",
             "matrices_change", "input_map", "step", "qp_data", "solver_settings")},
-            "solver": s["solver_name"], "solver_statuses": s["solver"]["statuses"],
+            "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],
             "solver_usable_statuses": s["solver"]["usable_statuses"]}
             for s in specs},
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them

@@ -35,9 +35,8 @@ import casadi as ca
 import numpy as np
 
 from .linearization import METHODS, Linearization, make_linearization
-from .qp_problem import QpProblem
+from .qp_problem import QpProblem, reference_point
 from .solvers import BACKENDS, SolverError, backend
-from .solvers.osqp import OSQP
 
 FORMULATIONS = ("condensed", "sparse")
 QDES_SANITY_MARGIN_RAD = 50.0
@@ -59,7 +58,8 @@ class MpcSettings:
     formulation: str
     osqp_settings: dict = field(default_factory=dict)
     solver: str | None = None               # None: the first backend that can solve the QP
-    solver_tables: dict[str, dict] = field(default_factory=dict)   # [mpc.<solver>] per backend
+    # every backend's settings, [mpc.<solver>] (method's key by key) over its defaults, checked
+    solver_settings: dict[str, dict] = field(default_factory=dict)
 
     @classmethod
     def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
@@ -112,10 +112,10 @@ class MpcSettings:
         if not np.any(weights["tracking"] > 0):
             raise ValueError(f"{where} weights.tracking must be positive for some joint")
         # every backend's table is checked (SolverError is a ValueError), whichever backend solves
-        for name, solver_table in solver_tables.items():
-            BACKENDS[name].settings(solver_table, f"{where} (method {method}) {name}")
-        osqp = OSQP.settings(solver_tables["osqp"], f"{where} osqp")
-        return cls(horizon, hold_last, weights, bounds, formulation, osqp, solver, solver_tables)
+        solver_settings = {name: BACKENDS[name].settings(values, f"{where} (method {method}) {name}")
+                           for name, values in solver_tables.items()}
+        return cls(horizon, hold_last, weights, bounds, formulation, solver_settings["osqp"],
+                   solver, solver_settings)
 
 
 def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray):
@@ -357,9 +357,7 @@ def build_problem(robot, method: str, formulation: str | None = None,
 def with_solver(robot, problem: QpProblem, settings: MpcSettings) -> QpProblem:
     """The problem with its solver: the robot file's choice, checked against the QP, or the first
     backend that can solve it; settings from ``[mpc.<solver>]`` over the backend's defaults."""
-    x0, u0 = robot.equilibrium()
-    n = robot.n_joints
-    data = [np.asarray(v, dtype=float).ravel() for v in problem.qp_data(x0, x0[n:2 * n], u0)]
+    data = [np.asarray(v, dtype=float).ravel() for v in problem.qp_data(*reference_point(robot))]
     where = f"{robot.path}: [mpc] (method {problem.method})"
     if settings.solver is not None:
         chosen = backend(settings.solver)
@@ -368,9 +366,8 @@ def with_solver(robot, problem: QpProblem, settings: MpcSettings) -> QpProblem:
             raise ValueError(f"{where} solver {chosen.name!r} cannot solve this QP: {reason}")
     else:
         chosen = next(b for b in BACKENDS.values() if b.unsupported(problem, data) is None)
-    solver_settings = chosen.settings(settings.solver_tables.get(chosen.name, {}),
-                                      f"{where} {chosen.name}")
-    return dataclasses.replace(problem, solver=chosen.name, solver_settings=solver_settings)
+    return dataclasses.replace(problem, solver=chosen.name,
+                               solver_settings=settings.solver_settings[chosen.name])
 
 
 def _stages(settings, n_states: int, n_inputs: int) -> tuple[tuple[int, int], ...]:

@@ -103,3 +103,10 @@ class QpProblem:
 
 
 OSQP_INFTY = 1e30
+
+
+def reference_point(robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, goal, u_prev) at which solvers are chosen and set up: at rest at the start, goal = start."""
+    x0, u0 = robot.equilibrium()
+    n = robot.n_joints
+    return x0, x0[n:2 * n].copy(), u0

@@ -337,11 +337,12 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
     summary, per_step = run_driver(robot, driver, data, methods, settings)
     first_run = int(np.argmax(data.start[1:])) + 1 if data.start[1:].any() else len(data.x)
     steps = min(settings.peer_steps, first_run)
-    rows = []
+    rows, chosen = [], {}
     for method in methods:
         s = summary[method]
         u_c, t_c, it_c = per_step[method]
         problem = build_problem(robot, method)
+        chosen[method] = problem.solver
         qps = peer_problems(robot, problem, u_c, data, steps, folder)
         progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10)")
         reference = np.array([high_accuracy_inputs(problem, q[3]) for q in qps])
@@ -383,7 +384,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
             progress(f"  {method}: {peer.name} {1e6 * np.median(times):.0f} us median "
                      f"({rows[-1]['ratio']:.1f}x linmpc-c), u0 error p99 {rows[-1]['u0_err_p99']:.1e}")
     file_medians = {r["method"]: r["median_us"] for r in rows if is_file_solver_row(r)}
-    for row in other_solver_rows(robot, settings, progress, methods, parent, data, steps):
+    for row in other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
         rows.append({**row, "ratio": row["median_us"] / file_medians[row["method"]]})
     return rows
 
@@ -393,26 +394,26 @@ def is_file_solver_row(row: dict) -> bool:
     return row["impl"] == "linmpc-c" and row.get("robot_file_solver", True)
 
 
-def other_solver_rows(robot, settings, progress, methods, parent, data, steps):
+def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
     """linmpc-c rows of the same steps with every other backend that can solve a method's QP
-    (``robot_file_solver`` False): the C step on OSQP where the file chose DAQP, and so on. u0
-    accuracy on the QPs that step itself solved (its own last inputs in the rate term)."""
+    (``robot_file_solver`` False): the C step on OSQP where the file chose DAQP, and so on
+    (``chosen``: method -> the file's solver). u0 accuracy on the QPs that step itself solved
+    (its own last inputs in the rate term)."""
     from linmpc.codegen.solvers import BACKENDS
 
     from .peers import high_accuracy_inputs
     rows = []
-    chosen = {m: build_problem(robot, m).solver for m in methods}
     for name in BACKENDS:
         variant = robot.with_mpc(solver=name)
-        fits = []
-        for method in methods:
-            if chosen[method] == name:
+        problems = {}                 # the methods this backend can solve, not the file's choice
+        for method, solver in chosen.items():
+            if solver == name:
                 continue
             try:
-                build_problem(variant, method)
-                fits.append(method)
+                problems[method] = build_problem(variant, method)
             except ValueError as err:
                 progress(f"  {method}: no {name} row ({err})")
+        fits = list(problems)
         if not fits:
             continue
         try:
@@ -424,7 +425,7 @@ def other_solver_rows(robot, settings, progress, methods, parent, data, steps):
         summary, per_step = run_driver(variant, driver, data, fits, settings)
         for method in fits:
             s, (u_c, _, _) = summary[method], per_step[method]
-            problem = build_problem(variant, method)
+            problem = problems[method]
             qps = peer_problems(variant, problem, u_c, data, steps, folder)
             err = u0_errors(u_c[:steps], np.array([high_accuracy_inputs(problem, q[3]) for q in qps]))
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,

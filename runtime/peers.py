@@ -178,9 +178,13 @@ class CvxpyOsqp:
         return u, 0, ok
 
 
-def high_accuracy_inputs(problem: QpProblem, data) -> np.ndarray:
-    """The first inputs of the QPs solved to 1e-10 with polishing: the u0 accuracy reference."""
+def high_accuracy_solutions(problem: QpProblem, data) -> list[np.ndarray]:
+    """Every block's whole solution z of the QPs solved by OSQP to 1e-10, cold."""
     reference = OsqpPython(problem, {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000,
                                      "warm_starting": False})
-    u, _, _ = reference.solve(data)
-    return u
+    return [z for z, _, _ in reference.solver.solve(data)]
+
+
+def high_accuracy_inputs(problem: QpProblem, data) -> np.ndarray:
+    """The first inputs of ``high_accuracy_solutions``: the u0 accuracy reference."""
+    return first_inputs(problem, high_accuracy_solutions(problem, data))

@@ -17,7 +17,7 @@ from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc
 from linmpc.runtime.controller import Controller, PythonQpSolver
 from linmpc.codegen.linearization import make_linearization
-from linmpc.runtime.peers import first_inputs, high_accuracy_inputs
+from linmpc.runtime.peers import first_inputs, high_accuracy_inputs, high_accuracy_solutions
 from linmpc.runtime.plant import Plant
 
 from conftest import random_states, robot
@@ -245,7 +245,7 @@ def test_torque_bound_holds_on_the_prediction_and_the_plant(torque_bounded, meth
         assert np.all(np.abs(torque) <= effort * (1 + 1e-9)), (k, torque)
         saturated += bool(np.any(np.abs(torque) > 0.99 * effort))
         if k % 25 == 0:
-            solutions = [z for z, _, _ in accurate_solver(problem).solve(data)]
+            solutions = high_accuracy_solutions(problem, data)
             np.testing.assert_allclose(u, first_inputs(problem, solutions), rtol=0, atol=1e-6)
             for (ad, bd, c), block, z in zip(lin.evaluate(x, u_prev), lin.blocks, solutions):
                 joints = np.asarray(block.inputs) % n
@@ -261,8 +261,3 @@ def test_torque_bound_holds_on_the_prediction_and_the_plant(torque_bounded, meth
     assert saturated > 5                      # the bound was what shaped the response
     assert np.max(np.abs(np.rad2deg(x[n:2 * n] - goal))) < 1.0
 
-
-def accurate_solver(problem):
-    return PythonQpSolver(dataclasses.replace(problem, osqp_settings={
-        **problem.osqp_settings, "eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000,
-        "warm_starting": False, "polishing": True}))
