@@ -2,7 +2,8 @@
 
 ``generate(robot, problems)`` writes ``generated/<robot>/``:
 
-    manifest.json              what was generated from what (input hashes, tool versions); written last
+    manifest.json              what shapes the code (codegen/shape.py), the methods' parameter layouts
+                               and ranges, tool versions; written last
     include/linmpc/linmpc_<robot>.h   the C API, documenting the robot (joints, limits, units)
     src/                       the C glue, rendered from codegen/templates/
     casadi/                    CasADi's C, one file per Function: each method's qp_data, dynamics, extras
@@ -23,7 +24,6 @@ included, has succeeded.
 """
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
 import json
 import logging
@@ -43,15 +43,16 @@ from . import solvers
 from .build import BUILD_DIR, build, compiler_version, library_name
 from .paths import generated_dir
 from .qp_problem import QpProblem, reference_point
+from .shape import TEMPLATES_DIR, code_shape, shape_digest
 
 log = logging.getLogger(__name__)
 
-CODEGEN_DIR = Path(__file__).resolve().parent
-TEMPLATES_DIR = CODEGEN_DIR / "templates"
 GENERATED_DIR = generated_dir()
 MANIFEST = "manifest.json"
-MANIFEST_FORMAT = 1
+MANIFEST_FORMAT = 2
 METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+# Each method's functions in the C API (linmpc_<robot>_<method>_<function>), all exported.
+METHOD_API = ("init", "release", "step", "reset", "set_last_input", "set_params", "get_params")
 
 # The C example: a step of every joint from the start configuration, held for a while.
 EXAMPLE_STEP_RAD = float(np.deg2rad(20.0))
@@ -61,51 +62,6 @@ EXAMPLE_TOLERANCE_RAD = 0.01
 
 class GenerationError(ValueError):
     """A problem or function that cannot be generated; the message names what is wrong."""
-
-
-# --- what the output depends on ----------------------------------------------------------------
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def _model_digest(robot) -> str:
-    """Digest of the parameters a Robot holds in memory (``with_changes`` alters them, not its files)."""
-    h = hashlib.sha256()
-    h.update(repr((robot.name, robot.dt, robot.actuation.name)).encode())
-    # the MPC settings as held in memory (a study may change them without touching the file)
-    h.update(json.dumps(robot.table.get("mpc", {}), sort_keys=True).encode())
-    for key in sorted(robot.actuation.values):
-        h.update(key.encode())
-        h.update(np.ascontiguousarray(robot.actuation.values[key], dtype=float).tobytes())
-    model = robot.pinocchio_model
-    for i in range(1, model.njoints):
-        inertia = model.inertias[i]
-        h.update(np.concatenate([[inertia.mass], np.ravel(inertia.lever),
-                                 np.ravel(inertia.inertia)]).astype(float).tobytes())
-    return h.hexdigest()
-
-
-def codegen_sources() -> list[Path]:
-    """The files that define the generated code: linmpc's codegen package and its templates."""
-    files = [p for p in CODEGEN_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts
-             and (p.suffix == ".py" or TEMPLATES_DIR in p.parents)]
-    return sorted(files, key=lambda p: p.relative_to(CODEGEN_DIR).as_posix())
-
-
-def generation_inputs(robot) -> dict:
-    """Hashes of everything a robot's generated code is made from; the runtime compares them."""
-    return {
-        "robot.toml": _sha256(robot.path.read_bytes()),
-        "urdf": {"file": robot.urdf_path.name, "sha256": _sha256(robot.urdf_path.read_bytes())},
-        "model": _model_digest(robot),
-        "codegen": {p.relative_to(CODEGEN_DIR).as_posix(): _sha256(p.read_bytes())
-                    for p in codegen_sources()},
-    }
-
-
-def inputs_digest(inputs: dict) -> str:
-    return _sha256(json.dumps(inputs, sort_keys=True).encode())
 
 
 # --- checking the problems -----------------------------------------------------------------------
@@ -121,11 +77,11 @@ def _check_problem(robot, problem: QpProblem) -> None:
     if not METHOD_PATTERN.match(problem.method):
         fail(f"method must match {METHOD_PATTERN.pattern} (it names C functions)")
     f = problem.qp_data
-    if (f.n_in(), f.n_out()) != (3, 5):
-        fail(f"qp_data must map (x, goal, u_prev) to (P, q, A, l, u); it has {f.n_in()} inputs "
+    if (f.n_in(), f.n_out()) != (4, 5):
+        fail(f"qp_data must map (x, goal, u_prev, p) to (P, q, A, l, u); it has {f.n_in()} inputs "
              f"and {f.n_out()} outputs")
-    expected_in = (robot.n_states, robot.n_joints, robot.n_inputs)
-    for i, (name, size) in enumerate(zip(("x", "goal", "u_prev"), expected_in)):
+    expected_in = (robot.n_states, robot.n_joints, robot.n_inputs, problem.parameters.size)
+    for i, (name, size) in enumerate(zip(("x", "goal", "u_prev", "p"), expected_in)):
         if f.sparsity_in(i).shape != (size, 1):
             fail(f"qp_data input {name} must be a ({size}, 1) vector, not {f.sparsity_in(i).shape}")
     P_sp, A_sp, blocks = problem.P_sparsity, problem.A_sparsity, problem.n_blocks
@@ -160,7 +116,7 @@ def _check_problem(robot, problem: QpProblem) -> None:
 
 
 def _qp_data_at(problem: QpProblem, point) -> list[np.ndarray]:
-    values = [np.asarray(v, dtype=float).ravel() for v in problem.qp_data(*point)]
+    values = problem.data(*point)
     for name, v in zip(("P", "q", "A", "l", "u"), values):
         if not np.all(np.isfinite(v)):
             raise GenerationError(f"QpProblem {problem.method!r}: qp_data output {name} is not finite "
@@ -204,7 +160,10 @@ def _c_string(text: str) -> str:
 
 
 def _c_double(value: float) -> str:
-    return repr(float(value))  # shortest text that reads back to the same double
+    value = float(value)
+    if np.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"   # math.h
+    return repr(value)  # shortest text that reads back to the same double
 
 
 def _solver_spec(robot, problem: QpProblem) -> dict:
@@ -227,6 +186,9 @@ def _solver_spec(robot, problem: QpProblem) -> dict:
         "inputs_per_block": int(np.asarray(problem.input_map).shape[1]),
         "stages": [list(map(int, segment)) for segment in problem.stages],
         "solver_settings": dict(sorted(chosen.effective_settings(problem).items())),
+        "params": {key: [_c_double(v) for v in values] for key, values in (
+            ("default", problem.parameters.defaults), ("lower", problem.parameters.lower),
+            ("upper", problem.parameters.upper))},
         "solver": {"name": chosen.name, "description": chosen.description,
                    "license": chosen.license, "template": chosen.template,
                    "statuses": chosen.statuses, "usable_statuses": list(chosen.usable_statuses)},
@@ -241,6 +203,26 @@ def _example(robot) -> dict:
     return {"x_start": [_c_double(v) for v in x0], "goal": [_c_double(v) for v in goal],
             "substeps": Plant(robot).substeps, "duration": _c_double(EXAMPLE_DURATION_S),
             "tolerance": _c_double(EXAMPLE_TOLERANCE_RAD)}
+
+
+def _work_sizes(name: str, casadi_dir: Path) -> dict[str, int]:
+    """CasADi's work array sizes of an emitted function (the _SZ_ macros of its header)."""
+    text = (casadi_dir / f"{name}.h").read_text()
+    return {key: int(re.search(rf"#define {name}_SZ_{key} (\d+)", text).group(1))
+            for key in ("ARG", "RES", "IW", "W")}
+
+
+def _state_bytes(problem: QpProblem, spec: dict, casadi_dir: Path) -> int:
+    """An upper bound on the size of one controller's state (method.c.j2's state_t, which a
+    static assertion checks against it): every array at 8 bytes an entry, plus the solver's part
+    and slack for the structs' own fields, rounded up to 64 bytes."""
+    sizes = _work_sizes(spec["qp_data"], casadi_dir)
+    nb, nv, nc = problem.n_blocks, problem.n_variables, problem.n_constraints
+    entries = (problem.parameters.size + 2 * problem.n_inputs
+               + nb * (spec["P_nnz"] + nv + spec["A_nnz"] + 2 * nc)
+               + sizes["ARG"] + sizes["RES"] + sizes["IW"] + sizes["W"] + 4)
+    total = 8 * entries + solvers.backend(problem.solver).state_bytes(problem, spec) + 256
+    return -(-total // 64) * 64
 
 
 def _robot_documentation(robot) -> dict:
@@ -321,9 +303,16 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         except solvers.SolverError as err:
             raise GenerationError(str(err)) from None
     shutil.rmtree(scratch, ignore_errors=True)
+    for problem, spec in zip(problems, specs):
+        spec["state_bytes"] = _state_bytes(problem, spec, casadi_dir)
+    layouts = {json.dumps([(q["name"], q["offset"], q["size"], q["unit"]) for q in p.parameters.describe()])
+               for p in problems}
+    if len(layouts) != 1:
+        raise GenerationError("the methods' run-time parameters must have one layout (the header "
+                              "documents one)")
 
-    inputs = generation_inputs(robot)
-    digest = inputs_digest(inputs)
+    shape = code_shape(robot, methods)
+    digest = shape_digest(shape)
     name = library_name(robot.name)
     context = {
         "robot": robot.name, "ROBOT": robot.name.upper(), "description": _comment_text(robot.description),
@@ -332,8 +321,10 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
         "solvers": specs, "functions": list(functions), "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
-        "inputs_digest": digest, "example": _example(robot), **_robot_documentation(robot),
-        "cpu_flags": cpu_flags,
+        "shape_digest": digest, "example": _example(robot), **_robot_documentation(robot),
+        "cpu_flags": cpu_flags, "method_api": METHOD_API, "n_params": problems[0].parameters.size,
+        "parameters": [{k: q[k] for k in ("name", "unit", "description", "offset", "size")}
+                       for q in problems[0].parameters.describe()],
     }
     env = _templates()
     outputs = [(f"include/linmpc/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
@@ -356,15 +347,16 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "n_goal": robot.n_joints,
         "methods": {s["method"]: {**{k: s[k] for k in (
             "horizon", "n_blocks", "n_variables", "n_constraints", "P_nnz", "A_nnz",
-            "matrices_change", "input_map", "step", "qp_data", "solver_settings")},
+            "matrices_change", "input_map", "step", "qp_data", "solver_settings", "state_bytes")},
+            "parameters": problem.parameters.describe(), "pool": s["solver"].get("pool"),
             "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],
             "solver_usable_statuses": s["solver"]["usable_statuses"]}
-            for s in specs},
+            for s, problem in zip(specs, problems)},
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),
         "example": {k: context["example"][k] for k in ("goal", "duration", "tolerance")},
-        "inputs": inputs,
-        "inputs_digest": digest,
+        "shape": shape,
+        "shape_digest": digest,
         "cpu_flags": cpu_flags,
         "tools": {"casadi": ca.__version__, "osqp": osqp.__version__,
                   "daqp": solvers.daqp.DAQP_VERSION,

@@ -35,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 from .linearization import METHODS, Linearization, make_linearization
+from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
 from .solvers import BACKENDS, SolverError, backend
 
@@ -60,6 +61,7 @@ class MpcSettings:
     solver: str | None = None               # None: the first backend that can solve the QP
     # every backend's settings, [mpc.<solver>] (method's key by key) over its defaults, checked
     solver_settings: dict[str, dict] = field(default_factory=dict)
+    instances: int = 2    # OSQP methods: the pool of static workspaces (controllers at once)
 
     @classmethod
     def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
@@ -86,6 +88,9 @@ class MpcSettings:
         hold_last = merged.get("hold_last", 0)
         if not isinstance(hold_last, int) or not 0 <= hold_last < horizon:
             raise ValueError(f"{where} hold_last must be an integer in [0, horizon), got {hold_last!r}")
+        instances = merged.get("instances", 2)
+        if not isinstance(instances, int) or isinstance(instances, bool) or not 1 <= instances <= 64:
+            raise ValueError(f"{where} instances must be an integer in [1, 64], got {instances!r}")
         default_bounds = "pressure" if robot.actuation.name == "pneumatic" else "effort"
         bounds = merged.get("input_bounds", default_bounds)
         if bounds not in INPUT_BOUNDS:
@@ -115,48 +120,50 @@ class MpcSettings:
         solver_settings = {name: BACKENDS[name].settings(values, f"{where} (method {method}) {name}")
                            for name, values in solver_tables.items()}
         return cls(horizon, hold_last, weights, bounds, formulation, solver_settings["osqp"],
-                   solver, solver_settings)
+                   solver, solver_settings, instances)
 
 
-def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray):
-    """Per-step bounds of the block's inputs (CasADi expressions of the measured state x)."""
+def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray, params: dict):
+    """Per-step bounds of the block's inputs (CasADi expressions of the measured state x and the
+    run-time parameters)."""
     n = robot.n_joints
-    joints = inputs % n
+    joints = list(map(int, inputs % n))
     if settings.input_bounds == "pressure":
-        v = robot.actuation.values
-        return ca.DM(v["p_min"][joints]), ca.DM(v["p_max"][joints])
+        return params["p_min"][joints], params["p_max"][joints]
     if settings.input_bounds == "effort":
-        reach = ca.DM(robot.effort_limit[joints] / robot.actuation.kp[joints])
-        q0 = x[list(n + joints)]
+        reach = params["effort_limit"][joints] / params["kp"][joints]
+        q0 = x[[n + j for j in joints]]
         return q0 - reach, q0 + reach
     # "none" (and "torque", whose limit is in the constraint rows): no limit here, but qdes stays
-    # within the joint range widened by a margin far
-    # beyond any useful command (CT's unbounded steps reach ~5 rad past the limits), so an absurd
-    # measured state cannot produce an absurd command that later input-rate terms would chase
+    # within the joint range widened by a margin far beyond any useful command (unbounded, CT's
+    # qdes reaches this box for a few steps on baxter's step tests), so an absurd measured state
+    # cannot produce an absurd command that later input-rate terms would chase
     margin = QDES_SANITY_MARGIN_RAD
     return (ca.DM(robot.q_lower[joints] - margin), ca.DM(robot.q_upper[joints] + margin))
 
 
 class _BlockCost:
-    """The weights of one block, laid out over its states and inputs."""
+    """The weights of one block, laid out over its states and inputs: CasADi columns of the
+    run-time weights, structurally zero where the robot file's weight is zero."""
 
-    def __init__(self, robot, settings: MpcSettings, states: np.ndarray, inputs: np.ndarray):
+    def __init__(self, robot, states: np.ndarray, inputs: np.ndarray, params: dict):
         n = robot.n_joints
-        w = settings.weights
-        is_velocity = states < n
+        kind = type(params["weight_tracking"])
+
+        def entry(name, joint, applies):
+            return params[f"weight_{name}"][int(joint)] if applies else kind(1, 1)
+
+        self.stage = ca.vertcat(*[                   # diagonal weight on x_k, k = 1..N
+            entry("velocity", s, True) if s < n else entry("tracking", s % n, s < 2 * n)
+            for s in states])
+        self.terminal = ca.vertcat(*[entry("terminal_velocity", s, s < n) for s in states])
+        self.rate = params["weight_input_rate"][list(map(int, inputs % n))]   # on u_k - u_{k-1}
         is_angle = (states >= n) & (states < 2 * n)
-        joint_of_state = states % n
-        self.stage = np.zeros(len(states))           # diagonal weight on x_k, k = 1..N
-        self.stage[is_angle] = w["tracking"][joint_of_state[is_angle]]
-        self.stage[is_velocity] = w["velocity"][joint_of_state[is_velocity]]
-        self.terminal = np.zeros(len(states))        # extra weight on x_N
-        self.terminal[is_velocity] = w["terminal_velocity"][joint_of_state[is_velocity]]
-        self.rate = w["input_rate"][inputs % n]      # on u_k - u_{k-1}
         self.angle_rows = np.flatnonzero(is_angle)
-        self.angle_joints = joint_of_state[is_angle]
+        self.angle_joints = (states % n)[is_angle]
 
 
-def _torque_rows(robot, settings, block, x0, us, z, states=None):
+def _torque_rows(robot, settings, block, x0, us, z, params, states=None):
     """(G, lower, upper): the stage torques Kp u_k - (Kp q_k + Kd qd_k) of the block's joints,
     k = 0..N-1, as rows G z within the effort limits. Sparse form (``states``: the predicted
     x_1..x_N, parts of the variables z): x_k are those variables. Condensed (z = v): x_k =
@@ -164,13 +171,14 @@ def _torque_rows(robot, settings, block, x0, us, z, states=None):
     (S x = Kp q + Kd qd), placed rather than differentiated."""
     n, horizon = robot.n_joints, settings.horizon
     rows = list(map(int, block.states))
-    joints = np.asarray(block.inputs) % n
+    joints = list(map(int, np.asarray(block.inputs) % n))
     m = len(joints)
-    select = np.zeros((m, len(rows)))
-    select[np.arange(m), [rows.index(n + j) for j in joints]] = robot.actuation.kp[joints]
-    select[np.arange(m), [rows.index(j) for j in joints]] = robot.actuation.kd[joints]
-    select, kp = ca.DM(select), ca.diag(ca.DM(robot.actuation.kp[joints]))
-    limit = ca.repmat(ca.DM(robot.effort_limit[joints]), horizon, 1)
+    kp_of, kd_of = params["kp"], params["kd"]
+    kind = type(kp_of)
+    select = ca.vertcat(*[ca.horzcat(*[kp_of[j] if r == n + j else kd_of[j] if r == j else kind(1, 1)
+                                       for r in rows]) for j in joints])
+    kp = ca.diag(kp_of[joints])
+    limit = ca.repmat(params["effort_limit"][joints], horizon, 1)
     if states is not None:
         predicted = [x0] + list(states[:-1])
         torque = ca.vertcat(*[kp @ us[k] - select @ predicted[k] for k in range(horizon)])
@@ -211,9 +219,9 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     terms the sum has, so they come from running sums over the offset: O(N^2 m^2 n) operations,
     against O(N^3) for AD through the prediction (a tenth of the expression at 4 states/joint).
     """
-    # sparse weights: the products with states that carry no weight (pressures, a zero terminal
-    # weight) vanish from the graph instead of being computed as zeros
-    stage, extra_terminal = ca.sparsify(ca.DM(cost.stage)), ca.sparsify(ca.DM(cost.terminal))
+    # structurally sparse weights: the products with states that carry no weight (pressures, a
+    # zero terminal weight) vanish from the graph instead of being computed as zeros
+    stage, extra_terminal = cost.stage, cost.terminal
     m = block.B.shape[1]
     powers = [block.B]                                  # L_0 .. L_{N-1}
     for _ in range(1, horizon):
@@ -238,7 +246,7 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     grad = [sum((transposed[k - 1 - j] @ residual[k - 1] for k in range(j + 1, horizon + 1)),
                 kind(m, 1)) for j in range(horizon)]
     # input-rate terms on u_0 - u_prev, u_1 - u_0, ...
-    rate = ca.DM(cost.rate)
+    rate = cost.rate
     for k in range(horizon):
         hess[k][k] = hess[k][k] + ca.diag(rate * (2 if k < horizon - 1 else 1))
         if k + 1 < horizon:
@@ -261,12 +269,12 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     return ca.triu(2 * upper), 2 * ca.vertcat(*blocked_grad)
 
 
-def _block_qp(robot, settings, block, x, goal, u_prev):
+def _block_qp(robot, settings, block, x, goal, u_prev, params):
     """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular."""
     horizon, hold_last = settings.horizon, settings.hold_last
     ns, m = len(block.states), len(block.inputs)
     distinct = horizon - hold_last
-    cost = _BlockCost(robot, settings, block.states, block.inputs)
+    cost = _BlockCost(robot, block.states, block.inputs, params)
     x0 = x[list(block.states)]
     kind = type(x)
     target = kind.zeros(ns)
@@ -274,13 +282,13 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     v = kind.sym("v", m * distinct)
     us = _blocked_inputs(horizon, hold_last, v, m)
     u_last = u_prev[list(block.inputs)]
-    lower, upper = _input_bounds(robot, settings, x, block.inputs)
+    lower, upper = _input_bounds(robot, settings, x, block.inputs, params)
 
     if settings.formulation == "condensed":
         p_mat, q_vec = _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last)
         a_mat, lo, hi = ca.DM.eye(m * distinct), ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
         if settings.input_bounds == "torque":
-            G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, v)   # z = v
+            G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, v, params)   # z = v
             a_mat, lo, hi = ca.vertcat(a_mat, G), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
         return p_mat, q_vec, a_mat, lo, hi
     xs = kind.sym("xs", ns * horizon)
@@ -296,17 +304,17 @@ def _block_qp(robot, settings, block, x, goal, u_prev):
     lo = ca.vertcat(ca.repmat(lower, distinct, 1), *rhs)
     hi = ca.vertcat(ca.repmat(upper, distinct, 1), *rhs)
     if settings.input_bounds == "torque":    # rows after the staged ones: not shifted
-        G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, z, states)
+        G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, z, params, states)
         constraint, lo, hi = ca.vertcat(constraint, G @ z), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
     objective = 0
     for k, xk in enumerate(states):
         weight = cost.stage + (cost.terminal if k == horizon - 1 else 0)
         err = xk - target
-        objective += ca.dot(err, ca.DM(weight) * err)
+        objective += ca.dot(err, weight * err)
     for k in range(horizon):
         step = us[k] - (u_last if k == 0 else us[k - 1])
-        objective += ca.dot(step, ca.DM(cost.rate) * step)
-    # OSQP's cost is 1/2 z'Pz + q'z; P is constant here, so AD of the objective is cheap
+        objective += ca.dot(step, cost.rate * step)
+    # OSQP's cost is 1/2 z'Pz + q'z; P does not depend on (x, goal, u_prev) here
     hessian, gradient = ca.hessian(objective, z)
     zero = ca.DM.zeros(z.numel())
     p_mat = ca.triu(ca.substitute(hessian, z, zero))
@@ -325,31 +333,36 @@ def build_problem(robot, method: str, formulation: str | None = None,
     x = ca.MX.sym("x", robot.n_states)
     goal = ca.MX.sym("goal", robot.n_joints)
     u_prev = ca.MX.sym("u_prev", robot.n_inputs)
-    evaluated = lin.function(x, u_prev)
+    parameters = lin.parameters + mpc_parameters(robot, settings.weights)
+    p = ca.MX.sym("p", parameters.size)
+    params = parameters.symbols(p)
+    evaluated = lin.function(x, u_prev, p[:lin.parameters.size])
     evaluated = evaluated if isinstance(evaluated, (list, tuple)) else [evaluated]
     blocks = [type(b)(evaluated[3 * i], evaluated[3 * i + 1], evaluated[3 * i + 2], b.states, b.inputs)
               for i, b in enumerate(lin.blocks)]
-    parts = [_block_qp(robot, settings, block, x, goal, u_prev) for block in blocks]
+    parts = [_block_qp(robot, settings, block, x, goal, u_prev, params) for block in blocks]
     # one pattern for all blocks, so one solver serves them in turn
     p_pattern, a_pattern = parts[0][0].sparsity(), parts[0][2].sparsity()
     for p_mat, _, a_mat, _, _ in parts[1:]:
         p_pattern, a_pattern = p_pattern.unite(p_mat.sparsity()), a_pattern.unite(a_mat.sparsity())
-    outputs = [ca.vertcat(*[ca.project(p[0], p_pattern).nz[:] for p in parts]),
-               ca.densify(ca.vertcat(*[p[1] for p in parts])),
-               ca.vertcat(*[ca.project(p[2], a_pattern).nz[:] for p in parts]),
-               ca.densify(ca.vertcat(*[p[3] for p in parts])),
-               ca.densify(ca.vertcat(*[p[4] for p in parts]))]
-    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev], outputs,
-                          ["x", "goal", "u_prev"], ["P", "q", "A", "l", "u"])
+    outputs = [ca.vertcat(*[ca.project(part[0], p_pattern).nz[:] for part in parts]),
+               ca.densify(ca.vertcat(*[part[1] for part in parts])),
+               ca.vertcat(*[ca.project(part[2], a_pattern).nz[:] for part in parts]),
+               ca.densify(ca.vertcat(*[part[3] for part in parts])),
+               ca.densify(ca.vertcat(*[part[4] for part in parts]))]
+    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev, p], outputs,
+                          ["x", "goal", "u_prev", "p"], ["P", "q", "A", "l", "u"])
     expanded = qp_data.expand()
     if expanded.n_instructions() <= SX_INSTRUCTION_LIMIT:
         qp_data = expanded
+    # whether P or A follow the step's arguments (a parameter change updates them once)
     matrices_change = any(qp_data.sparsity_jac(i, o).nnz() > 0 for o in (0, 2) for i in range(3))
     input_map = np.array([b.inputs for b in blocks], dtype=int)
     problem = QpProblem(robot=robot.name, method=method, qp_data=qp_data, P_sparsity=p_pattern,
                         A_sparsity=a_pattern, n_blocks=len(blocks), input_map=input_map,
                         matrices_change=matrices_change, horizon=settings.horizon,
-                        osqp_settings=dict(settings.osqp_settings),
+                        osqp_settings=dict(settings.osqp_settings), parameters=parameters,
+                        instances=settings.instances,
                         stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
     return with_solver(robot, problem, settings)
 
@@ -357,7 +370,7 @@ def build_problem(robot, method: str, formulation: str | None = None,
 def with_solver(robot, problem: QpProblem, settings: MpcSettings) -> QpProblem:
     """The problem with its solver: the robot file's choice, checked against the QP, or the first
     backend that can solve it; settings from ``[mpc.<solver>]`` over the backend's defaults."""
-    data = [np.asarray(v, dtype=float).ravel() for v in problem.qp_data(*reference_point(robot))]
+    data = problem.data(*reference_point(robot))
     where = f"{robot.path}: [mpc] (method {problem.method})"
     if settings.solver is not None:
         chosen = backend(settings.solver)

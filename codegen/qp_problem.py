@@ -1,7 +1,8 @@
 """The contract between the MPC formulation and everything that solves it.
 
 An MPC method (TS, FS or CT) at one robot becomes a ``QpProblem``: one CasADi Function that maps
-the measured state, the goal and the previously applied input to the data of ``n_blocks`` QPs of
+the measured state, the goal, the previously applied input and the run-time parameters p
+(codegen/parameters.py) to the data of ``n_blocks`` QPs of
 identical sparsity (one coupled QP for TS and FS, one per joint for CT), each
 
     minimize 1/2 z'P z + q'z   subject to   l <= A z <= u,
@@ -18,12 +19,14 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .parameters import ParameterVector
+
 
 @dataclass(frozen=True)
 class QpProblem:
     """Everything needed to solve one MPC method's QPs at a control step.
 
-    ``qp_data(x, goal, u_prev) -> (P, q, A, l, u)``, each output the blocks stacked one after
+    ``qp_data(x, goal, u_prev, p) -> (P, q, A, l, u)``, each output the blocks stacked one after
     another: P and A as the nonzeros of ``P_sparsity`` / ``A_sparsity`` in CSC order (P upper
     triangular), so output P has ``n_blocks * P_sparsity.nnz()`` entries, q has
     ``n_blocks * n_variables``, A has ``n_blocks * A_sparsity.nnz()``, l and u have
@@ -31,8 +34,9 @@ class QpProblem:
 
     The first-step input of block b is z_b[0:len(input_map[b])]; it goes to the robot's input
     vector at indices ``input_map[b]``. Every robot input appears in exactly one block.
-    ``matrices_change`` says whether P or A depend on the arguments (OSQP 'matrices' mode) or
-    only q, l and u do ('vectors' mode).
+    ``matrices_change`` says whether P or A depend on (x, goal, u_prev) (OSQP 'matrices' mode)
+    or only q, l and u do ('vectors' mode; a change of p then updates P and A once).
+    ``parameters`` lays out p; ``data(x, goal, u_prev)`` evaluates at its defaults.
 
     ``solver`` names the backend (``codegen.solvers``) the generated controller solves the QPs
     with, and ``solver_settings`` its settings.
@@ -55,6 +59,8 @@ class QpProblem:
     stages: tuple[tuple[int, int], ...] = ()
     solver: str = "osqp"                     # the backend of codegen.solvers that solves it in C
     solver_settings: dict = field(default_factory=dict)
+    parameters: ParameterVector = field(default_factory=lambda: ParameterVector([]))
+    instances: int = 2       # controllers a solver with static workspaces (OSQP) can serve at once
 
     def __post_init__(self):
         laid_out = sum(count * size for count, size in self.stages)
@@ -65,6 +71,11 @@ class QpProblem:
             raise ValueError(f"stages {self.stages} do not fit {self.n_variables} variables and "
                              f"{self.n_constraints} constraints with the inputs first "
                              f"({inputs_per_block} a stage)")
+
+    def data(self, x, goal, u_prev, p=None) -> list[np.ndarray]:
+        """qp_data's outputs as flat numpy arrays, at p (default: the parameters' defaults)."""
+        p = self.parameters.defaults if p is None else p
+        return [np.asarray(v, dtype=float).ravel() for v in self.qp_data(x, goal, u_prev, p)]
 
     def shift_stages(self, v: np.ndarray) -> np.ndarray:
         """v (a block's z or constraint duals) moved one stage earlier in every segment, the

@@ -28,8 +28,9 @@ class RigidBodyTree:
     parents: tuple[int, ...]          # parent joint index (0 = fixed base), per joint 1..n
     placements: tuple[np.ndarray, ...]  # 4x4 homogeneous placement of joint i in its parent
     axes: tuple[np.ndarray, ...]      # unit rotation axis in joint i's frame
-    inertias: tuple[np.ndarray, ...]  # 6x6 spatial inertia of body i in joint i's frame
+    inertias: tuple  # 6x6 spatial inertia of body i in joint i's frame (numeric, or CasADi)
     gravity: np.ndarray               # linear gravity acceleration in the base frame (3,)
+    bodies: tuple[tuple[float, np.ndarray, np.ndarray], ...] = ()  # (mass, com, inertia at com)
 
     @property
     def n(self) -> int:
@@ -39,7 +40,7 @@ class RigidBodyTree:
     def from_pinocchio(cls, model: pin.Model) -> "RigidBodyTree":
         data = model.createData()
         pin.forwardKinematics(model, data, pin.neutral(model))
-        parents, placements, axes, inertias = [], [], [], []
+        parents, placements, axes, inertias, bodies = [], [], [], [], []
         for i in range(1, model.njoints):
             joint = model.joints[i]
             name = model.names[i]
@@ -55,8 +56,41 @@ class RigidBodyTree:
             placements.append(np.array(model.jointPlacements[i].homogeneous))
             axes.append(subspace[3:].copy())
             inertias.append(np.array(model.inertias[i].matrix()))
+            body = model.inertias[i]
+            bodies.append((float(body.mass), np.array(body.lever), np.array(body.inertia)))
         return cls(tuple(parents), tuple(placements), tuple(axes), tuple(inertias),
-                   np.array(model.gravity.linear))
+                   np.array(model.gravity.linear), tuple(bodies))
+
+    def with_body_parameters(self, mass_scale, inertia_scale, payload_mass, payload_com):
+        """The tree whose inertias are CasADi expressions of these (symbols or numbers): link i's
+        mass times mass_scale[i], its rotational inertia about its centre of mass times
+        inertia_scale[i], and a point mass payload_mass at payload_com on the last link."""
+        inertias = []
+        for i, (mass, com, rotational) in enumerate(self.bodies):
+            point = _point_mass_inertia(1.0, ca.DM(com))
+            inertia = mass_scale[i] * mass * point + inertia_scale[i] * _rotational_block(rotational)
+            if i == self.n - 1:
+                inertia = inertia + _point_mass_inertia(payload_mass, payload_com)
+            inertias.append(inertia)
+        return RigidBodyTree(self.parents, self.placements, self.axes, tuple(inertias),
+                             self.gravity, self.bodies)
+
+
+def _point_mass_inertia(mass, position):
+    """Spatial inertia [[m I, -m [c]x], [m [c]x, -m [c]x [c]x]] of a point mass m at c."""
+    c = _skew(position)
+    return mass * ca.vertcat(ca.horzcat(ca.DM.eye(3), -c), ca.horzcat(c, -c @ c))
+
+
+def _rotational_block(rotational: np.ndarray):
+    block = np.zeros((6, 6))
+    block[3:, 3:] = rotational
+    return ca.DM(block)
+
+
+def _inertia(tree: RigidBodyTree, i: int):
+    inertia = tree.inertias[i]
+    return inertia if isinstance(inertia, (ca.SX, ca.MX, ca.DM)) else ca.DM(inertia)
 
 
 def _skew(v):
@@ -112,7 +146,7 @@ def rnea(tree: RigidBodyTree, q, qd, qdd, gravity: bool = True):
         a_parent = _base_acceleration(tree, gravity) if p < 0 else acc[p]
         vel[i] = transforms[i] @ v_parent + s * qd[i]
         acc[i] = transforms[i] @ a_parent + s * qdd[i] + _cross_motion(vel[i]) @ (s * qd[i])
-        inertia = ca.DM(tree.inertias[i])
+        inertia = _inertia(tree, i)
         force[i] = inertia @ acc[i] + _cross_force(vel[i]) @ (inertia @ vel[i])
     tau = [None] * n
     for i in reversed(range(n)):
@@ -127,7 +161,7 @@ def crba(tree: RigidBodyTree, q):
     """Joint-space mass matrix by the composite-rigid-body algorithm."""
     n = tree.n
     transforms = [_motion_transform(tree, i, q[i]) for i in range(n)]
-    composite = [ca.DM(tree.inertias[i]) for i in range(n)]
+    composite = [_inertia(tree, i) for i in range(n)]
     for i in reversed(range(n)):
         p = tree.parents[i] - 1
         if p >= 0:
@@ -161,7 +195,7 @@ def aba(tree: RigidBodyTree, q, qd, tau, gravity: bool = True):
         v_parent = ca.DM.zeros(6) if p < 0 else vel[p]
         vel[i] = transforms[i] @ v_parent + subspaces[i] * qd[i]
         bias_acc[i] = _cross_motion(vel[i]) @ (subspaces[i] * qd[i])
-        inertia = ca.DM(tree.inertias[i])
+        inertia = _inertia(tree, i)
         art_inertia[i] = inertia
         art_bias[i] = _cross_force(vel[i]) @ (inertia @ vel[i])
     u_vec, d_inv, u_scalar = [None] * n, [None] * n, [None] * n

@@ -8,11 +8,16 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from .parameters import model_parameters
 from .rigid_body import RigidBodyTree, aba, coriolis_matrix, crba, gravity_torque
 
 
 class SymbolicModel:
     """CasADi Functions of one robot (constant; built once per robot).
+
+    Each is built once as a function of the model's run-time parameters p (``parameters``:
+    codegen/parameters.py; ``parametric[name]`` takes p as its last argument) and offered at the
+    robot's own values (the Functions below):
 
     ``dynamics(x, u) -> xdot``: the continuous nonlinear model (Eq. 4 or Eq. 13).
     ``state_space(x) -> (A, B, w)``: its fixed-state form xdot = A(x) x + B(x) u + w(x)
@@ -22,8 +27,13 @@ class SymbolicModel:
 
     def __init__(self, robot):
         self.robot = robot
-        tree = RigidBodyTree.from_pinocchio(robot.pinocchio_model)
-        n, act = tree.n, robot.actuation
+        self.parameters = model_parameters(robot)
+        p = ca.SX.sym("p", self.parameters.size)
+        parts = self.parameters.symbols(p)
+        tree = RigidBodyTree.from_pinocchio(robot.base_model).with_body_parameters(
+            parts["mass_scale"], parts["inertia_scale"], parts["payload_mass"], parts["payload_com"])
+        act = type(robot.actuation)({key: parts[key] for key in robot.actuation.parameters})
+        n = tree.n
         qd = ca.SX.sym("qd", n)
         q = ca.SX.sym("q", n)
         z = ca.SX.sym("z", n * act.extra_states_per_joint)
@@ -31,17 +41,19 @@ class SymbolicModel:
         x = ca.vertcat(qd, q, z)
         self.x, self.u = x, u
 
-        gravity_in_plant = not act.gravity_compensated
+        gravity_in_plant = not robot.actuation.gravity_compensated
         tau = act.joint_torque(q, qd, z, u)
         zdot = act.actuator_rate(z, u)
         xdot = ca.vertcat(aba(tree, q, qd, tau, gravity=gravity_in_plant), qd, zdot)
 
         mass = crba(tree, q)
         coriolis = coriolis_matrix(tree, q, qd)
-        self.mass_matrix = ca.Function("mass_matrix", [q], [mass], ["q"], ["M"])
-        self.coriolis_matrix = ca.Function("coriolis_matrix", [q, qd], [coriolis], ["q", "qd"], ["C"])
-        self.gravity = ca.Function("gravity", [q], [gravity_torque(tree, q)], ["q"], ["G"])
-        self.dynamics = ca.Function("dynamics", [x, u], [xdot], ["x", "u"], ["xdot"])
+        parametric = {
+            "mass_matrix": ([q], [mass], ["q"], ["M"]),
+            "coriolis_matrix": ([q, qd], [coriolis], ["q", "qd"], ["C"]),
+            "gravity": ([q], [gravity_torque(tree, q)], ["q"], ["G"]),
+            "dynamics": ([x, u], [xdot], ["x", "u"], ["xdot"]),
+        }
 
         # Fixed-state form. The actuation laws are affine in (x, u) with constant coefficients,
         # so their Jacobians are exact. M^-1 is applied by one symbolic solve with all right-hand
@@ -51,7 +63,8 @@ class SymbolicModel:
         for name, coeff in [("joint torque", torque_x), ("joint torque", torque_u),
                             ("actuator rate", rate_x), ("actuator rate", rate_u)]:
             if ca.depends_on(coeff, ca.vertcat(x, u)):
-                raise ValueError(f"actuation model '{act.name}': its {name} is not affine in (x, u)")
+                raise ValueError(f"actuation model '{act.name}': its {name} is not affine in (x, u) "
+                                 "with coefficients free of x and u")
         zero = ca.DM.zeros(n)
         torque_offset = ca.substitute(tau, ca.vertcat(x, u), ca.DM.zeros(x.numel() + u.numel()))
         if gravity_in_plant:
@@ -65,4 +78,18 @@ class SymbolicModel:
         a_mat = ca.vertcat(solved[:, :nx], identity_row, rate_x)
         b_mat = ca.vertcat(solved[:, nx:nx + nu], ca.DM.zeros(n, nu), rate_u)
         w_vec = ca.vertcat(solved[:, nx + nu], zero, rate_offset)
-        self.state_space = ca.Function("state_space", [x], [a_mat, b_mat, w_vec], ["x"], ["A", "B", "w"])
+        parametric["state_space"] = ([x], [a_mat, b_mat, w_vec], ["x"], ["A", "B", "w"])
+        self.parametric: dict[str, ca.Function] = {
+            name: ca.Function(name, [*args, p], outs, [*names_in, "p"], names_out)
+            for name, (args, outs, names_in, names_out) in parametric.items()}
+        defaults = ca.DM(self.parameters.defaults)
+        for name, (args, _, names_in, names_out) in parametric.items():
+            # the robot's own values substituted: the constants fold, as in code built without p
+            at_defaults = self.parametric[name].call([*args, defaults])
+            setattr(self, name, ca.Function(name, args, at_defaults, names_in, names_out))
+
+    mass_matrix: ca.Function
+    coriolis_matrix: ca.Function
+    gravity: ca.Function
+    dynamics: ca.Function
+    state_space: ca.Function

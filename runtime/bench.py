@@ -309,7 +309,7 @@ def python_path_times(problem, qps, cpu):
     with pinned(cpu):
         for x, goal, u_prev, _ in qps:
             t = time.perf_counter()
-            solver.solve(problem.qp_data(x, goal, u_prev))
+            solver.solve(problem.data(x, goal, u_prev))
             times.append(time.perf_counter() - t)
     return np.array(times)
 

@@ -3,8 +3,9 @@
 ``CompiledMpc(robot, method)`` runs one method's C step (one foreign call per control step,
 arguments passed as pointers to preallocated arrays). ``CompiledLibrary(robot).function(name)``
 calls an emitted CasADi function, to compare the C with the Python path. A folder whose
-manifest does not match the robot's current files and parameters and linmpc's codegen sources is
-refused, with the command that regenerates it.
+manifest records another code shape (codegen/shape.py: structure, MPC settings, generator) than
+the robot's, or parameter ranges the robot's values fall outside, is refused with the fields that
+differ and the command that regenerates it.
 """
 from __future__ import annotations
 
@@ -16,8 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from linmpc.codegen.build import built_files, functions_library, library_name
-from linmpc.codegen.generate import (GENERATED_DIR, MANIFEST, MANIFEST_FORMAT, generation_inputs,
-                                     inputs_digest)
+from linmpc.codegen.generate import GENERATED_DIR, MANIFEST, MANIFEST_FORMAT
+from linmpc.codegen.parameters import ParameterError
+from linmpc.codegen.shape import code_shape, shape_differences, shape_digest
 
 from .robot import ROBOTS_DIR
 
@@ -38,7 +40,8 @@ class Status(enum.IntEnum):
                            # limits: the last input is repeated
     QP_DATA_FAILED = 2     # the QP data did not evaluate or is not finite: last input repeated
     SOLVER_FAILED = 3      # the solver did not solve a block: last input repeated
-    NOT_INITIALIZED = 4    # a step before init or reset (CompiledMpc resets on construction)
+    NOT_INITIALIZED = 4    # a step before init (CompiledMpc initializes on construction)
+    NO_INSTANCE = 5        # init: every workspace of an OSQP method's pool is taken
 
 
 class StepInfo(ctypes.Structure):
@@ -51,7 +54,12 @@ class StepInfo(ctypes.Structure):
 
 
 def default_folder(robot) -> Path:
-    return GENERATED_DIR / robot.name
+    """``generated/<robot>/`` for the robot as its file has it; a copy of another code shape
+    (``Robot.with_mpc``, another dt) gets a folder of its own, so the two never replace each other."""
+    if not robot.shape_variant:
+        return GENERATED_DIR / robot.name
+    from linmpc.codegen.linearization import METHODS
+    return GENERATED_DIR / f"{robot.name}.{shape_digest(code_shape(robot, list(METHODS)))[:12]}"
 
 
 def regenerate_command(robot, folder: Path) -> str:
@@ -63,22 +71,9 @@ def regenerate_command(robot, folder: Path) -> str:
     return f"`linmpc generate {target} --out {Path(folder).parent}`"
 
 
-def _changes(old: dict, new: dict, robot) -> list[str]:
-    changed = []
-    if old.get("robot.toml") != new["robot.toml"]:
-        changed.append(str(robot.path))
-    if old.get("urdf") != new["urdf"]:
-        changed.append(f"the URDF {robot.urdf_path}")
-    if old.get("model") != new["model"]:
-        changed.append("the robot's parameters (masses, inertias, actuation, MPC settings)")
-    old_code, new_code = old.get("codegen", {}), new["codegen"]
-    changed += [f"codegen/{name}" for name in sorted(set(old_code) | set(new_code))
-                if old_code.get(name) != new_code.get(name)]
-    return changed
-
-
 def check_manifest(robot, folder: Path) -> dict:
-    """The folder's manifest, if it was generated from this robot as it is now; else an error."""
+    """The folder's manifest, if its code fits this robot as it is now: the same code shape, and
+    the robot's parameter values within each method's ranges. Else an error naming what differs."""
     folder = Path(folder)
     command = regenerate_command(robot, folder)
     path = folder / MANIFEST
@@ -90,11 +85,57 @@ def check_manifest(robot, folder: Path) -> dict:
         raise GeneratedCodeError(f"{folder} holds generated code of format {manifest.get('format')} "
                                  f"for robot {manifest.get('robot')!r}, not format {MANIFEST_FORMAT} "
                                  f"for {robot.name!r}; regenerate it with {command}")
-    changed = _changes(manifest.get("inputs", {}), generation_inputs(robot), robot)
-    if changed:
-        raise GeneratedCodeError(f"{folder} is stale: {', '.join(changed)} changed since it was "
-                                 f"generated; regenerate it with {command}")
+    differences = shape_differences(manifest.get("shape", {}),
+                                    code_shape(robot, list(manifest["methods"])))
+    if differences:
+        raise GeneratedCodeError(f"{folder} was generated for another code shape: "
+                                 f"{', '.join(differences)} differ; regenerate it with {command}")
+    for method, spec in manifest["methods"].items():
+        try:
+            parameter_vector(robot, method, spec)
+        except ParameterError as err:
+            raise GeneratedCodeError(f"{folder}: method {method}'s {err} in {robot.path}; "
+                                     f"regenerate it with {command}") from None
     return manifest
+
+
+def parameter_vector(robot, method: str, spec: dict, **changes) -> np.ndarray:
+    """The run-time parameters of a method (``spec``: its manifest entry) at the robot's values,
+    with ``changes`` (by name) applied, checked against the ranges."""
+    values = {**robot_parameter_values(robot, method), **changes}
+    p = np.zeros(sum(entry["size"] for entry in spec["parameters"]))
+    for entry in spec["parameters"]:
+        name, offset, size = entry["name"], entry["offset"], entry["size"]
+        if name not in values:
+            raise ParameterError(f"parameter {name} has no value on robot {robot.name}")
+        array = np.atleast_1d(np.asarray(values[name], dtype=float))
+        if array.size == 1 and size > 1:
+            array = np.full(size, array[0])
+        if array.shape != (size,):
+            raise ParameterError(f"parameter {name} has {size} entries, got shape {array.shape}")
+        p[offset:offset + size] = array
+    unknown = set(changes) - {entry["name"] for entry in spec["parameters"]}
+    if unknown:
+        raise ParameterError(f"no run-time parameter {', '.join(sorted(unknown))}; known: "
+                             f"{', '.join(entry['name'] for entry in spec['parameters'])}")
+    for entry in spec["parameters"]:
+        lower, upper = np.array(entry["lower"], float), np.array(entry["upper"], float)
+        values_of = p[entry["offset"]:entry["offset"] + entry["size"]]
+        for k in np.flatnonzero(~np.isfinite(values_of) | (values_of < lower) | (values_of > upper)):
+            label = entry["name"] if entry["size"] == 1 else f"{entry['name']}[{k}]"
+            zero = " (zero when generated, so structurally zero)" if lower[k] == upper[k] == 0 else ""
+            raise ParameterError(f"parameter {label} = {values_of[k]:g} {entry['unit']} is outside "
+                                 f"its range [{lower[k]:g}, {upper[k]:g}]{zero}")
+    return p
+
+
+def robot_parameter_values(robot, method: str) -> dict[str, np.ndarray]:
+    """Every run-time parameter's value for a method on this robot, by name (the names of
+    codegen/parameters.py)."""
+    from linmpc.codegen.mpc import MpcSettings
+    weights = MpcSettings.from_robot(robot, method).weights
+    return {**robot.body_parameters, **robot.actuation.values, "effort_limit": robot.effort_limit,
+            **{f"weight_{name}": value for name, value in weights.items()}}
 
 
 class CompiledFunction:
@@ -170,10 +211,10 @@ class CompiledLibrary:
         self._functions = None
         generation_id = self.cdll[f"{self.prefix}_generation_id"]
         generation_id.restype = ctypes.c_char_p
-        if generation_id().decode() != inputs_digest(self.manifest["inputs"]):
+        if generation_id().decode() != self.manifest["shape_digest"]:
             raise GeneratedCodeError(
-                f"the loaded {shared.name} was not built from the inputs {self.folder}/{MANIFEST} "
-                "names: either this process already loaded an older build from the same path (the "
+                f"the loaded {shared.name} was not built for the code shape {self.folder}/{MANIFEST} "
+                "records: either this process already loaded an older build from the same path (the "
                 f"dynamic loader keeps the first; restart the process) or the folder was altered "
                 f"(regenerate it with {command})")
 
@@ -190,12 +231,13 @@ class CompiledLibrary:
 
 
 class CompiledMpc:
-    """One MPC method of the generated library: ``step(x, goal) -> (u, status, iterations)``.
+    """One controller of a method of the generated library (a C instance of its own):
+    ``step(x, goal) -> (u, status, iterations)``.
 
-    ``info`` holds the last step's details (solver status, error code, failed block); ``solver``
-    names the method's QP solver (the robot file's choice, as the manifest records it). The C
-    workspace is static: every CompiledMpc of the same library and method in a process shares
-    it, so use one per method at a time. Construction resets it.
+    ``info`` holds the last step's details (solver status, error code, failed block, the C step's
+    own time); ``solver`` names the method's QP solver (the robot file's choice, as the manifest
+    records it). Controllers share no state (an OSQP method's pool limits how many exist at once).
+    Construction initializes it with the robot's run-time parameters (``set_params`` changes them).
     """
 
     def __init__(self, robot, method: str, folder: Path | None = None):
@@ -208,20 +250,53 @@ class CompiledMpc:
         self.spec = methods[method]
         self.solver = self.spec["solver"]
         prefix = f"{self.library.prefix}_{method}"
-        self._step = self.library.cdll[f"{prefix}_step"]
-        self._step.argtypes = [ctypes.c_void_p] * 4
-        self._step.restype = _int
-        self._reset = self.library.cdll[f"{prefix}_reset"]
-        self._reset.argtypes, self._reset.restype = [], None
-        self._set_last_input = self.library.cdll[f"{prefix}_set_last_input"]
-        self._set_last_input.argtypes, self._set_last_input.restype = [ctypes.c_void_p], _int
+
+        def c(name, restype, n_pointers):
+            function = self.library.cdll[f"{prefix}_{name}"]
+            function.argtypes, function.restype = [ctypes.c_void_p] * n_pointers, restype
+            return function
+
+        self._init, self._release, self._reset = c("init", _int, 1), c("release", None, 1), c("reset", None, 1)
+        self._step = c("step", _int, 5)
+        self._set_last_input, self._set_params = c("set_last_input", _int, 2), c("set_params", _int, 2)
+        self._get_params = c("get_params", _int, 2)
+        # malloc's alignment (16 bytes) is at least the controller type's (a double or pointer)
+        self._state = ctypes.create_string_buffer(self.spec["state_bytes"])
         self._x = np.zeros(robot.n_states)
         self._goal = np.zeros(self.library.manifest["n_goal"])
         self._u = np.zeros(robot.n_inputs)
         self.info = StepInfo()
-        self._pointers = (self._x.ctypes.data, self._goal.ctypes.data, self._u.ctypes.data,
-                          ctypes.addressof(self.info))
-        self.reset()
+        status = self._init(self._state)
+        if status != Status.OK:
+            raise GeneratedCodeError(f"{prefix}_init failed: {Status(status).name} "
+                                     f"({self.solver} method; its pool holds "
+                                     f"{self.spec.get('pool', 'unlimited')} controllers)")
+        self._pointers = (ctypes.addressof(self._state), self._x.ctypes.data, self._goal.ctypes.data,
+                          self._u.ctypes.data, ctypes.addressof(self.info))
+        self.set_params(**{})
+
+    def __del__(self):
+        release = getattr(self, "_release", None)
+        if release is not None and getattr(self, "_pointers", None):
+            release(self._state)
+
+    @property
+    def parameter_names(self) -> list[str]:
+        return [entry["name"] for entry in self.spec["parameters"]]
+
+    def set_params(self, **changes) -> np.ndarray:
+        """Run-time parameters at the robot's values with ``changes`` (by name: weight_tracking,
+        kd, mass_scale, payload_mass, ...; see the header) from the next step on. Returns p."""
+        p = np.ascontiguousarray(parameter_vector(self.robot, self.method, self.spec, **changes))
+        if self._set_params(self._state, p.ctypes.data) != Status.OK:
+            raise ParameterError(f"the C library refused the parameters {p}")
+        return p
+
+    def params(self) -> np.ndarray:
+        """The parameter vector in use (read back from the C)."""
+        p = np.zeros(sum(entry["size"] for entry in self.spec["parameters"]))
+        self._get_params(self._state, p.ctypes.data)
+        return p
 
     def solver_status_text(self) -> str:
         """The last step's solver status as text, with the solver's name and code."""
@@ -234,12 +309,12 @@ class CompiledMpc:
         u = np.ascontiguousarray(u, dtype=float)
         if u.shape != self._u.shape:
             raise ValueError(f"u must have shape {self._u.shape}, got {u.shape}")
-        if self._set_last_input(u.ctypes.data) != Status.OK:
+        if self._set_last_input(self._state, u.ctypes.data) != Status.OK:
             raise ValueError(f"u must be finite, got {u}")
 
     def reset(self) -> None:
         """Forget the warm start; the equilibrium input becomes the last input again."""
-        self._reset()
+        self._reset(self._state)
 
     def step(self, x, goal) -> tuple[np.ndarray, Status, int]:
         """The input to apply now (always finite), the step's status and its solver iterations.

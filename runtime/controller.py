@@ -1,12 +1,16 @@
 """The MPC controller: measured state and goal in, input out, one QP solve (or n, for CT) a step.
 
 It needs only the measured state, so it drives any plant: linmpc's simulator, a user's own, or a
-robot driver. The QP data come from the method's CasADi Function; the solver is OSQP.
+robot driver. The step is the generated C (``CompiledBackend``), generated and built when the
+robot's folder is missing or does not fit; ``PythonBackend`` (the same CasADi Function evaluated,
+solved by OSQP's Python interface) is the test oracle and a benchmark peer.
 """
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import osqp
@@ -114,7 +118,7 @@ class PythonBackend:
         n = self.robot.n_joints
         if self.u_applied is None:
             self.u_applied = self.robot.equilibrium(x[n:2 * n])[1]
-        results = self.solver.solve(self.problem.qp_data(x, q_goal, self.u_applied))
+        results = self.solver.solve(self.problem.data(x, q_goal, self.u_applied))
         u = self.u_applied.copy()
         statuses = [status for _, status, _ in results]
         ok = all(s in USABLE_STATUSES for s in statuses) and all(np.all(np.isfinite(z)) for z, _, _ in results)
@@ -128,16 +132,28 @@ class PythonBackend:
 
 
 class CompiledBackend:
-    """The generated C step of ``generated/<robot>/`` (one foreign call a step)."""
+    """The generated C step of the robot's generated folder (one foreign call a step), with the
+    robot's run-time parameters (a ``Robot.with_changes`` copy runs the file's code)."""
 
     name = "compiled"
 
-    def __init__(self, robot, method: str, folder=None):
-        from .compiled import CompiledMpc
+    def __init__(self, robot, method: str, folder=None, generate: bool = True):
+        from .compiled import CompiledMpc, GeneratedCodeError, check_manifest, default_folder
         self.robot = robot
+        folder = Path(folder) if folder is not None else default_folder(robot)
+        try:
+            check_manifest(robot, folder)
+        except GeneratedCodeError as err:
+            if not generate:
+                raise
+            print(f"linmpc: {err}; generating {folder} ...", file=sys.stderr, flush=True)
+            generate_folder(robot, folder)
         self.mpc = CompiledMpc(robot, method, folder)
         self.solver_name = self.mpc.solver
         self.started = False
+
+    def set_params(self, **changes):
+        self.mpc.set_params(**changes)
 
     def reset(self):
         self.mpc.reset()
@@ -154,40 +170,60 @@ class CompiledBackend:
         text = "solved" if ok else f"{status.name.lower()} ({self.mpc.solver_status_text()})"
         return u, text, ok, iterations
 
+    @property
+    def step_time_s(self) -> float:
+        """The last C step's own time (the library's clock)."""
+        return self.mpc.info.step_s
 
-BACKENDS = ("auto", "compiled", "python")
+
+def generate_folder(robot, folder: Path) -> Path:
+    """Generates and builds every method of the robot file into ``folder``."""
+    from linmpc.codegen.generate import generate
+    from linmpc.codegen.mpc import build_problems
+    folder = Path(folder)
+    return generate(robot, build_problems(robot), folder.parent)
+
+
+BACKENDS = ("compiled", "python")
 
 
 class Controller:
     """``Controller(robot, method).step(x, q_goal)`` -> StepResult.
 
-    method: "ts", "fs" or "ct". backend: "compiled" runs the generated C library of
-    ``generated/<robot>/`` (`linmpc generate ROBOT`), refusing a stale one; "python" evaluates the
-    same QP data Function with CasADi and solves with OSQP's Python interface; "auto" (default)
-    takes the compiled library when one is current for this robot, else Python. ``folder``: a
-    generated folder other than ``generated/<robot>/``. ``formulation`` overrides the robot
-    file's (Python backend only: the library is built from the file).
+    method: "ts", "fs" or "ct". backend: "compiled" (default) runs the generated C library of the
+    robot's folder (``folder``, default ``generated/<robot>/``), generating and building it first
+    (a line on stderr says so) when it is missing or was generated for another code shape, unless
+    ``generate=False``; the robot's run-time parameters (its masses, inertias, payload, Kp, Kd,
+    weights: ``Robot.with_changes``) are set in it, and ``set_params`` changes them. "python" is
+    the test oracle: the same QP data Function evaluated by CasADi, solved by OSQP's Python
+    interface; ``formulation`` overrides the robot file's there only.
     The first step's input-rate term starts from the input that holds the arm at rest at the
     measured configuration.
     """
 
-    def __init__(self, robot, method: str, formulation: str | None = None, backend: str = "auto",
-                 folder=None):
+    def __init__(self, robot, method: str, formulation: str | None = None, backend: str = "compiled",
+                 folder=None, generate: bool = True):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.robot = robot
         self.method = method
-        if backend == "auto":
-            current = formulation is None and generated_is_current(robot, method, folder)
-            backend = "compiled" if current else "python"
         if backend == "compiled":
             if formulation is not None:
                 raise ValueError("the compiled backend uses the robot file's formulation; "
                                  "drop formulation= or use backend='python'")
-            self.backend = CompiledBackend(robot, method, folder)
+            self.backend = CompiledBackend(robot, method, folder, generate)
         else:
             # the QP data Function is only built where Python evaluates it
             self.backend = PythonBackend(robot, build_problem(robot, method, formulation))
+
+    def set_params(self, **changes) -> None:
+        """Changes run-time parameters by name (the generated header lists them: mass_scale,
+        inertia_scale, payload_mass, payload_com, kp, kd, weight_tracking, ...) from the next step
+        on; the others keep the robot's values."""
+        if not hasattr(self.backend, "set_params"):
+            raise ValueError("set_params needs the compiled backend; the Python oracle takes the "
+                             "parameters of the Robot it was built from (Robot.with_changes)")
+        self.backend.set_params(**changes)
 
     @property
     def implementation(self) -> dict:
@@ -222,10 +258,3 @@ class Controller:
                           time_s=time.perf_counter() - start)
 
 
-def generated_is_current(robot, method: str, folder=None) -> bool:
-    from .compiled import GeneratedCodeError, check_manifest, default_folder
-    try:
-        manifest = check_manifest(robot, folder or default_folder(robot))
-    except GeneratedCodeError:
-        return False
-    return method in manifest["methods"]

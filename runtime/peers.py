@@ -87,7 +87,7 @@ class CasadiConic:
         """The QP data this peer solves at a step: linmpc's, or its own formulation's."""
         if self.own_problem is None:
             return data
-        return [np.array(v, dtype=float).ravel() for v in self.own_problem.qp_data(x, goal, u_prev)]
+        return self.own_problem.data(x, goal, u_prev)
 
     def solve(self, data):
         solutions, iterations, ok = [], 0, True

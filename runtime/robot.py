@@ -184,9 +184,12 @@ class Robot:
         # Sections later stages read (MPC weights, study settings) are kept as parsed.
         self.table = table
         self._reader = r
-        self._data = self.pinocchio_model.createData()
-        self._dynamics_model = self._plant_rigid_body_model()
-        self._dynamics_data = self._dynamics_model.createData()
+        # The URDF's model; the run-time parameters (defaults: as the file has it) act on it.
+        self.base_model = self.pinocchio_model
+        self.body_parameters = {"mass_scale": np.ones(n), "inertia_scale": np.ones(n),
+                                "payload_mass": np.zeros(1), "payload_com": np.zeros(3)}
+        self._set_numeric_models()
+        self.shape_variant = False   # True for a copy whose generated code differs from the file's
 
     # --- loading ---------------------------------------------------------------------------
 
@@ -243,34 +246,56 @@ class Robot:
             raise RobotFileError(f"{self.path}: {err}") from None
         return reduced
 
-    def _plant_rigid_body_model(self) -> pin.Model:
-        """The model the numeric dynamics use: gravity removed where the actuator compensates it."""
-        model = self.pinocchio_model.copy()
+    def _set_numeric_models(self) -> None:
+        """``pinocchio_model``: the base model with the body parameters applied (as the symbolic
+        model applies them), and the one the numeric dynamics use: gravity removed where the
+        actuator compensates it."""
+        body = self.body_parameters
+        model = self.base_model.copy()
+        for i in range(1, model.njoints):
+            inertia = model.inertias[i]
+            model.inertias[i] = pin.Inertia(inertia.mass * body["mass_scale"][i - 1], inertia.lever,
+                                            inertia.inertia * body["inertia_scale"][i - 1])
+        last = model.njoints - 1
+        model.inertias[last] = model.inertias[last] + pin.Inertia(
+            float(body["payload_mass"][0]), body["payload_com"].copy(), np.zeros((3, 3)))
+        self.pinocchio_model = model
+        self._data = model.createData()
+        self._dynamics_model = model.copy()
         if self.actuation.gravity_compensated:
-            model.gravity = pin.Motion.Zero()
-        return model
+            self._dynamics_model.gravity = pin.Motion.Zero()
+        self._dynamics_data = self._dynamics_model.createData()
 
     # --- variants ----------------------------------------------------------------------------
 
-    def with_changes(self, inertia_scale: float = 1.0, dt: float | None = None,
-                     **parameters) -> "Robot":
-        """A copy with masses and inertias scaled, another control period, and/or actuation
-        parameters replaced.
+    def with_changes(self, mass_scale=None, inertia_scale=None, payload_mass=None, payload_com=None,
+                     dt: float | None = None, **parameters) -> "Robot":
+        """A copy with its run-time parameters changed (codegen/parameters.py): link masses and
+        rotational inertias scaled (a number or one per link), a payload on the last link
+        (kg, at payload_com in its frame, m), and/or actuation parameters replaced; or another
+        control period ``dt`` (that one changes the generated code).
 
-        The robustness study gives the controller such a copy while the plant keeps the original.
+        A generated controller takes such a copy's parameters at run time (``Controller``);
+        the robustness study gives the controller a copy while the plant keeps the original.
         """
-        if not (math.isfinite(inertia_scale) and inertia_scale > 0):
-            raise ValueError(f"inertia_scale must be positive and finite, got {inertia_scale}")
         if dt is not None and not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         other = copy.copy(self)
         other.dt = self.dt if dt is None else float(dt)
-        model = self.pinocchio_model.copy()
-        for i in range(1, model.njoints):
-            inertia = model.inertias[i]
-            model.inertias[i] = pin.Inertia(inertia.mass * inertia_scale, inertia.lever,
-                                            inertia.inertia * inertia_scale)
-        other.pinocchio_model = model
+        body = {key: value.copy() for key, value in self.body_parameters.items()}
+        for key, value in (("mass_scale", mass_scale), ("inertia_scale", inertia_scale),
+                           ("payload_mass", payload_mass), ("payload_com", payload_com)):
+            if value is None:
+                continue
+            array = np.broadcast_to(np.asarray(value, dtype=float), body[key].shape).copy()
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"{key} must be finite, got {value}")
+            if key in ("mass_scale", "inertia_scale") and np.any(array <= 0):
+                raise ValueError(f"{key} must be positive, got {value}")
+            if key == "payload_mass" and np.any(array < 0):
+                raise ValueError(f"payload_mass must be non-negative, got {value}")
+            body[key] = array
+        other.body_parameters = body
         values = dict(self.actuation.values)
         for key, value in parameters.items():
             if key not in values:
@@ -281,9 +306,8 @@ class Robot:
                 raise ValueError(f"'{key}' must be finite, got {value}")
             values[key] = value
         other.actuation = type(self.actuation)(values)
-        other._data = model.createData()
-        other._dynamics_model = other._plant_rigid_body_model()
-        other._dynamics_data = other._dynamics_model.createData()
+        other.shape_variant = self.shape_variant or other.dt != self.dt
+        other._set_numeric_models()
         other.__dict__.pop("symbolic", None)
         return other
 
@@ -291,6 +315,7 @@ class Robot:
         """A copy whose MPC takes these ``[mpc]`` settings (input_bounds, solver, ...) for every
         method: the method tables' own values for the same keys are dropped."""
         other = copy.copy(self)
+        other.shape_variant = True
         other.table = copy.deepcopy(self.table)
         mpc = other.table.setdefault("mpc", {})
         mpc.update(settings)

@@ -6,9 +6,13 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from linmpc.codegen.parameters import Parameter, ParameterVector
 from linmpc.codegen.qp_problem import OSQP_INFTY, QpProblem
 
 SETTINGS = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 20000}
+# One run-time parameter: a factor on the whole cost (its minimizer does not depend on it).
+COST_SCALE = ParameterVector([Parameter("cost_scale", "1", "factor on the cost", np.ones(1),
+                                        np.full(1, 0.1), np.full(1, 10.0))])
 Q_WEIGHT, QD_WEIGHT, DU_WEIGHT = 1000.0, 1.0, 1.0
 
 
@@ -69,8 +73,9 @@ def coupled_problem(robot, method="coupled", horizon=8, matrices_change=True, se
     cost, z, l_box, u_box = _condensed_qp(ad, bd, x_bar, u_bar, x, goal, u_prev,
                                           list(range(n, 2 * n)), list(range(n)), lower, upper,
                                           horizon, DU_WEIGHT / span ** 2)
+    p = ca.SX.sym("p", COST_SCALE.size)
     scale = 1 + x[0] ** 2 if matrices_change else 1
-    P_sp, P, q = _qp_outputs(cost, z, scale)
+    P_sp, P, q = _qp_outputs(cost, z, scale * p[0])
     rows = [ca.DM.eye(horizon * m)]
     l_parts, u_parts = [l_box], [u_box]
     if matrices_change:
@@ -80,12 +85,13 @@ def coupled_problem(robot, method="coupled", horizon=8, matrices_change=True, se
         l_parts.append([-OSQP_INFTY])
         u_parts.append([OSQP_INFTY])
     a_matrix = ca.vertcat(*rows)
-    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev],
+    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev, p],
                           [P, q, ca.vertcat(*a_matrix.nonzeros()),
                            ca.DM(np.concatenate(l_parts)), ca.DM(np.concatenate(u_parts))],
-                          ["x", "goal", "u_prev"], ["P", "q", "A", "l", "u"])
+                          ["x", "goal", "u_prev", "p"], ["P", "q", "A", "l", "u"])
     return QpProblem(robot.name, method, qp_data, P_sp, a_matrix.sparsity(), 1, np.arange(m)[None, :],
-                     matrices_change, horizon, {**SETTINGS, **(settings or {})})
+                     matrices_change, horizon, {**SETTINGS, **(settings or {})},
+                     parameters=COST_SCALE)
 
 
 def per_joint_problem(robot, method="perjoint", horizon=8):
@@ -96,6 +102,7 @@ def per_joint_problem(robot, method="perjoint", horizon=8):
     n, m = robot.n_joints, robot.n_inputs
     per_joint = m // n
     x, goal, u_prev = ca.SX.sym("x", robot.n_states), ca.SX.sym("goal", n), ca.SX.sym("u_prev", m)
+    p = ca.SX.sym("p", COST_SCALE.size)
     lower, upper = input_bounds(robot)
     outputs = [[] for _ in range(5)]
     extra = (robot.n_states - 2 * n) // n
@@ -106,12 +113,12 @@ def per_joint_problem(robot, method="perjoint", horizon=8):
             ad[np.ix_(states, states)], bd[np.ix_(states, inputs)], x_bar[states], u_bar[inputs],
             x[states], goal[j], u_prev[inputs], [1], [0], lower[inputs], upper[inputs], horizon,
             DU_WEIGHT / (upper[inputs] - lower[inputs]) ** 2)
-        P_sp, P, q = _qp_outputs(cost, z, 1 + x[j] ** 2)
+        P_sp, P, q = _qp_outputs(cost, z, (1 + x[j] ** 2) * p[0])
         A_sp = ca.Sparsity.diag(horizon * per_joint)
         for out, value in zip(outputs, (P, q, ca.DM.ones(A_sp.nnz()), ca.DM(l_box), ca.DM(u_box))):
             out.append(value)
-    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev], [ca.vertcat(*o) for o in outputs],
-                          ["x", "goal", "u_prev"], ["P", "q", "A", "l", "u"])
+    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev, p], [ca.vertcat(*o) for o in outputs],
+                          ["x", "goal", "u_prev", "p"], ["P", "q", "A", "l", "u"])
     input_map = np.array([[j + k * n for k in range(per_joint)] for j in range(n)])
     return QpProblem(robot.name, method, qp_data, P_sp, A_sp, n, input_map, True, horizon,
-                     dict(SETTINGS))
+                     dict(SETTINGS), parameters=COST_SCALE)

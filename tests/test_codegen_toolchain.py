@@ -70,7 +70,7 @@ def python_solution(problem, x, goal, u_prev, **settings):
     nv, nc = problem.n_variables, problem.n_constraints
 
     def blocks(point):
-        P, q, A, l, u = (np.array(v).ravel() for v in problem.qp_data(*point))
+        P, q, A, l, u = (np.array(v).ravel() for v in problem.data(*point))
         return [(P[b * nP:(b + 1) * nP], q[b * nv:(b + 1) * nv], A[b * nA:(b + 1) * nA],
                  l[b * nc:(b + 1) * nc], u[b * nc:(b + 1) * nc]) for b in range(problem.n_blocks)]
 

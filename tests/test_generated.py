@@ -94,7 +94,7 @@ def test_closed_loop_through_generated_code_matches_python_path(generated, name,
         step_p = python.step(x_p, goal)
         assert step_c.ok and step_p.ok, (step_c.status, step_p.status)
         if k % 10 == 0:
-            reference = high_accuracy_inputs(problems[method], problems[method].qp_data(x_c, goal, u_prev))
+            reference = high_accuracy_inputs(problems[method], problems[method].data(x_c, goal, u_prev))
             worst_ref = max(worst_ref, np.max(np.abs(step_c.u - reference)) / scale)
         u_prev = step_c.u
         x_c, x_p = plant.step(x_c, step_c.u), plant.step(x_p, step_p.u)
@@ -169,7 +169,7 @@ def test_active_set_steps_equal_a_high_accuracy_solution(generated, name, method
     scale = 1.0 if rob.actuation.gravity_compensated else 400.0    # rad, or kPa over the range
     errors, on_bound = [], 0
     for k in range(150):
-        data = qp_data(x, goal, u_prev)
+        data = qp_data(x, goal, u_prev, problems[method].parameters.defaults)
         u, status, _ = mpc.step(x, goal)
         assert status == 0, mpc.solver_status_text()
         if k % 3 == 0:
@@ -202,7 +202,7 @@ def test_generated_and_python_solvers_take_the_same_iterations(generated):
     compiled_iterations, python_iterations = [], []
     for _ in range(150):
         u, _, iterations = mpc.step(x, goal)
-        results = python.solve(problems[method].qp_data(x, goal, u_prev))
+        results = python.solve(problems[method].data(x, goal, u_prev))
         compiled_iterations.append(iterations)
         python_iterations.append(sum(i for *_, i in results))
         u_prev, x = u, plant.step(x, u)
@@ -238,7 +238,7 @@ def test_torque_bound_holds_on_the_prediction_and_the_plant(torque_bounded, meth
     goal = np.clip(rob.q_start + np.deg2rad(20.0), rob.q_lower, rob.q_upper)
     saturated = 0
     for k in range(int(1.0 / rob.dt)):
-        data = qp_data(x, goal, u_prev)
+        data = qp_data(x, goal, u_prev, problems[method].parameters.defaults)
         u, status, _ = mpc.step(x, goal)
         assert status == 0, mpc.solver_status_text()
         torque = kp * (u - x[n:2 * n]) - kd * x[:n]

@@ -70,8 +70,8 @@ def test_condensed_and_sparse_give_the_same_first_input(name, method):
     for seed in range(3):
         x, goal, u = moving_state(rob, seed, reach=0.05)   # near the goal: no bound binds
         args = (x, goal, u)
-        u_c = first_inputs(condensed, condensed.qp_data(*args))
-        u_s = first_inputs(sparse, sparse.qp_data(*args))
+        u_c = first_inputs(condensed, condensed.data(*args))
+        u_s = first_inputs(sparse, sparse.data(*args))
         assert np.max(np.abs(u_c - u_s)) < 1e-6 * scale
 
 
@@ -110,7 +110,7 @@ def test_condensed_qp_is_the_paper_cost(name, method):
     lin = make_linearization(rob, method)
     x, goal, u_prev = moving_state(rob, 7)
     blocks = list(zip(lin.evaluate(x, u_prev), [(b.states, b.inputs) for b in lin.blocks]))
-    data = list(blocks_of(pr, pr.qp_data(x, goal, u_prev)))
+    data = list(blocks_of(pr, pr.data(x, goal, u_prev)))
     distinct = settings.horizon - settings.hold_last
     rng = np.random.default_rng(0)
     gaps = []
@@ -139,7 +139,7 @@ def test_sparse_constraints_are_the_linear_prediction():
         xk = ad @ xk + bd @ uk + cd
         states.append(xk)
     z = np.concatenate([v.ravel(), np.concatenate(states)])
-    (pm, q, am, lo, hi), = blocks_of(pr, pr.qp_data(x, goal, u_prev))
+    (pm, q, am, lo, hi), = blocks_of(pr, pr.data(x, goal, u_prev))
     rows = slice(v.size, None)
     assert np.allclose((am @ z)[rows], lo[rows], atol=1e-10)
     assert np.array_equal(lo[rows], hi[rows])
@@ -157,7 +157,7 @@ def test_stages_are_the_layout_of_z_and_the_rows():
     v = count * m                                       # the distinct inputs
     x, goal, u_prev = moving_state(rob, 3)
     (ad, bd, cd), = make_linearization(rob, "fs").evaluate(x, u_prev)
-    (pm, q, am, lo, hi), = blocks_of(pr, pr.qp_data(x, goal, u_prev))
+    (pm, q, am, lo, hi), = blocks_of(pr, pr.data(x, goal, u_prev))
     # rows: the bounds of the distinct inputs, then one dynamics row block per predicted state
     assert np.array_equal(am[:v].toarray(), np.eye(v, pr.n_variables))
     z = solve_accurately(pm, q, am, lo, hi)
@@ -187,7 +187,7 @@ def test_effort_bounds_on_qdes():
     x, goal, u_prev = moving_state(rob, 4)
     q0 = x[rob.n_joints:]
     reach = rob.effort_limit / rob.actuation.kp
-    for (_, _, am, lo, hi), inputs in zip(blocks_of(pr, pr.qp_data(x, goal, u_prev)), pr.input_map):
+    for (_, _, am, lo, hi), inputs in zip(blocks_of(pr, pr.data(x, goal, u_prev)), pr.input_map):
         j = inputs[0]
         assert np.allclose(lo, q0[j] - reach[j]) and np.allclose(hi, q0[j] + reach[j])
         assert np.allclose(am.toarray(), np.eye(pr.n_variables))
@@ -199,7 +199,7 @@ def test_pressure_bounds_and_hold_last():
     pr = problem("nightcrawler", "ct", "condensed")
     assert pr.n_variables == 2 * (settings.horizon - settings.hold_last)
     x, goal, u_prev = moving_state(rob, 5)
-    for _, _, _, lo, hi in blocks_of(pr, pr.qp_data(x, goal, u_prev)):
+    for _, _, _, lo, hi in blocks_of(pr, pr.data(x, goal, u_prev)):
         assert np.all(lo == rob.actuation.p_min[0]) and np.all(hi == rob.actuation.p_max[0])
 
 
@@ -307,8 +307,8 @@ def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method, hold_las
     n, binding = rob.n_joints, 0
     for seed in range(3):
         x, goal, u = moving_state(rob, seed, reach=0.6)
-        u_c = high_accuracy_inputs(condensed, condensed.qp_data(x, goal, u))
-        u_s = high_accuracy_inputs(sparse, sparse.qp_data(x, goal, u))
+        u_c = high_accuracy_inputs(condensed, condensed.data(x, goal, u))
+        u_s = high_accuracy_inputs(sparse, sparse.data(x, goal, u))
         assert np.max(np.abs(u_c - u_s)) < 1e-6
         torque = rob.actuation.kp * (u_c - x[n:2 * n]) - rob.actuation.kd * x[:n]
         assert np.all(np.abs(torque) <= rob.effort_limit * (1 + 1e-6))

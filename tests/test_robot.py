@@ -10,7 +10,7 @@ import linmpc
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.robot import ROBOTS_DIR, RobotFileError
 
-from conftest import robot
+from conftest import random_states, robot
 
 
 def test_public_attributes():
@@ -72,15 +72,39 @@ def test_unforced_pneumatic_arm_keeps_energy_with_gravity():
 
 def test_with_changes_scales_inertia():
     base = robot("baxter")
-    heavy = base.with_changes(inertia_scale=2.0)
+    heavy = base.with_changes(mass_scale=2.0, inertia_scale=2.0)   # the whole spatial inertia
     q = base.q_start
     assert np.allclose(heavy.mass_matrix(q), 2 * base.mass_matrix(q))
     assert np.allclose(np.array(heavy.symbolic.mass_matrix(q)), 2 * base.mass_matrix(q))
     assert np.allclose(robot("baxter").mass_matrix(q), base.mass_matrix(q))   # original untouched
     with pytest.raises(ValueError, match="inertia_scale"):
         base.with_changes(inertia_scale=-1)
+    with pytest.raises(ValueError, match="payload_mass"):
+        base.with_changes(payload_mass=-1)
     with pytest.raises(ValueError, match="'ks' is not a parameter"):
         base.with_changes(ks=1.0)
+
+
+@pytest.mark.parametrize("name", ["baxter7", "nightcrawler"])
+def test_symbolic_parameters_equal_pinocchio_of_the_changed_model(name):
+    """The run-time parameters (per-link mass and inertia scales, a payload off the last joint's
+    axis, actuation parameters) through the CasADi model equal Pinocchio's dynamics of a model
+    changed the same way (Pinocchio's Inertia arithmetic)."""
+    base = robot(name)
+    n = base.n_joints
+    rng = np.random.default_rng(3)
+    changes = {"mass_scale": rng.uniform(0.3, 3, n), "inertia_scale": rng.uniform(0.3, 3, n),
+               "payload_mass": 1.7, "payload_com": [0.04, -0.02, 0.11],
+               "kd": 2.5 * base.actuation.values["kd"]}
+    changed = base.with_changes(**changes)
+    p = base.symbolic.parameters.vector(**changes)
+    dynamics = base.symbolic.parametric["dynamics"]
+    states, inputs = random_states(base, 5, seed=4)
+    for x, u in zip(states, inputs):
+        expected = changed.dynamics(x, u)
+        assert np.max(np.abs(np.array(dynamics(x, u, p)).ravel() - expected)) < 1e-9 * max(1, np.abs(expected).max())
+        nominal = np.array(base.symbolic.dynamics(x, u)).ravel()
+        assert np.max(np.abs(nominal - expected)) > 1e-3 * np.abs(expected).max()   # it changed
 
 
 # --- bad input ------------------------------------------------------------------------------

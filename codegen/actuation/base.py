@@ -16,10 +16,14 @@ class ParameterSpec:
     per_joint: bool = True
     allow_zero: bool = False   # False: strictly positive; True: non-negative
     description: str = ""
+    enters_dynamics: bool = True   # False: only bounds or the equilibrium read it (p_min, p_max)
 
 
-def like(value: np.ndarray, reference):
-    """``value`` in the array type of ``reference``, so one law serves numpy and CasADi."""
+def like(value, reference):
+    """``value`` in the array type of ``reference``, so one law serves numpy and CasADi (a
+    CasADi value, a run-time parameter's symbol, stays as it is)."""
+    if isinstance(value, (ca.SX, ca.MX, ca.DM)):
+        return value
     if isinstance(reference, (ca.SX, ca.MX, ca.DM)):
         return ca.DM(value)
     return value
@@ -32,7 +36,8 @@ class ActuationModel(ABC):
     by kind: all joints' first actuator state, then all joints' second, as the paper orders
     [p+, p-]). Both laws must be affine in (x, u) with constant coefficients: the rigid body
     supplies the nonlinearity, and the fixed-state form A(x), B(x) is derived from that.
-    The laws take numpy arrays or CasADi columns alike.
+    The laws take numpy arrays or CasADi columns alike; ``values`` may hold CasADi symbols (the
+    run-time parameters of codegen/parameters.py).
     """
 
     name: str = ""

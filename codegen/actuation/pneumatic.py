@@ -38,12 +38,13 @@ class PneumaticActuation(ActuationModel):
         "alpha_minus": ParameterSpec("1/s", description="pressure pole, - chamber"),
         "beta_plus": ParameterSpec("1/s", description="pressure input gain, + chamber"),
         "beta_minus": ParameterSpec("1/s", description="pressure input gain, - chamber"),
-        "p_min": ParameterSpec("kPa", allow_zero=True, description="lowest chamber pressure"),
-        "p_max": ParameterSpec("kPa", description="highest chamber pressure"),
+        "p_min": ParameterSpec("kPa", allow_zero=True, description="lowest chamber pressure",
+                               enters_dynamics=False),
+        "p_max": ParameterSpec("kPa", description="highest chamber pressure", enters_dynamics=False),
     }
 
     def _split(self, v):
-        n = self.values["ks"].shape[0]
+        n = self.values["ks"].shape[0]   # numpy or CasADi: both have shape
         return v[:n], v[n:2 * n]
 
     def joint_torque(self, q, qd, z, u):

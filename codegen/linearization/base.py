@@ -33,6 +33,19 @@ class LinearBlock:
     inputs: np.ndarray   # indices into the robot's input vector
 
 
+class ParametrizedModel:
+    """The symbolic model's Functions with the run-time parameters p bound: what methods build on."""
+
+    def __init__(self, symbolic, p):
+        self.symbolic, self.p = symbolic, p
+
+    def dynamics(self, x, u):
+        return self.symbolic.parametric["dynamics"](x, u, self.p)
+
+    def state_space(self, x):
+        return self.symbolic.parametric["state_space"](x, self.p)
+
+
 class Linearization(ABC):
     """A method of linearizing and discretizing a robot's dynamics for MPC."""
 
@@ -44,27 +57,31 @@ class Linearization(ABC):
         self.robot = robot
         self.squarings = self.default_squarings(robot) if squarings is None else int(squarings)
         sym = robot.symbolic
+        self.parameters = sym.parameters
         self.x0 = ca.SX.sym("x0", robot.n_states)
         self.u0 = ca.SX.sym("u0", robot.n_inputs)
-        self.blocks = self.build_blocks(sym, self.x0, self.u0)
+        self.p = ca.SX.sym("p", self.parameters.size)
+        self.blocks = self.build_blocks(ParametrizedModel(sym, self.p), self.x0, self.u0)
         outputs, names = [], []
         for b, block in enumerate(self.blocks):
             # constant zeros become structural, so the QPs built on these blocks are sparse
             outputs += [ca.sparsify(block.A), ca.sparsify(block.B), ca.sparsify(block.c)]
             names += [f"A{b}", f"B{b}", f"c{b}"]
-        self.function = ca.Function(f"{self.name}_model", [self.x0, self.u0], outputs,
-                                    ["x0", "u0"], names)
+        self.function = ca.Function(f"{self.name}_model", [self.x0, self.u0, self.p], outputs,
+                                    ["x0", "u0", "p"], names)
 
     @abstractmethod
-    def build_blocks(self, sym, x0, u0) -> list[LinearBlock]:
-        """The discrete blocks as CasADi expressions of the symbols x0 and u0."""
+    def build_blocks(self, model: ParametrizedModel, x0, u0) -> list[LinearBlock]:
+        """The discrete blocks as CasADi expressions of the symbols x0, u0 and model.p."""
 
     def discretize(self, a, b, w):
         return zoh_affine(a, b, w, self.robot.dt, self.squarings)
 
-    def evaluate(self, x0, u0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Numeric (Ad, Bd, c) per block at a state and input."""
-        out = self.function(np.asarray(x0, float), np.asarray(u0, float))
+    def evaluate(self, x0, u0, p=None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Numeric (Ad, Bd, c) per block at a state and input (and model parameters: default
+        the robot's)."""
+        p = self.parameters.defaults if p is None else np.asarray(p, float)
+        out = self.function(np.asarray(x0, float), np.asarray(u0, float), p)
         out = out if isinstance(out, (list, tuple)) else [out]
         values = [np.array(v, dtype=float) for v in out]
         return [(values[3 * b], values[3 * b + 1], values[3 * b + 2].ravel())

@@ -31,8 +31,8 @@ class CouplingTorque(Linearization):
         inputs = np.arange(i, r.n_inputs, n)
         return states, inputs
 
-    def build_blocks(self, sym, x0, u0):
-        a, b, w = sym.state_space(x0)
+    def build_blocks(self, model, x0, u0):
+        a, b, w = model.state_space(x0)
         ad, bd, cd = self.discretize(a, b, w)
         x1 = ad @ x0 + bd @ u0 + cd
         blocks = []

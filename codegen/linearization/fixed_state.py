@@ -15,8 +15,8 @@ class FixedState(Linearization):
     coupled = True
     description = "fixed state: A(x0), B(x0) of the state-space form held over the horizon"
 
-    def build_blocks(self, sym, x0, u0):
-        a, b, w = sym.state_space(x0)
+    def build_blocks(self, model, x0, u0):
+        a, b, w = model.state_space(x0)
         ad, bd, cd = self.discretize(a, b, w)
         r = self.robot
         return [LinearBlock(ad, bd, cd, np.arange(r.n_states), np.arange(r.n_inputs))]

@@ -52,17 +52,20 @@ class TaylorSeries(Linearization):
         self.jacobian = jacobian
         super().__init__(robot, squarings)
 
-    def jacobians(self, sym, x0, u0):
+    def jacobians(self, model, x0, u0):
         """(f0, df/dx, df/du) at (x0, u0)."""
-        f0 = sym.dynamics(x0, u0)
+        f0 = model.dynamics(x0, u0)
         if self.jacobian == "exact":
             return f0, ca.jacobian(f0, x0), ca.jacobian(f0, u0)
-        return (f0, finite_difference_jacobian(sym.dynamics, x0, u0, 0, self.jacobian),
-                finite_difference_jacobian(sym.dynamics, x0, u0, 1, self.jacobian))
+        return (f0, finite_difference_jacobian(model.dynamics, x0, u0, 0, self.jacobian),
+                finite_difference_jacobian(model.dynamics, x0, u0, 1, self.jacobian))
 
-    def build_blocks(self, sym, x0, u0):
-        f0, jx, ju = self.jacobians(sym, x0, u0)
-        self.continuous = ca.Function(f"ts_{self.jacobian}_jacobians", [x0, u0], [f0, jx, ju],
+    def build_blocks(self, model, x0, u0):
+        f0, jx, ju = self.jacobians(model, x0, u0)
+        parametric = ca.Function("jacobians", [x0, u0, model.p], [f0, jx, ju])
+        at_defaults = parametric(x0, u0, ca.DM(self.robot.symbolic.parameters.defaults))
+        # at the robot's own parameters: what the Jacobian study times and compares
+        self.continuous = ca.Function(f"ts_{self.jacobian}_jacobians", [x0, u0], list(at_defaults),
                                       ["x0", "u0"], ["f", "df_dx", "df_du"])
         ad, bd, cd = self.discretize(jx, ju, f0 - jx @ x0 - ju @ u0)
         r = self.robot

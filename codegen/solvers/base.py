@@ -42,6 +42,11 @@ class SolverBackend:
         """Why this backend cannot solve ``problem`` (data: qp_data at the reference point), or None."""
         raise NotImplementedError
 
+    def state_bytes(self, problem: QpProblem, spec: dict) -> int:
+        """An upper bound on the size of the template's solver_state for one controller (spec:
+        the common spec with ``emit``'s part)."""
+        raise NotImplementedError
+
     def settings(self, table: dict, where: str) -> dict:
         """The defaults overridden by a robot file's table; unknown keys and wrong types refused."""
         merged = dict(self.defaults)

@@ -105,6 +105,15 @@ class DaqpBackend(SolverBackend):
                     "QPs: use the condensed formulation")
         return None
 
+    def state_bytes(self, problem: QpProblem, spec: dict) -> int:
+        n, m = problem.n_variables, problem.n_constraints
+        d = spec["solver"]
+        general = m - d["simple_rows"]
+        per_block = (7 * (n + 1) + (n + 1) * (n + 2) // 2 + (n + 1) * n // 2 + 6 * n + 5 * m
+                     + n * general + general + 2 + n * n + d["general_rows"] * n)
+        # DAQPWorkspace and DAQPProblem: under 1 KiB of fields each; DAQPSettings under 512 bytes
+        return problem.n_blocks * (8 * per_block + 2048) + 512
+
     @staticmethod
     def _simple_bound_rows(problem: QpProblem, data) -> int:
         """How many leading constraint rows are the identity at every step (DAQP's simple bounds,
@@ -114,7 +123,7 @@ class DaqpBackend(SolverBackend):
         leading = rows < n
         nnz = problem.A_sparsity.nnz()
         varying = np.zeros(nnz, dtype=bool)          # A's nonzeros that depend on the arguments
-        for i in range(3):
+        for i in range(problem.qp_data.n_in()):
             jac = problem.qp_data.sparsity_jac(i, 2)
             varying[np.unique(np.array(jac.get_triplet()[0], dtype=int)) % nnz] = True
         identity = (problem.n_constraints >= n and np.count_nonzero(leading) == n

@@ -72,10 +72,16 @@ class OsqpBackend(SolverBackend):
     def effective_settings(self, problem: QpProblem) -> dict:
         return dict(problem.osqp_settings)    # the OSQP oracle's settings are the backend's
 
+    def state_bytes(self, problem: QpProblem, spec: dict) -> int:
+        return 8 * problem.n_blocks * (problem.n_variables + problem.n_constraints) + 64
+
     @staticmethod
     def mode(problem: QpProblem, data) -> str:
-        """OSQP codegen 'parameters': 'matrices' when P or A change between steps or blocks."""
-        if problem.matrices_change:
+        """OSQP codegen 'parameters': 'matrices' when P or A change between steps or blocks, or
+        with the run-time parameters."""
+        f = problem.qp_data
+        if problem.matrices_change or any(f.sparsity_jac(i, o).nnz() for o in (0, 2)
+                                          for i in range(3, f.n_in())):
             return "matrices"
         P, _, A, _, _ = data
         for size, values, name in ((problem.P_sparsity.nnz(), P, "P"),
@@ -105,38 +111,42 @@ class OsqpBackend(SolverBackend):
             raise SolverError(f"OSQP refused the settings of method {spec['method']!r} "
                               f"({settings}): {err}") from None
         # extension_name=None: no OSQP Python wrapper (its build fetches pybind11 from the
-        # network); the library has its own C API. The prefix names the workspace variables.
-        out = scratch / spec["method"]
-        solver.codegen(str(out), parameters=mode, prefix=prefix, extension_name=None,
-                       force_rewrite=True, compile=False)
+        # network); the library has its own C API. The prefix names the workspace variables:
+        # one workspace per controller of the pool.
         osqp_dir = folder / "osqp"
-        if not (osqp_dir / "src").exists():
-            shutil.copytree(out / "src", osqp_dir / "src")
-            shutil.copytree(out / "inc", osqp_dir / "inc")
-            licenses = [f for f in importlib.metadata.files("osqp") or () if f.name == "LICENSE"]
-            if not licenses:
-                raise SolverError("the installed osqp package carries no LICENSE file to ship "
-                                  "with its generated sources")
-            shutil.copy(licenses[0].locate(), osqp_dir / "LICENSE")
         method_dir = osqp_dir / spec["method"]
-        method_dir.mkdir()
-        workspace = f"{prefix}workspace"
-        for name in ("osqp_configure.h", f"{workspace}.c", f"{workspace}.h"):
-            (method_dir / name).write_text(_TIMESTAMP.sub(r"\1", (out / name).read_text()))
-        # The step updates P and A by position: OSQP must have kept the whole pattern.
-        text = (method_dir / f"{workspace}.c").read_text()
-        for matrix, nnz in (("P", P_nnz), ("A", A_nnz)):
-            found = re.search(rf"{prefix}data_{matrix}_csc_x\[(\d+)\]", text)
-            if found is None or int(found.group(1)) != nnz:
-                raise SolverError(
-                    f"OSQP's generated solver for {spec['method']!r} does not store {matrix} with "
-                    f"{nnz} nonzeros ({found.group(0) if found else 'no data array found'})")
-        return {"prefix": prefix, "parameters": mode, "update_matrices": mode == "matrices",
+        method_dir.mkdir(parents=True)
+        prefixes = [f"{prefix}{k}_" for k in range(problem.instances)]
+        for k, slot in enumerate(prefixes):
+            out = scratch / f"{spec['method']}_{k}"
+            solver.codegen(str(out), parameters=mode, prefix=slot, extension_name=None,
+                           force_rewrite=True, compile=False)
+            if not (osqp_dir / "src").exists():
+                shutil.copytree(out / "src", osqp_dir / "src")
+                shutil.copytree(out / "inc", osqp_dir / "inc")
+                licenses = [f for f in importlib.metadata.files("osqp") or () if f.name == "LICENSE"]
+                if not licenses:
+                    raise SolverError("the installed osqp package carries no LICENSE file to ship "
+                                      "with its generated sources")
+                shutil.copy(licenses[0].locate(), osqp_dir / "LICENSE")
+            workspace = f"{slot}workspace"
+            for name in ("osqp_configure.h", f"{workspace}.c", f"{workspace}.h"):
+                (method_dir / name).write_text(_TIMESTAMP.sub(r"\1", (out / name).read_text()))
+            # The step updates P and A by position: OSQP must have kept the whole pattern.
+            text = (method_dir / f"{workspace}.c").read_text()
+            for matrix, nnz in (("P", P_nnz), ("A", A_nnz)):
+                found = re.search(rf"{slot}data_{matrix}_csc_x\[(\d+)\]", text)
+                if found is None or int(found.group(1)) != nnz:
+                    raise SolverError(
+                        f"OSQP's generated solver for {spec['method']!r} does not store {matrix} "
+                        f"with {nnz} nonzeros ({found.group(0) if found else 'no data array found'})")
+        return {"prefixes": prefixes, "pool": len(prefixes), "parameters": mode,
+                "update_matrices": mode == "matrices",
                 "warm_start": bool(settings.get("warm_starting", True)),
                 "initial_rho": repr(float(solver.settings.rho)),
                 "sources": sorted(p.relative_to(folder).as_posix()
                                   for p in (osqp_dir / "src").glob("*.c"))
-                + [f"osqp/{spec['method']}/{workspace}.c"],
+                + [f"osqp/{spec['method']}/{slot}workspace.c" for slot in prefixes],
                 "include_dirs": [f"osqp/{spec['method']}", "osqp/inc/public", "osqp/inc/private"]}
 
 

@@ -32,7 +32,7 @@ STABLE_WINDOW_S = 0.2
 
 def variants(robot: Robot) -> list[tuple[str, str, Robot]]:
     """(key, label, controller model) for each perturbation."""
-    out = [(f"inertia_x{s:g}", f"mass & inertia x{s:g}", robot.with_changes(inertia_scale=s))
+    out = [(f"inertia_x{s:g}", f"mass & inertia x{s:g}", robot.with_changes(mass_scale=s, inertia_scale=s))
            for s in INERTIA_SCALES]
     if "kd" in robot.actuation.values:
         out.append((f"kd_x{KD_FACTOR:g}", f"Kd x{KD_FACTOR:g}",
