@@ -258,7 +258,7 @@ def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, 
     for k in range(steps):
         u_prev = u_rest if data.start[k] else u_c[k - 1]
         x, goal = data.x[k], data.goal[k]
-        out.append((x, goal, u_prev, [v.ravel() for v in qp_data(x, goal, u_prev)]))
+        out.append((x, goal, u_prev, [v.ravel() for v in qp_data(x, goal, u_prev, problem.parameters.defaults)]))
     return out
 
 

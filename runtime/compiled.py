@@ -100,15 +100,14 @@ def check_manifest(robot, folder: Path) -> dict:
 
 
 def parameter_vector(robot, method: str, spec: dict, **changes) -> np.ndarray:
-    """The run-time parameters of a method (``spec``: its manifest entry) at the robot's values,
-    with ``changes`` (by name) applied, checked against the ranges."""
+    """The run-time parameters of a method (``spec``: its manifest entry) at the robot's values
+    (the generated defaults for a parameter the robot does not have: a method's own), with
+    ``changes`` (by name) applied, checked against the ranges."""
     values = {**robot_parameter_values(robot, method), **changes}
     p = np.zeros(sum(entry["size"] for entry in spec["parameters"]))
     for entry in spec["parameters"]:
         name, offset, size = entry["name"], entry["offset"], entry["size"]
-        if name not in values:
-            raise ParameterError(f"parameter {name} has no value on robot {robot.name}")
-        array = np.atleast_1d(np.asarray(values[name], dtype=float))
+        array = np.atleast_1d(np.asarray(values.get(name, entry["default"]), dtype=float))
         if array.size == 1 and size > 1:
             array = np.full(size, array[0])
         if array.shape != (size,):

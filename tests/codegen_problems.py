@@ -10,7 +10,8 @@ from linmpc.codegen.parameters import Parameter, ParameterVector
 from linmpc.codegen.qp_problem import OSQP_INFTY, QpProblem
 
 SETTINGS = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 20000}
-# One run-time parameter: a factor on the whole cost (its minimizer does not depend on it).
+# One run-time parameter: a factor on the whole cost (its minimizer does not depend on it), or on
+# the gradient alone where P must stay constant.
 COST_SCALE = ParameterVector([Parameter("cost_scale", "1", "factor on the cost", np.ones(1),
                                         np.full(1, 0.1), np.full(1, 10.0))])
 Q_WEIGHT, QD_WEIGHT, DU_WEIGHT = 1000.0, 1.0, 1.0
@@ -74,8 +75,11 @@ def coupled_problem(robot, method="coupled", horizon=8, matrices_change=True, se
                                           list(range(n, 2 * n)), list(range(n)), lower, upper,
                                           horizon, DU_WEIGHT / span ** 2)
     p = ca.SX.sym("p", COST_SCALE.size)
-    scale = 1 + x[0] ** 2 if matrices_change else 1
-    P_sp, P, q = _qp_outputs(cost, z, scale * p[0])
+    if matrices_change:
+        P_sp, P, q = _qp_outputs(cost, z, (1 + x[0] ** 2) * p[0])
+    else:   # P constant (OSQP's 'vectors' mode): the parameter scales the gradient only
+        P_sp, P, q = _qp_outputs(cost, z, 1)
+        q = p[0] * q
     rows = [ca.DM.eye(horizon * m)]
     l_parts, u_parts = [l_box], [u_box]
     if matrices_change:

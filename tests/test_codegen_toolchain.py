@@ -17,7 +17,7 @@ from click.testing import CliRunner
 
 import linmpc.codegen.mpc
 from linmpc.codegen.build import BuildError, built_files
-from linmpc.codegen.generate import GenerationError, generate, reference_point
+from linmpc.codegen.generate import METHOD_API, GenerationError, generate, reference_point
 from linmpc.runtime.compiled import (CompiledLibrary, CompiledMpc, GeneratedCodeError, Status,
                                      check_manifest, default_folder, regenerate_command)
 from linmpc.runtime.cli import cli
@@ -101,10 +101,13 @@ def test_generated_functions_equal_casadi(baxter_folder, nightcrawler_folder):
         goals = states[:, rob.n_joints:2 * rob.n_joints] + 0.3
         references = {f"{p.method}_qp_data": p.qp_data for p in problems}
         references["dynamics"] = rob.symbolic.dynamics
+        parameters = {f"{p.method}_qp_data": p.parameters for p in problems}
         for fname, reference in references.items():
             compiled = library.function(fname)
-            for x, goal, u in zip(states, goals, inputs):
-                args = (x, u) if fname == "dynamics" else (x, goal, u)
+            for k, (x, goal, u) in enumerate(zip(states, goals, inputs)):
+                # the parameters at their defaults, then moved within their ranges
+                p = parameters[fname].defaults * (1 + 0.3 * k) if fname in parameters else None
+                args = (x, u) if fname == "dynamics" else (x, goal, u, p)
                 for c_out, ref in zip(compiled(*args), reference.call(list(args))):
                     ref = np.array(ref)
                     np.testing.assert_allclose(c_out, ref, rtol=1e-12,
@@ -177,8 +180,8 @@ def test_methods_and_robots_do_not_collide(baxter_folder, nightcrawler_folder):
         names = {line.split()[-1] for line in symbols if line.strip()}
         methods = check_manifest(robot(name), folder)["methods"]
         documented = {"linmpc_status_string"} | {f"linmpc_{name}_{f}" for f in (
-            "init", "generation_id", "model_xdot")} | {f"linmpc_{name}_{m}_{f}" for m in methods
-                                                      for f in ("step", "reset", "set_last_input")}
+            "generation_id", "model_xdot")} | {f"linmpc_{name}_{m}_{f}" for m in methods
+                                               for f in METHOD_API}
         assert names == documented
 
 
@@ -218,23 +221,32 @@ def test_generating_twice_gives_identical_files(baxter_folder, tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name != "baxter"]   # no staging left
 
 
-def test_stale_manifest_is_refused(baxter_folder, tmp_path):
+def test_manifest_reuses_a_compatible_folder_and_names_what_differs(baxter_folder, tmp_path):
     rob = robot("baxter")
     original = rob.path.read_text()
     copy = tmp_path / "baxter" / "robot.toml"
     copy.parent.mkdir()
-    copy.write_text(original.replace("kp = { value = [30.0, 30.0, 15.0]",
-                                     "kp = { value = [31.0, 30.0, 15.0]"))
-    changed = load_robot(copy)
-    with pytest.raises(GeneratedCodeError, match=r"is stale: .*robot\.toml.* changed since it was generated; regenerate it with `linmpc generate"):
-        CompiledMpc(changed, "coupled", baxter_folder)
-    with pytest.raises(GeneratedCodeError, match=r"the robot's parameters .* changed"):
-        check_manifest(rob.with_changes(inertia_scale=1.1), baxter_folder)
+
+    def changed(old, new, comment=""):
+        assert old in original
+        copy.write_text(comment + original.replace(old, new))
+        return load_robot(copy)
+
+    # a comment, or a parameter the controller takes at run time: the folder is reused, and the
+    # controller runs with the file's new value
+    assert check_manifest(changed("", "", "# a comment\n"), baxter_folder)["robot"] == "baxter"
+    check_manifest(changed("kp = { value = [30.0, 30.0, 15.0]", "kp = { value = [31.0, 30.0, 15.0]"),
+                   baxter_folder)
+    check_manifest(rob.with_changes(mass_scale=1.1, payload_mass=0.5), baxter_folder)
+    # what shapes the code: each field that differs is named
+    longer = changed("horizon = 20", "horizon = 22")
+    with pytest.raises(GeneratedCodeError, match=r"another code shape: methods\.coupled\.horizon, "
+                                                 r"methods\.fixed\.horizon, .*regenerate it with `linmpc generate"):
+        CompiledMpc(longer, "coupled", baxter_folder)
     with pytest.raises(GeneratedCodeError, match=r"no generated controller for baxter in .*missing"):
         check_manifest(rob, tmp_path / "nothing")
     assert regenerate_command(rob, default_folder(rob)) == \
         "`make generate ROBOT=baxter` or `linmpc generate baxter`"
-    assert check_manifest(rob, baxter_folder)["robot"] == "baxter"
 
 
 def test_failed_build_leaves_no_loadable_folder(baxter_folder, tmp_path, monkeypatch):
@@ -298,7 +310,7 @@ def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
     library = ctypes.CDLL(str(build / "liblinmpc_baxter.so"))
     library.linmpc_baxter_generation_id.restype = ctypes.c_char_p
     assert library.linmpc_baxter_generation_id().decode() == \
-        check_manifest(robot("baxter"), baxter_folder)["inputs_digest"]
+        check_manifest(robot("baxter"), baxter_folder)["shape_digest"]
 
 
 def test_generate_command_with_some_methods(tmp_path):

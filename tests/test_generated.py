@@ -60,9 +60,15 @@ def test_generated_qp_data_equal_casadi(generated, name, method):
     rob = robot(name)
     emitted = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
     reference = problems[method].qp_data
+    layout = problems[method].parameters
     xs, goals, us = near_goal_states(rob, 20, seed=3)
-    for x, goal, u in zip(xs, goals, us):
-        for c_out, ref_out in zip(emitted(x, goal, u), reference(x, goal, u)):
+    rng = np.random.default_rng(5)
+    for k, (x, goal, u) in enumerate(zip(xs, goals, us)):
+        # the defaults, then every parameter moved within its range (structural zeros stay 0)
+        p = layout.defaults if k == 0 else np.clip(
+            layout.defaults * rng.uniform(0.5, 2.0, layout.size) + (layout.upper > 0) * rng.uniform(0, 0.1, layout.size),
+            layout.lower, layout.upper)
+        for c_out, ref_out in zip(emitted(x, goal, u, p), reference(x, goal, u, p)):
             ref_out = np.array(ref_out, dtype=float).ravel()
             c_out = np.asarray(c_out, dtype=float).ravel()
             assert np.max(np.abs(c_out - ref_out)) <= 1e-12 * max(1.0, np.max(np.abs(ref_out)))
@@ -113,20 +119,64 @@ def test_generation_time_is_reported(generated, capsys):
     assert all(seconds > 0 for _, _, seconds in generated.values())
 
 
-def test_changed_mpc_settings_make_the_library_stale(generated):
-    """A model whose MPC settings differ in memory (as a study's override does) must not run the
-    library generated from the file: the compiled backend refuses it, auto falls back to Python."""
-    import copy
-
+def test_another_code_shape_is_refused_and_run_time_parameters_are_set(generated):
+    """A copy with other MPC settings (as a study's override) has another code shape: the folder
+    is refused with the field named. A copy with other masses, payload and Kd runs the same
+    library with those parameters, and equals the Python oracle built from that copy."""
     from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError
     folder, _, _ = generated["baxter"]
-    changed = copy.copy(robot("baxter"))
-    changed.table = copy.deepcopy(changed.table)
-    changed.table["mpc"]["input_bounds"] = "effort"
-    with pytest.raises(GeneratedCodeError, match="MPC settings"):
-        CompiledMpc(changed, "ct", folder)
-    assert Controller(changed, "ct", folder=folder).backend.name == "python"
-    assert Controller(robot("baxter"), "ct", folder=folder).backend.name == "compiled"
+    base = robot("baxter")
+    with pytest.raises(GeneratedCodeError, match=r"methods\.ct\.horizon"):
+        CompiledMpc(base.with_mpc(horizon=15), "ct", folder)
+    with pytest.raises(GeneratedCodeError, match=r"kd\[0\] = .* outside its range"):
+        CompiledMpc(base.with_changes(kd=100 * base.actuation.kd), "ct", folder)
+    changed = base.with_changes(mass_scale=0.25, inertia_scale=0.25, payload_mass=2.0,
+                                payload_com=[0.0, 0.0, 0.1], kd=3 * base.actuation.kd)
+    for method in ("ts", "ct"):
+        compiled = Controller(changed, method, folder=folder, generate=False)
+        oracle = build_problem(changed, method)
+        x, u_prev = changed.equilibrium()
+        goal = np.clip(changed.q_start + np.deg2rad(15.0), changed.q_lower, changed.q_upper)
+        plant = Plant(base)
+        for k in range(60):
+            step = compiled.step(x, goal)
+            assert step.ok, step.status
+            reference = high_accuracy_inputs(oracle, oracle.data(x, goal, u_prev))
+            assert np.max(np.abs(step.u - reference)) < 1e-6
+            u_prev = step.u
+            x = plant.step(x, step.u)
+
+
+def test_controllers_share_no_state_even_from_two_threads(generated):
+    """Two controllers of one method, stepped from two threads on different tasks, give each the
+    inputs a controller alone gives."""
+    import threading
+    folder, _, _ = generated["baxter"]
+    rob = robot("baxter")
+    goals = [np.clip(rob.q_start + np.deg2rad(d), rob.q_lower, rob.q_upper) for d in (15.0, -20.0)]
+
+    def run(controller, goal, out):
+        plant, (x, _) = Plant(rob), rob.equilibrium()
+        for _ in range(150):
+            step = controller.step(x, goal)
+            out.append(step.u)
+            x = plant.step(x, step.u)
+
+    for method in ("ts", "ct", "fs_osqp"):
+        alone = [[], []]
+        for goal, out in zip(goals, alone):
+            run(Controller(rob, method, folder=folder, generate=False), goal, out)
+        together = [[], []]
+        controllers = [Controller(rob, method, folder=folder, generate=False) for _ in goals]
+        threads = [threading.Thread(target=run, args=(c, g, o)) for c, g, o in zip(controllers, goals, together)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for a, b in zip(alone, together):
+            # equal up to rounding: vectorized loops may sum in another order at another alignment
+            np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-9, atol=1e-9)
+        assert not np.allclose(together[0][-1], together[1][-1])
 
 
 def test_abandoned_staging_folders_are_removed(tmp_path):
