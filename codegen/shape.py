@@ -76,7 +76,7 @@ def code_shape(robot, methods) -> dict:
     from .mpc import MpcSettings      # reads the robot file's [mpc] tables
     act = robot.actuation
     method_fields = {}
-    for method in methods:
+    for method in methods if "mpc" in robot.table else ():   # problems made by hand need none
         settings = MpcSettings.from_robot(robot, method)
         method_fields[method] = {
             "horizon": settings.horizon, "hold_last": settings.hold_last,

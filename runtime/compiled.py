@@ -132,7 +132,7 @@ def robot_parameter_values(robot, method: str) -> dict[str, np.ndarray]:
     """Every run-time parameter's value for a method on this robot, by name (the names of
     codegen/parameters.py)."""
     from linmpc.codegen.mpc import MpcSettings
-    weights = MpcSettings.from_robot(robot, method).weights
+    weights = MpcSettings.from_robot(robot, method).weights if "mpc" in robot.table else {}
     return {**robot.body_parameters, **robot.actuation.values, "effort_limit": robot.effort_limit,
             **{f"weight_{name}": value for name, value in weights.items()}}
 

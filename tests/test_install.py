@@ -43,25 +43,36 @@ static void rk4(double *x, const double *u, double h)
     for (int i = 0; i < NX; ++i) x[i] += h / 6.0 * (k[0][i] + 2.0 * k[1][i] + 2.0 * k[2][i] + k[3][i]);
 }
 
+static linmpc_baxter_ct_t controller;   /* zero: not initialized */
+
 int main(void)
 {
     double x[NX], goal[NJ], u[NU];
     linmpc_baxter_info info;
+    linmpc_baxter_ct_t *c = &controller;
     memset(x, 0, sizeof x);
     for (int j = 0; j < NJ; ++j) {
         x[LINMPC_BAXTER_X_Q(j)] = linmpc_baxter_q_start[j];
         goal[j] = linmpc_baxter_q_start[j] + 10.0 * 3.14159265358979 / 180.0;
     }
-    if (linmpc_baxter_ct_step(x, goal, u, &info) != LINMPC_NOT_INITIALIZED) return 10;
-    if (linmpc_baxter_init() != LINMPC_OK) return 11;
+    if (linmpc_baxter_ct_step(c, x, goal, u, &info) != LINMPC_NOT_INITIALIZED) return 10;
+    if (linmpc_baxter_ct_init(c) != LINMPC_OK) return 11;
     double outside[NJ];
     memcpy(outside, goal, sizeof goal);
     outside[0] = linmpc_baxter_q_upper[0] + 0.01;
-    if (linmpc_baxter_ct_step(x, outside, u, &info) != LINMPC_INVALID_ARGUMENT) return 12;
-    if (linmpc_baxter_ct_step(x, goal, NULL, &info) != LINMPC_INVALID_ARGUMENT) return 13;
+    if (linmpc_baxter_ct_step(c, x, outside, u, &info) != LINMPC_INVALID_ARGUMENT) return 12;
+    if (linmpc_baxter_ct_step(c, x, goal, NULL, &info) != LINMPC_INVALID_ARGUMENT) return 13;
     if (strlen(linmpc_status_string(LINMPC_NOT_INITIALIZED)) == 0) return 14;
+    /* the run-time parameters: the defaults are in use; one out of its range is refused */
+    double p[LINMPC_BAXTER_N_PARAMS];
+    if (linmpc_baxter_ct_get_params(c, p) != LINMPC_OK) return 15;
+    if (memcmp(p, linmpc_baxter_ct_default_params, sizeof p) != 0) return 16;
+    p[LINMPC_BAXTER_P_MASS_SCALE] = -1.0;
+    if (linmpc_baxter_ct_set_params(c, p) != LINMPC_INVALID_ARGUMENT) return 17;
+    p[LINMPC_BAXTER_P_MASS_SCALE] = 1.2;   /* the model a little heavier than the arm */
+    if (linmpc_baxter_ct_set_params(c, p) != LINMPC_OK) return 18;
     for (int k = 0; k < 600; ++k) {
-        int status = linmpc_baxter_ct_step(x, goal, u, &info);
+        int status = linmpc_baxter_ct_step(c, x, goal, u, &info);
         if (status != LINMPC_OK) {
             printf("step %d: %s\n", k, linmpc_status_string(status));
             return 1;
@@ -162,6 +173,7 @@ def test_c_and_python_refuse_the_same_arguments(folder):
     for goal, state, valid in ((on_limit, x, True), (outside, x, False), (on_limit, nan_state, False)):
         mpc._x[:], mpc._goal[:] = state, goal
         mpc.reset()
+        mpc.set_last_input(u0)
         status = mpc._step(*mpc._pointers)       # the C check alone, past CompiledMpc's own
         assert (status == Status.OK) == valid, (goal, state, status)
         if not valid:

@@ -120,7 +120,7 @@ def with_faults(problem, method, block=0):
     above CROSS_ABOVE, block ``block``'s first lower bound exceeds its upper bound; below
     POISON_BELOW, the linear cost holds a NaN."""
     f = problem.qp_data
-    args = [ca.SX.sym(f.name_in(i), f.size1_in(i)) for i in range(3)]
+    args = [ca.SX.sym(f.name_in(i), f.size1_in(i)) for i in range(f.n_in())]
     P, q, A, l, u = f(*args)
     qd0 = args[0][0]
     row = block * problem.n_constraints
@@ -466,12 +466,14 @@ def qp_arguments(draw):
 @pytest.mark.parametrize("method", ["ts", "fs", "ct"])
 def test_generated_qp_data_equals_casadi(baxter_real, method):
     folder, problems = baxter_real
-    reference = next(p for p in problems if p.method == method).qp_data
+    problem = next(p for p in problems if p.method == method)
+    reference = problem.qp_data
     compiled = CompiledLibrary(robot("baxter"), folder).function(f"{method}_qp_data")
 
     @settings(max_examples=40, deadline=None, derandomize=True)
     @given(qp_arguments())
     def check(arguments):
+        arguments = (*arguments, problem.parameters.defaults)
         for c_out, ref in zip(compiled(*arguments), reference.call(list(arguments))):
             ref = np.array(ref)
             np.testing.assert_allclose(c_out, ref, rtol=1e-12,
