@@ -44,7 +44,7 @@ from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .controller import PythonQpSolver, StepResult
 from .generate_command import TIMING_FUNCTIONS
 from .plant import Plant
-from .cli_types import POSITIVE
+from .cli_types import POSITIVE, progress as stderr_progress
 from .robot import load_robot
 
 BENCH_DIR = work_dir("bench")
@@ -125,7 +125,7 @@ def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS), solver
     # process never sees an old build of the same path.
     command = [sys.executable, "-c", "from linmpc.runtime.cli import main; main()", "generate",
                str(robot.folder),
-               "--out", str(parent), "--timing", "--methods", ",".join(methods)]
+               "--generated-dir", str(parent), "--timing", "--methods", ",".join(methods)]
     command += ["--solver", solver] if solver else []
     # Its own process group, so a timeout stops make's compilers too, not only the generator.
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -540,8 +540,8 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
 
 
 def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file: Path | None,
-              progress: Callable[[str], None] = click.echo, work: Path = BENCH_DIR) -> dict:
-    from .studies.output import jsonable
+              progress: Callable[[str], None] = stderr_progress, work: Path = BENCH_DIR) -> dict:
+    from .studies.output import write_json
     start = time.perf_counter()
     rows, skipped = [], {}
     for name in robots:
@@ -571,8 +571,7 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
               "seconds": time.perf_counter() - start}
     out.mkdir(parents=True, exist_ok=True)
     json_file = json_file or out / "bench.json"
-    json_file.parent.mkdir(parents=True, exist_ok=True)
-    json_file.write_text(json.dumps(jsonable(result), indent=1))
+    write_json(json_file, result)
     (out / "bench.md").write_text(markdown(all_rows, fits, settings))
     if fits:
         plot_scaling(chain_rows, fits, out / "bench_scaling.png")
@@ -580,6 +579,24 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
              f"{', ' + str(out / 'bench_scaling.png') if fits else ''} "
              f"({time.perf_counter() - start:.0f} s)")
     return result
+
+
+def missing(result: dict) -> list[str]:
+    """What the benchmark left out, one phrase each: the robots it skipped and, where the peers
+    ran, every implementation without a row (a peer that could not run)."""
+    reasons = [f"{name} skipped ({why})" for name, why in result["skipped"].items()]
+    present: dict[tuple[str, str], set] = {}
+    for row in result["rows"]:
+        present.setdefault((row["robot"], row["method"]), set()).add(row["impl"])
+    absent: dict[tuple[str, str], list[str]] = {}
+    for (robot, method), impls in present.items():
+        if "linmpc-python-casadi" in impls:          # the peers were run for this robot
+            for impl in IMPLS:
+                if impl not in impls:
+                    absent.setdefault((robot, impl), []).append(method)
+    reasons += [f"no {impl} rows for {robot} {', '.join(methods)}"
+                for (robot, impl), methods in absent.items()]
+    return reasons
 
 
 def _ints(ctx, param, value):
@@ -609,7 +626,14 @@ def _ints(ctx, param, value):
 @click.option("--work", type=click.Path(file_okay=False, path_type=Path), default=BENCH_DIR,
               show_default=True, help="Generated libraries and chain robots, kept between runs.")
 def bench_command(robots, chain_sizes, json_file, out, repeats, peer_steps, tests, duration, work):
-    """Time every method's step (generated C, Python, peers) on recorded closed-loop data."""
+    """Time every method's step (generated C, Python, peers) on recorded closed-loop data.
+
+    Exits with status 1, what is missing on one line, if a robot was skipped or a peer could not
+    run (the progress lines on stderr say why); the results it has are written first.
+    """
     settings = BenchSettings(repeats=repeats, peer_steps=peer_steps, tests=tests, duration=duration)
-    run_bench([r for r in robots.split(",") if r.strip()], chain_sizes, settings, out, json_file,
-              work=work)
+    result = run_bench([r for r in robots.split(",") if r.strip()], chain_sizes, settings, out,
+                       json_file, work=work)
+    reasons = missing(result)
+    if reasons:
+        raise click.ClickException("incomplete benchmark: " + "; ".join(reasons))

@@ -4,16 +4,13 @@ Each study or tool lives in its own module and registers one click command here.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
 import numpy as np
 
-from .cli_types import FINITE, POSITIVE, ROBOT
+from .cli_types import FINITE, POSITIVE, ROBOT, progress
 from .robot import available_robots, load_robot
-
-
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -57,20 +54,24 @@ def info_command(robot):
               help="Step added to every joint's desired angle (impedance) or held equilibrium input.")
 @click.option("--duration", type=POSITIVE, default=2.0,
               show_default=True, help="Simulated time, s.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="PNG of each joint's angle against time, with the pose the input holds.")
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write the sampled response (times, joint angles and velocities, the held "
+                   "input, the target pose) here.")
 def simulate_command(robot, step_deg, duration, plot_file, json_file):
     """Open-loop step response of the nonlinear plant under a constant input."""
-    from .open_loop import step_response, plot_step_response
+    from .open_loop import plot_step_response, step_response, step_response_json
+    from .studies.output import write_json
     result = step_response(robot, step_deg, duration)
     final = np.rad2deg(result["q"][-1])
     click.echo(f"{robot.name}: final joint angles (deg) {np.array2string(final, precision=2)}")
     if json_file:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps({k: np.asarray(v).tolist() for k, v in result.items()}))
+        write_json(json_file, step_response_json(robot, result))
+        progress(f"wrote {json_file}")
     if plot_file:
         plot_step_response(robot, result, plot_file)
-        click.echo(f"wrote {plot_file}")
+        progress(f"wrote {plot_file}")
 
 
 @cli.command("demo")
@@ -79,7 +80,8 @@ def simulate_command(robot, step_deg, duration, plot_file, json_file):
 def demo_command(out):
     """Run the study and write results/ (report, figures, JSON)."""
     from .demo import run_demo
-    run_demo(out)
+    report = run_demo(out, progress=progress)
+    click.echo(f"wrote {report}")
 
 
 # Each study or tool is its own module with one click command.

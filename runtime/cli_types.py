@@ -1,5 +1,5 @@
-"""Click parameter types shared by the ``linmpc`` commands (kept apart from cli.py so that a
-command module can be imported on its own)."""
+"""Click parameter types and the progress stream shared by the ``linmpc`` commands (kept apart
+from cli.py so that a command module can be imported on its own)."""
 from __future__ import annotations
 
 import math
@@ -50,6 +50,12 @@ def parse_methods(text: str, allowed, offered: str = "choose from") -> list[str]
         raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
                                  f"{offered} {', '.join(allowed)}", param_hint="'--methods'")
     return methods
+
+
+def progress(line: str) -> None:
+    """Progress, logs and "wrote FILE" go to stderr: stdout carries only results (tables), so
+    `linmpc steps baxter > table.md` keeps the table alone."""
+    click.echo(line, err=True)
 
 
 ROBOT = RobotType()

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Callable
 
-import click
 import numpy as np
 
 from .controller import generated_is_current
@@ -135,10 +135,10 @@ def _seven_dof_findings(result: dict, three_dof: dict) -> list[str]:
     return lines
 
 
-def step_study(robot, out: Path, name: str, title: str | None = None) -> dict:
+def step_study(robot, out: Path, name: str, title: str | None = None, progress=None) -> dict:
     """Every method on the robot's step tests: ``<name>.json`` and, with a title, ``<name>.png``."""
     tests = step_tests(robot)
-    runs = run_steps(robot, METHODS, tests, progress=click.echo)
+    runs = run_steps(robot, METHODS, tests, progress=progress)
     result = steps_result(robot, runs, tests)
     write_json(out / f"{name}.json", result)
     if title:
@@ -146,11 +146,12 @@ def step_study(robot, out: Path, name: str, title: str | None = None) -> dict:
     return result
 
 
-def run_demo(out: Path) -> None:
+def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None) -> Path:
+    """Every study into ``out``; returns the report's path."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    say = click.echo
+    say = progress
 
     def stamp(message):
         say(f"[demo {time.perf_counter() - started:5.0f} s] {message}")
@@ -186,9 +187,9 @@ def run_demo(out: Path) -> None:
     stamp("step tests: baxter (Table I, Fig. 4)")
     baxter = load_robot("baxter")      # unbounded qdes, as in the paper (its robot file says why)
     tests = step_tests(baxter)
-    baxter_result = step_study(baxter, out, "steps_baxter", "baxter: MPC on three links (Fig. 4 step)")
+    baxter_result = step_study(baxter, out, "steps_baxter", "baxter: MPC on three links (Fig. 4 step)", progress=say)
     stamp("step tests: baxter with the URDF effort limit")
-    bounded_result = step_study(with_input_bounds(baxter, "effort"), out, "steps_baxter_effort_bounded")
+    bounded_result = step_study(with_input_bounds(baxter, "effort"), out, "steps_baxter_effort_bounded", progress=say)
     report += ["## Baxter step tests (Sec. VI, Table I, Fig. 4)", "",
                "Mean over the four step tests: " + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})"
                                                           for t in tests) + ".",
@@ -216,7 +217,7 @@ def run_demo(out: Path) -> None:
 
     stamp("Nightcrawler (Sec. VIII-B, Fig. 8)")
     nc = load_robot("nightcrawler")
-    nc_result = step_study(nc, out, "nightcrawler", "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)")
+    nc_result = step_study(nc, out, "nightcrawler", "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)", progress=say)
     report += ["## Nightcrawler (Sec. VIII-B, Fig. 8)", "",
                "Stand-in parameters (robots/nightcrawler/robot.toml); mean over four step tests, the first "
                "Fig. 8's 30/20/30 deg.", "",
@@ -225,7 +226,7 @@ def run_demo(out: Path) -> None:
 
     stamp("7 DoF: baxter7 (Sec. VIII-A)")
     b7 = load_robot("baxter7")
-    b7_result = step_study(b7, out, "steps_baxter7", "baxter7: all seven joints stepping 20 deg")
+    b7_result = step_study(b7, out, "steps_baxter7", "baxter7: all seven joints stepping 20 deg", progress=say)
     report += ["## 7-DoF Baxter (Sec. VIII-A)", "",
                metrics_table([(METHOD_LABELS[m], s) for m, s in b7_result["methods"].items()], b7.joint_names),
                "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
@@ -235,4 +236,4 @@ def run_demo(out: Path) -> None:
                              ("nightcrawler", nc_result), ("baxter7", b7_result)]),
                "", f"The whole demo took {time.perf_counter() - started:.0f} s.", ""]
     (out / "report.md").write_text("\n".join(report))
-    stamp(f"wrote {out / 'report.md'}")
+    return out / "report.md"

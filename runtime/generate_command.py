@@ -55,8 +55,7 @@ NATIVE_FLAGS = "-march=native"
 def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bool = False,
                    methods=None, native: bool = False):
     """Generate and build the robot's library (default problems: ``methods``, default every
-    method, as the robot file configures them); returns (folder, problems). ImportError if the
-    MPC problems cannot be built."""
+    method, as the robot file configures them); returns (folder, problems)."""
     from linmpc.codegen.generate import generate
     from linmpc.codegen.mpc import build_problems
 
@@ -71,9 +70,10 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
 
 @click.command("generate")
 @click.argument("robot", type=ROBOT)
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Parent folder of the generated <robot>/ folder  [default: $LINMPC_GENERATED_DIR, "
-                   "else generated/ in a checkout, else ~/.cache/linmpc/generated]")
+@click.option("--generated-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder to write the generated <robot>/ folder into  [default: "
+                   "$LINMPC_GENERATED_DIR, else generated/ in a checkout, else "
+                   "~/.cache/linmpc/generated]")
 @click.option("--timing", is_flag=True,
               help="Also emit the linearization and discretization alone (as `linmpc bench` does).")
 @click.option("--methods", default=",".join(METHODS), show_default=True,
@@ -87,7 +87,7 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
 @click.option("--native", is_flag=True,
               help=f"Compile for this machine's CPU ({NATIVE_FLAGS}): faster, but the library "
                    "then runs only on CPUs with the same instruction set.")
-def generate_command(robot, out, timing, methods, solver, native):
+def generate_command(robot, generated_dir, timing, methods, solver, native):
     """Generate and build the robot's controllers as C: CasADi's C, each method's QP solver
     (DAQP or OSQP), a C API, a CMake package and a pkg-config file."""
     from linmpc.codegen.build import BuildError, built_files
@@ -98,12 +98,8 @@ def generate_command(robot, out, timing, methods, solver, native):
     if solver is not None:
         robot = robot.with_mpc(solver=solver)
     try:
-        folder, problems = generate_robot(robot, out_dir=out, timing=timing, methods=methods,
-                                          native=native)
-    except ImportError as err:
-        raise click.ClickException(
-            f"cannot build the MPC problems: linmpc.codegen.mpc.build_problems is not available "
-            f"({err})") from None
+        folder, problems = generate_robot(robot, out_dir=generated_dir, timing=timing,
+                                          methods=methods, native=native)
     except (BuildError, GenerationError, ValueError) as err:
         raise click.ClickException(str(err)) from None
     shared, static, example = built_files(folder, robot.name)

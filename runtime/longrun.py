@@ -9,7 +9,6 @@ controller that leaks or slows down over time shows it here.
 """
 from __future__ import annotations
 
-import json
 import resource
 import time
 from pathlib import Path
@@ -17,9 +16,11 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .cli_types import ROBOT, parse_methods
+from .cli_types import ROBOT, parse_methods, progress
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .plant import Plant
+from .studies.metrics import MAX_HELD_FRACTION
+from .studies.output import write_json
 
 GOAL_PERIOD_S = (1.0, 2.0)
 GOAL_MARGIN = 0.1         # of each joint's range, on each side
@@ -110,8 +111,22 @@ def run_longrun(robot, methods, steps: int, seed: int = 0, folder: Path | None =
                 progress=None) -> dict:
     # Every controller is loaded (and its manifest checked) before the first long loop starts.
     controllers = [CompiledMpc(robot, m, folder) for m in methods]
-    return {"robot": robot.name, "dt": robot.dt, "steps": steps, "seed": seed,
+    return {"robot": robot.name, "dt_s": robot.dt, "steps": steps, "seed": seed,
             "methods": {c.method: run_method(robot, c, steps, seed, progress) for c in controllers}}
+
+
+def failures(result: dict) -> list[str]:
+    """Why a long run fails, one phrase per failing method: non-finite inputs or states, or more
+    than MAX_HELD_FRACTION of its steps held."""
+    reasons = []
+    for method, r in result["methods"].items():
+        if r["nonfinite_inputs"] or r["nonfinite_states"]:
+            reasons.append(f"{method} had {r['nonfinite_inputs']} non-finite inputs and "
+                           f"{r['nonfinite_states']} non-finite states")
+        if r["held"] > MAX_HELD_FRACTION * r["steps"]:
+            reasons.append(f"{method} held its last input (failed solve) on {r['held']} of "
+                           f"{r['steps']} steps (more than {100 * MAX_HELD_FRACTION:g} %)")
+    return reasons
 
 
 def summary_lines(result: dict) -> list[str]:
@@ -138,27 +153,29 @@ def summary_lines(result: dict) -> list[str]:
               help="Comma-separated methods  [default: every method of the generated library]")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the random goals.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Parent folder of the generated <robot>/ folder  [default: generated/ in the repository]")
+@click.option("--generated-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder holding the generated <robot>/ folder (as `linmpc generate "
+                   "--generated-dir` wrote it)  [default: as `linmpc generate`'s]")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Write the figures here.")
-def longrun_command(robot, steps, methods, seed, out, json_file):
+def longrun_command(robot, steps, methods, seed, generated_dir, json_file):
     """Long closed loop of the generated C controllers against the plant: holds, NaN, memory, slowdown.
 
-    Exits with status 1 if any input or state was not finite.
+    Exits with status 1, the reason on one line, if any input or state was not finite or a
+    method held its last input (a failed solve) on more than 1 % of its steps.
     """
-    folder = out / robot.name if out is not None else None
+    folder = generated_dir / robot.name if generated_dir is not None else None
     try:
         available = list(CompiledLibrary(robot, folder).manifest["methods"])
     except GeneratedCodeError as err:
         raise click.ClickException(str(err)) from None
     chosen = available if methods is None else parse_methods(methods, available, "the generated library has")
-    result = run_longrun(robot, chosen, steps, seed, folder, progress=click.echo)
+    result = run_longrun(robot, chosen, steps, seed, folder, progress=progress)
     for line in summary_lines(result):
         click.echo(line)
     if json_file:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps(result, indent=1) + "\n")
-        click.echo(f"wrote {json_file}")
-    if any(r["nonfinite_inputs"] or r["nonfinite_states"] for r in result["methods"].values()):
-        raise SystemExit(1)
+        write_json(json_file, result)
+        progress(f"wrote {json_file}")
+    reasons = failures(result)
+    if reasons:
+        raise click.ClickException(f"{robot.name}: " + "; ".join(reasons))

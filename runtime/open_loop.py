@@ -26,6 +26,14 @@ def step_response(robot: Robot, step_deg: float, duration: float) -> dict:
             "u": u, "target": target}
 
 
+def step_response_json(robot: Robot, result: dict) -> dict:
+    """The response as JSON, units in the keys."""
+    from .studies.output import input_key
+    return {"robot": robot.name, "dt_s": robot.dt, "joint_names": robot.joint_names,
+            "t_s": result["t"], "q_rad": result["q"], "qd_rad_per_s": result["qd"],
+            input_key(robot): result["u"], "target_rad": result["target"]}
+
+
 def plot_step_response(robot: Robot, result: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")

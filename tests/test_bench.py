@@ -1,4 +1,5 @@
 """`linmpc bench` smoke test (tiny sizes, baxter) and the step's per-phase times; no timing claims."""
+import importlib.util
 import json
 import math
 
@@ -19,7 +20,15 @@ def bench(tmp_path_factory):
         "bench", "--robots", "baxter", "--chain", "", "--out", str(root / "results"),
         "--work", str(root / "work"), "--repeats", "1", "--peer-steps", "4", "--tests", "1",
         "--duration", "0.03"])
-    assert result.exit_code == 0, result.output
+    # every row there is, or a non-zero status that names the missing ones on one line: here only
+    # CVXPY can be missing (an optional dependency, `pip install .[bench]`)
+    if importlib.util.find_spec("cvxpy") is None:
+        assert result.exit_code == 1, result.output
+        assert result.stderr.strip().splitlines()[-1] == \
+            "Error: incomplete benchmark: no cvxpy rows for baxter ts, fs, ct"
+    else:
+        assert result.exit_code == 0, result.output
+    assert "rows for" not in result.stdout and "C driver" in result.stderr
     return root, json.loads((root / "results" / "bench.json").read_text())
 
 

@@ -1,6 +1,8 @@
 """The linmpc command line: commands run and bad arguments get named errors."""
 import json
 
+import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from linmpc.runtime.cli import cli
@@ -18,8 +20,14 @@ def test_simulate_writes_json_and_plot(tmp_path):
                                       "--json", str(tmp_path / "s.json"),
                                       "--plot", str(tmp_path / "s.png")])
     assert result.exit_code == 0, result.output
+    # the result on stdout, what was written on stderr
+    assert result.stdout.startswith("baxter: final joint angles (deg)") and "wrote" not in result.stdout
+    assert f"wrote {tmp_path / 's.json'}" in result.stderr
     data = json.loads((tmp_path / "s.json").read_text())
-    assert len(data["t"]) == len(data["q"]) == 151
+    assert len(data["t_s"]) == len(data["q_rad"]) == len(data["qd_rad_per_s"]) == 151
+    assert data["dt_s"] == pytest.approx(1 / 300) and len(data["input_rad"]) == 3
+    # the held qdes is the start pose stepped 20 deg on every joint
+    np.testing.assert_allclose(data["target_rad"], np.array(data["q_rad"][0]) + np.deg2rad(20))
     assert (tmp_path / "s.png").stat().st_size > 10_000
 
 
@@ -33,3 +41,35 @@ def test_bad_duration():
     result = CliRunner().invoke(cli, ["simulate", "baxter", "--duration", "-1"])
     assert result.exit_code == 2
     assert "duration" in result.output
+
+
+# --- streams and exit status of the closed-loop study ---------------------------------------
+
+def test_steps_prints_results_on_stdout_progress_on_stderr_and_succeeds(tmp_path):
+    """The success path: CT reaches every goal of baxter's four tests within 1 s."""
+    result = CliRunner().invoke(cli, ["steps", "baxter", "--methods", "ct", "--duration", "1.0",
+                                      "--json", str(tmp_path / "t.json")])
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert lines[0] == "baxter: mean over 4 step tests"
+    assert lines[1].startswith("| method | link | 90% rise (s)")
+    assert any(line.startswith("| baxter | CT-MPC |") for line in lines)
+    assert "test 1/4" not in result.stdout and "wrote" not in result.stdout
+    assert "baxter ct: test 4/4 (larger: 30, 30, 40 deg)" in result.stderr
+    assert f"wrote {tmp_path / 't.json'}" in result.stderr
+    data = json.loads((tmp_path / "t.json").read_text())
+    assert data["dt_s"] == pytest.approx(1 / 300) and data["duration_s"] == pytest.approx(1.0)
+    assert data["joint_names"] == ["right_s0", "right_s1", "right_e0"]
+    assert data["methods"]["ct"]["reached"] == [True] * 4
+
+
+def test_steps_that_miss_a_goal_exit_non_zero_with_the_reason():
+    """0.15 s is too short for any test to settle: the table is printed, the status is 1 and
+    stderr ends with one line naming what failed."""
+    result = CliRunner().invoke(cli, ["steps", "baxter", "--methods", "ct", "--duration", "0.15"])
+    assert result.exit_code == 1
+    assert result.stdout.startswith("baxter: mean over 4 step tests")
+    last = result.stderr.strip().splitlines()[-1]
+    assert last == ("Error: baxter: CT-MPC did not reach 4 of 4 goals within 1 deg over the last "
+                    "0.2 s (paper Fig. 4, Fig. 4's step back, mixed directions, larger: 30, 30, "
+                    "40 deg)")

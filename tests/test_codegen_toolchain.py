@@ -7,7 +7,6 @@ toolchain only sees the QpProblem contract.
 import ctypes
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import osqp
@@ -302,7 +301,7 @@ def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
 
 
 def test_generate_command_with_some_methods(tmp_path):
-    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path), "--methods", "ct"])
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--generated-dir", str(tmp_path), "--methods", "ct"])
     assert result.exit_code == 0, result.output
     manifest = check_manifest(robot("baxter"), tmp_path / "baxter")
     assert manifest["methods"].keys() == {"ct"} and manifest["cpu_flags"] == ""
@@ -312,7 +311,7 @@ def test_generate_command_with_some_methods(tmp_path):
 def test_native_generation_is_an_opt_in_recorded_everywhere(tmp_path):
     """--native compiles for this CPU: the Makefile's and CMake's defaults, the manifest and the
     header say so, and the library runs here."""
-    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path), "--methods",
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--generated-dir", str(tmp_path), "--methods",
                                       "ct", "--native"])
     assert result.exit_code == 0, result.output
     folder = tmp_path / "baxter"
@@ -327,12 +326,8 @@ def test_native_generation_is_an_opt_in_recorded_everywhere(tmp_path):
 
 def test_generate_command(tmp_path, monkeypatch):
     monkeypatch.setattr(linmpc.codegen.mpc, "build_problems", lambda rob, methods: baxter_problems()[:1])
-    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path)])
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--generated-dir", str(tmp_path)])
     assert result.exit_code == 0, result.output
-    assert f"baxter: coupled in {tmp_path / 'baxter'}" in result.output
+    assert f"baxter: coupled in {tmp_path / 'baxter'}" in result.stdout
     assert check_manifest(robot("baxter"), tmp_path / "baxter")["methods"].keys() == {"coupled"}
 
-    monkeypatch.setitem(sys.modules, "linmpc.codegen.mpc", None)   # as if it did not exist
-    result = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path / "none")])
-    assert result.exit_code == 1
-    assert "linmpc.codegen.mpc.build_problems is not available" in result.output

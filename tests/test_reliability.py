@@ -369,10 +369,10 @@ def test_bad_command_line_arguments_are_usage_errors(arguments, message):
 
 def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
     folder, _ = baxter_real
-    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(tmp_path)])
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(tmp_path)])
     assert result.exit_code == 1
     assert "no generated controller for baxter" in result.output and "linmpc generate" in result.output
-    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(folder.parent),
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(folder.parent),
                                       "--methods", "ts,nope"])
     assert result.exit_code == 2
     assert "unknown method(s) nope; the generated library has ct, fs, fs_osqp, ts" in result.output.replace("\n", " ")
@@ -380,11 +380,21 @@ def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
 
 def test_longrun_command_writes_json(baxter_real, tmp_path):
     folder, _ = baxter_real
-    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(folder.parent), "--steps",
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(folder.parent), "--steps",
                                       "20", "--methods", "ct", "--json", str(tmp_path / "r.json")])
     assert result.exit_code == 0, result.output
     assert "baxter ct: 20 steps, 0 held" in result.output
     assert (tmp_path / "r.json").read_text().count('"steps": 20') == 2
+
+
+def test_longrun_command_fails_when_the_solver_fails(faults_folder):
+    """The iteration-capped method holds its input on every step: status 1, the reason on one line."""
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(faults_folder.parent),
+                                      "--steps", "20", "--methods", "capped"])
+    assert result.exit_code == 1, result.output
+    assert result.stdout.startswith("baxter capped: 20 steps, 20 held")
+    assert result.stderr.strip().splitlines()[-1] == \
+        "Error: baxter: capped held its last input (failed solve) on 20 of 20 steps (more than 1 %)"
 
 
 # --- bad input: the Python step APIs ----------------------------------------------------------

@@ -38,8 +38,8 @@ def test_accuracy_json_has_the_required_finite_errors(accuracy_run):
     name, _, data, folder = accuracy_run
     n = robot(name).n_joints
     assert data["robot"] == name
-    assert data["dt"] == pytest.approx(0.005)
-    assert data["horizon"] == 30 and data["horizons"] == 2
+    assert data["dt_s"] == pytest.approx(0.005) and data["duration_s"] == pytest.approx(0.3)
+    assert data["horizon_steps"] == 30 and data["horizon_count"] == 2
     assert set(data["methods"]) == set(METHODS)
     for stats in data["methods"].values():
         for key in ("rms_deg", "max_deg"):
@@ -47,15 +47,35 @@ def test_accuracy_json_has_the_required_finite_errors(accuracy_run):
             assert values.shape == (n,)
             assert np.all(np.isfinite(values)) and np.all(values >= 0)
             assert np.array(stats["per_horizon"][key]).shape == (2, n)
-        assert np.all(np.array(stats["max_deg"]) >= np.array(stats["rms_deg"]))
     assert (folder / "a.png").stat().st_size > 10_000
     assert (folder / "a_horizons.png").stat().st_size > 10_000
+
+
+# baxter's errors (deg, per joint) of `linmpc accuracy baxter --duration 0.3`, measured on this
+# commit's code (two horizons of 30 x 5 ms after the 20 deg step): a change of the models, the
+# plant or the study moves them out of these 5 % bands.
+BAXTER_RMS_DEG = {"ts": [0.0694, 0.0620, 0.0441], "fs": [0.1759, 0.1600, 0.3910],
+                  "ct": [0.4284, 0.1506, 0.2154]}
+BAXTER_MAX_DEG = {"ts": [0.1767, 0.1728, 0.1442], "fs": [0.5922, 0.4612, 1.3085],
+                  "ct": [1.3957, 0.4363, 0.7189]}
+
+
+def test_accuracy_reproduces_the_measured_errors_and_the_papers_verdict(accuracy_run):
+    """TS predicts best (mean RMS error over the joints), as in the paper's Sec. V, on every
+    paper robot; baxter's errors are the pinned ones."""
+    name, _, data, _ = accuracy_run
+    mean_rms = {m: float(np.mean(s["rms_deg"])) for m, s in data["methods"].items()}
+    assert min(mean_rms, key=mean_rms.get) == "ts", mean_rms
+    if name == "baxter":
+        for method, stats in data["methods"].items():
+            np.testing.assert_allclose(stats["rms_deg"], BAXTER_RMS_DEG[method], rtol=0.05)
+            np.testing.assert_allclose(stats["max_deg"], BAXTER_MAX_DEG[method], rtol=0.05)
 
 
 def test_prediction_error_grows_with_horizon_length(accuracy_run):
     _, _, data, _ = accuracy_run
     sweep = data["horizon_sweep"]
-    short, long = sweep["steps"].index(5), sweep["steps"].index(60)
+    short, long = sweep["horizon_steps"].index(5), sweep["horizon_steps"].index(60)
     for method, stats in sweep["methods"].items():
         rms = [np.sqrt(np.mean(np.square(r))) for r in stats["rms_deg"]]
         # Open-loop error of a linear model grows at least quadratically in the lead time.

@@ -16,9 +16,9 @@ from linmpc.codegen.linearization import METHODS
 from linmpc.codegen.mpc import MpcSettings, _blocked_inputs
 from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSolver
 from linmpc.runtime.plant import Plant
-from linmpc.runtime.studies.closed_loop import run_closed_loop
-from linmpc.runtime.studies.metrics import step_metrics
-from linmpc.runtime.studies.steps import step_tests, summarize
+from linmpc.runtime.studies.closed_loop import ClosedLoopRun, run_closed_loop
+from linmpc.runtime.studies.metrics import step_metrics, within_over_last
+from linmpc.runtime.studies.steps import failures, step_tests, steps_result, summarize
 
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
 # (Fig. 4 for the Baxters, Fig. 8 for Nightcrawler).
@@ -139,6 +139,37 @@ def test_metrics_of_a_first_order_step_and_of_a_response_that_never_arrives():
         step_metrics(t, np.zeros_like(t), 0.1, 0.1)
 
 
+def synthetic_run(t, q, q_goal, diverged=False):
+    n = q.shape[1]
+    return ClosedLoopRun(robot="baxter", method="ct", dt=t[1] - t[0], q_start=np.zeros(n),
+                         q_goal=q_goal, t=t, q=q, qd=np.gradient(q, t, axis=0),
+                         u=q[:-1], status=["solved"] * (len(t) - 1), ok=np.ones(len(t) - 1, bool),
+                         iterations=np.ones(len(t) - 1), step_time_s=np.full(len(t) - 1, 1e-4),
+                         diverged=diverged, implementation={"backend": "python", "solver": "osqp"})
+
+
+def test_an_arm_oscillating_about_the_goal_has_not_reached_it():
+    """+-2 deg at 6 Hz about the goal, the run ending as the oscillation passes through it (final
+    error 0): not reached. The same run decaying to 0.5 deg over its last 0.2 s is."""
+    dt = 1 / 300
+    t = np.arange(0, 1.0 + dt / 2, dt)
+    goal = np.deg2rad([20.0, -30.0, 70.0])
+    phase = 2 * np.pi * 6.0 * (t - t[-1])               # sin(phase) = 0 at the last sample
+    oscillating = goal + np.deg2rad(2.0) * np.sin(phase)[:, None]
+    run = synthetic_run(t, oscillating, goal)
+    assert np.max(run.final_error_deg()) < 1e-9        # the old test (final error only) passed it
+    assert not run.reached()
+    assert run.reached(tolerance_deg=2.01)             # within 2 deg it does stay
+    decaying = goal + np.deg2rad(2.0) * np.sin(phase)[:, None] * np.exp(-(t / 0.1))[:, None]
+    assert synthetic_run(t, decaying, goal).reached()
+    # one sample 1.1 deg off in the last 0.2 s is enough to fail; the same sample earlier is not
+    late, early = decaying.copy(), decaying.copy()
+    late[-30, 1] += np.deg2rad(1.1)
+    early[-90, 1] += np.deg2rad(1.1)
+    assert not within_over_last(t, late, goal, 1.0) and within_over_last(t, early, goal, 1.0)
+    assert not synthetic_run(t, decaying, goal, diverged=True).reached()
+
+
 # --- solver failures --------------------------------------------------------------------------
 
 def with_osqp_settings(r, **settings):
@@ -160,6 +191,9 @@ def test_unconverged_solves_are_reported_and_the_last_safe_input_held(method):
     # no solution was ever usable: the input holding the start pose stays applied
     hold = r.equilibrium(test.start)[1]
     np.testing.assert_array_equal(run.u, np.tile(hold, (len(run.u), 1)))
+    # and the study calls it a failure, naming the method and the count
+    reasons = failures(steps_result(r, {method: [run]}, [test]))
+    assert f"{method.upper()}-MPC's solver failed on 15 of 15 steps (more than 1 %)" in reasons
 
 
 @pytest.mark.parametrize("method", ["fs", "ct"])

@@ -19,6 +19,7 @@ from linmpc.codegen.linearization import METHODS, Linearization, make_linearizat
 
 from ..plant import Plant
 from ..robot import Robot
+from .output import input_key
 
 PAPER_DT = 0.005          # s per prediction step (Fig. 3)
 PAPER_HORIZON = 30        # steps per prediction horizon (Fig. 3)
@@ -104,17 +105,17 @@ class AccuracyStudy:
         sweep_lengths = sorted(self.sweep)
         return {
             "robot": robot.name,
-            "dt": robot.dt,
-            "horizon": self.horizon,
-            "horizons": self.horizon_count,
-            "duration": float(self.t[-1]),
+            "dt_s": robot.dt,
+            "horizon_steps": self.horizon,
+            "horizon_count": self.horizon_count,
+            "duration_s": float(self.t[-1]),
             "step_deg": self.step_deg,
             "joint_names": robot.joint_names,
-            "input": self.u.tolist(),
+            input_key(robot): self.u.tolist(),
             "horizon_start_s": [float(self.t[j * self.horizon]) for j in range(self.horizon_count)],
             "methods": {m: summarize(e) for m, e in self.errors.items()},
             "horizon_sweep": {
-                "steps": sweep_lengths,
+                "horizon_steps": sweep_lengths,
                 "methods": {m: {key: [summarize(self.sweep[h][m])[key] for h in sweep_lengths]
                                 for key in ("rms_deg", "max_deg")}
                             for m in self.errors},
@@ -168,7 +169,7 @@ def run_accuracy_study(robot: Robot, horizon: int = PAPER_HORIZON, dt: float | N
 def format_table(result: dict) -> str:
     """Per method and joint: RMS / max error of each horizon and overall, like the paper's tables."""
     starts = result["horizon_start_s"]
-    dt, horizon = result["dt"], result["horizon"]
+    dt, horizon = result["dt_s"], result["horizon_steps"]
     names = result["joint_names"]
     width = max(12, *(len(n) for n in names))
     cells = [f"{s:.3f}-{s + horizon * dt:.3f} s" for s in starts] + ["overall"]
@@ -184,7 +185,7 @@ def format_table(result: dict) -> str:
             lines.append(f"{label:6s} {name:{width}s} " + " ".join(f"{c:>15s}" for c in row))
     sweep = result["horizon_sweep"]
     lines += ["", "RMS error over all joints (deg) against horizon length (steps):",
-              f"{'method':6s} " + " ".join(f"{h:>7d}" for h in sweep["steps"])]
+              f"{'method':6s} " + " ".join(f"{h:>7d}" for h in sweep["horizon_steps"])]
     for method, stats in sweep["methods"].items():
         overall = [np.sqrt(np.mean(np.square(r))) for r in stats["rms_deg"]]
         lines.append(f"{method.upper():6s} " + " ".join(f"{v:7.3f}" for v in overall))
@@ -228,7 +229,7 @@ def plot_horizon_sweep(result: dict, path: Path) -> None:
     """RMS (solid) and max (dashed) error over all joints against horizon length, per method."""
     plt = _pyplot()
     sweep = result["horizon_sweep"]
-    steps = np.array(sweep["steps"])
+    steps = np.array(sweep["horizon_steps"])
     fig, ax = plt.subplots(figsize=(6, 4))
     for method, stats in sweep["methods"].items():
         color, label = METHOD_STYLE.get(method, (None, method.upper()))
@@ -236,9 +237,9 @@ def plot_horizon_sweep(result: dict, path: Path) -> None:
         worst = [max(m) for m in stats["max_deg"]]
         ax.plot(steps, rms, "o-", color=color, label=f"{label} RMS")
         ax.plot(steps, worst, "s--", color=color, label=f"{label} max", alpha=0.7)
-    ax.axvline(result["horizon"], color="0.7", lw=0.8)
+    ax.axvline(result["horizon_steps"], color="0.7", lw=0.8)
     ax.set_yscale("log")
-    ax.set_xlabel(f"horizon length (steps of {result['dt']:g} s)")
+    ax.set_xlabel(f"horizon length (steps of {result['dt_s']:g} s)")
     ax.set_ylabel("prediction error in q (deg)")
     ax.set_title(f"{result['robot']}: error growth with horizon length")
     ax.grid(True, which="both", alpha=0.3)

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..controller import Controller
 from ..plant import Plant
-from .metrics import StepMetrics, step_metrics
+from .metrics import REACHED_DEG, WINDOW_S, StepMetrics, step_metrics, within_over_last
 
 # A run stops early once a joint is this far from its goal: the loop has diverged, and
 # simulating a spinning arm further only costs time.
@@ -45,6 +45,12 @@ class ClosedLoopRun:
 
     def metrics(self) -> StepMetrics:
         return step_metrics(self.t, self.q, self.q_start, self.q_goal)
+
+    def reached(self, tolerance_deg: float = REACHED_DEG, window_s: float = WINDOW_S) -> bool:
+        """Came to rest at the goal: not diverged, every joint within tolerance_deg of it over
+        the last window_s of the run."""
+        return not self.diverged and within_over_last(self.t, self.q, self.q_goal, tolerance_deg,
+                                                      window_s)
 
     def final_error_deg(self) -> np.ndarray:
         return np.rad2deg(np.abs(self.q_goal - self.q[-1]))

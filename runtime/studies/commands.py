@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from ..cli_types import POSITIVE, ROBOT
+from ..cli_types import POSITIVE, ROBOT, progress
 from . import accuracy, jacobians
 from .output import write_json
 
@@ -27,30 +27,31 @@ def accuracy_command(robot, json_file, plot_file, horizon, dt, duration):
     """Prediction error of TS, FS and CT against the nonlinear plant after a step (Sec. V, Fig. 3)."""
     try:
         study = accuracy.run_accuracy_study(robot, horizon=horizon, dt=dt, duration=duration,
-                                            progress=click.echo)
+                                            progress=progress)
     except ValueError as err:
         raise click.UsageError(str(err)) from None
     result = study.to_json()
     click.echo(accuracy.format_table(result))
     if json_file:
         write_json(json_file, result)
-        click.echo(f"wrote {json_file}")
+        progress(f"wrote {json_file}")
     if plot_file:
         accuracy.plot_predictions(study, plot_file)
         sweep_file = accuracy.horizon_plot_path(plot_file)
         accuracy.plot_horizon_sweep(result, sweep_file)
-        click.echo(f"wrote {plot_file} and {sweep_file}")
+        progress(f"wrote {plot_file} and {sweep_file}")
 
 
 @click.command("jacobians")
 @click.argument("robot", type=ROBOT)
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write the errors, operation counts and evaluation times per Jacobian here.")
 @click.option("--samples", type=click.IntRange(min=1), default=jacobians.DEFAULT_SAMPLES,
               show_default=True, help="Random states to compare the Jacobians at.")
 def jacobians_command(robot, json_file, samples):
     """Forward and central differences against the exact TS Jacobian: error and cost."""
-    result = jacobians.run_jacobian_study(robot, samples=samples, progress=click.echo)
+    result = jacobians.run_jacobian_study(robot, samples=samples, progress=progress)
     click.echo(jacobians.format_table(result))
     if json_file:
         write_json(json_file, result)
-        click.echo(f"wrote {json_file}")
+        progress(f"wrote {json_file}")

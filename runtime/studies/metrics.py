@@ -10,6 +10,9 @@ Definitions (the paper names the metrics but does not define them; these are the
 - steady-state error: |q_goal - q| at the end of the response, in degrees.
 
 A metric that does not exist in the response (never reached 90%, never settled) is NaN.
+
+Reaching a goal is judged over the end of the run, not at its last sample: a joint oscillating
++-2 deg about the goal passes within 0.1 deg of it twice a period (``within_over_last``).
 """
 from __future__ import annotations
 
@@ -20,6 +23,13 @@ import numpy as np
 RISE_FRACTION = 0.9
 SETTLING_BAND = 0.05
 METRIC_NAMES = ("rise_s", "settle_s", "overshoot_pct", "sse_deg")
+# A run has reached its goal when every joint stays this close to it over the run's last
+# WINDOW_S (the whole run if shorter).
+REACHED_DEG = 1.0
+WINDOW_S = 0.2
+# A controller that held its last input (a failed solve) on more than this fraction of a run's
+# steps has failed the run, whatever its metrics.
+MAX_HELD_FRACTION = 0.01
 
 
 @dataclass(frozen=True)
@@ -82,3 +92,12 @@ def step_metrics(t, q, q_start, q_goal) -> StepMetrics:
     overshoot = 100.0 * np.maximum(0.0, progress.max(axis=0) - 1.0)
     sse = np.rad2deg(np.abs(q_goal - q[-1]))
     return StepMetrics(rise, settle, overshoot, sse)
+
+
+def within_over_last(t, q, q_goal, tolerance_deg: float, window_s: float = WINDOW_S) -> bool:
+    """True if every joint of q (samples x joints, rad) stays within tolerance_deg of q_goal at
+    every sample of the last window_s seconds of t; False for any non-finite sample there."""
+    t = np.asarray(t, dtype=float)
+    window = t >= t[-1] - window_s
+    error_deg = np.rad2deg(np.abs(np.asarray(q, dtype=float)[window] - np.asarray(q_goal, dtype=float)))
+    return bool(np.all(np.isfinite(error_deg)) and np.max(error_deg) <= tolerance_deg)

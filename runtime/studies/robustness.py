@@ -8,7 +8,7 @@ the Kd test triples the controller's Kd. Each variant runs the robot's four step
 (runtime/studies/steps.py) against the unchanged nominal plant.
 
 Stable: in every test the arm stays bounded (never pi rad from its goal) and spends the last
-0.2 s within STABLE_DEG of the goal on every joint, i.e. it has come to rest near the goal
+WINDOW_S (0.2 s) within STABLE_DEG of the goal on every joint, i.e. it has come to rest near the goal
 rather than diverging or oscillating.
 """
 from __future__ import annotations
@@ -18,8 +18,10 @@ from pathlib import Path
 import click
 import numpy as np
 
+from ..cli_types import progress
 from ..robot import Robot
 
+from .metrics import WINDOW_S
 from .output import write_json
 from .steps import (METHOD_LABELS, closed_loop_arguments, metrics_table, plot_responses, run_steps,
                     step_tests, steps_result, with_input_bounds)
@@ -27,7 +29,6 @@ from .steps import (METHOD_LABELS, closed_loop_arguments, metrics_table, plot_re
 INERTIA_SCALES = (0.25, 0.5, 1.0, 1.5, 2.0)
 KD_FACTOR = 3.0
 STABLE_DEG = 2.0
-STABLE_WINDOW_S = 0.2
 
 
 def variants(robot: Robot) -> list[tuple[str, str, Robot]]:
@@ -41,16 +42,14 @@ def variants(robot: Robot) -> list[tuple[str, str, Robot]]:
 
 
 def is_stable(run) -> bool:
-    window = run.t >= run.t[-1] - STABLE_WINDOW_S
-    error = np.rad2deg(np.abs(run.q[window] - run.q_goal))
-    return (not run.diverged) and bool(np.all(np.isfinite(error))) and bool(np.max(error) <= STABLE_DEG)
+    return run.reached(STABLE_DEG, WINDOW_S)
 
 
 def run_robustness(robot: Robot, methods, progress=None) -> tuple[dict, dict]:
     """(JSON result, runs per variant and method) over every variant."""
     tests = step_tests(robot)
-    result = {"robot": robot.name, "joints": robot.joint_names, "inertia_scales": list(INERTIA_SCALES),
-              "kd_factor": KD_FACTOR, "stable_deg": STABLE_DEG, "stable_window_s": STABLE_WINDOW_S,
+    result = {"robot": robot.name, "joint_names": robot.joint_names, "inertia_scales": list(INERTIA_SCALES),
+              "kd_factor": KD_FACTOR, "stable_deg": STABLE_DEG, "stable_window_s": WINDOW_S,
               "variants": {}}
     all_runs = {}
     for key, label, model in variants(robot):
@@ -77,7 +76,7 @@ def robustness_tables(result: dict) -> str:
     for v in result["variants"].values():
         blocks.append(f"\n{result['robot']}, controller model with {v['label']} (mean over the step tests):\n")
         blocks.append(metrics_table([(f"{METHOD_LABELS[m]} ({'stable' if s['stable'] else 'unstable'})", s)
-                                     for m, s in v["methods"].items()], result["joints"]))
+                                     for m, s in v["methods"].items()], result["joint_names"]))
     return "\n".join(lines) + "\n" + "\n".join(blocks)
 
 
@@ -131,11 +130,11 @@ def plot_robustness(robot: Robot, all_runs: dict, path: Path) -> Path:
 def robustness_command(robot, methods, input_bounds, json_file, plot_file):
     """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII)."""
     robot = with_input_bounds(robot, input_bounds)
-    result, all_runs = run_robustness(robot, methods, progress=click.echo)
+    result, all_runs = run_robustness(robot, methods, progress=progress)
     click.echo(robustness_tables(result))
     if json_file:
         write_json(json_file, result)
-        click.echo(f"wrote {json_file}")
+        progress(f"wrote {json_file}")
     if plot_file:
         sweep = plot_robustness(robot, all_runs, plot_file)
-        click.echo(f"wrote {plot_file} and {sweep}")
+        progress(f"wrote {plot_file} and {sweep}")

@@ -30,14 +30,12 @@ from linmpc.codegen.mpc import INPUT_BOUNDS
 
 from ..controller import Controller
 from ..plant import Plant
-from ..cli_types import POSITIVE, ROBOT, parse_methods
+from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from ..robot import Robot
 from .output import write_json
 from .closed_loop import ClosedLoopRun, run_closed_loop
-from .metrics import METRIC_NAMES
+from .metrics import MAX_HELD_FRACTION, METRIC_NAMES, REACHED_DEG, WINDOW_S
 
-# A test "reaches" its goal when every joint ends within this many degrees of it.
-REACHED_DEG = 1.0
 METHOD_LABELS = {"ts": "TS-MPC", "fs": "FS-MPC", "ct": "CT-MPC"}
 METRIC_HEADERS = {"rise_s": "90% rise (s)", "settle_s": "±5% settle (s)",
                   "overshoot_pct": "overshoot (%)", "sse_deg": "ss error (deg)"}
@@ -143,10 +141,11 @@ def summarize(runs: list[ClosedLoopRun]) -> dict:
     p99 = float(np.percentile(times, 99))
     summary = {name: np.mean([m[name] for m in per_test], axis=0) for name in METRIC_NAMES}
     summary.update({
-        "reached": [bool(np.all(run.final_error_deg() <= REACHED_DEG)) for run in runs],
+        "reached": [run.reached() for run in runs],
         "final_error_deg": [run.final_error_deg() for run in runs],
         "diverged": [run.diverged for run in runs],
         "solver_failures": [run.failures() for run in runs],
+        "control_steps": [len(run.status) for run in runs],
         # every run of a method has one controller: its backend and solver
         **runs[0].implementation,
         "step_time_ms": {"median": 1e3 * float(np.median(times)), "p99": 1e3 * p99,
@@ -172,12 +171,30 @@ def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Rob
 
 
 def steps_result(robot: Robot, runs: dict[str, list[ClosedLoopRun]], tests: list[StepTest]) -> dict:
-    return {"robot": robot.name, "joints": robot.joint_names, "dt_s": robot.dt,
+    return {"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt,
             "control_rate_robot_hz": 1.0 / robot.dt,
             "duration_s": float(next(iter(runs.values()))[0].t[-1]) if runs else 0.0,
             "tests": [{"start_deg": list(t.start_deg), "goal_deg": list(t.goal_deg), "note": t.note}
                       for t in tests],
             "methods": {method: summarize(method_runs) for method, method_runs in runs.items()}}
+
+
+def failures(result: dict) -> list[str]:
+    """Why a steps result fails, one phrase per method that failed: goals not reached, or its
+    last input held (failed solves) on more than MAX_HELD_FRACTION of its steps."""
+    reasons = []
+    for method, s in result["methods"].items():
+        label = METHOD_LABELS.get(method, method)
+        missed = [test["note"] for test, reached in zip(result["tests"], s["reached"]) if not reached]
+        if missed:
+            reasons.append(f"{label} did not reach {len(missed)} of {len(s['reached'])} goals "
+                           f"within {REACHED_DEG:g} deg over the last {WINDOW_S:g} s "
+                           f"({', '.join(missed)})")
+        held, steps = sum(s["solver_failures"]), sum(s["control_steps"])
+        if held > MAX_HELD_FRACTION * steps:
+            reasons.append(f"{label}'s solver failed on {held} of {steps} steps "
+                           f"(more than {100 * MAX_HELD_FRACTION:g} %)")
+    return reasons
 
 
 # --- output: one table printer, one response plot, JSON --------------------------------------
@@ -203,7 +220,7 @@ def timing_table(results: list[tuple[str, dict]]) -> str:
     """Compute time per control step and the rate it sustains, one row per (robot, method)."""
     headers = ["robot", "method", "backend (solver)", "robot rate (Hz)", "step median (ms)", "step p99 (ms)",
                "step max (ms)", "rate = 1/median (Hz)", "1/p99 (Hz)", "median iterations",
-               "solver failures", "tests reached (≤1 deg)"]
+               "solver failures", f"tests reached (≤{REACHED_DEG:g} deg over the last {WINDOW_S:g} s)"]
     lines = ["| " + " | ".join(headers) + " |", "|---|---|---|" + "---:|" * (len(headers) - 3)]
     for name, result in results:
         for method, s in result["methods"].items():
@@ -269,20 +286,27 @@ def closed_loop_arguments(command):
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Fig. 4-style PNG of the first step test.")
 def steps_command(robot, methods, input_bounds, duration, json_file, plot_file):
-    """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII)."""
+    """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII).
+
+    Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
+    over the last 0.2 s of the test) or its solver fails on more than 1 % of the steps.
+    """
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
-    runs = run_steps(robot, methods, tests, duration, progress=click.echo)
+    runs = run_steps(robot, methods, tests, duration, progress=progress)
     result = steps_result(robot, runs, tests)
-    click.echo(f"\n{robot.name}: mean over {len(tests)} step tests")
+    click.echo(f"{robot.name}: mean over {len(tests)} step tests")
     click.echo(metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()],
                              robot.joint_names))
     click.echo("")
     click.echo(timing_table([(robot.name, result)]))
     if json_file:
         write_json(json_file, result)
-        click.echo(f"wrote {json_file}")
+        progress(f"wrote {json_file}")
     if plot_file:
         plot_responses(robot, {m: r[0] for m, r in runs.items()}, plot_file,
                        f"{robot.name}: closed-loop step ({tests[0].note})")
-        click.echo(f"wrote {plot_file}")
+        progress(f"wrote {plot_file}")
+    reasons = failures(result)
+    if reasons:
+        raise click.ClickException(f"{robot.name}: " + "; ".join(reasons))
