@@ -7,7 +7,6 @@ real method runs DAQP (the condensed default); baxter's library also holds FS in
 on OSQP (method "fs_osqp"), so both solvers run from one library and one process.
 """
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -29,16 +28,15 @@ _generated = {}
 
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
-    """Per robot: (folder, problems, seconds to generate and build)."""
+    """Per robot: (folder, problems by method)."""
     out = tmp_path_factory.mktemp("generated")
     for name in ROBOTS:
-        start = time.perf_counter()
         problems = build_problems(robot(name))
         if name == "baxter":
             sparse = build_problem(robot(name), "fs", "sparse")
             problems.append(dataclasses.replace(sparse, method="fs_osqp"))
         folder = generate(robot(name), problems, out_dir=out)
-        _generated[name] = (folder, {p.method: p for p in problems}, time.perf_counter() - start)
+        _generated[name] = (folder, {p.method: p for p in problems})
     return _generated
 
 
@@ -56,7 +54,7 @@ def near_goal_states(rob, count, seed):
 @pytest.mark.parametrize("name", ROBOTS)
 @pytest.mark.parametrize("method", METHODS)
 def test_generated_qp_data_equal_casadi(generated, name, method):
-    folder, problems, _ = generated[name]
+    folder, problems = generated[name]
     rob = robot(name)
     emitted = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
     reference = problems[method].qp_data
@@ -73,7 +71,7 @@ def test_generated_qp_data_equal_casadi(generated, name, method):
 def test_closed_loop_through_generated_code_matches_python_path(generated, name, method):
     """Same step test through both paths: the trajectories agree to the solver's tolerance,
     each first input agrees with a high-accuracy solution of the same QP, and the goal is reached."""
-    folder, problems, _ = generated[name]
+    folder, problems = generated[name]
     rob = robot(name)
     compiled = Controller(rob, method, backend="compiled", folder=folder)
     python = Controller(rob, method, backend="python")
@@ -106,11 +104,14 @@ def test_closed_loop_through_generated_code_matches_python_path(generated, name,
     assert np.max(np.abs(np.rad2deg(x_c[n:2 * n] - goal))) < 1.0
 
 
-def test_generation_time_is_reported(generated, capsys):
-    with capsys.disabled():
-        for name, (_, _, seconds) in generated.items():
-            print(f"\n  generate + build {name}: {seconds:.1f} s")
-    assert all(seconds > 0 for _, _, seconds in generated.values())
+def test_each_library_holds_every_method_on_its_solver(generated):
+    """The library has exactly the methods asked for, each step on the solver its problem chose
+    (baxter: DAQP for the condensed methods, OSQP for the sparse fs_osqp)."""
+    for name, (folder, problems) in generated.items():
+        assert set(CompiledLibrary(robot(name), folder).manifest["methods"]) == set(problems)
+        for method, problem in problems.items():
+            assert CompiledMpc(robot(name), method, folder).solver == problem.solver, (name, method)
+    assert {p.solver for p in generated["baxter"][1].values()} == {"daqp", "osqp"}
 
 
 def test_changed_mpc_settings_make_the_library_stale(generated):
@@ -119,7 +120,7 @@ def test_changed_mpc_settings_make_the_library_stale(generated):
     import copy
 
     from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError
-    folder, _, _ = generated["baxter"]
+    folder, _ = generated["baxter"]
     changed = copy.copy(robot("baxter"))
     changed.table = copy.deepcopy(changed.table)
     changed.table["mpc"]["input_bounds"] = "effort"
@@ -154,7 +155,7 @@ def test_active_set_steps_equal_a_high_accuracy_solution(generated, name, method
     within 1e-7 of OSQP at 1e-10 (high_accuracy_inputs), on a step test whose bounds are active on some
     steps (Nightcrawler's pressures). 1e-7, not tighter: the reference itself is known to ~1e-8
     on a cost this flat in u."""
-    folder, problems, _ = generated[name]
+    folder, problems = generated[name]
     problem = problems[method]
     if problem.solver != "daqp":
         pytest.skip(f"{name} {method} is solved by {problem.solver}")
@@ -190,7 +191,7 @@ def test_generated_and_python_solvers_take_the_same_iterations(generated):
     """The C step and PythonQpSolver run one algorithm (settings, shifted warm starts): on the
     same closed loop their OSQP iteration counts agree step by step, past the first steps (the
     generated solver starts from the data and scaling of its generation point)."""
-    folder, problems, _ = generated["baxter"]
+    folder, problems = generated["baxter"]
     rob = robot("baxter")
     method = "fs_osqp"
     mpc = CompiledMpc(rob, method, folder)

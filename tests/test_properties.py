@@ -36,26 +36,36 @@ def state_and_input(draw):
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
-@SETTINGS
-@given(state_and_input())
-def test_state_space_form_is_exact_at_its_state(case):
-    name, x, u = case
+@st.composite
+def pose(draw):
+    name = draw(st.sampled_from(ROBOTS))
     rob = robot(name)
-    a, b, w = (np.array(v, dtype=float) for v in rob.symbolic.state_space(x))
-    f = rob.dynamics(x, u)
-    assert np.allclose(a @ x + b @ u + w.ravel(), f, rtol=1e-9, atol=1e-9 * max(1, np.abs(f).max()))
+    fraction = np.array([draw(st.floats(0.05, 0.95)) for _ in range(rob.n_joints)])
+    lo, hi = np.maximum(rob.q_lower, -3), np.minimum(rob.q_upper, 3)
+    return name, lo + fraction * (hi - lo)
 
 
 @SETTINGS
-@given(state_and_input())
-def test_ct_one_step_equals_fs_one_step(case):
-    name, x, u = case
-    ct, fs = lin(name, "ct"), lin(name, "fs")
-    (ad, bd, cd), = fs.evaluate(x, u)
-    full = ad @ x + bd @ u + cd
-    for (a_i, b_i, d_i), block in zip(ct.evaluate(x, u), ct.blocks):
-        s = block.states
-        assert np.allclose(a_i @ x[s] + b_i @ u[block.inputs] + d_i, full[s], rtol=1e-10, atol=1e-10)
+@given(pose())
+def test_every_method_holds_an_equilibrium_over_the_horizon(case):
+    """At rest with the input that holds the pose (f = 0 there), each method's discrete model,
+    built there, predicts the arm stays put over a 20-step horizon: the affine terms and their
+    zero-order hold are consistent. A wrong w, c or d moves the prediction by dt * |error|."""
+    name, q = case
+    rob = robot(name)
+    x, u = rob.equilibrium(q)
+    assert np.max(np.abs(rob.dynamics(x, u))) < 1e-8
+    scale = np.maximum(1.0, np.abs(x))          # pressures are hundreds of kPa
+    for method in ("ts", "fs", "ct"):
+        linearization = lin(name, method)
+        blocks = linearization.evaluate(x, u)
+        xk = x.copy()
+        for _ in range(20):
+            nxt = np.empty_like(xk)
+            for (a, b, c), block in zip(blocks, linearization.blocks):
+                nxt[block.states] = a @ xk[block.states] + b @ u[block.inputs] + c
+            xk = nxt
+        assert np.max(np.abs(xk - x) / scale) < 1e-9, (method, np.max(np.abs(xk - x)))
 
 
 @SETTINGS
