@@ -45,6 +45,7 @@ from .controller import PythonQpSolver, StepResult
 from .generate_command import TIMING_FUNCTIONS
 from .plant import Plant
 from .cli_types import POSITIVE, progress as stderr_progress
+from .studies.style import METHOD_COLORS
 from .robot import load_robot
 
 BENCH_DIR = work_dir("bench")
@@ -468,15 +469,14 @@ def plot_scaling(rows: list[dict], fits: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    colors = {"ts": "tab:blue", "fs": "tab:orange", "ct": "tab:green"}
     for method, fit in fits.items():
         n = np.array(fit["joints"], dtype=float)
-        ax.plot(n, fit["median_us"], "o-", color=colors.get(method),
+        ax.plot(n, fit["median_us"], "o-", color=METHOD_COLORS.get(method),
                 label=f"{method.upper()} linmpc-c (~n^{fit['slope']:.2f})")
         peer = sorted((r["joints"], r["median_us"]) for r in rows if r["method"] == method
                       and r["impl"] == "osqp-python" and r["joints"] in fit["joints"])
         if peer:
-            ax.plot(*zip(*peer), "s--", color=colors.get(method), alpha=0.5,
+            ax.plot(*zip(*peer), "s--", color=METHOD_COLORS.get(method), alpha=0.5,
                     label=f"{method.upper()} osqp-python (solve only)")
     ax.set_xscale("log")
     ax.set_yscale("log")

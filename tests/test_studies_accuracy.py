@@ -27,11 +27,17 @@ def accuracy_run(request, tmp_path_factory):
 def test_accuracy_prints_its_table(accuracy_run):
     name, output, _, _ = accuracy_run
     assert f"{name}: prediction error in q (deg) after a 20 deg step, 2 horizons of 30 steps" in output
-    header = next(line for line in output.splitlines() if line.startswith("method joint"))
-    assert "0.000-0.150 s" in header and "0.150-0.300 s" in header and "overall" in header
     rows = output.splitlines()
+    # Markdown tables (the report pastes them as they are): a header row, then its separator
+    header = rows.index("| method | joint | 0.000-0.150 s | 0.150-0.300 s | overall |")
+    assert rows[header + 1] == "|---|---|---:|---:|---:|"
+    assert rows[header + 2].startswith(f"| TS | {robot(name).joint_names[0]} | ")
+    sweep = rows.index("| method | 5 | 10 | 15 | 20 | 30 | 40 | 50 | 60 |")
     for method in METHODS:
-        assert sum(line.startswith(method.upper() + " ") for line in rows) == 2  # table + sweep
+        # one row per joint in the first table, starting with the method's; one in the sweep's
+        assert sum(line.startswith(f"| {method.upper()} | ") for line in rows) == 2
+        assert any(line.startswith(f"| {method.upper()} | ") for line in rows[sweep:])
+    assert all(line.count("|") == rows[header].count("|") for line in rows[header:header + 2 + 3 * robot(name).n_joints])
 
 
 def test_accuracy_json_has_the_required_finite_errors(accuracy_run):

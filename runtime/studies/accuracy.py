@@ -20,13 +20,13 @@ from linmpc.codegen.linearization import METHODS, Linearization, make_linearizat
 from ..plant import Plant
 from ..robot import Robot
 from .output import input_key
+from .style import METHOD_COLORS, METHOD_NAMES
 
 PAPER_DT = 0.005          # s per prediction step (Fig. 3)
 PAPER_HORIZON = 30        # steps per prediction horizon (Fig. 3)
 STEP_DEG = 20.0
 DEFAULT_DURATION = 0.6    # s: four paper horizons
 SWEEP_HORIZONS = (5, 10, 15, 20, 30, 40, 50, 60)
-METHOD_STYLE = {"ts": ("tab:green", "TS"), "fs": ("tab:red", "FS"), "ct": ("tab:blue", "CT")}
 
 
 def step_input(robot: Robot, step_deg: float = STEP_DEG):
@@ -167,28 +167,29 @@ def run_accuracy_study(robot: Robot, horizon: int = PAPER_HORIZON, dt: float | N
 
 
 def format_table(result: dict) -> str:
-    """Per method and joint: RMS / max error of each horizon and overall, like the paper's tables."""
+    """Markdown: per method and joint, RMS / max error of each horizon and overall, like the
+    paper's tables; then the RMS error over all joints against horizon length."""
     starts = result["horizon_start_s"]
     dt, horizon = result["dt_s"], result["horizon_steps"]
     names = result["joint_names"]
-    width = max(12, *(len(n) for n in names))
     cells = [f"{s:.3f}-{s + horizon * dt:.3f} s" for s in starts] + ["overall"]
     lines = [f"{result['robot']}: prediction error in q (deg) after a {result['step_deg']:g} deg step, "
-             f"{len(starts)} horizons of {horizon} steps x {dt:g} s, RMS / max",
-             f"{'method':6s} {'joint':{width}s} " + " ".join(f"{c:>15s}" for c in cells)]
+             f"{len(starts)} horizons of {horizon} steps x {dt:g} s, RMS / max", "",
+             "| method | joint | " + " | ".join(cells) + " |", "|---|---|" + "---:|" * len(cells)]
     for method, stats in result["methods"].items():
         for i, name in enumerate(names):
-            row = [f"{r[i]:6.3f} / {m[i]:6.3f}" for r, m in
+            row = [f"{r[i]:.3f} / {m[i]:.3f}" for r, m in
                    zip(stats["per_horizon"]["rms_deg"], stats["per_horizon"]["max_deg"])]
-            row.append(f"{stats['rms_deg'][i]:6.3f} / {stats['max_deg'][i]:6.3f}")
-            label = method.upper() if i == 0 else ""
-            lines.append(f"{label:6s} {name:{width}s} " + " ".join(f"{c:>15s}" for c in row))
+            row.append(f"{stats['rms_deg'][i]:.3f} / {stats['max_deg'][i]:.3f}")
+            label = METHOD_NAMES.get(method, method) if i == 0 else ""
+            lines.append(f"| {label} | {name} | " + " | ".join(row) + " |")
     sweep = result["horizon_sweep"]
-    lines += ["", "RMS error over all joints (deg) against horizon length (steps):",
-              f"{'method':6s} " + " ".join(f"{h:>7d}" for h in sweep["horizon_steps"])]
+    lines += ["", "RMS error over all joints (deg) against horizon length (steps):", "",
+              "| method | " + " | ".join(str(h) for h in sweep["horizon_steps"]) + " |",
+              "|---|" + "---:|" * len(sweep["horizon_steps"])]
     for method, stats in sweep["methods"].items():
         overall = [np.sqrt(np.mean(np.square(r))) for r in stats["rms_deg"]]
-        lines.append(f"{method.upper():6s} " + " ".join(f"{v:7.3f}" for v in overall))
+        lines.append(f"| {METHOD_NAMES.get(method, method)} | " + " | ".join(f"{v:.3f}" for v in overall) + " |")
     return "\n".join(lines)
 
 
@@ -200,28 +201,41 @@ def _pyplot():
 
 
 def plot_predictions(study: AccuracyStudy, path: Path) -> None:
-    """Fig. 3 for every joint: truth, each method's restarted predictions, and qdes."""
+    """Fig. 3 for every joint: truth, each method's restarted predictions and qdes (left), and
+    the prediction errors on their own log scale (right: 0.001-1 deg errors vanish on the
+    angles' 20-70 deg axes)."""
     plt = _pyplot()
     robot, horizon = study.robot, study.horizon
     n = robot.n_joints
-    fig, axes = plt.subplots(n, 1, figsize=(7, 2.0 * n), sharex=True, squeeze=False)
-    for i, ax in enumerate(axes[:, 0]):
+    fig, axes = plt.subplots(n, 2, figsize=(12, 2.0 * n + 0.4), sharex=True, squeeze=False)
+    for i in range(n):
+        ax, err_ax = axes[i]
         ax.plot(study.t, np.rad2deg(study.x_true[:, n + i]), "k", lw=1.5, label="q (nonlinear plant)")
         for method, predictions in study.predictions.items():
-            color, label = METHOD_STYLE.get(method, (None, method.upper()))
+            color, name = METHOD_COLORS.get(method), METHOD_NAMES.get(method, method)
             for j, trajectory in enumerate(predictions):
                 t = study.t[j * horizon: (j + 1) * horizon + 1]
                 ax.plot(t, np.rad2deg(trajectory[:, n + i]), ":", color=color, lw=1.8,
-                        label=f"q {label}" if j == 0 else None)
-        ax.axhline(np.rad2deg(study.q_target[i]), color="darkgreen", ls="--", lw=1,
+                        label=f"q {name}" if j == 0 else None)
+                # step 0 of each horizon is the restart (error 0, off a log scale)
+                err_ax.plot(t[1:], study.errors[method][j, 1:, i], color=color, lw=1.2,
+                            label=name if j == 0 else None)
+        ax.axhline(np.rad2deg(study.q_target[i]), color="0.4", ls="--", lw=1,
                    label="q_des (pose the step input holds)")
         for j in range(1, study.horizon_count):
-            ax.axvline(study.t[j * horizon], color="0.85", lw=0.8, zorder=0)
+            for a in (ax, err_ax):
+                a.axvline(study.t[j * horizon], color="0.85", lw=0.8, zorder=0)
         ax.set_ylabel(f"{robot.joint_names[i]}\n(deg)")
+        err_ax.set_yscale("log")
+        err_ax.set_ylabel("|q pred - q| (deg)", fontsize=8)
+        err_ax.grid(True, which="both", alpha=0.3)
     axes[0, 0].legend(loc="best", fontsize=7)
+    axes[0, 1].legend(loc="best", fontsize=7)
     axes[0, 0].set_title(f"{robot.name}: linear predictions restarted every {horizon} steps "
                          f"of {robot.dt:g} s after a {study.step_deg:g} deg step", fontsize=9)
-    axes[-1, 0].set_xlabel("time (s)")
+    axes[0, 1].set_title("prediction error in q", fontsize=9)
+    for a in axes[-1]:
+        a.set_xlabel("time (s)")
     _save(fig, path, plt)
 
 
@@ -232,7 +246,7 @@ def plot_horizon_sweep(result: dict, path: Path) -> None:
     steps = np.array(sweep["horizon_steps"])
     fig, ax = plt.subplots(figsize=(6, 4))
     for method, stats in sweep["methods"].items():
-        color, label = METHOD_STYLE.get(method, (None, method.upper()))
+        color, label = METHOD_COLORS.get(method), METHOD_NAMES.get(method, method)
         rms = [np.sqrt(np.mean(np.square(r))) for r in stats["rms_deg"]]
         worst = [max(m) for m in stats["max_deg"]]
         ax.plot(steps, rms, "o-", color=color, label=f"{label} RMS")

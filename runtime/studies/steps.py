@@ -33,10 +33,10 @@ from ..plant import Plant
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from ..robot import Robot
 from .output import write_json
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 from .closed_loop import ClosedLoopRun, run_closed_loop
 from .metrics import MAX_HELD_FRACTION, METRIC_NAMES, REACHED_DEG, WINDOW_S
 
-METHOD_LABELS = {"ts": "TS-MPC", "fs": "FS-MPC", "ct": "CT-MPC"}
 METRIC_HEADERS = {"rise_s": "90% rise (s)", "settle_s": "±5% settle (s)",
                   "overshoot_pct": "overshoot (%)", "sse_deg": "ss error (deg)"}
 
@@ -235,26 +235,124 @@ def timing_table(results: list[tuple[str, dict]]) -> str:
     return "\n".join(lines)
 
 
-def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, title: str) -> None:
-    """Fig. 4 / 5 / 8 style: one panel per link, the goal and each method's joint angle."""
+def input_panel(robot: Robot, run: ClosedLoopRun) -> tuple[list[np.ndarray], str, list[tuple[np.ndarray, str]]]:
+    """What a run's inputs look like against their bounds, per joint: (curves, unit, bound lines).
+
+    Pneumatic: the desired pressures p+des and p-des against p_min and p_max. Impedance: the
+    spring torque Kp (qdes - q) the input asks for, against +-the URDF effort limit (what
+    ``input_bounds = "effort"`` bounds; unbounded, it shows how far past it the MPC goes).
+    """
+    n = robot.n_joints
+    values = robot.actuation.values
+    if robot.actuation.name == "pneumatic":
+        curves = [np.stack([run.u[:, j], run.u[:, n + j]], axis=1) for j in range(n)]
+        return curves, "kPa", [(values["p_min"], "$p_{min}$"), (values["p_max"], "$p_{max}$")]
+    torque = values["kp"] * (run.u - run.q[:-1])
+    return ([torque[:, [j]] for j in range(n)], "N*m",
+            [(-robot.effort_limit, "-effort"), (robot.effort_limit, "+effort")])
+
+
+def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, title: str,
+                   inputs: bool = False) -> None:
+    """Fig. 4 / 5 / 8 style: one panel per link, the goal and each method's joint angle; with
+    ``inputs``, beside each a panel of the inputs against their bounds (``input_panel``)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     n = robot.n_joints
-    fig, axes = plt.subplots(n, 1, figsize=(6.5, 1.7 * n + 0.6), sharex=True, squeeze=False)
-    styles = {"ts": ("tab:blue", "-"), "fs": ("tab:orange", "--"), "ct": ("tab:green", "-.")}
-    for j, ax in enumerate(axes[:, 0]):
-        first = next(iter(runs.values()))
+    columns = 2 if inputs else 1
+    fig, axes = plt.subplots(n, columns, figsize=(6.5 * columns, 1.7 * n + 0.6), sharex=True,
+                             squeeze=False)
+    first = next(iter(runs.values()))
+    for j in range(n):
+        ax = axes[j, 0]
         ax.plot(first.t, np.full_like(first.t, np.rad2deg(first.q_goal[j])), "k:", label="$q_{goal}$")
         for method, run in runs.items():
-            color, ls = styles.get(method, (None, "-"))
-            ax.plot(run.t, np.rad2deg(run.q[:, j]), color=color, ls=ls,
-                    label=f"$q_{{{method.upper()}}}$")
+            ax.plot(run.t, np.rad2deg(run.q[:, j]), color=METHOD_COLORS.get(method),
+                    ls=METHOD_LINESTYLES.get(method, "-"), label=f"$q_{{{method.upper()}}}$")
         ax.set_ylabel(f"Link {j + 1}\n(deg)")
         ax.grid(alpha=0.3)
+    if inputs:
+        for method, run in runs.items():
+            curves, unit, _ = input_panel(robot, run)
+            for j in range(n):
+                for k, curve in enumerate(curves[j].T):
+                    # p+des solid, p-des dotted; a joint's torque is one curve
+                    axes[j, 1].plot(run.t[:-1], curve, color=METHOD_COLORS.get(method),
+                                    ls="-" if k == 0 else ":", lw=1.2,
+                                    label=METHOD_LABELS.get(method, method) if j == 0 and k == 0 else None)
+        _, unit, bounds = input_panel(robot, first)
+        what = "$p_{des}$ (solid +, dotted -)" if robot.actuation.name == "pneumatic" else "$K_p (q_{des} - q)$"
+        for j in range(n):
+            for bound, label in bounds:
+                axes[j, 1].axhline(bound[j], color="k", ls="--", lw=0.8)
+            axes[j, 1].set_ylabel(f"{what}\n({unit})", fontsize=8)
+            axes[j, 1].grid(alpha=0.3)
+        axes[0, 1].legend(loc="best", fontsize=7)
+        axes[0, 1].set_title("inputs; dashed: " + " and ".join(label for _, label in bounds), fontsize=9)
+        axes[-1, 1].set_xlabel("time (s)")
     axes[0, 0].legend(loc="best", fontsize=8, ncol=4)
     axes[0, 0].set_title(title, fontsize=10)
     axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def planned_inputs(problem, solutions) -> np.ndarray:
+    """(horizon, inputs): the input sequence one QP solution plans, its held tail included (the
+    first segment of ``problem.stages`` holds the distinct inputs; the rest repeat the last)."""
+    distinct, size = problem.stages[0]
+    plan = np.empty((problem.horizon, problem.n_inputs))
+    for z, block_inputs in zip(solutions, problem.input_map):
+        for k in range(problem.horizon):
+            start = size * min(k, distinct - 1)
+            plan[k, block_inputs] = z[start:start + size]
+    return plan
+
+
+def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path) -> None:
+    """Each method's plan at the step of its run where an applied pressure is nearest a bound:
+    p+des and p-des per joint over the horizon (the QP solved to 1e-10 at that state) against
+    p_min and p_max, with the tail of repeated inputs (``hold_last``, Eq. 40) shaded."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from linmpc.codegen.mpc import build_problem
+    from ..peers import high_accuracy_solutions
+
+    n = robot.n_joints
+    values = robot.actuation.values
+    p_min, p_max = np.tile(values["p_min"], 2), np.tile(values["p_max"], 2)
+    fig, axes = plt.subplots(n, 1, figsize=(6.5, 1.7 * n + 0.8), sharex=True, squeeze=False)
+    plant = Plant(robot)
+    for order, (method, run) in enumerate(runs.items()):
+        margin = np.minimum(run.u - p_min, p_max - run.u).min(axis=1)
+        k = max(1, int(np.argmin(margin)))           # the step whose input is nearest a bound
+        x = plant.simulate(robot.equilibrium(run.q_start)[0], run.u[:k])[-1]
+        problem = build_problem(robot, method)
+        solutions = high_accuracy_solutions(problem, problem.qp_data(x, run.q_goal, run.u[k - 1]))
+        plan = planned_inputs(problem, solutions)
+        for j in range(n):
+            for index, ls in ((j, "-"), (n + j, ":")):
+                axes[j, 0].step(np.arange(problem.horizon), plan[:, index], where="post",
+                                color=METHOD_COLORS.get(method), ls=ls, lw=2.6 - 0.7 * order,
+                                label=f"{METHOD_LABELS.get(method, method)}, t = {run.t[k]:.3f} s"
+                                if j == 0 and index == j else None)
+    distinct = problem.stages[0][0]
+    for j in range(n):
+        ax = axes[j, 0]
+        ax.axhline(values["p_min"][j], color="k", ls="--", lw=0.8)
+        ax.axhline(values["p_max"][j], color="k", ls="--", lw=0.8)
+        ax.axvspan(distinct - 1, problem.horizon - 1, color="0.9", zorder=0)
+        ax.set_ylabel(f"Link {j + 1}\n$p_{{des}}$ (kPa)", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=7)
+    axes[0, 0].set_title(f"{robot.name}: planned pressures where one is at its bound; shaded: "
+                         f"the last {problem.horizon - distinct} repeat the one before", fontsize=8)
+    axes[-1, 0].set_xlabel(f"prediction step ({robot.dt:g} s); solid p+des, dotted p-des, "
+                           "dashed p_min and p_max")
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -284,7 +382,8 @@ def closed_loop_arguments(command):
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Write metrics per method and link, per test, and step times here.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Fig. 4-style PNG of the first step test.")
+              help="Fig. 4-style PNG of the first step test, with each joint's inputs against "
+                   "their bounds beside it.")
 def steps_command(robot, methods, input_bounds, duration, json_file, plot_file):
     """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII).
 
@@ -305,7 +404,7 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file):
         progress(f"wrote {json_file}")
     if plot_file:
         plot_responses(robot, {m: r[0] for m, r in runs.items()}, plot_file,
-                       f"{robot.name}: closed-loop step ({tests[0].note})")
+                       f"{robot.name}: closed-loop step ({tests[0].note})", inputs=True)
         progress(f"wrote {plot_file}")
     reasons = failures(result)
     if reasons:
