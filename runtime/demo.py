@@ -17,10 +17,12 @@ from .controller import generated_is_current
 from .generate_command import generate_robot
 from .robot import load_robot
 from .studies import accuracy
+from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
-from .studies.robustness import plot_robustness, robustness_tables, run_robustness
-from .studies.steps import (METHOD_LABELS, metrics_table, plot_responses, run_steps, step_tests,
-                            steps_result, timing_table, with_input_bounds)
+from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
+from .studies.steps import (METRIC_HEADERS, metrics_table, plot_planned_pressures, plot_responses,
+                            run_steps, step_tests, steps_result, timing_table, with_input_bounds)
+from .studies.style import METHOD_LABELS
 
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 METHODS = ("ts", "fs", "ct")
@@ -47,7 +49,7 @@ def _table_i_comparison(result: dict) -> list[str]:
         for metric, values in paper.items():
             fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
             measured = ", ".join("—" if not np.isfinite(v) else fmt.format(v) for v in ours[metric])
-            lines.append(f"| {METHOD_LABELS[method]} | {metric} | {', '.join(f'{v:g}' for v in values)} "
+            lines.append(f"| {METHOD_LABELS[method]} | {METRIC_HEADERS[metric]} | {', '.join(f'{v:g}' for v in values)} "
                          f"| {measured} |")
     methods = [m for m in PAPER_TABLE_I if m in result["methods"]]
     ours_os = {m: _mean(result["methods"][m]["overshoot_pct"]) for m in methods}
@@ -104,7 +106,8 @@ def _robustness_findings(result: dict) -> list[str]:
 def _nightcrawler_findings(result: dict) -> list[str]:
     lines = []
     for m, s in result["methods"].items():
-        lines.append(f"- {METHOD_LABELS[m]}: reached {sum(s['reached'])}/{len(s['reached'])} goals within 1 deg, "
+        lines.append(f"- {METHOD_LABELS[m]}: reached {sum(s['reached'])}/{len(s['reached'])} goals (within "
+                     f"{REACHED_DEG:g} deg over the last {WINDOW_S:g} s), "
                      f"worst final error {max(float(np.max(e)) for e in s['final_error_deg']):.2f} deg, "
                      f"mean overshoot {_mean(s['overshoot_pct']):.1f} %, "
                      f"{s['control_rate_hz']:.0f} Hz sustained (median step {s['step_time_ms']['median']:.2f} ms; "
@@ -126,38 +129,60 @@ def _seven_dof_findings(result: dict, three_dof: dict) -> list[str]:
         ratio = (f", {s['step_time_ms']['median'] / small['step_time_ms']['median']:.1f}x its 3-DoF step"
                  if small else "")
         lines.append(f"- {METHOD_LABELS[m]}: median step {s['step_time_ms']['median']:.2f} ms{ratio}; "
-                     f"reached {sum(s['reached'])}/{len(s['reached'])} goals; "
+                     f"reached {sum(s['reached'])}/{len(s['reached'])} goals (within {REACHED_DEG:g} deg "
+                     f"over the last {WINDOW_S:g} s); "
                      f"mean rise {_mean(s['rise_s']):.3f} s, mean overshoot {_mean(s['overshoot_pct']):.1f} %.")
     if {"ts", "ct"} <= set(result["methods"]):
         ts, ct = (result["methods"][m]["step_time_ms"]["median"] for m in ("ts", "ct"))
-        lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's at 7 DoF (generated C). The paper "
-                     "ran only CT on the 7-DoF arm because TS and FS did not scale.")
+        backends = {result["methods"][m]["backend"] for m in ("ts", "ct")}
+        lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's at 7 DoF ({' and '.join(sorted(backends))} "
+                     "backend). The paper ran only CT on the 7-DoF arm because TS and FS did not scale.")
     return lines
 
 
-def step_study(robot, out: Path, name: str, title: str | None = None, progress=None) -> dict:
-    """Every method on the robot's step tests: ``<name>.json`` and, with a title, ``<name>.png``."""
-    tests = step_tests(robot)
-    runs = run_steps(robot, METHODS, tests, progress=progress)
-    result = steps_result(robot, runs, tests)
+def _peak_effort_ratio(robot, runs: dict) -> dict[str, float]:
+    """Per method, the largest |Kp (qdes - q)| over its runs, as a multiple of the joint's URDF
+    effort limit: how far past the limit an unbounded qdes asks the impedance controller to go."""
+    kp, effort = robot.actuation.values["kp"], robot.effort_limit
+    return {m: max(float(np.max(np.abs(kp * (r.u - r.q[:-1])) / effort)) for r in method_runs)
+            for m, method_runs in runs.items()}
+
+
+def step_study(robot, out: Path, name: str, title: str | None = None, progress=None, tests=None,
+               duration=None, inputs: bool = False) -> tuple[dict, dict]:
+    """Every method on the robot's step tests (the first ``tests`` of them, all if None):
+    ``<name>.json`` and, with a title, ``<name>.png`` (with ``inputs``, the inputs against their
+    bounds beside the angles). Returns (JSON result, runs per method)."""
+    chosen = step_tests(robot)[:tests]
+    runs = run_steps(robot, METHODS, chosen, duration, progress=progress)
+    result = steps_result(robot, runs, chosen)
     write_json(out / f"{name}.json", result)
     if title:
-        plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png", title)
-    return result
+        plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png", title,
+                       inputs=inputs)
+    return result, runs
 
 
-def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None) -> Path:
-    """Every study into ``out``; returns the report's path."""
+def _table(result: dict, robot) -> str:
+    return metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()], robot.joint_names)
+
+
+def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
+             accuracy_robots=ACCURACY_ROBOTS, generated_robots=GENERATED_ROBOTS, tests=None,
+             duration=None, inertia_scales=INERTIA_SCALES) -> Path:
+    """Every study into ``out``; returns the report's path. The defaults are `make demo`'s; the
+    others make a smaller demo: ``accuracy_robots``, ``generated_robots`` (generated and compiled
+    first if not current; the others run the Python path), the first ``tests`` step tests per
+    robot, ``duration`` s per test (None: the robot's own), the robustness sweep's scales."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    say = progress
 
     def stamp(message):
-        say(f"[demo {time.perf_counter() - started:5.0f} s] {message}")
+        progress(f"[demo {time.perf_counter() - started:5.0f} s] {message}")
 
     generation = []
-    for name in GENERATED_ROBOTS:
+    for name in generated_robots:
         robot = load_robot(name)
         if not all(generated_is_current(robot, method) for method in METHODS):
             stamp(f"generating and compiling the C controllers of {name}")
@@ -166,74 +191,93 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None) -> 
             generation.append(f"{name} {time.perf_counter() - start:.0f} s")
     report = ["# linmpc: reproduction of Terry, Rupert, Killpack 2017", "",
               "Generated by `make demo` (`linmpc demo --out results`). The nominal studies run the "
-              "generated C controllers of `generated/<robot>/`"
+              "generated C controllers of `generated/<robot>/` where they are current"
               + (f" (generated and compiled this run: {', '.join(generation)})" if generation else "")
               + "; controllers of changed models (the effort-bounded Baxter, the robustness sweep) "
-              "run the same QP data through CasADi and OSQP's Python interface. All times are "
-              "wall-clock on the machine that ran this.", ""]
+              "run the same QP data through CasADi and OSQP's Python interface (the compute-time "
+              "table names what ran each). All times are wall-clock on the machine that ran this.", ""]
 
     report += ["## Model accuracy (Sec. V, Fig. 3)", ""]
-    for name in ACCURACY_ROBOTS:
+    for name in accuracy_robots:
         stamp(f"accuracy: {name}")
         robot = load_robot(name)
-        study = accuracy.run_accuracy_study(robot, progress=say)
+        study = accuracy.run_accuracy_study(robot, progress=progress)
         result = study.to_json()
         write_json(out / f"accuracy_{name}.json", result)
         accuracy.plot_predictions(study, out / f"accuracy_{name}.png")
-        accuracy.plot_horizon_sweep(result, accuracy.horizon_plot_path(out / f"accuracy_{name}.png"))
+        sweep = accuracy.horizon_plot_path(out / f"accuracy_{name}.png")
+        accuracy.plot_horizon_sweep(result, sweep)
         report += [f"### {name}", "", accuracy.format_table(result), "",
-                   f"![{name} accuracy](accuracy_{name}.png)", ""]
+                   f"![{name} accuracy](accuracy_{name}.png)", "",
+                   f"![{name} error against horizon length]({sweep.name})", ""]
 
     stamp("step tests: baxter (Table I, Fig. 4)")
     baxter = load_robot("baxter")      # unbounded qdes, as in the paper (its robot file says why)
-    tests = step_tests(baxter)
-    baxter_result = step_study(baxter, out, "steps_baxter", "baxter: MPC on three links (Fig. 4 step)", progress=say)
+    tests_run = step_tests(baxter)[:tests]
+    baxter_result, baxter_runs = step_study(baxter, out, "steps_baxter",
+                                            "baxter: MPC on three links (Fig. 4 step)", progress,
+                                            tests, duration)
+    peak = _peak_effort_ratio(baxter, baxter_runs)
     stamp("step tests: baxter with the URDF effort limit")
-    bounded_result = step_study(with_input_bounds(baxter, "effort"), out, "steps_baxter_effort_bounded", progress=say)
+    bounded = with_input_bounds(baxter, "effort")
+    bounded_result, _ = step_study(bounded, out, "steps_baxter_effort_bounded",
+                                   "baxter, |Kp (qdes - q)| within the URDF effort limit",
+                                   progress, tests, duration, inputs=True)
     report += ["## Baxter step tests (Sec. VI, Table I, Fig. 4)", "",
-               "Mean over the four step tests: " + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})"
-                                                          for t in tests) + ".",
+               f"Mean over {len(tests_run)} step tests: "
+               + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})" for t in tests_run) + ".",
                "No torque limit on qdes, as in the paper's simulation (the robot file's default):", "",
-               metrics_table([(METHOD_LABELS[m], s) for m, s in baxter_result["methods"].items()],
-                             baxter.joint_names), "",
+               _table(baxter_result, baxter), "",
                "Against the paper's Table I:", "", *_table_i_comparison(baxter_result), "",
                "![baxter steps](steps_baxter.png)", "",
-               "With qdes bounded so Kp (qdes - q) stays within the URDF's effort limit (50 N*m, "
-               "`--input-bounds effort`):", "",
-               metrics_table([(METHOD_LABELS[m], s) for m, s in bounded_result["methods"].items()],
-                             baxter.joint_names), ""]
+               "Unbounded, the largest spring torque |Kp (qdes - q)| the MPC asks for is "
+               + ", ".join(f"{METHOD_LABELS[m]} {r:.0f}x" for m, r in peak.items())
+               + " the URDF's effort limit (50 N*m). With qdes bounded so Kp (qdes - q) stays within "
+               "it (`--input-bounds effort`):", "",
+               _table(bounded_result, baxter), "",
+               "![baxter effort-bounded](steps_baxter_effort_bounded.png)", ""]
 
     stamp("robustness: baxter (Sec. VII, Fig. 5)")
-    robust, robust_runs = run_robustness(baxter, METHODS, progress=say)
+    robust, robust_runs = run_robustness(baxter, METHODS, progress=progress, scales=inertia_scales,
+                                         tests=tests_run, duration=duration)
     write_json(out / "robustness_baxter.json", robust)
-    sweep = plot_robustness(baxter, robust_runs, out / "robustness_baxter.png")
+    metrics_figure = plot_robustness(baxter, robust, robust_runs, out / "robustness_baxter.png")
     report += ["## Robustness (Sec. VII, Fig. 5)", "",
-               "Unbounded qdes as in Table I. Controller model's masses and inertias scaled (the paper's +-100 % read as x0.25 .. x2: "
-               "-100 % would be massless) and, separately, its Kd tripled; the plant stays nominal. "
-               f"Stable: bounded, and within {robust['stable_deg']:g} deg of the goal over the last "
-               f"{robust['stable_window_s']:g} s of every step test.", "",
-               robustness_tables(robust), "", *_robustness_findings(robust), "",
-               "![Kd x3](robustness_baxter.png)", "", f"![inertia sweep]({sweep.name})", ""]
+               "Unbounded qdes as in Table I. Controller model's masses and inertias scaled (the "
+               "paper's +-100 % read as x0.25 .. x2: -100 % would be massless) and, separately, "
+               "its Kd tripled; the plant stays nominal.", "",
+               robustness_table(robust), "", *_robustness_findings(robust), "",
+               f"![metrics against the perturbation]({metrics_figure.name})", "",
+               "![Kd x3](robustness_baxter.png)", ""]
 
     stamp("Nightcrawler (Sec. VIII-B, Fig. 8)")
     nc = load_robot("nightcrawler")
-    nc_result = step_study(nc, out, "nightcrawler", "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)", progress=say)
+    nc_result, nc_runs = step_study(nc, out, "nightcrawler",
+                                    "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)", progress,
+                                    tests, duration, inputs=True)
+    plot_planned_pressures(nc, {m: r[0] for m, r in nc_runs.items()}, out / "nightcrawler_plan.png")
     report += ["## Nightcrawler (Sec. VIII-B, Fig. 8)", "",
-               "Stand-in parameters (robots/nightcrawler/robot.toml); mean over four step tests, the first "
-               "Fig. 8's 30/20/30 deg.", "",
-               metrics_table([(METHOD_LABELS[m], s) for m, s in nc_result["methods"].items()], nc.joint_names),
-               "", *_nightcrawler_findings(nc_result), "", "![nightcrawler](nightcrawler.png)", ""]
+               f"Stand-in parameters (robots/nightcrawler/robot.toml); mean over {len(nc_result['tests'])} "
+               "step tests, the first Fig. 8's 30/20/30 deg.", "", _table(nc_result, nc),
+               "", *_nightcrawler_findings(nc_result), "", "![nightcrawler](nightcrawler.png)", "",
+               "Each method's plan where an applied pressure is at its bound: the pressures stay "
+               "within p_min and p_max over the whole horizon and the last 5 inputs repeat the one "
+               "before (Eq. 40):", "", "![nightcrawler plan](nightcrawler_plan.png)", ""]
 
     stamp("7 DoF: baxter7 (Sec. VIII-A)")
     b7 = load_robot("baxter7")
-    b7_result = step_study(b7, out, "steps_baxter7", "baxter7: all seven joints stepping 20 deg", progress=say)
-    report += ["## 7-DoF Baxter (Sec. VIII-A)", "",
-               metrics_table([(METHOD_LABELS[m], s) for m, s in b7_result["methods"].items()], b7.joint_names),
+    b7_result, _ = step_study(b7, out, "steps_baxter7", "baxter7: all seven joints stepping 20 deg",
+                              progress, tests, duration)
+    report += ["## 7-DoF Baxter (Sec. VIII-A)", "", _table(b7_result, b7),
                "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
 
     report += ["## Compute time per control step", "",
+               "Wall time of each controller step as the study's Python loop sees it: for the "
+               "compiled backend the generated C step and one foreign call (about 2 us), for the "
+               "Python backend CasADi's QP data and OSQP's Python interface.", "",
                timing_table([("baxter", baxter_result), ("baxter, effort-bounded", bounded_result),
                              ("nightcrawler", nc_result), ("baxter7", b7_result)]),
                "", f"The whole demo took {time.perf_counter() - started:.0f} s.", ""]
-    (out / "report.md").write_text("\n".join(report))
-    return out / "report.md"
+    path = out / "report.md"
+    path.write_text("\n".join(report))
+    return path

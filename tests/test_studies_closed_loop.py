@@ -17,7 +17,7 @@ from linmpc.codegen.mpc import MpcSettings, _blocked_inputs
 from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSolver
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.studies.closed_loop import ClosedLoopRun, run_closed_loop
-from linmpc.runtime.studies.metrics import step_metrics, within_over_last
+from linmpc.runtime.studies.metrics import max_error_over_last, step_metrics
 from linmpc.runtime.studies.steps import failures, step_tests, steps_result, summarize
 
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
@@ -166,7 +166,9 @@ def test_an_arm_oscillating_about_the_goal_has_not_reached_it():
     late, early = decaying.copy(), decaying.copy()
     late[-30, 1] += np.deg2rad(1.1)
     early[-90, 1] += np.deg2rad(1.1)
-    assert not within_over_last(t, late, goal, 1.0) and within_over_last(t, early, goal, 1.0)
+    assert max_error_over_last(t, late, goal) == pytest.approx(1.1, abs=0.01)
+    assert max_error_over_last(t, early, goal) < 0.01
+    assert not synthetic_run(t, late, goal).reached() and synthetic_run(t, early, goal).reached()
     assert not synthetic_run(t, decaying, goal, diverged=True).reached()
 
 

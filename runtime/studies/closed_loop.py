@@ -14,7 +14,7 @@ import numpy as np
 
 from ..controller import Controller
 from ..plant import Plant
-from .metrics import REACHED_DEG, WINDOW_S, StepMetrics, step_metrics, within_over_last
+from .metrics import REACHED_DEG, WINDOW_S, StepMetrics, max_error_over_last, step_metrics
 
 # A run stops early once a joint is this far from its goal: the loop has diverged, and
 # simulating a spinning arm further only costs time.
@@ -49,8 +49,11 @@ class ClosedLoopRun:
     def reached(self, tolerance_deg: float = REACHED_DEG, window_s: float = WINDOW_S) -> bool:
         """Came to rest at the goal: not diverged, every joint within tolerance_deg of it over
         the last window_s of the run."""
-        return not self.diverged and within_over_last(self.t, self.q, self.q_goal, tolerance_deg,
-                                                      window_s)
+        return not self.diverged and self.end_error_deg(window_s) <= tolerance_deg
+
+    def end_error_deg(self, window_s: float = WINDOW_S) -> float:
+        """The largest |q - q_goal| (deg) over the joints and the last window_s of the run."""
+        return max_error_over_last(self.t, self.q, self.q_goal, window_s)
 
     def final_error_deg(self) -> np.ndarray:
         return np.rad2deg(np.abs(self.q_goal - self.q[-1]))

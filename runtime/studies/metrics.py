@@ -12,7 +12,7 @@ Definitions (the paper names the metrics but does not define them; these are the
 A metric that does not exist in the response (never reached 90%, never settled) is NaN.
 
 Reaching a goal is judged over the end of the run, not at its last sample: a joint oscillating
-+-2 deg about the goal passes within 0.1 deg of it twice a period (``within_over_last``).
++-2 deg about the goal passes within 0.1 deg of it twice a period (``max_error_over_last``).
 """
 from __future__ import annotations
 
@@ -94,10 +94,11 @@ def step_metrics(t, q, q_start, q_goal) -> StepMetrics:
     return StepMetrics(rise, settle, overshoot, sse)
 
 
-def within_over_last(t, q, q_goal, tolerance_deg: float, window_s: float = WINDOW_S) -> bool:
-    """True if every joint of q (samples x joints, rad) stays within tolerance_deg of q_goal at
-    every sample of the last window_s seconds of t; False for any non-finite sample there."""
+def max_error_over_last(t, q, q_goal, window_s: float = WINDOW_S) -> float:
+    """The largest |q - q_goal| (deg) over every joint and the last window_s seconds of t
+    (samples x joints, rad); inf if any sample there is not finite."""
     t = np.asarray(t, dtype=float)
     window = t >= t[-1] - window_s
     error_deg = np.rad2deg(np.abs(np.asarray(q, dtype=float)[window] - np.asarray(q_goal, dtype=float)))
-    return bool(np.all(np.isfinite(error_deg)) and np.max(error_deg) <= tolerance_deg)
+    return float(np.max(error_deg)) if np.all(np.isfinite(error_deg)) else float("inf")
+

@@ -23,18 +23,19 @@ from ..robot import Robot
 
 from .metrics import WINDOW_S
 from .output import write_json
-from .steps import (METHOD_LABELS, closed_loop_arguments, metrics_table, plot_responses, run_steps,
-                    step_tests, steps_result, with_input_bounds)
+from .steps import (closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
+                    steps_result, with_input_bounds)
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 
 INERTIA_SCALES = (0.25, 0.5, 1.0, 1.5, 2.0)
 KD_FACTOR = 3.0
 STABLE_DEG = 2.0
 
 
-def variants(robot: Robot) -> list[tuple[str, str, Robot]]:
+def variants(robot: Robot, scales=INERTIA_SCALES) -> list[tuple[str, str, Robot]]:
     """(key, label, controller model) for each perturbation."""
     out = [(f"inertia_x{s:g}", f"mass & inertia x{s:g}", robot.with_changes(inertia_scale=s))
-           for s in INERTIA_SCALES]
+           for s in scales]
     if "kd" in robot.actuation.values:
         out.append((f"kd_x{KD_FACTOR:g}", f"Kd x{KD_FACTOR:g}",
                     robot.with_changes(kd=KD_FACTOR * robot.actuation.values["kd"])))
@@ -45,80 +46,105 @@ def is_stable(run) -> bool:
     return run.reached(STABLE_DEG, WINDOW_S)
 
 
-def run_robustness(robot: Robot, methods, progress=None) -> tuple[dict, dict]:
-    """(JSON result, runs per variant and method) over every variant."""
-    tests = step_tests(robot)
-    result = {"robot": robot.name, "joint_names": robot.joint_names, "inertia_scales": list(INERTIA_SCALES),
+def run_robustness(robot: Robot, methods, progress=None, scales=INERTIA_SCALES, tests=None,
+                   duration=None) -> tuple[dict, dict]:
+    """(JSON result, runs per variant and method) over every variant (``scales``, Kd); ``tests``
+    and ``duration`` as run_steps takes them (default: the robot's four step tests and time)."""
+    tests = tests if tests is not None else step_tests(robot)
+    result = {"robot": robot.name, "joint_names": robot.joint_names, "inertia_scales": list(scales),
               "kd_factor": KD_FACTOR, "stable_deg": STABLE_DEG, "stable_window_s": WINDOW_S,
               "variants": {}}
     all_runs = {}
-    for key, label, model in variants(robot):
+    for key, label, model in variants(robot, scales):
         if progress:
             progress(f"[robustness] {robot.name}: controller model with {label}")
-        runs = run_steps(model, methods, tests, plant_robot=robot, progress=progress)
+        runs = run_steps(model, methods, tests, duration, plant_robot=robot, progress=progress)
         summary = steps_result(robot, runs, tests)
         for method, method_runs in runs.items():
             summary["methods"][method]["stable"] = all(is_stable(r) for r in method_runs)
+            summary["methods"][method]["end_error_deg"] = max(r.end_error_deg() for r in method_runs)
         result["variants"][key] = {"label": label, **summary}
         all_runs[key] = runs
     return result, all_runs
 
 
-def robustness_tables(result: dict) -> str:
-    """A stability overview (variant x method), then Table I per variant."""
+def _mean(values) -> float:
+    """Mean over links, NaN (a metric that does not exist) if any link's is."""
+    return float(np.mean(np.asarray(values, dtype=float)))
+
+
+def robustness_table(result: dict) -> str:
+    """Markdown, one row per controller model, one cell per method: stable or not, and the mean
+    over links of Table I's rise, settling time and overshoot."""
     methods = list(next(iter(result["variants"].values()))["methods"])
-    lines = ["| controller model | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+    lines = [f"Mean over links and step tests: 90% rise (s) / ±5% settle (s) / overshoot (%); "
+             f"stable: bounded and within {result['stable_deg']:g} deg of the goal over the last "
+             f"{result['stable_window_s']:g} s of every test.", "",
+             "| controller model | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
              "|---|" + "---|" * len(methods)]
     for v in result["variants"].values():
-        cells = ["stable" if v["methods"][m]["stable"] else "**unstable**" for m in methods]
+        cells = []
+        for m in methods:
+            s = v["methods"][m]
+            numbers = " / ".join(format_value(_mean(s[key]), digits) for key, digits in
+                                 (("rise_s", 3), ("settle_s", 3), ("overshoot_pct", 1)))
+            cells.append(f"{numbers}" if s["stable"] else f"**unstable** ({numbers})")
         lines.append(f"| {v['label']} | " + " | ".join(cells) + " |")
-    blocks = []
-    for v in result["variants"].values():
-        blocks.append(f"\n{result['robot']}, controller model with {v['label']} (mean over the step tests):\n")
-        blocks.append(metrics_table([(f"{METHOD_LABELS[m]} ({'stable' if s['stable'] else 'unstable'})", s)
-                                     for m, s in v["methods"].items()], result["joint_names"]))
-    return "\n".join(lines) + "\n" + "\n".join(blocks)
+    return "\n".join(lines)
 
 
-def plot_sweep(robot: Robot, all_runs: dict, path: Path) -> None:
-    """The first step test under every inertia scale: rows links, columns methods."""
+def plot_metrics(result: dict, path: Path) -> None:
+    """Table I's metrics (mean over links) and the end error against the controller model's
+    mass & inertia scale, one line per method; the Kd variant as its own point at the right."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    keys = [k for k in all_runs if k.startswith("inertia_x")]
-    methods = list(all_runs[keys[0]])
-    n = robot.n_joints
-    fig, axes = plt.subplots(n, len(methods), figsize=(3.6 * len(methods), 1.6 * n + 0.8),
-                             sharex=True, sharey="row", squeeze=False)
-    colors = plt.cm.viridis(np.linspace(0, 0.9, len(keys)))
-    for c, method in enumerate(methods):
-        for color, key in zip(colors, keys):
-            run = all_runs[key][method][0]
-            for j in range(n):
-                axes[j, c].plot(run.t, np.rad2deg(run.q[:, j]), color=color, label=key.replace("inertia_", ""))
-        for j in range(n):
-            axes[j, c].axhline(np.rad2deg(run.q_goal[j]), color="k", ls=":")
-            axes[j, c].grid(alpha=0.3)
-            axes[j, 0].set_ylabel(f"Link {j + 1} (deg)")
-        axes[0, c].set_title(f"{METHOD_LABELS[method]}: model mass & inertia scaled", fontsize=9)
-        axes[-1, c].set_xlabel("time (s)")
-    axes[0, 0].legend(fontsize=7, loc="best")
+    variants_ = result["variants"]
+    keys = list(variants_)
+    positions = np.arange(len(keys))
+    inertia = [i for i, k in enumerate(keys) if k.startswith("inertia_")]
+    methods = list(variants_[keys[0]]["methods"])
+    panels = (("rise_s", "90% rise (s)"), ("settle_s", "±5% settling (s)"),
+              ("overshoot_pct", "overshoot (%)"), ("end_error_deg", "largest error, last "
+                                                   f"{result['stable_window_s']:g} s (deg)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(14, 3.4), squeeze=False)
+    for ax, (key, title) in zip(axes[0], panels):
+        for method in methods:
+            values = np.array([_mean(variants_[k]["methods"][method][key]) for k in keys])
+            stable = np.array([variants_[k]["methods"][method]["stable"] for k in keys])
+            color = METHOD_COLORS.get(method)
+            ax.plot(positions[inertia], values[inertia], color=color,
+                    ls=METHOD_LINESTYLES.get(method, "-"), label=METHOD_LABELS[method])
+            ax.plot(positions[stable], values[stable], "o", color=color)
+            ax.plot(positions[~stable], values[~stable], "x", color=color, ms=9, mew=2)
+        if key == "end_error_deg":
+            ax.set_yscale("log")
+            ax.axhline(result["stable_deg"], color="k", ls="--", lw=0.8)
+        ax.set_xticks(positions, [variants_[k]["label"].replace("mass & inertia ", "")
+                                  for k in keys], fontsize=8)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    axes[0, 0].set_xlabel("controller model: mass & inertia scale, Kd", fontsize=8)
+    fig.suptitle(f"{result['robot']}: controller model perturbed, plant nominal (o stable, "
+                 f"x unstable; dashed: the {result['stable_deg']:g} deg stability limit)", fontsize=9)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def plot_robustness(robot: Robot, all_runs: dict, path: Path) -> Path:
-    """Fig. 5 (Kd x3, first test) at ``path``; the inertia sweep beside it as *_sweep.png."""
+def plot_robustness(robot: Robot, result: dict, all_runs: dict, path: Path) -> Path:
+    """Fig. 5 (Kd x3, first test) at ``path``; the metrics against the perturbation beside it
+    as *_metrics.png, whose path is returned."""
     path = Path(path)
     kd_key = f"kd_x{KD_FACTOR:g}"
     if kd_key in all_runs:
         plot_responses(robot, {m: r[0] for m, r in all_runs[kd_key].items()}, path,
                        f"{robot.name}: controller's Kd x{KD_FACTOR:g}, plant nominal (Fig. 5)")
-    sweep = path.with_name(path.stem + "_sweep.png")
-    plot_sweep(robot, all_runs, sweep)
-    return sweep
+    metrics = path.with_name(path.stem + "_metrics.png")
+    plot_metrics(result, metrics)
+    return metrics
 
 
 @click.command("robustness")
@@ -126,15 +152,16 @@ def plot_robustness(robot: Robot, all_runs: dict, path: Path) -> Path:
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Write stability and metrics per variant, method and link here.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Fig. 5-style PNG (Kd x3); the inertia sweep goes beside it as *_sweep.png.")
+              help="Fig. 5-style PNG (Kd x3); the metrics against the perturbation go beside it "
+                   "as *_metrics.png.")
 def robustness_command(robot, methods, input_bounds, json_file, plot_file):
     """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII)."""
     robot = with_input_bounds(robot, input_bounds)
     result, all_runs = run_robustness(robot, methods, progress=progress)
-    click.echo(robustness_tables(result))
+    click.echo(robustness_table(result))
     if json_file:
         write_json(json_file, result)
         progress(f"wrote {json_file}")
     if plot_file:
-        sweep = plot_robustness(robot, all_runs, plot_file)
-        progress(f"wrote {plot_file} and {sweep}")
+        metrics = plot_robustness(robot, result, all_runs, plot_file)
+        progress(f"wrote {plot_file} and {metrics}")

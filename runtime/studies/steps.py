@@ -199,7 +199,7 @@ def failures(result: dict) -> list[str]:
 
 # --- output: one table printer, one response plot, JSON --------------------------------------
 
-def _cell(value: float, digits: int) -> str:
+def format_value(value: float, digits: int) -> str:
     return "—" if not math.isfinite(value) else f"{value:.{digits}f}"
 
 
@@ -210,7 +210,7 @@ def metrics_table(blocks: list[tuple[str, dict]], joint_names: list[str]) -> str
              "|---|---|" + "---:|" * len(METRIC_NAMES)]
     for label, summary in blocks:
         for j, joint in enumerate(joint_names):
-            cells = [_cell(float(summary[m][j]), digits[m]) for m in METRIC_NAMES]
+            cells = [format_value(float(summary[m][j]), digits[m]) for m in METRIC_NAMES]
             first = label if j == 0 else ""
             lines.append(f"| {first} | Link {j + 1} ({joint}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
