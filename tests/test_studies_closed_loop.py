@@ -18,7 +18,7 @@ from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSol
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.studies.closed_loop import ClosedLoopRun, run_closed_loop
 from linmpc.runtime.studies.metrics import max_error_over_last, step_metrics
-from linmpc.runtime.studies.steps import failures, step_tests, steps_result, summarize
+from linmpc.runtime.studies.steps import failures, run_method, step_tests, steps_result, summarize
 
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
 # (Fig. 4 for the Baxters, Fig. 8 for Nightcrawler).
@@ -89,6 +89,44 @@ def test_nightcrawler_pressures_within_bounds_and_last_five_held_in_every_soluti
         x = plant.step(x, u)
     # the pressure bounds were active at some point, so the check above was not vacuous
     assert saw_bound
+
+
+# baxter's Table I (mean over its four step tests of 1 s, per link), as `linmpc steps baxter`
+# reports it, measured on this commit's code with the Python path (OSQP; the generated C's DAQP
+# solves the same QPs more exactly, within these bands); the peak |Kp (qdes - q)| / effort is
+# what robots/baxter/robot.toml quotes.
+PINNED_TABLE_I = {
+    "ts": {"rise_s": [0.1348, 0.1138, 0.1186], "settle_s": [0.1686, 0.1472, 0.1477],
+           "overshoot_pct": [0.0, 0.0, 0.0], "sse_deg": [0.0, 0.0, 0.0], "peak_effort": 19.7},
+    "fs": {"rise_s": [0.1345, 0.1159, 0.1181], "settle_s": [0.1688, 0.1493, 0.1476],
+           "overshoot_pct": [0.0, 0.0, 0.0], "sse_deg": [0.0, 0.0, 0.0], "peak_effort": 20.4},
+    "ct": {"rise_s": [0.0786, 0.1138, 0.0726], "settle_s": [0.3135, 0.1923, 0.3751],
+           "overshoot_pct": [7.06, 2.74, 11.61], "sse_deg": [0.058, 0.019, 0.046], "peak_effort": 31.1},
+}
+# 5 %, and absolute floors for the values near zero: a third of a 300 Hz sample, half a percent
+# of overshoot, a hundredth of a degree
+PINNED_ATOL = {"rise_s": 1e-3, "settle_s": 1e-3, "overshoot_pct": 0.5, "sse_deg": 0.01}
+
+
+def test_baxter_table_i_reproduces_the_pinned_metrics():
+    r = robot("baxter")
+    tests = step_tests(r)
+    runs = {m: run_method(controller("baxter", m), Plant(r), tests, 1.0) for m in METHODS}
+    result = steps_result(r, runs, tests)
+    assert failures(result) == []
+    for method, pinned in PINNED_TABLE_I.items():
+        summary = result["methods"][method]
+        for key, atol in PINNED_ATOL.items():
+            np.testing.assert_allclose(summary[key], pinned[key], rtol=0.05, atol=atol,
+                                       err_msg=f"{method} {key}")
+        kp, effort = r.actuation.kp, r.effort_limit
+        peak = max(np.max(np.abs(kp * (run.u - run.q[:-1])) / effort) for run in runs[method])
+        assert peak == pytest.approx(pinned["peak_effort"], rel=0.05), method
+    # the report's verdicts on these numbers: CT overshoots most and rises fastest, TS and FS
+    # do not overshoot (the paper's FS overshot 62 % on link 1)
+    mean = {m: {k: np.mean(result["methods"][m][k]) for k in PINNED_ATOL} for m in METHODS}
+    assert max(METHODS, key=lambda m: mean[m]["overshoot_pct"]) == "ct"
+    assert min(METHODS, key=lambda m: mean[m]["rise_s"]) == "ct"
 
 
 # --- metrics on analytic second-order and first-order responses -----------------------------
