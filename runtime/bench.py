@@ -612,7 +612,7 @@ def _ints(ctx, param, value):
 @click.option("--chain", "chain_sizes", default=",".join(map(str, DEFAULT_CHAIN)), show_default=True,
               callback=_ints, help="Joint counts of the synthetic chain for the scaling fit; '' for none.")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="[default: OUT/bench.json]")
+              help="Write every row, the scaling fit and the settings here  [default: OUT/bench.json]")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
               show_default=True, help="Folder for bench.json, bench.md, bench_scaling.png.")
 @click.option("--repeats", type=click.IntRange(min=1), default=BenchSettings.repeats, show_default=True,

@@ -157,7 +157,7 @@ def summary_lines(result: dict) -> list[str]:
               help="Folder holding the generated <robot>/ folder (as `linmpc generate "
                    "--generated-dir` wrote it)  [default: as `linmpc generate`'s]")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the figures here.")
+              help="Write the status counts, memory readings and step times per method here.")
 def longrun_command(robot, steps, methods, seed, generated_dir, json_file):
     """Long closed loop of the generated C controllers against the plant: holds, NaN, memory, slowdown.
 
