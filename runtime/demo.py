@@ -21,7 +21,8 @@ from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
 from .studies.steps import (METRIC_HEADERS, metrics_table, plot_planned_pressures, plot_responses,
-                            run_steps, step_tests, steps_result, timing_table, with_input_bounds)
+                            run_steps, spring_torque, step_tests, steps_result, timing_table,
+                            with_input_bounds)
 from .studies.style import METHOD_LABELS
 
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
@@ -143,8 +144,8 @@ def _seven_dof_findings(result: dict, three_dof: dict) -> list[str]:
 def _peak_effort_ratio(robot, runs: dict) -> dict[str, float]:
     """Per method, the largest |Kp (qdes - q)| over its runs, as a multiple of the joint's URDF
     effort limit: how far past the limit an unbounded qdes asks the impedance controller to go."""
-    kp, effort = robot.actuation.values["kp"], robot.effort_limit
-    return {m: max(float(np.max(np.abs(kp * (r.u - r.q[:-1])) / effort)) for r in method_runs)
+    return {m: max(float(np.max(np.abs(spring_torque(robot, r)) / robot.effort_limit))
+                   for r in method_runs)
             for m, method_runs in runs.items()}
 
 

@@ -37,7 +37,8 @@ def test_accuracy_prints_its_table(accuracy_run):
         # one row per joint in the first table, starting with the method's; one in the sweep's
         assert sum(line.startswith(f"| {method.upper()} | ") for line in rows) == 2
         assert any(line.startswith(f"| {method.upper()} | ") for line in rows[sweep:])
-    assert all(line.count("|") == rows[header].count("|") for line in rows[header:header + 2 + 3 * robot(name).n_joints])
+    table = rows[header:header + 2 + len(METHODS) * robot(name).n_joints]
+    assert all(line.count("|") == rows[header].count("|") for line in table)
 
 
 def test_accuracy_json_has_the_required_finite_errors(accuracy_run):

@@ -18,7 +18,8 @@ from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSol
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.studies.closed_loop import ClosedLoopRun, run_closed_loop
 from linmpc.runtime.studies.metrics import max_error_over_last, step_metrics
-from linmpc.runtime.studies.steps import failures, run_method, step_tests, steps_result, summarize
+from linmpc.runtime.studies.steps import (failures, run_method, spring_torque, step_tests,
+                                         steps_result, summarize)
 
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
 # (Fig. 4 for the Baxters, Fig. 8 for Nightcrawler).
@@ -119,8 +120,7 @@ def test_baxter_table_i_reproduces_the_pinned_metrics():
         for key, atol in PINNED_ATOL.items():
             np.testing.assert_allclose(summary[key], pinned[key], rtol=0.05, atol=atol,
                                        err_msg=f"{method} {key}")
-        kp, effort = r.actuation.kp, r.effort_limit
-        peak = max(np.max(np.abs(kp * (run.u - run.q[:-1])) / effort) for run in runs[method])
+        peak = max(np.max(np.abs(spring_torque(r, run)) / r.effort_limit) for run in runs[method])
         assert peak == pytest.approx(pinned["peak_effort"], rel=0.05), method
     # the report's verdicts on these numbers: CT overshoots most and rises fastest, TS and FS
     # do not overshoot (the paper's FS overshot 62 % on link 1)

@@ -235,7 +235,13 @@ def timing_table(results: list[tuple[str, dict]]) -> str:
     return "\n".join(lines)
 
 
-def input_panel(robot: Robot, run: ClosedLoopRun) -> tuple[list[np.ndarray], str, list[tuple[np.ndarray, str]]]:
+def spring_torque(robot: Robot, run: ClosedLoopRun) -> np.ndarray:
+    """(steps, joints) N*m: the impedance controller's Kp (qdes - q) at each step of the run,
+    what ``input_bounds = "effort"`` keeps within the URDF effort limit."""
+    return robot.actuation.values["kp"] * (run.u - run.q[:-1])
+
+
+def input_panel(robot: Robot, run: ClosedLoopRun) -> tuple[list, str, list]:
     """What a run's inputs look like against their bounds, per joint: (curves, unit, bound lines).
 
     Pneumatic: the desired pressures p+des and p-des against p_min and p_max. Impedance: the
@@ -247,7 +253,7 @@ def input_panel(robot: Robot, run: ClosedLoopRun) -> tuple[list[np.ndarray], str
     if robot.actuation.name == "pneumatic":
         curves = [np.stack([run.u[:, j], run.u[:, n + j]], axis=1) for j in range(n)]
         return curves, "kPa", [(values["p_min"], "$p_{min}$"), (values["p_max"], "$p_{max}$")]
-    torque = values["kp"] * (run.u - run.q[:-1])
+    torque = spring_torque(robot, run)
     return ([torque[:, [j]] for j in range(n)], "N*m",
             [(-robot.effort_limit, "-effort"), (robot.effort_limit, "+effort")])
 
@@ -274,7 +280,7 @@ def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, tit
         ax.grid(alpha=0.3)
     if inputs:
         for method, run in runs.items():
-            curves, unit, _ = input_panel(robot, run)
+            curves = input_panel(robot, run)[0]
             for j in range(n):
                 for k, curve in enumerate(curves[j].T):
                     # p+des solid, p-des dotted; a joint's torque is one curve
@@ -282,7 +288,8 @@ def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, tit
                                     ls="-" if k == 0 else ":", lw=1.2,
                                     label=METHOD_LABELS.get(method, method) if j == 0 and k == 0 else None)
         _, unit, bounds = input_panel(robot, first)
-        what = "$p_{des}$ (solid +, dotted -)" if robot.actuation.name == "pneumatic" else "$K_p (q_{des} - q)$"
+        pneumatic = robot.actuation.name == "pneumatic"
+        what = "$p_{des}$ (solid +, dotted -)" if pneumatic else "$K_p (q_{des} - q)$"
         for j in range(n):
             for bound, label in bounds:
                 axes[j, 1].axhline(bound[j], color="k", ls="--", lw=0.8)
