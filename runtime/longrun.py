@@ -19,12 +19,14 @@ import numpy as np
 from .cli_types import ROBOT, parse_methods, progress
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .plant import Plant
-from .studies.metrics import MAX_HELD_FRACTION
+from .studies.metrics import MAX_HELD_FRACTION, WINDOW_S
 from .studies.output import write_json
 
 GOAL_PERIOD_S = (1.0, 2.0)
 GOAL_MARGIN = 0.1         # of each joint's range, on each side
-REACHED_RAD = 0.05        # a goal counts as reached when every joint ends its period this close
+# a goal counts as reached when every joint stays this close to it over the last WINDOW_S of its
+# period (as the studies' reached: a joint oscillating about the goal has not reached it)
+REACHED_RAD = 0.05
 TIMING_WINDOW = 1000      # steps at the start and at the end whose median step time is compared
 PROGRESS_PARTS = 10
 
@@ -67,7 +69,9 @@ def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progre
     nonfinite_inputs = nonfinite_states = reached = 0
     rss = {}
     report_every = max(1, steps // PROGRESS_PARTS)
+    window_steps = max(1, round(WINDOW_S / robot.dt))
     for g, (first, goal) in enumerate(schedule):
+        end_error = 0.0           # the largest |q - goal| over the period's last WINDOW_S
         for k in range(first, starts[g + 1]):
             start = time.perf_counter()
             u, status, iterations[k] = controller.step(x, goal)
@@ -76,6 +80,9 @@ def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progre
             nonfinite_inputs += not np.all(np.isfinite(u))
             x = plant.step(x, u)
             nonfinite_states += not np.all(np.isfinite(x))
+            if k >= starts[g + 1] - window_steps:
+                # np.max, not max: a NaN state must make the error NaN, not be skipped
+                end_error = float(np.max([end_error, *np.abs(x[n:2 * n] - goal)]))
             if k == 0:
                 rss["start"] = rss_kib()
             if k == steps // 2:
@@ -84,7 +91,7 @@ def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progre
                 progress(f"{robot.name} {method}: {k + 1}/{steps} steps, "
                          f"{int(np.sum(statuses[:k + 1] != Status.OK))} held, "
                          f"RSS {rss_kib()} KiB")
-        reached += bool(np.max(np.abs(x[n:2 * n] - goal)) < REACHED_RAD)
+        reached += end_error < REACHED_RAD      # False for a NaN state too
     rss["end"] = rss_kib()
     window = min(TIMING_WINDOW, steps)
     return {

@@ -449,8 +449,12 @@ def test_short_long_run(baxter_real):
     for method, r in result["methods"].items():
         assert r["nonfinite_inputs"] == r["nonfinite_states"] == 0, method
         assert r["held"] == 0 and r["statuses"]["OK"] == SHORT_RUN_STEPS, (method, r["statuses"])
-        # every goal but the last (which may be cut short) reached within its 1-2 s
-        assert r["goals_reached"] >= r["goals"] - 1, (method, r)
+        # every goal but the last (cut short: 0.32 s) held within 0.05 rad over the last 0.2 s
+        # of its 1-2 s; CT also misses the third, a 58 deg step it is still 11 deg off after
+        # 1.5 s (it was never reached: the last goal, still moving but passing near it at the
+        # cut, had counted as reached while only the final error was judged)
+        assert r["goals"] == 5
+        assert r["goals_reached"] == (3 if method == "ct" else 4), (method, r)
         assert r["rss_growth_kib"] < RSS_GROWTH_BOUND_KIB, (method, r["rss_kib"])
 
 
