@@ -68,7 +68,7 @@ def regenerate_command(robot, folder: Path) -> str:
     target = robot.name if in_robots_dir else str(robot.folder)
     if Path(folder).resolve() == default_folder(robot).resolve():
         return f"`make generate ROBOT={target}` or `linmpc generate {target}`"
-    return f"`linmpc generate {target} --out {Path(folder).parent}`"
+    return f"`linmpc generate {target} --generated-dir {Path(folder).parent}`"
 
 
 def check_manifest(robot, folder: Path) -> dict:
@@ -97,6 +97,15 @@ def check_manifest(robot, folder: Path) -> dict:
             raise GeneratedCodeError(f"{folder}: method {method}'s {err} in {robot.path}; "
                                      f"regenerate it with {command}") from None
     return manifest
+
+
+def folder_fits(robot, folder: Path | None = None) -> bool:
+    """Whether the robot's generated folder (default: ``default_folder``) fits it as it is now."""
+    try:
+        check_manifest(robot, folder or default_folder(robot))
+    except GeneratedCodeError:
+        return False
+    return True
 
 
 def parameter_vector(robot, method: str, spec: dict, **changes) -> np.ndarray:

@@ -9,7 +9,6 @@ controller that leaks or slows down over time shows it here.
 """
 from __future__ import annotations
 
-import json
 import resource
 import time
 from pathlib import Path
@@ -17,13 +16,17 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .cli_types import ROBOT, parse_methods
+from .cli_types import ROBOT, parse_methods, progress
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .plant import Plant
+from .studies.metrics import MAX_HELD_FRACTION, WINDOW_S
+from .studies.output import write_json
 
 GOAL_PERIOD_S = (1.0, 2.0)
 GOAL_MARGIN = 0.1         # of each joint's range, on each side
-REACHED_RAD = 0.05        # a goal counts as reached when every joint ends its period this close
+# a goal counts as reached when every joint stays this close to it over the last WINDOW_S of its
+# period (as the studies' reached: a joint oscillating about the goal has not reached it)
+REACHED_RAD = 0.05
 TIMING_WINDOW = 1000      # steps at the start and at the end whose median step time is compared
 PROGRESS_PARTS = 10
 
@@ -66,7 +69,9 @@ def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progre
     nonfinite_inputs = nonfinite_states = reached = 0
     rss = {}
     report_every = max(1, steps // PROGRESS_PARTS)
+    window_steps = max(1, round(WINDOW_S / robot.dt))
     for g, (first, goal) in enumerate(schedule):
+        end_error = 0.0           # the largest |q - goal| over the period's last WINDOW_S
         for k in range(first, starts[g + 1]):
             start = time.perf_counter()
             u, status, iterations[k] = controller.step(x, goal)
@@ -75,6 +80,9 @@ def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progre
             nonfinite_inputs += not np.all(np.isfinite(u))
             x = plant.step(x, u)
             nonfinite_states += not np.all(np.isfinite(x))
+            if k >= starts[g + 1] - window_steps:
+                # np.max, not max: a NaN state must make the error NaN, not be skipped
+                end_error = float(np.max([end_error, *np.abs(x[n:2 * n] - goal)]))
             if k == 0:
                 rss["start"] = rss_kib()
             if k == steps // 2:
@@ -83,7 +91,7 @@ def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progre
                 progress(f"{robot.name} {method}: {k + 1}/{steps} steps, "
                          f"{int(np.sum(statuses[:k + 1] != Status.OK))} held, "
                          f"RSS {rss_kib()} KiB")
-        reached += bool(np.max(np.abs(x[n:2 * n] - goal)) < REACHED_RAD)
+        reached += end_error < REACHED_RAD      # False for a NaN state too
     rss["end"] = rss_kib()
     window = min(TIMING_WINDOW, steps)
     return {
@@ -110,8 +118,22 @@ def run_longrun(robot, methods, steps: int, seed: int = 0, folder: Path | None =
                 progress=None) -> dict:
     # Every controller is loaded (and its manifest checked) before the first long loop starts.
     controllers = [CompiledMpc(robot, m, folder) for m in methods]
-    return {"robot": robot.name, "dt": robot.dt, "steps": steps, "seed": seed,
+    return {"robot": robot.name, "dt_s": robot.dt, "steps": steps, "seed": seed,
             "methods": {c.method: run_method(robot, c, steps, seed, progress) for c in controllers}}
+
+
+def failures(result: dict) -> list[str]:
+    """Why a long run fails, one phrase per failing method: non-finite inputs or states, or more
+    than MAX_HELD_FRACTION of its steps held."""
+    reasons = []
+    for method, r in result["methods"].items():
+        if r["nonfinite_inputs"] or r["nonfinite_states"]:
+            reasons.append(f"{method} had {r['nonfinite_inputs']} non-finite inputs and "
+                           f"{r['nonfinite_states']} non-finite states")
+        if r["held"] > MAX_HELD_FRACTION * r["steps"]:
+            reasons.append(f"{method} held its last input (failed solve) on {r['held']} of "
+                           f"{r['steps']} steps (more than {100 * MAX_HELD_FRACTION:g} %)")
+    return reasons
 
 
 def summary_lines(result: dict) -> list[str]:
@@ -138,27 +160,29 @@ def summary_lines(result: dict) -> list[str]:
               help="Comma-separated methods  [default: every method of the generated library]")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the random goals.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Parent folder of the generated <robot>/ folder  [default: generated/ in the repository]")
+@click.option("--generated-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder holding the generated <robot>/ folder (as `linmpc generate "
+                   "--generated-dir` wrote it)  [default: as `linmpc generate`'s]")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the figures here.")
-def longrun_command(robot, steps, methods, seed, out, json_file):
+              help="Write the status counts, memory readings and step times per method here.")
+def longrun_command(robot, steps, methods, seed, generated_dir, json_file):
     """Long closed loop of the generated C controllers against the plant: holds, NaN, memory, slowdown.
 
-    Exits with status 1 if any input or state was not finite.
+    Exits with status 1, the reason on one line, if any input or state was not finite or a
+    method held its last input (a failed solve) on more than 1 % of its steps.
     """
-    folder = out / robot.name if out is not None else None
+    folder = generated_dir / robot.name if generated_dir is not None else None
     try:
         available = list(CompiledLibrary(robot, folder).manifest["methods"])
     except GeneratedCodeError as err:
         raise click.ClickException(str(err)) from None
     chosen = available if methods is None else parse_methods(methods, available, "the generated library has")
-    result = run_longrun(robot, chosen, steps, seed, folder, progress=click.echo)
+    result = run_longrun(robot, chosen, steps, seed, folder, progress=progress)
     for line in summary_lines(result):
         click.echo(line)
     if json_file:
-        json_file.parent.mkdir(parents=True, exist_ok=True)
-        json_file.write_text(json.dumps(result, indent=1) + "\n")
-        click.echo(f"wrote {json_file}")
-    if any(r["nonfinite_inputs"] or r["nonfinite_states"] for r in result["methods"].values()):
-        raise SystemExit(1)
+        write_json(json_file, result)
+        progress(f"wrote {json_file}")
+    reasons = failures(result)
+    if reasons:
+        raise click.ClickException(f"{robot.name}: " + "; ".join(reasons))

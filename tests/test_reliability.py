@@ -369,10 +369,10 @@ def test_bad_command_line_arguments_are_usage_errors(arguments, message):
 
 def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
     folder, _ = baxter_real
-    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(tmp_path)])
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(tmp_path)])
     assert result.exit_code == 1
     assert "no generated controller for baxter" in result.output and "linmpc generate" in result.output
-    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(folder.parent),
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(folder.parent),
                                       "--methods", "ts,nope"])
     assert result.exit_code == 2
     assert "unknown method(s) nope; the generated library has ct, fs, fs_osqp, ts" in result.output.replace("\n", " ")
@@ -380,11 +380,21 @@ def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
 
 def test_longrun_command_writes_json(baxter_real, tmp_path):
     folder, _ = baxter_real
-    result = CliRunner().invoke(cli, ["longrun", "baxter", "--out", str(folder.parent), "--steps",
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(folder.parent), "--steps",
                                       "20", "--methods", "ct", "--json", str(tmp_path / "r.json")])
     assert result.exit_code == 0, result.output
     assert "baxter ct: 20 steps, 0 held" in result.output
     assert (tmp_path / "r.json").read_text().count('"steps": 20') == 2
+
+
+def test_longrun_command_fails_when_the_solver_fails(faults_folder):
+    """The iteration-capped method holds its input on every step: status 1, the reason on one line."""
+    result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(faults_folder.parent),
+                                      "--steps", "20", "--methods", "capped"])
+    assert result.exit_code == 1, result.output
+    assert result.stdout.startswith("baxter capped: 20 steps, 20 held")
+    assert result.stderr.strip().splitlines()[-1] == \
+        "Error: baxter: capped held its last input (failed solve) on 20 of 20 steps (more than 1 %)"
 
 
 # --- bad input: the Python step APIs ----------------------------------------------------------
@@ -439,8 +449,12 @@ def test_short_long_run(baxter_real):
     for method, r in result["methods"].items():
         assert r["nonfinite_inputs"] == r["nonfinite_states"] == 0, method
         assert r["held"] == 0 and r["statuses"]["OK"] == SHORT_RUN_STEPS, (method, r["statuses"])
-        # every goal but the last (which may be cut short) reached within its 1-2 s
-        assert r["goals_reached"] >= r["goals"] - 1, (method, r)
+        # every goal but the last (cut short: 0.32 s) held within 0.05 rad over the last 0.2 s
+        # of its 1-2 s; CT also misses the third, a 58 deg step it is still 11 deg off after
+        # 1.5 s (it was never reached: the last goal, still moving but passing near it at the
+        # cut, had counted as reached while only the final error was judged)
+        assert r["goals"] == 5
+        assert r["goals_reached"] == (3 if method == "ct" else 4), (method, r)
         assert r["rss_growth_kib"] < RSS_GROWTH_BOUND_KIB, (method, r["rss_kib"])
 
 

@@ -16,9 +16,10 @@ from linmpc.codegen.linearization import METHODS
 from linmpc.codegen.mpc import MpcSettings, _blocked_inputs
 from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSolver
 from linmpc.runtime.plant import Plant
-from linmpc.runtime.studies.closed_loop import run_closed_loop
-from linmpc.runtime.studies.metrics import step_metrics
-from linmpc.runtime.studies.steps import step_tests, summarize
+from linmpc.runtime.studies.closed_loop import ClosedLoopRun, run_closed_loop
+from linmpc.runtime.studies.metrics import max_error_over_last, step_metrics
+from linmpc.runtime.studies.steps import (failures, run_method, spring_torque, step_tests,
+                                         steps_result, summarize)
 
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
 # (Fig. 4 for the Baxters, Fig. 8 for Nightcrawler).
@@ -91,6 +92,43 @@ def test_nightcrawler_pressures_within_bounds_and_last_five_held_in_every_soluti
     assert saw_bound
 
 
+# baxter's Table I (mean over its four step tests of 1 s, per link), as `linmpc steps baxter`
+# reports it, measured on this commit's code with the Python path (OSQP; the generated C's DAQP
+# solves the same QPs more exactly, within these bands); the peak |Kp (qdes - q)| / effort is
+# what robots/baxter/robot.toml quotes.
+PINNED_TABLE_I = {
+    "ts": {"rise_s": [0.1348, 0.1138, 0.1186], "settle_s": [0.1686, 0.1472, 0.1477],
+           "overshoot_pct": [0.0, 0.0, 0.0], "sse_deg": [0.0, 0.0, 0.0], "peak_effort": 19.7},
+    "fs": {"rise_s": [0.1345, 0.1159, 0.1181], "settle_s": [0.1688, 0.1493, 0.1476],
+           "overshoot_pct": [0.0, 0.0, 0.0], "sse_deg": [0.0, 0.0, 0.0], "peak_effort": 20.4},
+    "ct": {"rise_s": [0.0786, 0.1138, 0.0726], "settle_s": [0.3135, 0.1923, 0.3751],
+           "overshoot_pct": [7.06, 2.74, 11.61], "sse_deg": [0.058, 0.019, 0.046], "peak_effort": 31.1},
+}
+# 5 %, and absolute floors for the values near zero: a third of a 300 Hz sample, half a percent
+# of overshoot, a hundredth of a degree
+PINNED_ATOL = {"rise_s": 1e-3, "settle_s": 1e-3, "overshoot_pct": 0.5, "sse_deg": 0.01}
+
+
+def test_baxter_table_i_reproduces_the_pinned_metrics():
+    r = robot("baxter")
+    tests = step_tests(r)
+    runs = {m: run_method(controller("baxter", m), Plant(r), tests, 1.0) for m in METHODS}
+    result = steps_result(r, runs, tests)
+    assert failures(result) == []
+    for method, pinned in PINNED_TABLE_I.items():
+        summary = result["methods"][method]
+        for key, atol in PINNED_ATOL.items():
+            np.testing.assert_allclose(summary[key], pinned[key], rtol=0.05, atol=atol,
+                                       err_msg=f"{method} {key}")
+        peak = max(np.max(np.abs(spring_torque(r, run)) / r.effort_limit) for run in runs[method])
+        assert peak == pytest.approx(pinned["peak_effort"], rel=0.05), method
+    # the report's verdicts on these numbers: CT overshoots most and rises fastest, TS and FS
+    # do not overshoot (the paper's FS overshot 62 % on link 1)
+    mean = {m: {k: np.mean(result["methods"][m][k]) for k in PINNED_ATOL} for m in METHODS}
+    assert max(METHODS, key=lambda m: mean[m]["overshoot_pct"]) == "ct"
+    assert min(METHODS, key=lambda m: mean[m]["rise_s"]) == "ct"
+
+
 # --- metrics on analytic second-order and first-order responses -----------------------------
 
 def second_order(t, zeta, wn):
@@ -139,6 +177,39 @@ def test_metrics_of_a_first_order_step_and_of_a_response_that_never_arrives():
         step_metrics(t, np.zeros_like(t), 0.1, 0.1)
 
 
+def synthetic_run(t, q, q_goal, diverged=False):
+    n = q.shape[1]
+    return ClosedLoopRun(robot="baxter", method="ct", dt=t[1] - t[0], q_start=np.zeros(n),
+                         q_goal=q_goal, t=t, q=q, qd=np.gradient(q, t, axis=0),
+                         u=q[:-1], status=["solved"] * (len(t) - 1), ok=np.ones(len(t) - 1, bool),
+                         iterations=np.ones(len(t) - 1), step_time_s=np.full(len(t) - 1, 1e-4),
+                         diverged=diverged, implementation={"backend": "python", "solver": "osqp"})
+
+
+def test_an_arm_oscillating_about_the_goal_has_not_reached_it():
+    """+-2 deg at 6 Hz about the goal, the run ending as the oscillation passes through it (final
+    error 0): not reached. The same run decaying to 0.5 deg over its last 0.2 s is."""
+    dt = 1 / 300
+    t = np.arange(0, 1.0 + dt / 2, dt)
+    goal = np.deg2rad([20.0, -30.0, 70.0])
+    phase = 2 * np.pi * 6.0 * (t - t[-1])               # sin(phase) = 0 at the last sample
+    oscillating = goal + np.deg2rad(2.0) * np.sin(phase)[:, None]
+    run = synthetic_run(t, oscillating, goal)
+    assert np.max(run.final_error_deg()) < 1e-9        # the old test (final error only) passed it
+    assert not run.reached()
+    assert run.reached(tolerance_deg=2.01)             # within 2 deg it does stay
+    decaying = goal + np.deg2rad(2.0) * np.sin(phase)[:, None] * np.exp(-(t / 0.1))[:, None]
+    assert synthetic_run(t, decaying, goal).reached()
+    # one sample 1.1 deg off in the last 0.2 s is enough to fail; the same sample earlier is not
+    late, early = decaying.copy(), decaying.copy()
+    late[-30, 1] += np.deg2rad(1.1)
+    early[-90, 1] += np.deg2rad(1.1)
+    assert max_error_over_last(t, late, goal) == pytest.approx(1.1, abs=0.01)
+    assert max_error_over_last(t, early, goal) < 0.01
+    assert not synthetic_run(t, late, goal).reached() and synthetic_run(t, early, goal).reached()
+    assert not synthetic_run(t, decaying, goal, diverged=True).reached()
+
+
 # --- solver failures --------------------------------------------------------------------------
 
 def with_osqp_settings(r, **settings):
@@ -160,6 +231,9 @@ def test_unconverged_solves_are_reported_and_the_last_safe_input_held(method):
     # no solution was ever usable: the input holding the start pose stays applied
     hold = r.equilibrium(test.start)[1]
     np.testing.assert_array_equal(run.u, np.tile(hold, (len(run.u), 1)))
+    # and the study calls it a failure, naming the method and the count
+    reasons = failures(steps_result(r, {method: [run]}, [test]))
+    assert f"{method.upper()}-MPC's solver failed on 15 of 15 steps (more than 1 %)" in reasons
 
 
 @pytest.mark.parametrize("method", ["fs", "ct"])
