@@ -398,8 +398,9 @@ def remove_abandoned_stagings(out_dir: Path, robot_name: str) -> list[Path]:
 
 
 def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
-             extra_functions=(), cpu_flags: str = "") -> Path:
-    """Generate and build ``<out_dir>/<robot.name>/`` (default: ``paths.generated_dir()``).
+             extra_functions=(), cpu_flags: str = "", folder_name: str | None = None) -> Path:
+    """Generate and build ``<out_dir>/<folder_name>/`` (default: ``paths.generated_dir()`` and the
+    robot's name).
 
     ``problems``: one QpProblem per MPC method; ``extra_functions``: more CasADi Functions to
     emit as ``linmpc_<robot>_<name>`` (``dynamics`` is always emitted); ``cpu_flags``: see
@@ -407,10 +408,11 @@ def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
     """
     out_dir = Path(out_dir) if out_dir is not None else GENERATED_DIR
     out_dir.mkdir(parents=True, exist_ok=True)
-    remove_abandoned_stagings(out_dir, robot.name)
+    folder_name = folder_name or robot.name
+    remove_abandoned_stagings(out_dir, folder_name)
     # A hidden sibling named after this process: the runtime never loads it, the final rename
     # stays on one filesystem, and a later run can tell when its owner died mid-generation.
-    staging = Path(tempfile.mkdtemp(prefix=f".{robot.name}.{os.getpid()}.", suffix=".partial",
+    staging = Path(tempfile.mkdtemp(prefix=f".{folder_name}.{os.getpid()}.", suffix=".partial",
                                     dir=out_dir))
     try:
         start = time.perf_counter()
@@ -420,7 +422,7 @@ def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
         log.info("%s: generated C in %.1f s, compiled in %.1f s", robot.name, generated,
                  result.seconds)
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-        target = out_dir / robot.name
+        target = out_dir / folder_name
         _replace(staging, target)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

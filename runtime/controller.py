@@ -181,7 +181,7 @@ def generate_folder(robot, folder: Path) -> Path:
     from linmpc.codegen.generate import generate
     from linmpc.codegen.mpc import build_problems
     folder = Path(folder)
-    return generate(robot, build_problems(robot), folder.parent)
+    return generate(robot, build_problems(robot), folder.parent, folder_name=folder.name)
 
 
 BACKENDS = ("compiled", "python")

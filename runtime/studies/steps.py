@@ -339,7 +339,7 @@ def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: P
         k = max(1, int(np.argmin(margin)))           # the step whose input is nearest a bound
         x = plant.simulate(robot.equilibrium(run.q_start)[0], run.u[:k])[-1]
         problem = build_problem(robot, method)
-        solutions = high_accuracy_solutions(problem, problem.qp_data(x, run.q_goal, run.u[k - 1]))
+        solutions = high_accuracy_solutions(problem, problem.data(x, run.q_goal, run.u[k - 1]))
         plan = planned_inputs(problem, solutions)
         for j in range(n):
             for index, ls in ((j, "-"), (n + j, ":")):
