@@ -41,16 +41,13 @@ import osqp
 
 from . import solvers
 from .build import BUILD_DIR, build, compiler_version, library_name
-from .paths import generated_dir
+from .methods import METHOD_PATTERN
+from .paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from .qp_problem import QpProblem, reference_point
 from .shape import TEMPLATES_DIR, code_shape, shape_digest
 
 log = logging.getLogger(__name__)
 
-GENERATED_DIR = generated_dir()
-MANIFEST = "manifest.json"
-MANIFEST_FORMAT = 2
-METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 # Each method's functions in the C API (linmpc_<robot>_<method>_<function>), all exported.
 METHOD_API = ("init", "release", "step", "reset", "set_last_input", "set_params", "get_params")
 
@@ -196,12 +193,11 @@ def _solver_spec(robot, problem: QpProblem) -> dict:
 
 
 def _example(robot) -> dict:
-    from linmpc.runtime.plant import Plant
     x0, q0, _ = reference_point(robot)
     up = q0 + EXAMPLE_STEP_RAD
     goal = np.where(up <= robot.q_upper, up, q0 - EXAMPLE_STEP_RAD)
     return {"x_start": [_c_double(v) for v in x0], "goal": [_c_double(v) for v in goal],
-            "substeps": Plant(robot).substeps, "duration": _c_double(EXAMPLE_DURATION_S),
+            "substeps": robot.rk4_substeps(), "duration": _c_double(EXAMPLE_DURATION_S),
             "tolerance": _c_double(EXAMPLE_TOLERANCE_RAD)}
 
 
@@ -406,7 +402,7 @@ def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
     emit as ``linmpc_<robot>_<name>`` (``dynamics`` is always emitted); ``cpu_flags``: see
     ``write_sources`` (the folder then builds code for this CPU only). Returns the folder.
     """
-    out_dir = Path(out_dir) if out_dir is not None else GENERATED_DIR
+    out_dir = Path(out_dir) if out_dir is not None else generated_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     folder_name = folder_name or robot.name
     remove_abandoned_stagings(out_dir, folder_name)

@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .linearization import METHODS, Linearization, make_linearization
+from .linearization import Linearization, make_linearization
+from .methods import method_class, method_names
 from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
 from .solvers import BACKENDS, SolverError, backend
@@ -70,7 +71,7 @@ class MpcSettings:
         where = f"{robot.path}: [mpc]"
         if not isinstance(table, dict):
             raise ValueError(f"{robot.path}: has no [mpc] section (horizon, weights, ...)")
-        merged = {k: v for k, v in table.items() if k not in METHODS}
+        merged = {k: v for k, v in table.items() if k not in method_names()}
         override = table.get(method, {})
         merged.update({k: v for k, v in override.items() if k != "weights" and k not in BACKENDS})
         # a method's weights and solver settings override the common ones key by key
@@ -100,7 +101,8 @@ class MpcSettings:
         if bounds in ("effort", "torque") and robot.actuation.name != "impedance":
             raise ValueError(f"{where} input_bounds = {bounds!r} needs an impedance-controlled robot "
                              "(it bounds Kp (qdes - q) - Kd qd)")
-        default_formulation = "condensed"
+        default_formulation = (method_class(method).default_formulation
+                               if method in method_names() else "condensed")
         formulation = formulation or merged.get("formulation", default_formulation)
         if formulation not in FORMULATIONS:
             raise ValueError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
@@ -390,5 +392,6 @@ def _stages(settings, n_states: int, n_inputs: int) -> tuple[tuple[int, int], ..
     return (inputs,) if settings.formulation == "condensed" else (inputs, (settings.horizon, n_states))
 
 
-def build_problems(robot, methods=tuple(METHODS)) -> list[QpProblem]:
-    return [build_problem(robot, method) for method in methods]
+def build_problems(robot, methods=None) -> list[QpProblem]:
+    """The QpProblems of these methods (default: every known one)."""
+    return [build_problem(robot, method) for method in methods or method_names()]

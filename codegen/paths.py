@@ -1,6 +1,7 @@
 """Where linmpc writes: in a checkout, beside the code (generated/, build/); installed from a
 wheel, under the user's cache (``$XDG_CACHE_HOME/linmpc``, default ``~/.cache/linmpc``), never
-into site-packages. ``LINMPC_GENERATED_DIR`` names the generated folders' parent explicitly."""
+into site-packages. ``LINMPC_GENERATED_DIR`` names the generated folders' parent explicitly.
+Nothing here imports CasADi or jinja2: the runtime reads generated folders through it."""
 from __future__ import annotations
 
 import os
@@ -9,6 +10,11 @@ from pathlib import Path
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 # A checkout has the project file beside the codegen/ folder; an installed package does not.
 CHECKOUT = PACKAGE_ROOT if (PACKAGE_ROOT / "pyproject.toml").is_file() else None
+
+
+# What a generated folder records of itself (written last, by codegen/generate.py).
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = 2
 
 
 def user_cache_dir() -> Path:

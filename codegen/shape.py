@@ -17,9 +17,7 @@ import importlib.metadata
 import json
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
-import osqp
 
 from .solvers.daqp import DAQP_VERSION
 
@@ -96,8 +94,8 @@ def code_shape(robot, methods) -> dict:
                       "nonzero": {k: (np.atleast_1d(v) != 0).tolist() for k, v in act.values.items()}},
         "methods": method_fields,
         "generator": generator_digest(),
-        "tools": {"casadi": ca.__version__, "osqp": osqp.__version__, "daqp": DAQP_VERSION,
-                  "linmpc": importlib.metadata.version("linmpc")},
+        "tools": {**{name: importlib.metadata.version(name) for name in ("casadi", "osqp", "linmpc")},
+                  "daqp": DAQP_VERSION},
     }
 
 

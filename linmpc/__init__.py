@@ -3,7 +3,7 @@
 Subpackages: ``linmpc.codegen`` (symbolic models and, from them, C) and ``linmpc.runtime``
 (robots, simulation, controllers, studies, the ``linmpc`` command).
 """
-from linmpc.runtime.robot import Robot, RobotFileError, available_robots, load_robot
+from linmpc.codegen.robot import Robot, RobotFileError, available_robots, load_robot
 
 __version__ = "0.1.0"
 __all__ = ["Robot", "RobotFileError", "available_robots", "load_robot", "__version__"]

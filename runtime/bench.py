@@ -36,17 +36,17 @@ import click
 import numpy as np
 
 from linmpc.codegen.build import built_files, compiler, library_name
-from linmpc.codegen.linearization import METHODS, make_linearization
+from linmpc.codegen.linearization import make_linearization
+from linmpc.codegen.methods import method_class, method_names
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.paths import work_dir
 
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .controller import PythonQpSolver, StepResult
-from .generate_command import TIMING_FUNCTIONS
 from .plant import Plant
 from .cli_types import POSITIVE, progress as stderr_progress
 from .studies.style import METHOD_COLORS
-from .robot import load_robot
+from linmpc.codegen.robot import load_robot
 
 BENCH_DIR = work_dir("bench")
 IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
@@ -105,14 +105,15 @@ class pinned:
 
 # --- generate, record --------------------------------------------------------------------------
 
-def ensure_library(robot, parent: Path, progress, methods=tuple(METHODS), solver=None) -> Path:
+def ensure_library(robot, parent: Path, progress, methods=None, solver=None) -> Path:
     """build/bench/<robot>/ with ``methods`` and the timing functions, regenerated only when
     stale or short of a method. ``solver``: every method on that solver (``robot`` must then be
     the file's robot ``with_mpc(solver=solver)``, whose library it is)."""
     folder = parent / robot.name
+    methods = list(methods or method_names())
     try:
         manifest = CompiledLibrary(robot, folder).manifest
-        kinds = {TIMING_FUNCTIONS[m] for m in methods}
+        kinds = {method_class(m).timing_name for m in methods}
         prefix = library_name(robot.name)
         if set(methods) <= set(manifest["methods"]) and \
                 all(f"{prefix}_{k}_zoh" in manifest["functions"] for k in kinds):
@@ -193,8 +194,9 @@ def record(robot, folder: Path, settings: BenchSettings, progress, methods) -> R
 
 def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     from linmpc.codegen.generate import _templates
-    prefix, kind = library_name(robot.name), TIMING_FUNCTIONS
-    kinds = sorted({kind[m] for m in methods})
+    prefix = library_name(robot.name)
+    kind = {m: method_class(m).timing_name for m in methods}
+    kinds = sorted(set(kind.values()))
     context = {"robot": robot.name, "ROBOT": robot.name.upper(), "n_states": robot.n_states,
                "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
                "functions": [f"{prefix}_{k}{suffix}" for k in kinds for suffix in ("", "_zoh")],
@@ -329,7 +331,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                 peers_too: bool = True) -> list[dict]:
     from .peers import high_accuracy_inputs
 
-    methods = list(methods or METHODS)
+    methods = list(methods or method_names())
     folder = ensure_library(robot, parent, progress, methods)
     data = record(robot, folder, settings, progress, methods)
     cpu = bench_cpu(settings)
@@ -450,7 +452,7 @@ def fit_scaling(rows: list[dict]) -> dict:
     """Per method, log-log least squares of linmpc-c's median step against joints:
     t = a * n^slope, with the fitted points' spread."""
     fits = {}
-    for method in METHODS:
+    for method in method_names():
         points = sorted((r["joints"], r["median_us"]) for r in rows
                         if r["method"] == method and is_file_solver_row(r))
         if len(points) < 2:
@@ -554,7 +556,7 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
     chain_rows = []
     if chain_sizes:
         for robot in chain_robots(chain_sizes, work / "robots"):
-            methods = [m for m in METHODS
+            methods = [m for m in method_names()
                        if m == "ct" or robot.n_joints <= settings.coupled_max_joints]
             progress(f"--- {robot.name}: {', '.join(methods)} ({time.perf_counter() - start:.0f} s so far)")
             try:

@@ -10,7 +10,7 @@ import click
 import numpy as np
 
 from .cli_types import FINITE, POSITIVE, ROBOT, progress
-from .robot import available_robots, load_robot
+from linmpc.codegen.robot import available_robots, load_robot
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

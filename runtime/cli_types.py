@@ -6,7 +6,7 @@ import math
 
 import click
 
-from .robot import RobotFileError, load_robot
+from linmpc.codegen.robot import RobotFileError, load_robot
 
 
 class RobotType(click.ParamType):

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from linmpc.codegen.build import built_files, functions_library, library_name
-from linmpc.codegen.generate import GENERATED_DIR, MANIFEST, MANIFEST_FORMAT
+from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest
 
-from .robot import ROBOTS_DIR
+from linmpc.codegen.robot import ROBOTS_DIR
 
 _int = ctypes.c_int
 _casadi_int = ctypes.c_longlong      # CasADi's default casadi_int
@@ -57,9 +57,9 @@ def default_folder(robot) -> Path:
     """``generated/<robot>/`` for the robot as its file has it; a copy of another code shape
     (``Robot.with_mpc``, another dt) gets a folder of its own, so the two never replace each other."""
     if not robot.shape_variant:
-        return GENERATED_DIR / robot.name
-    from linmpc.codegen.linearization import METHODS
-    return GENERATED_DIR / f"{robot.name}.{shape_digest(code_shape(robot, list(METHODS)))[:12]}"
+        return generated_dir() / robot.name
+    from linmpc.codegen.methods import method_names
+    return generated_dir() / f"{robot.name}.{shape_digest(code_shape(robot, method_names()))[:12]}"
 
 
 def regenerate_command(robot, folder: Path) -> str:

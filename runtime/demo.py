@@ -15,7 +15,7 @@ import numpy as np
 
 from .compiled import folder_fits
 from .generate_command import generate_robot
-from .robot import load_robot
+from linmpc.codegen.robot import load_robot
 from .studies import accuracy
 from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json

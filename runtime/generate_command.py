@@ -14,34 +14,26 @@ from pathlib import Path
 import casadi as ca
 import click
 
-from linmpc.codegen.linearization import METHODS
+from linmpc.codegen.methods import method_names
 from linmpc.codegen.solvers import BACKENDS
 
 from .cli_types import ROBOT, parse_methods
-
-# What each method linearizes by, the name of its emitted linearization Function; the
-# discretization is "<name>_zoh". FS and CT share the state-space form (and its C).
-TIMING_FUNCTIONS = {"ts": "jacobians", "fs": "state_space", "ct": "state_space"}
-
 
 def timing_functions(robot, problems) -> list[ca.Function]:
     """For the problems of linmpc's methods: ``<kind>`` (x, u_prev) -> (A, B, w), the continuous
     affine model, and ``<kind>_zoh`` (A, B, w) -> (Ad, Bd, cd), the method's zero-order hold."""
     from linmpc.codegen.linearization import make_linearization
+    from linmpc.codegen.methods import method_class, method_names
 
     x, u = ca.SX.sym("x", robot.n_states), ca.SX.sym("u", robot.n_inputs)
-    kinds = {}
+    kinds = {}   # methods that share a continuous model (FS and CT) share its Function
     for problem in problems:
-        if problem.method in TIMING_FUNCTIONS:
-            kinds.setdefault(TIMING_FUNCTIONS[problem.method], problem.method)
+        if problem.method in method_names():
+            kinds.setdefault(method_class(problem.method).timing_name, problem.method)
     functions = []
     for kind, method in kinds.items():
         lin = make_linearization(robot, method)
-        if kind == "jacobians":
-            f0, jx, ju = lin.continuous(x, u)
-            continuous = [jx, ju, f0 - jx @ x - ju @ u]   # the affine form TS discretizes
-        else:
-            continuous = list(robot.symbolic.state_space(x))
+        continuous = list(lin.continuous_affine(x, u))
         functions.append(ca.Function(kind, [x, u], continuous, ["x", "u_prev"], ["A", "B", "w"]))
         a, b, w = (ca.SX.sym(name, e.sparsity()) for name, e in zip("ABw", continuous))
         functions.append(ca.Function(f"{kind}_zoh", [a, b, w], list(lin.discretize(a, b, w)),
@@ -60,7 +52,7 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
     from linmpc.codegen.mpc import build_problems
 
     if problems is None:
-        problems = build_problems(robot, tuple(methods or METHODS))
+        problems = build_problems(robot, methods)
     problems = list(problems)
     extras = timing_functions(robot, problems) if timing else ()
     folder = generate(robot, problems, out_dir=out_dir, extra_functions=extras,
@@ -76,8 +68,8 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
                    "~/.cache/linmpc/generated]")
 @click.option("--timing", is_flag=True,
               help="Also emit the linearization and discretization alone (as `linmpc bench` does).")
-@click.option("--methods", default=",".join(METHODS), show_default=True,
-              callback=lambda ctx, param, value: parse_methods(value, METHODS),
+@click.option("--methods", default=",".join(method_names()), show_default=True,
+              callback=lambda ctx, param, value: parse_methods(value, method_names()),
               help="Comma-separated methods to generate (CT alone compiles in seconds where TS and "
                    "FS take minutes, e.g. beyond 8 joints).")
 @click.option("--solver", type=click.Choice(list(BACKENDS)), default=None,

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from .plant import Plant
-from .robot import Robot
+from linmpc.codegen.robot import Robot
 
 
 def step_response(robot: Robot, step_deg: float, duration: float) -> dict:

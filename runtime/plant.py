@@ -6,28 +6,9 @@ plant whose parameters differ from the controller's model.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .robot import Robot
-
-# RK4 is stable for h*|lambda| < 2.78; staying at 0.5 keeps its error far below any MPC effect.
-STABILITY_MARGIN = 0.5
-
-
-def stiffest_rate(robot: Robot, x=None, u=None) -> float:
-    """Largest |eigenvalue| of the dynamics' Jacobian (central differences) at a state."""
-    if x is None:
-        x, u = robot.equilibrium()
-    step = 1e-6 * np.maximum(1.0, np.abs(x))
-    jac = np.empty((robot.n_states, robot.n_states))
-    for k in range(robot.n_states):
-        dx = np.zeros(robot.n_states)
-        dx[k] = step[k]
-        jac[:, k] = (robot.dynamics(x + dx, u) - robot.dynamics(x - dx, u)) / (2 * step[k])
-    return float(np.max(np.abs(np.linalg.eigvals(jac))))
-
+from linmpc.codegen.robot import Robot
 
 class Plant:
     """Simulates ``robot`` one control period (``robot.dt``) at a time."""
@@ -35,7 +16,7 @@ class Plant:
     def __init__(self, robot: Robot, substeps: int | None = None):
         self.robot = robot
         if substeps is None:
-            substeps = max(4, math.ceil(robot.dt * stiffest_rate(robot) / STABILITY_MARGIN))
+            substeps = robot.rk4_substeps()
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
         self.substeps = int(substeps)

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from linmpc.runtime.bench import IMPLS, ROW_KEYS
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledMpc
-from linmpc.runtime.robot import load_robot
+from linmpc.codegen.robot import load_robot
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from linmpc.runtime.compiled import (CompiledLibrary, CompiledMpc, GeneratedCode
                                      check_manifest, default_folder, regenerate_command)
 from linmpc.runtime.cli import cli
 from linmpc.runtime.plant import Plant
-from linmpc.runtime.robot import load_robot
+from linmpc.codegen.robot import load_robot
 
 from codegen_problems import coupled_problem, per_joint_problem
 from conftest import random_states, robot

@@ -6,7 +6,8 @@ import pytest
 import scipy.linalg
 
 from linmpc.codegen.discretization import squarings_for, zoh, zoh_affine
-from linmpc.codegen.linearization import METHODS, make_linearization
+from linmpc.codegen.linearization import make_linearization
+from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.runtime.plant import Plant
 
 from conftest import PAPER_ROBOTS, random_states, robot

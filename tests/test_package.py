@@ -23,14 +23,15 @@ import pathlib, sys
 import numpy as np
 import linmpc
 from linmpc.codegen.mpc import build_problems
-from linmpc.codegen.generate import GENERATED_DIR, generate
+from linmpc.codegen.generate import generate
+from linmpc.codegen.paths import generated_dir
 from linmpc.runtime.controller import Controller
 site = pathlib.Path(sys.argv[1]).resolve()
 assert pathlib.Path(linmpc.__file__).resolve().is_relative_to(site), linmpc.__file__
 assert "baxter" in linmpc.available_robots()
 robot = linmpc.load_robot("baxter")
 folder = generate(robot, build_problems(robot, ("ct",)))
-assert folder == GENERATED_DIR / "baxter" and not folder.resolve().is_relative_to(site), folder
+assert folder == generated_dir() / "baxter" and not folder.resolve().is_relative_to(site), folder
 controller = Controller(robot, "ct")
 x, _ = robot.equilibrium()
 step = controller.step(x, robot.q_start + 0.1)

@@ -28,7 +28,7 @@ from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.controller import Controller
 from linmpc.runtime.longrun import run_longrun
-from linmpc.runtime.robot import REPO_ROOT, RobotFileError
+from linmpc.codegen.robot import REPO_ROOT, RobotFileError
 
 from codegen_problems import coupled_problem, per_joint_problem
 from conftest import robot

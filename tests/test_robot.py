@@ -8,7 +8,7 @@ import pytest
 
 import linmpc
 from linmpc.runtime.plant import Plant
-from linmpc.runtime.robot import ROBOTS_DIR, RobotFileError
+from linmpc.codegen.robot import ROBOTS_DIR, RobotFileError
 
 from conftest import random_states, robot
 

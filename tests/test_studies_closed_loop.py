@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import brentq
 
 import linmpc
-from linmpc.codegen.linearization import METHODS
+from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.codegen.mpc import MpcSettings, _blocked_inputs
 from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSolver
 from linmpc.runtime.plant import Plant

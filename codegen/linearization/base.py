@@ -52,6 +52,12 @@ class Linearization(ABC):
     name: str = ""
     coupled: bool = True     # False: n independent per-joint blocks
     description: str = ""
+    # What the rest of linmpc reads of a method (nothing downstream switches on its name):
+    label: str = ""                       # in tables and legends ("TS"); its controller "TS-MPC"
+    color: str = "tab:gray"               # matplotlib colour, the same in every figure
+    linestyle: str = "-"                  # on top of the colour, for grey print
+    default_formulation: str = "condensed"
+    timing_name: str = "state_space"      # the benchmark's name for its continuous model's Function
 
     def __init__(self, robot, squarings: int | None = None):
         self.robot = robot
@@ -73,6 +79,11 @@ class Linearization(ABC):
     @abstractmethod
     def build_blocks(self, model: ParametrizedModel, x0, u0) -> list[LinearBlock]:
         """The discrete blocks as CasADi expressions of the symbols x0, u0 and model.p."""
+
+    def continuous_affine(self, x, u):
+        """(A, B, w) of the continuous affine model the method discretizes, at the robot's own
+        parameters (the benchmark times this apart from the hold)."""
+        return self.robot.symbolic.state_space(x)
 
     def discretize(self, a, b, w):
         return zoh_affine(a, b, w, self.robot.dt, self.squarings)

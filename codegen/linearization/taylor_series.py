@@ -45,6 +45,8 @@ class TaylorSeries(Linearization):
     name = "ts"
     coupled = True
     description = "Taylor series about the current state and input, affine term kept"
+    label, color, linestyle = "TS", "tab:blue", "-"
+    timing_name = "jacobians"
 
     def __init__(self, robot, squarings: int | None = None, jacobian: str = "exact"):
         if jacobian not in JACOBIANS:
@@ -59,6 +61,10 @@ class TaylorSeries(Linearization):
             return f0, ca.jacobian(f0, x0), ca.jacobian(f0, u0)
         return (f0, finite_difference_jacobian(model.dynamics, x0, u0, 0, self.jacobian),
                 finite_difference_jacobian(model.dynamics, x0, u0, 1, self.jacobian))
+
+    def continuous_affine(self, x, u):
+        f0, jx, ju = self.continuous(x, u)
+        return jx, ju, f0 - jx @ x - ju @ u
 
     def build_blocks(self, model, x0, u0):
         f0, jx, ju = self.jacobians(model, x0, u0)

@@ -14,7 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..qp_problem import QpProblem
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..qp_problem import QpProblem
 
 
 class SolverError(ValueError):

@@ -24,7 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from ..paths import user_cache_dir
-from ..qp_problem import QpProblem
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..qp_problem import QpProblem
 from .base import SolverBackend, SolverError
 
 log = logging.getLogger(__name__)

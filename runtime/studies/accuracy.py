@@ -15,10 +15,11 @@ from typing import Callable
 
 import numpy as np
 
-from linmpc.codegen.linearization import METHODS, Linearization, make_linearization
+from linmpc.codegen.linearization import Linearization, make_linearization
+from linmpc.codegen.methods import method_names
 
 from ..plant import Plant
-from ..robot import Robot
+from linmpc.codegen.robot import Robot
 from .output import input_key
 from .style import METHOD_COLORS, METHOD_NAMES
 
@@ -151,7 +152,7 @@ def run_accuracy_study(robot: Robot, horizon: int = PAPER_HORIZON, dt: float | N
     x_true = plant.simulate(x0, np.tile(u, (sweep_steps, 1)))
 
     predictions, errors, sweep = {}, {}, {h: {} for h in sweep_horizons}
-    for method in METHODS:
+    for method in method_names():
         progress(f"{robot.name}: {method.upper()} predictions, {count} horizons of {horizon} steps "
                  f"and the sweep over {', '.join(map(str, sweep_horizons))} steps")
         linearization = make_linearization(robot, method)

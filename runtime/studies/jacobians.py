@@ -16,7 +16,7 @@ import numpy as np
 
 from linmpc.codegen.linearization.taylor_series import JACOBIANS, TaylorSeries
 
-from ..robot import Robot
+from linmpc.codegen.robot import Robot
 
 DEFAULT_SAMPLES = 20
 TIMING_REPEATS = 15

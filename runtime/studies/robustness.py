@@ -19,7 +19,7 @@ import click
 import numpy as np
 
 from ..cli_types import progress
-from ..robot import Robot
+from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
 from .output import write_json

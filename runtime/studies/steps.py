@@ -25,13 +25,13 @@ from typing import Callable
 import click
 import numpy as np
 
-from linmpc.codegen.linearization import METHODS
+from linmpc.codegen.methods import method_names
 from linmpc.codegen.mpc import INPUT_BOUNDS
 
 from ..controller import Controller
 from ..plant import Plant
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
-from ..robot import Robot
+from linmpc.codegen.robot import Robot
 from .output import write_json
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 from .closed_loop import ClosedLoopRun, run_closed_loop
@@ -378,7 +378,7 @@ def closed_loop_arguments(command):
              "horizon).")(command)
     command = click.option(
         "--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
-        callback=lambda ctx, param, value: parse_methods(value, METHODS))(command)
+        callback=lambda ctx, param, value: parse_methods(value, method_names()))(command)
     return click.argument("robot", type=ROBOT)(command)
 
 

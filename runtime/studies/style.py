@@ -1,9 +1,32 @@
-"""How every figure and table names and draws a method: one colour, line style and label each."""
+"""How every figure and table names and draws a method: what its Linearization class says
+(label, colour, line style), read through these mappings by method name."""
+from __future__ import annotations
 
-# matplotlib colours, the same in every figure (accuracy, steps, robustness, bench)
-METHOD_COLORS = {"ts": "tab:blue", "fs": "tab:orange", "ct": "tab:green"}
-# line styles on top of the colours, so the curves stay apart in grey print
-METHOD_LINESTYLES = {"ts": "-", "fs": "--", "ct": "-."}
-# the linearization's name (accuracy) and the controller's (closed loop)
-METHOD_NAMES = {"ts": "TS", "fs": "FS", "ct": "CT"}
-METHOD_LABELS = {method: f"{name}-MPC" for method, name in METHOD_NAMES.items()}
+from collections.abc import Mapping
+
+from linmpc.codegen.methods import method_class, method_names
+
+
+class _ByMethod(Mapping):
+    """method name -> a value derived from the method's class (registered methods included)."""
+
+    def __init__(self, value):
+        self._value = value
+
+    def __getitem__(self, method: str):
+        try:
+            return self._value(method_class(method))
+        except ValueError:
+            raise KeyError(method) from None
+
+    def __iter__(self):
+        return iter(method_names())
+
+    def __len__(self):
+        return len(method_names())
+
+
+METHOD_COLORS = _ByMethod(lambda cls: cls.color)           # the same in every figure
+METHOD_LINESTYLES = _ByMethod(lambda cls: cls.linestyle)
+METHOD_NAMES = _ByMethod(lambda cls: cls.label)             # the linearization (accuracy)
+METHOD_LABELS = _ByMethod(lambda cls: f"{cls.label}-MPC")   # the controller (closed loop)

@@ -1,4 +1,5 @@
-"""Robots: a robot folder's parameter file, read and checked, and the reduced Pinocchio model.
+"""Robots, the pipeline's first stage: a robot folder's parameter file, read and checked, and the
+reduced Pinocchio model.
 
 A robot folder ``robots/<name>/`` holds ``robot.toml`` (every parameter with its unit and source)
 and, optionally, its own URDF. Adding a robot is adding a folder. See robots/README.md for the
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from linmpc.codegen.actuation import MODELS, ActuationModel
+from .actuation import MODELS, ActuationModel
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -30,6 +31,8 @@ ROBOTS_DIR = Path(os.environ.get("LINMPC_ROBOTS", REPO_ROOT / "robots"))
 ROBOT_FILE = "robot.toml"
 MAX_DT = 1.0   # s
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+# RK4 is stable for h*|lambda| < 2.78; staying at 0.5 keeps its error far below any MPC effect.
+RK4_STABILITY_MARGIN = 0.5
 
 
 class RobotFileError(ValueError):
@@ -239,7 +242,7 @@ class Robot:
         for i in range(1, reduced.njoints):
             if reduced.parents[i] != i - 1:
                 r.fail("joints.free", "must form a serial chain (each joint the child of the previous)")
-        from linmpc.codegen.rigid_body import RigidBodyTree, UnsupportedModelError
+        from .rigid_body import RigidBodyTree, UnsupportedModelError
         try:
             RigidBodyTree.from_pinocchio(reduced)
         except UnsupportedModelError as err:
@@ -375,10 +378,28 @@ class Robot:
         z, u = self.actuation.equilibrium(q, gravity)
         return np.concatenate([np.zeros(self.n_joints), q, z]), u
 
+    def stiffest_rate(self, x=None, u=None) -> float:
+        """Largest |eigenvalue| of the dynamics' Jacobian (central differences) at a state
+        (default: the equilibrium at the start pose)."""
+        if x is None:
+            x, u = self.equilibrium()
+        step = 1e-6 * np.maximum(1.0, np.abs(x))
+        jac = np.empty((self.n_states, self.n_states))
+        for k in range(self.n_states):
+            dx = np.zeros(self.n_states)
+            dx[k] = step[k]
+            jac[:, k] = (self.dynamics(x + dx, u) - self.dynamics(x - dx, u)) / (2 * step[k])
+        return float(np.max(np.abs(np.linalg.eigvals(jac))))
+
+    def rk4_substeps(self) -> int:
+        """RK4 steps per control period that simulate this robot accurately (the plant's, and the
+        generated C example's)."""
+        return max(4, math.ceil(self.dt * self.stiffest_rate() / RK4_STABILITY_MARGIN))
+
     @cached_property
     def symbolic(self):
         """The same model as CasADi Functions (see linmpc.codegen.symbolic.SymbolicModel)."""
-        from linmpc.codegen.symbolic import SymbolicModel
+        from .symbolic import SymbolicModel
         return SymbolicModel(self)
 
     def __repr__(self):

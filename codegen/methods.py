@@ -1,0 +1,44 @@
+"""The registry of linearization methods, by name, read without building (or importing) them.
+
+A method is one module of codegen/linearization/ with one ``Linearization`` class that carries
+everything downstream needs (label, plot style, default formulation, what the benchmark times).
+The built-in ones are named here; ``register`` adds another (a user's, or a test's toy method)
+for this process.
+"""
+from __future__ import annotations
+
+import importlib
+import re
+
+# Names a generated C function carries (linmpc_<robot>_<method>_step): C identifiers, short.
+METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+# name -> "module of codegen.linearization:class"
+BUILTIN = {"ts": "taylor_series:TaylorSeries", "fs": "fixed_state:FixedState",
+           "ct": "coupling_torque:CouplingTorque"}
+_registered: dict[str, type] = {}
+
+
+def method_names() -> list[str]:
+    """Every known method's name: the built-in ones in the paper's order, then registered ones."""
+    return list(BUILTIN) + [name for name in _registered if name not in BUILTIN]
+
+
+def method_class(name: str) -> type:
+    if name in _registered:
+        return _registered[name]
+    if name not in BUILTIN:
+        from .solvers.base import close_match
+        raise ValueError(f"unknown linearization method {name!r}{close_match(name, method_names())}; "
+                         f"known: {', '.join(method_names())}")
+    module, cls = BUILTIN[name].split(":")
+    return getattr(importlib.import_module(f"{__package__}.linearization.{module}"), cls)
+
+
+def register(cls: type) -> type:
+    """Make a ``Linearization`` subclass known by its ``name`` (usable as a class decorator)."""
+    if not METHOD_PATTERN.match(cls.name or ""):
+        raise ValueError(f"method name {cls.name!r} must match {METHOD_PATTERN.pattern}")
+    if cls.name in BUILTIN:
+        raise ValueError(f"method {cls.name!r} is built in")
+    _registered[cls.name] = cls
+    return cls
