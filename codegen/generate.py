@@ -44,6 +44,7 @@ from .build import BUILD_DIR, build, compiler_version, library_name
 from .methods import METHOD_PATTERN
 from .paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from .qp_problem import QpProblem, reference_point
+from .robot import GOAL_TOLERANCE_RAD
 from .shape import TEMPLATES_DIR, code_shape, shape_digest
 
 log = logging.getLogger(__name__)
@@ -313,6 +314,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
     context = {
         "robot": robot.name, "ROBOT": robot.name.upper(), "description": _comment_text(robot.description),
         "linmpc_version": importlib.metadata.version("linmpc"), "dt_repr": _c_double(robot.dt),
+        "goal_tolerance": _c_double(GOAL_TOLERANCE_RAD),
         "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
         "solvers": specs, "functions": list(functions), "dynamics": f"{name}_dynamics",

@@ -31,6 +31,9 @@ ROBOTS_DIR = Path(os.environ.get("LINMPC_ROBOTS", REPO_ROOT / "robots"))
 ROBOT_FILE = "robot.toml"
 MAX_DT = 1.0   # s
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+# A goal this close outside a joint limit is taken as on it (Python and the generated C alike):
+# limits printed to a few digits, or rounded through another tool, must not make a goal invalid.
+GOAL_TOLERANCE_RAD = 1e-5
 # RK4 is stable for h*|lambda| < 2.78; staying at 0.5 keeps its error far below any MPC effect.
 RK4_STABILITY_MARGIN = 0.5
 
@@ -342,6 +345,29 @@ class Robot:
         q = np.asarray(q, dtype=float)
         outside = np.isfinite(q) & ((q < self.q_lower) | (q > self.q_upper))
         return [self.joint_names[i] for i in np.flatnonzero(outside)]
+
+    def goal_problems(self, q_goal) -> list[str]:
+        """Why a goal is refused, one phrase per joint beyond its limit by more than
+        GOAL_TOLERANCE_RAD (empty: the goal is usable, after ``clamp_goal``)."""
+        q = np.asarray(q_goal, dtype=float)
+        problems = []
+        for j in np.flatnonzero(np.isfinite(q) & ((q < self.q_lower - GOAL_TOLERANCE_RAD)
+                                                  | (q > self.q_upper + GOAL_TOLERANCE_RAD))):
+            side, limit = ("below its lower", self.q_lower[j]) if q[j] < self.q_lower[j] \
+                else ("above its upper", self.q_upper[j])
+            problems.append(f"q_goal[{j}] ({self.joint_names[j]}) = {q[j]:.6g} rad is {side} limit "
+                            f"{limit:.6g} rad")
+        return problems
+
+    def clamp_goal(self, q_goal) -> np.ndarray:
+        """The goal on the joint limits where it is outside them (within the tolerance)."""
+        return np.clip(np.asarray(q_goal, dtype=float), self.q_lower, self.q_upper)
+
+    def state_entry_name(self, i: int) -> str:
+        """What entry i of the state is, e.g. 'qd of right_s1', 'p_plus of joint_2'."""
+        n = self.n_joints
+        kinds = ["qd", "q", *self.actuation.extra_state_names]
+        return f"{kinds[i // n]} of {self.joint_names[i % n]}"
 
     def split_state(self, x):
         """(qd, q, z) views of a state vector."""

@@ -170,7 +170,7 @@ class RecordingController:
         t = time.perf_counter()
         u, status, iterations = self.mpc.step(x, goal)
         return StepResult(u=u, status=status.name, ok=status == Status.OK, iterations=iterations,
-                          time_s=time.perf_counter() - t)
+                          time_s=time.perf_counter() - t, compute_s=self.mpc.info.step_s)
 
 
 def record(robot, folder: Path, settings: BenchSettings, progress, methods) -> Recording:

@@ -334,9 +334,9 @@ class CompiledMpc:
         if x.shape != self._x.shape or goal.shape != self._goal.shape:
             raise ValueError(f"step needs x of shape {self._x.shape} and goal of shape "
                              f"{self._goal.shape}, got {x.shape} and {goal.shape}")
-        outside = self.robot.joints_outside_limits(goal)
-        if outside:
-            raise ValueError(f"goal is outside the joint limits for {', '.join(outside)}")
+        problems = self.robot.goal_problems(goal)
+        if problems:
+            raise ValueError("; ".join(problems))
         self._x[:] = x
         self._goal[:] = goal
         status = self._step(*self._pointers)

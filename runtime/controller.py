@@ -18,6 +18,7 @@ import scipy.sparse as sp
 
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.qp_problem import QpProblem
+from linmpc.codegen.robot import GOAL_TOLERANCE_RAD
 
 # OSQP statuses whose solution is used; anything else holds the last safe input.
 USABLE_STATUSES = ("solved", "solved inaccurate")
@@ -30,7 +31,9 @@ class StepResult:
     status: str            # the worst solver status over the step's QPs
     ok: bool               # False: a QP failed and the last safe input is held
     iterations: int        # total solver iterations over the step's QPs
-    time_s: float          # wall time of the whole step
+    time_s: float          # wall time of the whole step, from Python
+    compute_s: float       # the controller's own computation: the C step's time by the library's
+                           # clock (compiled), the QP data and solves (Python oracle)
 
 
 class PythonQpSolver:
@@ -114,7 +117,8 @@ class PythonBackend:
         self.u_applied = None
         self.solver.reset()
 
-    def step(self, x, q_goal) -> tuple[np.ndarray, str, bool, int]:
+    def step(self, x, q_goal) -> tuple[np.ndarray, str, bool, int, float]:
+        start = time.perf_counter()
         n = self.robot.n_joints
         if self.u_applied is None:
             self.u_applied = self.robot.equilibrium(x[n:2 * n])[1]
@@ -128,7 +132,7 @@ class PythonBackend:
             self.u_applied = u
         failed = [s for s in statuses if s not in USABLE_STATUSES]
         status = failed[0] if failed else max(statuses, key=USABLE_STATUSES.index)
-        return u, status, ok, sum(i for _, _, i in results)
+        return u, status, ok, sum(i for _, _, i in results), time.perf_counter() - start
 
 
 class CompiledBackend:
@@ -159,7 +163,7 @@ class CompiledBackend:
         self.mpc.reset()
         self.started = False
 
-    def step(self, x, q_goal) -> tuple[np.ndarray, str, bool, int]:
+    def step(self, x, q_goal) -> tuple[np.ndarray, str, bool, int, float]:
         from .compiled import Status
         if not self.started:     # as the Python path: start from the input holding the arm at x
             n = self.robot.n_joints
@@ -168,12 +172,7 @@ class CompiledBackend:
         u, status, iterations = self.mpc.step(x, q_goal)
         ok = status == Status.OK
         text = "solved" if ok else f"{status.name.lower()} ({self.mpc.solver_status_text()})"
-        return u, text, ok, iterations
-
-    @property
-    def step_time_s(self) -> float:
-        """The last C step's own time (the library's clock)."""
-        return self.mpc.info.step_s
+        return u, text, ok, iterations, self.mpc.info.step_s
 
 
 def generate_folder(robot, folder: Path) -> Path:
@@ -216,6 +215,19 @@ class Controller:
             # the QP data Function is only built where Python evaluates it
             self.backend = PythonBackend(robot, build_problem(robot, method, formulation))
 
+    @property
+    def joint_names(self) -> list[str]:
+        """The joints in the order of q, qd, the goal and the inputs."""
+        return list(self.robot.joint_names)
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        """The run-time parameters in use, by name (read back from the C)."""
+        if not hasattr(self.backend, "set_params"):
+            raise ValueError("the Python oracle has no run-time parameters: it is built from its Robot")
+        p = self.backend.mpc.params()
+        return {e["name"]: p[e["offset"]:e["offset"] + e["size"]].copy()
+                for e in self.backend.mpc.spec["parameters"]}
+
     def set_params(self, **changes) -> None:
         """Changes run-time parameters by name (the generated header lists them: mass_scale,
         inertia_scale, payload_mass, payload_com, kp, kd, weight_tracking, ...) from the next step
@@ -241,20 +253,21 @@ class Controller:
             raise ValueError(f"state x must have shape ({r.n_states},), got {x.shape}")
         if q_goal.shape != (r.n_joints,):
             raise ValueError(f"q_goal must have shape ({r.n_joints},), got {q_goal.shape}")
-        if not np.all(np.isfinite(x)):
-            raise ValueError(f"state x has non-finite entries at {np.flatnonzero(~np.isfinite(x)).tolist()}")
-        if not np.all(np.isfinite(q_goal)):
-            raise ValueError("q_goal has non-finite entries")
-        outside = r.joints_outside_limits(q_goal)
-        if outside:
-            raise ValueError(f"q_goal is outside the joint limits for {', '.join(outside)}")
-        return x, q_goal
+        for i in np.flatnonzero(~np.isfinite(x)):
+            raise ValueError(f"state x[{i}] ({r.state_entry_name(i)}) is {x[i]}")
+        for j in np.flatnonzero(~np.isfinite(q_goal)):
+            raise ValueError(f"q_goal[{j}] ({r.joint_names[j]}) is {q_goal[j]}")
+        problems = r.goal_problems(q_goal)
+        if problems:
+            raise ValueError(f"{'; '.join(problems)} (goals within {GOAL_TOLERANCE_RAD:g} rad of a "
+                             "limit are taken as on it)")
+        return x, r.clamp_goal(q_goal)
 
     def step(self, x, q_goal) -> StepResult:
         start = time.perf_counter()
         x, q_goal = self._check(x, q_goal)
-        u, status, ok, iterations = self.backend.step(x, q_goal)
+        u, status, ok, iterations, compute = self.backend.step(x, q_goal)
         return StepResult(u=u, status=status, ok=ok, iterations=iterations,
-                          time_s=time.perf_counter() - start)
+                          time_s=time.perf_counter() - start, compute_s=compute)
 
 

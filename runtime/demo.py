@@ -275,9 +275,9 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
                "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
 
     report += ["## Compute time per control step", "",
-               "Wall time of each controller step as the study's Python loop sees it: for the "
-               "compiled backend the generated C step and one foreign call (about 2 us), for the "
-               "Python backend CasADi's QP data and OSQP's Python interface.", "",
+               "The generated C step's own time (the library's CLOCK_MONOTONIC, `info.step_s`: QP "
+               "data, solver update and solve, checks and copies; calling it from Python adds "
+               "about 2 us), over every step of the closed loops above.", "",
                timing_table([("baxter", baxter_result), ("baxter, effort-bounded", bounded_result),
                              ("nightcrawler", nc_result), ("baxter7", b7_result)]),
                "", f"The whole demo took {time.perf_counter() - started:.0f} s.", ""]

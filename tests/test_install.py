@@ -12,6 +12,7 @@ import pytest
 
 from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problems
+from linmpc.codegen.robot import GOAL_TOLERANCE_RAD
 from linmpc.runtime.compiled import CompiledMpc, Status
 from linmpc.runtime.controller import Controller
 
@@ -159,18 +160,21 @@ def test_makefile_install_with_prefix_and_destdir(folder, tmp_path):
 
 
 def test_c_and_python_refuse_the_same_arguments(folder):
-    """A goal outside the joint limits: INVALID_ARGUMENT from C (input held), ValueError from
-    Python; a NaN state likewise. A goal on the limit itself is accepted by both."""
+    """A goal outside the joint limits by more than the tolerance: INVALID_ARGUMENT from C (input
+    held), ValueError from Python; a NaN state likewise. A goal on the limit, or within the
+    tolerance past it, is accepted by both."""
     rob = robot("baxter")
     mpc = CompiledMpc(rob, "ct", folder)
     controller = Controller(rob, "ct", backend="compiled", folder=folder)
     x, u0 = rob.equilibrium()
     on_limit = rob.q_start.copy()
     on_limit[1] = rob.q_upper[1]
-    outside = on_limit.copy()
-    outside[1] = np.nextafter(rob.q_upper[1], np.inf)
+    within, outside = on_limit.copy(), on_limit.copy()
+    within[1] = rob.q_upper[1] + GOAL_TOLERANCE_RAD
+    outside[1] = np.nextafter(rob.q_upper[1] + GOAL_TOLERANCE_RAD, np.inf)
     nan_state = np.where(np.arange(x.size) == 0, np.nan, x)
-    for goal, state, valid in ((on_limit, x, True), (outside, x, False), (on_limit, nan_state, False)):
+    for goal, state, valid in ((on_limit, x, True), (within, x, True), (outside, x, False),
+                               (on_limit, nan_state, False)):
         mpc._x[:], mpc._goal[:] = state, goal
         mpc.reset()
         mpc.set_last_input(u0)

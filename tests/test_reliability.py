@@ -408,12 +408,17 @@ def test_controller_step_names_bad_input():
             (x[:-1], goal, r"state x must have shape \(6,\), got \(5,\)"),
             (x[None, :], goal, r"state x must have shape \(6,\), got \(1, 6\)"),
             (x, goal[:2], r"q_goal must have shape \(3,\)"),
-            (np.where(np.arange(6) == 4, np.nan, x), goal, r"non-finite entries at \[4\]"),
-            (np.where(np.arange(6) == 0, -np.inf, x), goal, r"non-finite entries at \[0\]"),
-            (x, np.array([np.nan, 0, 0]), "q_goal has non-finite entries"),
-            (x, goal + [0, 0, 10], "q_goal is outside the joint limits for right_e0")):
+            (np.where(np.arange(6) == 4, np.nan, x), goal, r"state x\[4\] \(q of right_s1\) is nan"),
+            (np.where(np.arange(6) == 0, -np.inf, x), goal, r"state x\[0\] \(qd of right_s0\) is -inf"),
+            (x, np.array([np.nan, 0, 0]), r"q_goal\[0\] \(right_s0\) is nan"),
+            (x, goal + [0, 0, 10], r"q_goal\[2\] \(right_e0\) = 10.8727 rad is above its upper limit "
+                                   r"3.05\d* rad \(goals within 1e-05 rad of a limit are taken as on it\)")):
         with pytest.raises(ValueError, match=message):
             controller.step(bad_x, bad_goal)
+    # a goal a few micro-radians past a limit (a limit rounded elsewhere) is on the limit
+    near = rob.q_start.copy()
+    near[2] = rob.q_upper[2] + 5e-6
+    assert controller.step(x, near).ok
 
 
 def test_compiled_step_names_bad_input(faults_folder):
@@ -424,7 +429,8 @@ def test_compiled_step_names_bad_input(faults_folder):
     for bad_x, bad_goal, message in (
             (x[:-1], goal, r"x of shape \(6,\) and goal of shape \(3,\), got \(5,\) and \(3,\)"),
             (x[:, None], goal, r"got \(6, 1\) and \(3,\)"),
-            (x, goal + [-10, 0, 10], "goal is outside the joint limits for right_s0, right_e0"),
+            (x, goal + [-10, 0, 10], r"q_goal\[0\] \(right_s0\) = -10 rad is below its lower limit .*; "
+                                     r"q_goal\[2\] \(right_e0\) = 10.8727 rad is above"),
             (["a"] * 6, goal, "could not convert string to float")):
         with pytest.raises(ValueError, match=message):
             controller.step(bad_x, bad_goal)

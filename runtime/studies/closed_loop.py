@@ -39,7 +39,7 @@ class ClosedLoopRun:
     status: list[str]         # (K,) solver status of each step
     ok: np.ndarray            # (K,) False where the controller held its last safe input
     iterations: np.ndarray    # (K,) solver iterations
-    step_time_s: np.ndarray   # (K,) wall time of each controller step
+    step_time_s: np.ndarray   # (K,) each step's computation (StepResult.compute_s: the C step itself)
     diverged: bool            # stopped early: a joint went DIVERGED_RAD from its goal
     implementation: dict      # what ran the controller: {"backend": ..., "solver": ...}
 
@@ -86,7 +86,7 @@ def run_closed_loop(controller: Controller, plant: Plant, q_start, q_goal, durat
         statuses.append(result.status)
         oks.append(result.ok)
         iterations.append(result.iterations)
-        times.append(result.time_s)
+        times.append(result.compute_s)
         if not np.all(np.isfinite(x)) or np.max(np.abs(x[n:2 * n] - q_goal)) > DIVERGED_RAD:
             diverged = True
             break
