@@ -38,12 +38,12 @@ from .linearization import Linearization, make_linearization
 from .methods import method_class, method_names
 from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
+from .robot import WEIGHT_NAMES, check_mpc_keys
 from .solvers import BACKENDS, SolverError, backend
 
 FORMULATIONS = ("condensed", "sparse")
 QDES_SANITY_MARGIN_RAD = 50.0
 INPUT_BOUNDS = ("effort", "torque", "pressure", "none")
-WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 # Above this many scalar operations the QP data stay an MX graph (compile time grows with the
 # size of scalar C: ~1e5 operations compile in seconds, ~1e6 in minutes).
 SX_INSTRUCTION_LIMIT = 300_000

@@ -73,6 +73,47 @@ def example_robot_data_dir() -> Path:
     raise RobotFileError("example-robot-data is installed but ships no robots folder")
 
 
+# The keys a robot file may hold, by table ("": the top level); a table's own keys are checked
+# where it is read ([parameters]: by the actuation model; [mpc]: below and in codegen/mpc.py).
+FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters", "start", "mpc"),
+             "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
+# [mpc] and its method tables: these settings, the weights table and a table per solver backend.
+MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "solver", "instances")
+WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
+
+
+def _unknown_keys(path: Path, section: str, table: dict, known) -> None:
+    """One line naming the file, the section and a key it does not take, with the close match."""
+    from .solvers.base import close_match
+    for key in table:
+        if key not in known:
+            where = f"[{section}]" if section else "the top level"
+            raise RobotFileError(f"{path}: {where} has no key {key!r}{close_match(key, known)}; "
+                                 f"it takes {', '.join(known)}")
+
+
+def check_mpc_keys(path: Path, mpc: dict) -> None:
+    """Every key of [mpc], its method tables, weights and solver tables is one linmpc reads."""
+    from .methods import method_names
+    from .solvers import BACKENDS
+    if not isinstance(mpc, dict):
+        raise RobotFileError(f"{path}: 'mpc' must be a table ([mpc]), not {type(mpc).__name__}")
+    methods, solvers = method_names(), list(BACKENDS)
+
+    def check(section: str, table: dict, method_tables: bool):
+        tables = ["weights", *solvers, *(methods if method_tables else [])]
+        _unknown_keys(path, section, table, [*MPC_SETTINGS, *tables])
+        for key in tables:
+            if key in table and not isinstance(table[key], dict):
+                raise RobotFileError(f"{path}: [{section}] '{key}' must be a table ([{section}.{key}])")
+        _unknown_keys(path, f"{section}.weights", table.get("weights", {}), WEIGHT_NAMES)
+        for method in methods if method_tables else ():
+            if method in table:
+                check(f"{section}.{method}", table[method], False)
+
+    check("mpc", mpc, True)
+
+
 class _Reader:
     """Typed access to the parsed TOML with errors that say which file and key is wrong."""
 
@@ -142,6 +183,12 @@ class Robot:
         except tomllib.TOMLDecodeError as err:
             raise RobotFileError(f"{self.path}: not valid TOML: {err}") from None
         r = _Reader(self.path, table)
+        _unknown_keys(self.path, "", table, FILE_KEYS[""])
+        for section, known in FILE_KEYS.items():
+            if section and isinstance(table.get(section), dict):
+                _unknown_keys(self.path, section, table[section], known)
+        if "mpc" in table:
+            check_mpc_keys(self.path, table["mpc"])
         self.name = r.get("name", str)
         if not NAME_PATTERN.match(self.name):
             r.fail("name", f"'{self.name}' must match {NAME_PATTERN.pattern} (it names generated C)")
@@ -329,6 +376,7 @@ class Robot:
             if isinstance(table, dict):
                 for key in settings:
                     table.pop(key, None)
+        check_mpc_keys(self.path, mpc)
         return other
 
     # --- numeric quantities (Pinocchio) -----------------------------------------------------

@@ -287,9 +287,9 @@ def test_controller_rejects_bad_input():
     x, _ = rob.equilibrium()
     with pytest.raises(ValueError, match=r"state x must have shape \(6,\)"):
         controller.step(np.zeros(4), rob.q_start)
-    with pytest.raises(ValueError, match="non-finite entries at \\[2\\]"):
+    with pytest.raises(ValueError, match=r"state x\[2\] \(qd of right_e0\) is nan"):
         controller.step(np.where(np.arange(6) == 2, np.nan, x), rob.q_start)
-    with pytest.raises(ValueError, match="outside the joint limits for right_s0"):
+    with pytest.raises(ValueError, match=r"q_goal\[0\] \(right_s0\) = 3 rad is above its upper limit"):
         controller.step(x, rob.q_start + np.array([3.0, 0, 0]))
     with pytest.raises(ValueError, match=r"q_goal must have shape \(3,\)"):
         controller.step(x, np.zeros(2))

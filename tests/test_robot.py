@@ -7,6 +7,7 @@ import pinocchio as pin
 import pytest
 
 import linmpc
+from linmpc.runtime.controller import Controller
 from linmpc.runtime.plant import Plant
 from linmpc.codegen.robot import ROBOTS_DIR, RobotFileError
 
@@ -156,7 +157,8 @@ def test_joint_not_in_urdf(tmp_path):
     ('name = "baxter"', "name = 5", "'name' must be str, not int"),
     ('free = ["right_s0", "right_s1", "right_e0"]', 'free = "right_s0"', "'joints.free' must be list"),
     ('free = ["right_s0", "right_s1", "right_e0"]', "free = []", "must be a non-empty list"),
-    ('path = "baxter_description', 'paths = "baxter_description', "'urdf.path' is missing"),
+    ('path = "baxter_description', 'paths = "baxter_description',
+     r"\[urdf\] has no key 'paths' \(did you mean 'path'\?\)"),
     ('package = "example-robot-data"', 'package = "ros"', "'urdf.package' 'ros' is not supported"),
     ("dt = { value = 0.0033333333333333335", "dt = { value = inf", "'parameters.dt' must be finite"),
     ("dt = { value = 0.0033333333333333335", "dt = { value = [0.1, 0.2]",
@@ -176,12 +178,24 @@ def test_joint_not_in_urdf(tmp_path):
      "'joints.locked.right_s0' is also listed as free"),
     ('description = "Baxter', "description = 5 #", "'description' must be str, not int"),
     ('kp = { value = [30.0, 30.0, 15.0]', 'kp = { value = [30.0, 30.0, 1e309]', "'parameters.kp' must be finite"),
+    # a misspelt key anywhere: one line naming the file, the section, the key and the close match
+    ('description = "Baxter', 'descripton = "Baxter', r"robot.toml: the top level has no key 'descripton' \(did you mean 'description'\?\)"),
+    ("horizon = 20", "horizn = 20", r"robot.toml: \[mpc\] has no key 'horizn' \(did you mean 'horizon'\?\)"),
+    ("input_rate = 1.0", "input_rate = 1.0\nterminal_velocty = 3.0",
+     r"\[mpc.weights\] has no key 'terminal_velocty' \(did you mean 'terminal_velocity'\?\)"),
+    ("[mpc.weights]", "[mpc.ct_.weights]\ntracking = 1.0\n[mpc.weights]",
+     r"\[mpc\] has no key 'ct_' \(did you mean 'ct'\?\)"),
+    ("[mpc.weights]", "[mpc.ct]\nhorizon = 10\nsolvr = 'daqp'\n[mpc.weights]",
+     r"\[mpc.ct\] has no key 'solvr' \(did you mean 'solver'\?\)"),
+    ("[mpc.weights]", "[mpc.osqp]\nrho_typo = 1.0\n[mpc.weights]",
+     r"robot.toml: \[mpc\] \(method ts\) osqp: unknown osqp setting 'rho_typo'"),
+    ("[start]", "[start]\nqq = 1", r"\[start\] has no key 'qq' \(did you mean 'q'\?\)"),
 ])
 def test_bad_parameter_file(tmp_path, old, new, message):
     path = _copy_robot(tmp_path)
     _edit(path, old, new)
-    with pytest.raises(RobotFileError, match=message):
-        linmpc.load_robot(path)
+    with pytest.raises(ValueError, match=message):    # RobotFileError; a solver table's SolverError
+        Controller(linmpc.load_robot(path), "ts", backend="python")
 
 
 def test_start_outside_limits(tmp_path):
