@@ -38,7 +38,7 @@ from .linearization import Linearization, make_linearization
 from .methods import method_class, method_names
 from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
-from .robot import WEIGHT_NAMES, check_mpc_keys
+from .robot import WEIGHT_NAMES
 from .solvers import BACKENDS, SolverError, backend
 
 FORMULATIONS = ("condensed", "sparse")

@@ -177,7 +177,7 @@ def body_parameters(robot) -> ParameterVector:
 
 def actuation_parameters(robot) -> ParameterVector:
     """The actuation model's parameters: those entering the dynamics within RANGE of the default."""
-    act, n = robot.actuation, robot.n_joints
+    act = robot.actuation
     out = []
     for key, spec in act.parameters.items():
         default = np.atleast_1d(act.values[key])

@@ -6,7 +6,6 @@ Functions here, so the Python reference path and the emitted code share one defi
 from __future__ import annotations
 
 import casadi as ca
-import numpy as np
 
 from .parameters import model_parameters
 from .rigid_body import RigidBodyTree, aba, coriolis_matrix, crba, gravity_torque

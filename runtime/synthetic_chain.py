@@ -45,7 +45,7 @@ def _spread(ends: tuple[float, float], n: int, geometric: bool = False) -> np.nd
 
 def chain_urdf(n: int) -> str:
     masses = _spread(MASS_KG, n, geometric=True)
-    lines = [f'<?xml version="1.0"?>', f'<robot name="chain{n}">', '  <link name="base"/>']
+    lines = ['<?xml version="1.0"?>', f'<robot name="chain{n}">', '  <link name="base"/>']
     parent = "base"
     for i, m in enumerate(masses):
         axis = "0 0 1" if i % 2 == 0 else "0 1 0"

@@ -16,7 +16,9 @@ from click.testing import CliRunner
 
 import linmpc.codegen.mpc
 from linmpc.codegen.build import BuildError, built_files
-from linmpc.codegen.generate import METHOD_API, GenerationError, generate, reference_point
+from linmpc.codegen.generate import GenerationError, generate
+from linmpc.codegen.qp_problem import reference_point
+from linmpc.codegen.render import METHOD_API
 from linmpc.runtime.compiled import (CompiledLibrary, CompiledMpc, GeneratedCodeError, Status,
                                      check_manifest, default_folder, regenerate_command)
 from linmpc.runtime.cli import cli

@@ -20,7 +20,6 @@ from click.testing import CliRunner
 from hypothesis import given, settings, strategies as st
 
 import linmpc
-from linmpc.codegen.build import built_files
 from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.codegen.solvers.daqp import DAQP

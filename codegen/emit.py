@@ -1,0 +1,68 @@
+"""Emitting C: CasADi's code of every Function a library holds, and what it needs at run time."""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import casadi as ca
+
+from . import solvers
+from .build import library_name
+from .check import GenerationError
+from .methods import METHOD_PATTERN
+from .qp_problem import QpProblem
+
+
+def renamed(function: ca.Function, name: str) -> ca.Function:
+    """The same Function under a C name (SX is re-traced inline, MX wraps a call)."""
+    if function.name() == name:
+        return function
+    symbols = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+    return ca.Function(name, symbols, function.call(symbols),
+                       function.name_in(), function.name_out())
+
+
+def emit_casadi(function: ca.Function, name: str, folder: Path) -> None:
+    # The per-file prefix keeps CasADi's helper symbols (e.g. <prefix>_casadi_version) unique.
+    generator = ca.CodeGenerator(f"{name}.c", {"prefix": name, "with_header": True})
+    generator.add(renamed(function, name))
+    generator.generate(str(folder) + os.sep)
+
+
+def function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
+    """C name -> Function for everything CasADi emits; dynamics is always there (the example needs it)."""
+    name = library_name(robot.name)
+    functions = {f"{name}_{p.method}_qp_data": p.qp_data for p in problems}
+    extras = {"dynamics": robot.symbolic.dynamics}
+    for f in extra_functions:
+        if f.name() in extras and f.name() != "dynamics":
+            raise GenerationError(f"two extra functions are named {f.name()!r}")
+        extras[f.name()] = f
+    for short, f in extras.items():
+        if not METHOD_PATTERN.match(short):
+            raise GenerationError(f"extra function name {short!r} must match {METHOD_PATTERN.pattern}")
+        if f"{name}_{short}" in functions:
+            raise GenerationError(f"extra function {short!r} clashes with a method's qp_data")
+        functions[f"{name}_{short}"] = f
+    return functions
+
+
+def work_sizes(name: str, casadi_dir: Path) -> dict[str, int]:
+    """CasADi's work array sizes of an emitted function (the _SZ_ macros of its header)."""
+    text = (casadi_dir / f"{name}.h").read_text()
+    return {key: int(re.search(rf"#define {name}_SZ_{key} (\d+)", text).group(1))
+            for key in ("ARG", "RES", "IW", "W")}
+
+
+def state_bytes(problem: QpProblem, spec: dict, casadi_dir: Path) -> int:
+    """An upper bound on the size of one controller's state (method.c.j2's state_t, which a
+    static assertion checks against it): every array at 8 bytes an entry, plus the solver's part
+    and slack for the structs' own fields, rounded up to 64 bytes."""
+    sizes = work_sizes(spec["qp_data"], casadi_dir)
+    nb, nv, nc = problem.n_blocks, problem.n_variables, problem.n_constraints
+    entries = (problem.parameters.size + 2 * problem.n_inputs
+               + nb * (spec["P_nnz"] + nv + spec["A_nnz"] + 2 * nc)
+               + sizes["ARG"] + sizes["RES"] + sizes["IW"] + sizes["W"] + 4)
+    total = 8 * entries + solvers.backend(problem.solver).state_bytes(problem, spec) + 256
+    return -(-total // 64) * 64

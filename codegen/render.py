@@ -1,0 +1,144 @@
+"""Rendering: the context the templates of codegen/templates/ get, and C text from user data."""
+from __future__ import annotations
+
+import importlib.metadata
+import re
+from pathlib import Path
+
+import jinja2
+import numpy as np
+
+from . import solvers
+from .build import library_name
+from .parameters import ParameterVector
+from .qp_problem import QpProblem, reference_point
+from .robot import GOAL_TOLERANCE_RAD
+from .shape import TEMPLATES_DIR
+
+# Each method's functions in the C API (linmpc_<robot>_<method>_<function>), all exported.
+METHOD_API = ("init", "release", "step", "reset", "set_last_input", "set_params", "get_params")
+
+# The C example: a step of every joint from the start configuration, held for a while.
+EXAMPLE_STEP_RAD = float(np.deg2rad(20.0))
+EXAMPLE_DURATION_S = 2.0
+EXAMPLE_TOLERANCE_RAD = 0.01
+
+
+def comment_text(text: str) -> str:
+    """Text from a user's file made safe inside a C block comment: one line, and no ``*/`` that
+    would end the comment (or ``/*`` that would nest one)."""
+    return re.sub(r"[\x00-\x1f\x7f]", " ", text).replace("*/", "* /").replace("/*", "/ *")
+
+
+def c_string(text: str) -> str:
+    """A C string literal of any text: printable ASCII as is (quote and backslash escaped), every
+    other byte of its UTF-8, and '?' (trigraphs), as a three-digit octal escape."""
+    out = []
+    for byte in text.encode():
+        char = chr(byte)
+        out.append("\\" + char if char in '"\\' else char if 32 <= byte < 127 and char != "?"
+                   else f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def c_double(value: float) -> str:
+    value = float(value)
+    if np.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"   # math.h
+    return repr(value)  # shortest text that reads back to the same double
+
+
+def solver_spec(robot, problem: QpProblem) -> dict:
+    """What the templates need of one method, solver backend apart (``emit`` adds its part)."""
+    name = library_name(robot.name)
+    chosen = solvers.backend(problem.solver)
+    return {
+        "library": name,
+        "method": problem.method,
+        "qp_data": f"{name}_{problem.method}_qp_data",
+        "step": f"{name}_{problem.method}_step",
+        "matrices_change": problem.matrices_change,
+        "horizon": problem.horizon,
+        "n_blocks": problem.n_blocks,
+        "n_variables": problem.n_variables,
+        "n_constraints": problem.n_constraints,
+        "P_nnz": problem.P_sparsity.nnz(),
+        "A_nnz": problem.A_sparsity.nnz(),
+        "input_map": np.asarray(problem.input_map).astype(int).tolist(),
+        "inputs_per_block": int(np.asarray(problem.input_map).shape[1]),
+        "stages": [list(map(int, segment)) for segment in problem.stages],
+        "solver_settings": dict(sorted(chosen.effective_settings(problem).items())),
+        "params": {key: [c_double(v) for v in values] for key, values in (
+            ("default", problem.parameters.defaults), ("lower", problem.parameters.lower),
+            ("upper", problem.parameters.upper))},
+        "solver": {"name": chosen.name, "description": chosen.description,
+                   "license": chosen.license, "template": chosen.template,
+                   "statuses": chosen.statuses, "usable_statuses": list(chosen.usable_statuses)},
+    }
+
+
+def example(robot) -> dict:
+    x0, q0, _ = reference_point(robot)
+    up = q0 + EXAMPLE_STEP_RAD
+    goal = np.where(up <= robot.q_upper, up, q0 - EXAMPLE_STEP_RAD)
+    return {"x_start": [c_double(v) for v in x0], "goal": [c_double(v) for v in goal],
+            "substeps": robot.rk4_substeps(), "duration": c_double(EXAMPLE_DURATION_S),
+            "tolerance": c_double(EXAMPLE_TOLERANCE_RAD)}
+
+
+def robot_documentation(robot) -> dict:
+    """What the header says of the robot: joints, state and input layout, units, the model."""
+    n = robot.n_joints
+    act = robot.actuation
+    joints = [{"name": comment_text(name), "quoted": c_string(name), "lower": c_double(lo),
+               "upper": c_double(hi), "effort": c_double(effort), "start": c_double(start)}
+              for name, lo, hi, effort, start in zip(robot.joint_names, robot.q_lower, robot.q_upper,
+                                                      robot.effort_limit, robot.q_start)]
+    extra = [{"name": e, "unit": unit, "offset": 2 * n + k * n}
+             for k, (e, unit) in enumerate(zip(act.extra_state_names, act.extra_state_units))]
+    inputs = [{"name": i, "unit": unit, "offset": k * n}
+              for k, (i, unit) in enumerate(zip(act.input_names, act.input_units))]
+    parameters = [{"name": key, "unit": spec.unit, "description": spec.description,
+                   "numbers": [c_double(v) for v in np.atleast_1d(act.values[key])]}
+                  for key, spec in act.parameters.items()]
+    _, u0 = robot.equilibrium()
+    return {"joints": joints, "extra_states": extra, "inputs": inputs,
+            "actuation": {"name": act.name, "law": act.law, "parameters": parameters},
+            "u_equilibrium": [c_double(v) for v in u0]}
+
+
+def templates() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
+                              undefined=jinja2.StrictUndefined, trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=True)
+
+
+def render_library(robot, specs: list[dict], functions: list[str], parameters: ParameterVector,
+                   digest: str, cpu_flags: str, folder: Path) -> dict:
+    """Every template into ``folder``: the header, the C glue per method, the builds, the example
+    and the fuzz driver. Returns the example's context (the manifest records its goal)."""
+    name = library_name(robot.name)
+    context = {
+        "robot": robot.name, "ROBOT": robot.name.upper(), "description": comment_text(robot.description),
+        "linmpc_version": importlib.metadata.version("linmpc"), "dt_repr": c_double(robot.dt),
+        "goal_tolerance": c_double(GOAL_TOLERANCE_RAD),
+        "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
+        "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
+        "solvers": specs, "functions": functions, "dynamics": f"{name}_dynamics",
+        "licenses": sorted({s["solver"]["license"] for s in specs}),
+        "shape_digest": digest, "example": example(robot), **robot_documentation(robot),
+        "cpu_flags": cpu_flags, "method_api": METHOD_API, "n_params": parameters.size,
+        "parameters": [{k: q[k] for k in ("name", "unit", "description", "offset", "size")}
+                       for q in parameters.describe()],
+    }
+    env = templates()
+    outputs = [(f"include/linmpc/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
+               ("Makefile", "Makefile.j2", {}), ("CMakeLists.txt", "CMakeLists.txt.j2", {}),
+               ("exports.map", "exports.map.j2", {}), (f"{name}.pc", "library.pc.j2", {}),
+               ("example_main.c", "example_main.c.j2", {}), ("fuzz_main.c", "fuzz_main.c.j2", {})]
+    outputs += [(f"src/{name}_{s['method']}.c", "method.c.j2", {"s": s}) for s in specs]
+    for path, template, per_file in outputs:
+        target = folder / path
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(env.get_template(template).render(**context, **per_file))
+    return context["example"]

@@ -1,0 +1,230 @@
+"""``linmpc bench``: the control step's time, per method and robot, against the tools people would
+otherwise use, on the same recorded closed-loop data; and its growth with the number of joints.
+
+Per robot: generate its library with the timing functions (``generate_robot(timing=True)``) into
+build/bench/, record closed-loop data (the library's TS controller, or the first timed method's,
+against the nonlinear plant on the robot's step tests), then, on that data:
+
+- linmpc-c: the generated C step, replayed by a C driver on one core (bench_main.c.j2): full step
+  and its phases (QP data, solver update, solve; linearization and discretization timed alone);
+- linmpc-python: the same step called from Python through CompiledMpc (the extra is ctypes);
+- linmpc-python-casadi: the pure-Python path (CasADi's qp_data + OSQP's Python interface), what
+  the Controller does without a generated library;
+- the peers of runtime/peers.py, each timed on its solve call alone, on the QPs the C step solved.
+
+u0 accuracy: max |u0 - u0_ref| per step against ``high_accuracy_inputs`` of the same QP, p99 over
+the first run's first ``peer_steps`` steps (the transient, the hardest part); every peer, and the
+C step's timing used for the ratios against the peers, come from those same steps.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import click
+import numpy as np
+
+from linmpc.codegen.methods import method_names
+from linmpc.codegen.mpc import build_problem
+
+from ..compiled import GeneratedCodeError
+from ..cli_types import POSITIVE, progress as stderr_progress
+from .common import BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu, is_file_solver_row, p99, quantiles, u0_errors
+from .drive import build_driver, run_driver
+from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
+from .record import ensure_library, record
+from .report import markdown, missing
+from .scaling import chain_robots, fit_scaling, plot_scaling
+from linmpc.codegen.robot import load_robot
+
+
+def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: Path = BENCH_DIR,
+                peers_too: bool = True) -> list[dict]:
+    from .peers import high_accuracy_inputs
+
+    methods = list(methods or method_names())
+    folder = ensure_library(robot, parent, progress, methods)
+    data = record(robot, folder, settings, progress, methods)
+    cpu = bench_cpu(settings)
+    driver = build_driver(robot, folder, methods)
+    progress(f"{robot.name}: C driver, {settings.repeats} passes over {len(data.x)} steps on core {cpu}")
+    summary, per_step = run_driver(robot, driver, data, methods, settings)
+    first_run = int(np.argmax(data.start[1:])) + 1 if data.start[1:].any() else len(data.x)
+    steps = min(settings.peer_steps, first_run)
+    rows, chosen = [], {}
+    for method in methods:
+        s = summary[method]
+        u_c, t_c, it_c = per_step[method]
+        problem = build_problem(robot, method)
+        chosen[method] = problem.solver
+        qps = peer_problems(robot, problem, u_c, data, steps, folder)
+        progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10)")
+        reference = np.array([high_accuracy_inputs(problem, q[3]) for q in qps])
+        err_c = u0_errors(u_c[:steps], reference)
+        c_same_steps = float(np.median(t_c[:steps]))
+        phases = {name: {k: s[name][k] for k in ("median_us", "p99_us")}
+                  for name in ("qp_data", "update", "solve", "linearization", "discretization")}
+        qp_build = s["qp_data"]["median_us"] - s["linearization"]["median_us"] \
+            - s["discretization"]["median_us"]
+        base = {"robot": robot.name, "method": method, "joints": robot.n_joints}
+        rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "robot_file_solver": True,
+                     "median_us": s["step"]["median_us"],
+                     "p99_us": s["step"]["p99_us"], "u0_err_p99": p99(err_c),
+                     "iters_median": s["iters_median"], "max_us": s["step"]["max_us"],
+                     "samples": settings.repeats * len(data.x), "failures": s["failures"],
+                     "phases": phases, "qp_build_us": qp_build,
+                     "median_us_peer_steps": 1e6 * c_same_steps})
+        wall, inside = python_step_times(robot, folder, method, data, cpu)
+        rows.append({**base, "impl": "linmpc-python", "solver": problem.solver, **quantiles(wall), "u0_err_p99": p99(err_c),
+                     "iters_median": s["iters_median"],
+                     "python_overhead_us": 1e6 * float(np.median(wall - inside)),
+                     "ratio": float(np.median(wall)) / (1e-6 * s["step"]["median_us"])})
+        progress(f"  {method}: C step ({problem.solver}) {s['step']['median_us']:.0f} us median, "
+                 f"{s['step']['p99_us']:.0f} us p99, {s['iters_median']:.0f} iterations, "
+                 f"u0 error p99 {p99(err_c):.1e}; from Python {1e6 * np.median(wall):.0f} us")
+        if not peers_too:
+            continue
+        times = python_path_times(problem, qps, cpu)
+        rows.append({**base, "impl": "linmpc-python-casadi", "solver": "osqp", **quantiles(times),
+                     "u0_err_p99": p99(err_c), "iters_median": s["iters_median"],
+                     "ratio": float(np.median(times)) / c_same_steps})
+        for peer in make_peers(robot, problem, progress):
+            times, u0, iterations, failures = time_peer(peer, problem, qps, robot, cpu)
+            err = u0_errors(u0, reference)
+            rows.append({**base, "impl": peer.name, "solver": peer.solver_name, **quantiles(times),
+                         "u0_err_p99": p99(err) if np.all(np.isfinite(err)) else float("nan"),
+                         "iters_median": float(np.median(iterations)), "failures": failures,
+                         "ratio": float(np.median(times)) / c_same_steps})
+            progress(f"  {method}: {peer.name} {1e6 * np.median(times):.0f} us median "
+                     f"({rows[-1]['ratio']:.1f}x linmpc-c), u0 error p99 {rows[-1]['u0_err_p99']:.1e}")
+    file_medians = {r["method"]: r["median_us"] for r in rows if is_file_solver_row(r)}
+    for row in other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
+        rows.append({**row, "ratio": row["median_us"] / file_medians[row["method"]]})
+    return rows
+
+
+def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
+    """linmpc-c rows of the same steps with every other backend that can solve a method's QP
+    (``robot_file_solver`` False): the C step on OSQP where the file chose DAQP, and so on
+    (``chosen``: method -> the file's solver). u0 accuracy on the QPs that step itself solved
+    (its own last inputs in the rate term)."""
+    from linmpc.codegen.solvers import BACKENDS
+
+    from .peers import high_accuracy_inputs
+    rows = []
+    for name in BACKENDS:
+        variant = robot.with_mpc(solver=name)
+        problems = {}                 # the methods this backend can solve, not the file's choice
+        for method, solver in chosen.items():
+            if solver == name:
+                continue
+            try:
+                problems[method] = build_problem(variant, method)
+            except ValueError as err:
+                progress(f"  {method}: no {name} row ({err})")
+        fits = list(problems)
+        if not fits:
+            continue
+        try:
+            folder = ensure_library(variant, parent / f"solver-{name}", progress, fits, solver=name)
+        except GeneratedCodeError as err:
+            progress(f"{robot.name}: no {name} rows ({err})")
+            continue
+        driver = build_driver(variant, folder, fits)
+        summary, per_step = run_driver(variant, driver, data, fits, settings)
+        for method in fits:
+            s, (u_c, _, _) = summary[method], per_step[method]
+            problem = problems[method]
+            qps = peer_problems(variant, problem, u_c, data, steps, folder)
+            err = u0_errors(u_c[:steps], np.array([high_accuracy_inputs(problem, q[3]) for q in qps]))
+            rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
+                         "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
+                         "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],
+                         "u0_err_p99": p99(err), "iters_median": s["iters_median"],
+                         "failures": s["failures"]})
+            progress(f"  {method}: C step ({name}, not the file's solver) {s['step']['median_us']:.0f} us "
+                     f"median, {s['step']['p99_us']:.0f} us p99, u0 error p99 {p99(err):.1e}")
+    return rows
+
+
+def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file: Path | None,
+              progress: Callable[[str], None] = stderr_progress, work: Path = BENCH_DIR) -> dict:
+    from .studies.output import write_json
+    start = time.perf_counter()
+    rows, skipped = [], {}
+    for name in robots:
+        robot = load_robot(name)
+        try:
+            rows += bench_robot(robot, settings, progress, parent=work)
+        except GeneratedCodeError as err:
+            skipped[robot.name] = str(err).splitlines()[0]
+            progress(f"{robot.name}: skipped ({skipped[robot.name]})")
+    chain_rows = []
+    if chain_sizes:
+        for robot in chain_robots(chain_sizes, work / "robots"):
+            methods = [m for m in method_names()
+                       if m == "ct" or robot.n_joints <= settings.coupled_max_joints]
+            progress(f"--- {robot.name}: {', '.join(methods)} ({time.perf_counter() - start:.0f} s so far)")
+            try:
+                chain_rows += bench_robot(robot, settings, progress, methods=methods, parent=work,
+                                          peers_too=robot.n_joints in (min(chain_sizes), 7)
+                                          or robot.n_joints == max(chain_sizes))
+            except GeneratedCodeError as err:
+                skipped[robot.name] = str(err).splitlines()[0]
+                progress(f"{robot.name}: skipped ({skipped[robot.name]})")
+    all_rows = rows + chain_rows
+    fits = fit_scaling(chain_rows)
+    result = {"rows": all_rows, "scaling": fits, "skipped": skipped,
+              "settings": {**settings.__dict__, "cpu": bench_cpu(settings)},
+              "seconds": time.perf_counter() - start}
+    out.mkdir(parents=True, exist_ok=True)
+    json_file = json_file or out / "bench.json"
+    write_json(json_file, result)
+    (out / "bench.md").write_text(markdown(all_rows, fits, settings))
+    if fits:
+        plot_scaling(chain_rows, fits, out / "bench_scaling.png")
+    progress(f"wrote {json_file}, {out / 'bench.md'}"
+             f"{', ' + str(out / 'bench_scaling.png') if fits else ''} "
+             f"({time.perf_counter() - start:.0f} s)")
+    return result
+
+
+def _ints(ctx, param, value):
+    try:
+        return [int(v) for v in value.split(",") if v.strip()] if value else []
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated integers, got {value!r}") from None
+
+
+@click.command("bench")
+@click.option("--robots", default=",".join(DEFAULT_ROBOTS), show_default=True,
+              help="Comma-separated robots (names under robots/ or folders); '' for none.")
+@click.option("--chain", "chain_sizes", default=",".join(map(str, DEFAULT_CHAIN)), show_default=True,
+              callback=_ints, help="Joint counts of the synthetic chain for the scaling fit; '' for none.")
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write every row, the scaling fit and the settings here  [default: OUT/bench.json]")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
+              show_default=True, help="Folder for bench.json, bench.md, bench_scaling.png.")
+@click.option("--repeats", type=click.IntRange(min=1), default=BenchSettings.repeats, show_default=True,
+              help="Timed passes of the C driver over the recorded data.")
+@click.option("--peer-steps", type=click.IntRange(min=2), default=BenchSettings.peer_steps,
+              show_default=True, help="Steps the peers, the Python paths and the u0 accuracy run on.")
+@click.option("--tests", type=click.IntRange(min=1), default=BenchSettings.tests, show_default=True,
+              help="Closed-loop step tests recorded per robot.")
+@click.option("--duration", type=POSITIVE, default=None,
+              help="Simulated time per step test, s [default: the robot's step-test duration].")
+@click.option("--work", type=click.Path(file_okay=False, path_type=Path), default=BENCH_DIR,
+              show_default=True, help="Generated libraries and chain robots, kept between runs.")
+def bench_command(robots, chain_sizes, json_file, out, repeats, peer_steps, tests, duration, work):
+    """Time every method's step (generated C, Python, peers) on recorded closed-loop data.
+
+    Exits with status 1, what is missing on one line, if a robot was skipped or a peer could not
+    run (the progress lines on stderr say why); the results it has are written first.
+    """
+    settings = BenchSettings(repeats=repeats, peer_steps=peer_steps, tests=tests, duration=duration)
+    result = run_bench([r for r in robots.split(",") if r.strip()], chain_sizes, settings, out,
+                       json_file, work=work)
+    reasons = missing(result)
+    if reasons:
+        raise click.ClickException("incomplete benchmark: " + "; ".join(reasons))

@@ -1,0 +1,77 @@
+"""Constants, settings and the shared measures of the benchmark."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from linmpc.codegen.paths import work_dir
+
+
+BENCH_DIR = work_dir("bench")
+IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
+         "casadi-daqp", "casadi-hpipm", "cvxpy")
+ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
+DEFAULT_ROBOTS = ("baxter", "baxter7", "nightcrawler")
+DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)
+# TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
+# as n^3 and compiles in minutes beyond this many joints (14 joints, FS alone: 525 s, 8 min of it
+# gcc on one 2.5 MB file); CT runs the whole chain.
+COUPLED_MAX_JOINTS = 8
+GENERATE_TIMEOUT_S = 420
+
+
+@dataclass
+class BenchSettings:
+    repeats: int = 3            # timed passes of the C driver over the data
+    peer_steps: int = 150       # steps the peers, the Python paths and the accuracy run on
+    tests: int = 4              # step tests recorded per robot
+    duration: float | None = None   # s per test (default: the step tests' own)
+    cpu: int | None = None      # the core everything is timed on (default: the last one allowed)
+    coupled_max_joints: int = COUPLED_MAX_JOINTS
+
+
+@dataclass
+class Recording:
+    x: np.ndarray               # (K, n_states) the states the controller saw
+    goal: np.ndarray            # (K, n_joints)
+    start: np.ndarray           # (K,) True where a closed-loop run starts
+
+
+def quantiles(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"median_us": 1e6 * float(np.median(v)), "p99_us": 1e6 * float(np.percentile(v, 99))}
+
+
+# --- one core ------------------------------------------------------------------------------------
+
+def bench_cpu(settings: BenchSettings) -> int:
+    return settings.cpu if settings.cpu is not None else max(os.sched_getaffinity(0))
+
+
+class pinned:
+    """This process on one core for the block (the Python-side timings)."""
+
+    def __init__(self, cpu: int):
+        self.cpu = cpu
+
+    def __enter__(self):
+        self.saved = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {self.cpu})
+
+    def __exit__(self, *exc):
+        os.sched_setaffinity(0, self.saved)
+
+
+def u0_errors(u, reference) -> np.ndarray:
+    return np.max(np.abs(np.asarray(u) - reference), axis=1)
+
+
+def p99(values) -> float:
+    return float(np.percentile(values, 99))
+
+
+def is_file_solver_row(row: dict) -> bool:
+    """The generated C step with the solver the robot file chose (the bench's linmpc-c)."""
+    return row["impl"] == "linmpc-c" and row.get("robot_file_solver", True)

@@ -1,0 +1,97 @@
+"""The Python side and the peers, timed on the QPs the C step solved."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from linmpc.codegen.linearization import make_linearization
+from linmpc.codegen.mpc import build_problem
+
+from ..compiled import CompiledLibrary, CompiledMpc
+from ..controller import PythonQpSolver
+from .common import Recording, pinned
+
+
+def python_step_times(robot, folder: Path, method: str, data: Recording, cpu: int):
+    """CompiledMpc.step from Python over the data (after a warm-up pass): per-step wall time and
+    the C step's own time from its info, so their difference is the Python-side cost."""
+    mpc = CompiledMpc(robot, method, folder)
+    wall, inside = [], []
+    with pinned(cpu):
+        for timed in (False, True):
+            for x, goal, start in zip(data.x, data.goal, data.start):
+                if start:
+                    mpc.reset()
+                t = time.perf_counter()
+                mpc.step(x, goal)
+                elapsed = time.perf_counter() - t
+                if timed:
+                    wall.append(elapsed)
+                    inside.append(mpc.info.step_s)
+    return np.array(wall), np.array(inside)
+
+
+def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, folder: Path):
+    """The QP data the C step solved at each of the first ``steps`` steps: (x, goal, u_prev, data)."""
+    qp_data = CompiledLibrary(robot, folder).function(f"{problem.method}_qp_data")
+    _, u_rest = robot.equilibrium()
+    out = []
+    for k in range(steps):
+        u_prev = u_rest if data.start[k] else u_c[k - 1]
+        x, goal = data.x[k], data.goal[k]
+        out.append((x, goal, u_prev, [v.ravel() for v in qp_data(x, goal, u_prev, problem.parameters.defaults)]))
+    return out
+
+
+def make_peers(robot, problem, progress):
+    from . import peers
+    made = [peers.OsqpPython(problem), peers.CasadiConic(problem, "osqp")]
+    has_states = len(problem.stages) > 1          # the sparse form: predicted states in z
+    for factory, label in ((lambda: peers.CasadiConic(problem, "daqp"), "casadi-daqp"),
+                           (lambda: peers.CasadiConic(problem, "hpipm", build_problem(
+                                robot, problem.method, "condensed") if has_states else None),
+                            "casadi-hpipm"),
+                           (lambda: peers.CvxpyOsqp(problem, robot, make_linearization(robot, problem.method)),
+                            "cvxpy")):
+        try:
+            made.append(factory())
+        except Exception as err:   # a peer that cannot express the problem is reported, not fatal
+            progress(f"  {problem.method}: {label} unavailable ({type(err).__name__}: {err})")
+    return made
+
+
+def time_peer(peer, problem, qps, robot, cpu):
+    from .peers import CvxpyOsqp
+    lin = make_linearization(robot, problem.method) if isinstance(peer, CvxpyOsqp) else None
+    times, u0, iterations, failures = [], [], [], 0
+    with pinned(cpu):
+        for x, goal, u_prev, qp in qps:
+            if lin is not None:
+                blocks = lin.evaluate(x, u_prev)
+                bounds = [(lo[:len(inputs)], hi[:len(inputs)]) for (_, _, _, lo, hi), inputs
+                          in zip(problem.split(qp), problem.input_map)]
+                t = time.perf_counter()
+                u, it, ok = peer.solve(blocks, x, goal, u_prev, bounds)
+            else:
+                data = peer.data_for(x, goal, u_prev, qp)
+                t = time.perf_counter()
+                u, it, ok = peer.solve(data)
+            times.append(time.perf_counter() - t)
+            u0.append(u)
+            iterations.append(it)
+            failures += not ok
+    return np.array(times), np.array(u0), np.array(iterations), failures
+
+
+def python_path_times(problem, qps, cpu):
+    """The pure-Python step: CasADi's qp_data Function, then OSQP's Python interface."""
+    solver = PythonQpSolver(problem)
+    times = []
+    with pinned(cpu):
+        for x, goal, u_prev, _ in qps:
+            t = time.perf_counter()
+            solver.solve(problem.data(x, goal, u_prev))
+            times.append(time.perf_counter() - t)
+    return np.array(times)
