@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from linmpc.runtime.bench import IMPLS, ROW_KEYS
+from linmpc.runtime.bench.common import IMPLS, ROW_KEYS
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledMpc
 from linmpc.codegen.robot import load_robot

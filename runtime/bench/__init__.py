@@ -41,7 +41,7 @@ from linmpc.codegen.robot import load_robot
 
 def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: Path = BENCH_DIR,
                 peers_too: bool = True) -> list[dict]:
-    from .peers import high_accuracy_inputs
+    from ..peers import high_accuracy_inputs
 
     methods = list(methods or method_names())
     folder = ensure_library(robot, parent, progress, methods)
@@ -111,7 +111,7 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
     (its own last inputs in the rate term)."""
     from linmpc.codegen.solvers import BACKENDS
 
-    from .peers import high_accuracy_inputs
+    from ..peers import high_accuracy_inputs
     rows = []
     for name in BACKENDS:
         variant = robot.with_mpc(solver=name)
@@ -150,7 +150,7 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
 
 def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file: Path | None,
               progress: Callable[[str], None] = stderr_progress, work: Path = BENCH_DIR) -> dict:
-    from .studies.output import write_json
+    from ..studies.output import write_json
     start = time.perf_counter()
     rows, skipped = [], {}
     for name in robots:

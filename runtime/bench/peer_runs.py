@@ -46,7 +46,7 @@ def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, 
 
 
 def make_peers(robot, problem, progress):
-    from . import peers
+    from .. import peers
     made = [peers.OsqpPython(problem), peers.CasadiConic(problem, "osqp")]
     has_states = len(problem.stages) > 1          # the sparse form: predicted states in z
     for factory, label in ((lambda: peers.CasadiConic(problem, "daqp"), "casadi-daqp"),
@@ -63,7 +63,7 @@ def make_peers(robot, problem, progress):
 
 
 def time_peer(peer, problem, qps, robot, cpu):
-    from .peers import CvxpyOsqp
+    from ..peers import CvxpyOsqp
     lin = make_linearization(robot, problem.method) if isinstance(peer, CvxpyOsqp) else None
     times, u0, iterations, failures = [], [], [], 0
     with pinned(cpu):

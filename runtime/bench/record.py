@@ -91,8 +91,8 @@ class RecordingController:
 def record(robot, folder: Path, settings: BenchSettings, progress, methods) -> Recording:
     """Closed-loop step tests under the first of ``methods`` (TS where timed): the states every
     method is then timed on."""
-    from .studies.closed_loop import run_closed_loop
-    from .studies.steps import duration_for, step_tests
+    from ..studies.closed_loop import run_closed_loop
+    from ..studies.steps import duration_for, step_tests
 
     method = "ts" if "ts" in methods else methods[0]
     controller = RecordingController(robot, method, folder)

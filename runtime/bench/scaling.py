@@ -14,7 +14,7 @@ from linmpc.codegen.robot import load_robot
 
 
 def chain_robots(sizes, parent: Path):
-    from .synthetic_chain import write_chain
+    from ..synthetic_chain import write_chain
     return [load_robot(write_chain(parent, n)) for n in sizes]
 
 
