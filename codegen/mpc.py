@@ -38,7 +38,7 @@ from .linearization import Linearization, make_linearization
 from .methods import method_class, method_names
 from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
-from .robot import WEIGHT_NAMES
+from .robot import mpc_tables, mpc_weights
 from .solvers import BACKENDS, SolverError, backend
 
 FORMULATIONS = ("condensed", "sparse")
@@ -67,16 +67,8 @@ class MpcSettings:
     @classmethod
     def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
         """``[mpc]`` of the robot file, with ``[mpc.<method>]`` overriding any key for one method."""
-        table = robot.table.get("mpc")
         where = f"{robot.path}: [mpc]"
-        if not isinstance(table, dict):
-            raise ValueError(f"{robot.path}: has no [mpc] section (horizon, weights, ...)")
-        merged = {k: v for k, v in table.items() if k not in method_names()}
-        override = table.get(method, {})
-        merged.update({k: v for k, v in override.items() if k != "weights" and k not in BACKENDS})
-        # a method's weights and solver settings override the common ones key by key
-        weights_table = {**table.get("weights", {}), **override.get("weights", {})}
-        solver_tables = {name: {**table.get(name, {}), **override.get(name, {})} for name in BACKENDS}
+        merged, _, solver_tables = mpc_tables(robot.path, robot.table, method)
         solver = merged.get("solver")
         if solver is not None:
             try:
@@ -107,17 +99,7 @@ class MpcSettings:
         if formulation not in FORMULATIONS:
             raise ValueError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
                              f"got {formulation!r}")
-        weights = {}
-        for name in WEIGHT_NAMES:
-            value = weights_table.get(name, 0.0)
-            array = np.broadcast_to(np.asarray(value, dtype=float), (robot.n_joints,)).copy() \
-                if np.ndim(value) == 0 else np.asarray(value, dtype=float)
-            if array.shape != (robot.n_joints,) or not np.all(np.isfinite(array)) or np.any(array < 0):
-                raise ValueError(f"{where} weights.{name} must be a non-negative number or "
-                                 f"{robot.n_joints} of them, got {value!r}")
-            weights[name] = array
-        if not np.any(weights["tracking"] > 0):
-            raise ValueError(f"{where} weights.tracking must be positive for some joint")
+        weights = mpc_weights(robot, method)
         # every backend's table is checked (SolverError is a ValueError), whichever backend solves
         solver_settings = {name: BACKENDS[name].settings(values, f"{where} (method {method}) {name}")
                            for name, values in solver_tables.items()}

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 RANGE = 8.0
@@ -112,6 +111,7 @@ class ParameterVector:
     def symbols(self, p):
         """Each parameter's part of the symbol p (SX or MX), entries whose range is one value as
         that constant (structural zeros for zero), so the code built on them folds them."""
+        import casadi as ca
         kind, parts = type(p), {}
         for q in self.parameters:
             part = p[self.offsets[q.name]:self.offsets[q.name] + q.size]

@@ -114,6 +114,39 @@ def check_mpc_keys(path: Path, mpc: dict) -> None:
     check("mpc", mpc, True)
 
 
+def mpc_tables(path: Path, table: dict, method: str) -> tuple[dict, dict, dict]:
+    """``[mpc]`` as one method sees it: (settings, weights, solver tables), ``[mpc.<method>]``
+    overriding the common keys, and the weights and each solver's table key by key."""
+    from .solvers import BACKENDS
+    mpc = table.get("mpc")
+    if not isinstance(mpc, dict):
+        raise RobotFileError(f"{path}: has no [mpc] section (horizon, weights, ...)")
+    override = mpc.get(method, {})
+    settings = {k: v for k, v in mpc.items() if k in MPC_SETTINGS}
+    settings.update({k: v for k, v in override.items() if k in MPC_SETTINGS})
+    weights = {**mpc.get("weights", {}), **override.get("weights", {})}
+    solver_tables = {name: {**mpc.get(name, {}), **override.get(name, {})} for name in BACKENDS}
+    return settings, weights, solver_tables
+
+
+def mpc_weights(robot, method: str) -> dict[str, np.ndarray]:
+    """The method's MPC weights per joint (a number in the file applies to every joint)."""
+    where = f"{robot.path}: [mpc]"
+    _, table, _ = mpc_tables(robot.path, robot.table, method)
+    weights = {}
+    for name in WEIGHT_NAMES:
+        value = table.get(name, 0.0)
+        array = np.broadcast_to(np.asarray(value, dtype=float), (robot.n_joints,)).copy() \
+            if np.ndim(value) == 0 else np.asarray(value, dtype=float)
+        if array.shape != (robot.n_joints,) or not np.all(np.isfinite(array)) or np.any(array < 0):
+            raise RobotFileError(f"{where} weights.{name} must be a non-negative number or "
+                                 f"{robot.n_joints} of them, got {value!r}")
+        weights[name] = array
+    if not np.any(weights["tracking"] > 0):
+        raise RobotFileError(f"{where} weights.tracking must be positive for some joint")
+    return weights
+
+
 class _Reader:
     """Typed access to the parsed TOML with errors that say which file and key is wrong."""
 
@@ -203,6 +236,9 @@ class Robot:
             r.fail("joints.free", "must be a non-empty list of joint names")
         locked = r.get("joints.locked", dict, default={}, required=False)
         self.pinocchio_model = self._reduced_model(r, locked)
+        # rad: the joints the model holds fixed, at the file's angles
+        self.locked_joints = {joint: float(np.atleast_1d(entry["value"])[0])
+                              for joint, entry in locked.items()}
         self.n_joints = self.pinocchio_model.nv
         self.joint_names = list(self.free_joints)
 
@@ -292,7 +328,7 @@ class Robot:
         for i in range(1, reduced.njoints):
             if reduced.parents[i] != i - 1:
                 r.fail("joints.free", "must form a serial chain (each joint the child of the previous)")
-        from .rigid_body import RigidBodyTree, UnsupportedModelError
+        from .kinematic_tree import RigidBodyTree, UnsupportedModelError
         try:
             RigidBodyTree.from_pinocchio(reduced)
         except UnsupportedModelError as err:
@@ -393,6 +429,22 @@ class Robot:
         q = np.asarray(q, dtype=float)
         outside = np.isfinite(q) & ((q < self.q_lower) | (q > self.q_upper))
         return [self.joint_names[i] for i in np.flatnonzero(outside)]
+
+    @property
+    def kp(self) -> np.ndarray:
+        """N*m/rad per joint: the impedance stiffness (impedance-controlled arms)."""
+        return self._actuation_value("kp")
+
+    @property
+    def kd(self) -> np.ndarray:
+        """N*m*s/rad per joint: the damping of the actuation model."""
+        return self._actuation_value("kd")
+
+    def _actuation_value(self, key: str) -> np.ndarray:
+        if key not in self.actuation.values:
+            raise AttributeError(f"the {self.actuation.name} model of {self.name} has no {key}; it has "
+                                 f"{', '.join(self.actuation.values)}")
+        return self.actuation.values[key].copy()
 
     def goal_problems(self, q_goal) -> list[str]:
         """Why a goal is refused, one phrase per joint beyond its limit by more than

@@ -71,17 +71,18 @@ def _bodies(robot) -> str:
 
 def code_shape(robot, methods) -> dict:
     """The fields that decide the generated code of these methods on this robot."""
-    from .mpc import MpcSettings      # reads the robot file's [mpc] tables
+    from .robot import mpc_tables, mpc_weights
+    from .solvers import BACKENDS
     act = robot.actuation
     method_fields = {}
     for method in methods if "mpc" in robot.table else ():   # problems made by hand need none
-        settings = MpcSettings.from_robot(robot, method)
+        # the file's settings as given (a default is the generator's, in its digest)
+        settings, _, solver_tables = mpc_tables(robot.path, robot.table, method)
         method_fields[method] = {
-            "horizon": settings.horizon, "hold_last": settings.hold_last,
-            "formulation": settings.formulation, "input_bounds": settings.input_bounds,
-            "solver": settings.solver, "solver_settings": settings.solver_settings,
-            "instances": settings.instances,
-            "weights_nonzero": {k: (v > 0).tolist() for k, v in settings.weights.items()},
+            **settings,
+            "solver_settings": {name: BACKENDS[name].settings(values, f"{robot.path}: [mpc] {name}")
+                                for name, values in solver_tables.items()},
+            "weights_nonzero": {k: (v > 0).tolist() for k, v in mpc_weights(robot, method).items()},
         }
     return {
         "robot": robot.name,

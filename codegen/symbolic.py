@@ -8,7 +8,8 @@ from __future__ import annotations
 import casadi as ca
 
 from .parameters import model_parameters
-from .rigid_body import RigidBodyTree, aba, coriolis_matrix, crba, gravity_torque
+from .kinematic_tree import RigidBodyTree
+from .rigid_body import aba, coriolis_matrix, crba, gravity_torque, with_body_parameters
 
 
 class SymbolicModel:
@@ -29,8 +30,9 @@ class SymbolicModel:
         self.parameters = model_parameters(robot)
         p = ca.SX.sym("p", self.parameters.size)
         parts = self.parameters.symbols(p)
-        tree = RigidBodyTree.from_pinocchio(robot.base_model).with_body_parameters(
-            parts["mass_scale"], parts["inertia_scale"], parts["payload_mass"], parts["payload_com"])
+        tree = with_body_parameters(RigidBodyTree.from_pinocchio(robot.base_model),
+                                    parts["mass_scale"], parts["inertia_scale"],
+                                    parts["payload_mass"], parts["payload_com"])
         act = type(robot.actuation)({key: parts[key] for key in robot.actuation.parameters})
         n = tree.n
         qd = ca.SX.sym("qd", n)

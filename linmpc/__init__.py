@@ -4,6 +4,17 @@ Subpackages: ``linmpc.codegen`` (symbolic models and, from them, C) and ``linmpc
 (robots, simulation, controllers, studies, the ``linmpc`` command).
 """
 from linmpc.codegen.robot import Robot, RobotFileError, available_robots, load_robot
+from linmpc.runtime.plant import Plant
 
 __version__ = "0.1.0"
-__all__ = ["Robot", "RobotFileError", "available_robots", "load_robot", "__version__"]
+__all__ = ["Controller", "Plant", "Robot", "RobotFileError", "StepResult", "available_robots",
+           "load_robot", "__version__"]
+
+
+def __getattr__(name):
+    # on first use: the controller module imports the Python oracle's CasADi and OSQP, which a
+    # program that only loads a generated folder (linmpc.runtime.compiled) does without
+    if name in ("Controller", "StepResult"):
+        from linmpc.runtime import controller
+        return getattr(controller, name)
+    raise AttributeError(f"module 'linmpc' has no attribute {name!r}")

@@ -21,7 +21,7 @@ from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest
 
-from linmpc.codegen.robot import ROBOTS_DIR
+from linmpc.codegen.robot import ROBOTS_DIR, mpc_weights
 
 _int = ctypes.c_int
 _casadi_int = ctypes.c_longlong      # CasADi's default casadi_int
@@ -88,8 +88,9 @@ def check_manifest(robot, folder: Path) -> dict:
     differences = shape_differences(manifest.get("shape", {}),
                                     code_shape(robot, list(manifest["methods"])))
     if differences:
+        verb = "differs" if len(differences) == 1 else "differ"
         raise GeneratedCodeError(f"{folder} was generated for another code shape: "
-                                 f"{', '.join(differences)} differ; regenerate it with {command}")
+                                 f"{', '.join(differences)} {verb}; regenerate it with {command}")
     for method, spec in manifest["methods"].items():
         try:
             parameter_vector(robot, method, spec)
@@ -140,8 +141,7 @@ def parameter_vector(robot, method: str, spec: dict, **changes) -> np.ndarray:
 def robot_parameter_values(robot, method: str) -> dict[str, np.ndarray]:
     """Every run-time parameter's value for a method on this robot, by name (the names of
     codegen/parameters.py)."""
-    from linmpc.codegen.mpc import MpcSettings
-    weights = MpcSettings.from_robot(robot, method).weights if "mpc" in robot.table else {}
+    weights = mpc_weights(robot, method) if "mpc" in robot.table else {}
     return {**robot.body_parameters, **robot.actuation.values, "effort_limit": robot.effort_limit,
             **{f"weight_{name}": value for name, value in weights.items()}}
 

@@ -4,8 +4,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from linmpc.codegen.rigid_body import (RigidBodyTree, aba, coriolis_matrix, crba, gravity_torque,
-                                       rnea)
+from linmpc.codegen.kinematic_tree import RigidBodyTree
+from linmpc.codegen.rigid_body import aba, coriolis_matrix, crba, gravity_torque, rnea
 
 from conftest import random_states
 

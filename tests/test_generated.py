@@ -148,6 +148,62 @@ def test_another_code_shape_is_refused_and_run_time_parameters_are_set(generated
             x = plant.step(x, step.u)
 
 
+def test_parameters_set_at_run_time_equal_a_library_generated_with_them(generated, tmp_path):
+    """The nominal library with set_params, and a library generated from the changed robot (its
+    values as the defaults; the hold with the nominal one's squarings, which the generator would
+    otherwise choose for the new values), give the same QP data and inputs to 1e-12."""
+    folder, problems = generated["baxter"]
+    base = robot("baxter")
+    changes = dict(mass_scale=[0.5, 1.5, 2.0], inertia_scale=0.7, payload_mass=1.0,
+                   payload_com=[0.05, 0.0, 0.1], kd=[2.0, 1.5, 1.0], kp=[40.0, 25.0, 20.0])
+    changed = base.with_changes(**changes)
+    squarings = make_linearization(base, "ts").squarings
+    other = generate(changed, [build_problem(changed, "ts", linearization=make_linearization(
+        changed, "ts", squarings=squarings))], out_dir=tmp_path)
+    set_at_run_time = CompiledMpc(base, "ts", folder)
+    set_at_run_time.set_params(**changes)
+    generated_with = CompiledMpc(changed, "ts", other)
+    p = set_at_run_time.params()
+    np.testing.assert_array_equal(p, generated_with.params())
+    qp_data = [CompiledLibrary(r, f).function("ts_qp_data") for r, f in ((base, folder), (changed, other))]
+    xs, goals, us = near_goal_states(base, 5, seed=8)
+    for x, goal, u in zip(xs, goals, us):
+        for a, b in zip(*(f(x, goal, u, p) for f in qp_data)):
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b)))
+        for mpc in (set_at_run_time, generated_with):
+            mpc.reset()
+            mpc.set_last_input(u)
+        a, status_a, _ = set_at_run_time.step(x, goal)
+        b, status_b, _ = generated_with.step(x, goal)
+        assert status_a == status_b == 0
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_effort_bounded_variant_runs_its_own_library_and_equals_the_oracle(tmp_path, monkeypatch):
+    """A copy of another code shape (Robot.with_mpc) generates into a folder of its own beside the
+    file's, and its closed loop solves the oracle's QPs."""
+    monkeypatch.setenv("LINMPC_GENERATED_DIR", str(tmp_path))
+    bounded = robot("baxter").with_mpc(input_bounds="effort")
+    controller = Controller(bounded, "ct")
+    folder = controller.backend.mpc.library.folder
+    assert folder.parent == tmp_path and folder.name.startswith("baxter.")
+    oracle = build_problem(bounded, "ct")
+    x, u_prev = bounded.equilibrium()
+    goal = np.clip(bounded.q_start + np.deg2rad(20.0), bounded.q_lower, bounded.q_upper)
+    plant, on_bound = Plant(bounded), 0
+    for _ in range(90):
+        step = controller.step(x, goal)
+        assert step.ok, step.status
+        data = oracle.data(x, goal, u_prev)
+        reference = high_accuracy_inputs(oracle, data)
+        assert np.max(np.abs(step.u - reference)) < 1e-6
+        upper = data[4][::oracle.n_constraints]          # each block's first input's upper bound
+        on_bound += bool(np.any(np.isclose(step.u, upper, atol=1e-9)))
+        u_prev = step.u
+        x = plant.step(x, step.u)
+    assert on_bound > 0                                   # the effort bound did bind
+
+
 def test_controllers_share_no_state_even_from_two_threads(generated):
     """Two controllers of one method, stepped from two threads on different tasks, give each the
     inputs a controller alone gives."""

@@ -6,6 +6,7 @@ import ctypes
 import os
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -191,3 +192,19 @@ def test_c_and_python_refuse_the_same_arguments(folder):
     library.linmpc_status_string.restype = ctypes.c_char_p
     texts = {library.linmpc_status_string(s).decode() for s in list(Status) + [99]}
     assert len(texts) == len(Status) + 1 and "unknown status" in texts
+
+
+def test_running_a_generated_controller_needs_no_code_generator(folder):
+    """Loading a robot and a generated folder and stepping its controller imports neither CasADi,
+    jinja2 nor OSQP's Python package: the runtime reads the manifest and calls the C."""
+    program = (
+        "import sys, linmpc\n"
+        "from linmpc.runtime.compiled import CompiledMpc\n"
+        "rob = linmpc.load_robot('baxter')\n"
+        f"mpc = CompiledMpc(rob, 'ct', {str(folder)!r})\n"
+        "x, _ = rob.equilibrium()\n"
+        "_, status, _ = mpc.step(x, rob.q_start)\n"
+        "print(int(status), sorted(m for m in ('casadi', 'jinja2', 'osqp') if m in sys.modules))\n")
+    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["0", "[]"]

@@ -218,3 +218,14 @@ def test_arrays_of_wrong_shape():
 def test_plant_rejects_bad_substeps():
     with pytest.raises(ValueError, match="substeps"):
         Plant(robot("baxter"), substeps=0)
+
+
+def test_accessors_a_driver_needs():
+    rob = linmpc.load_robot("baxter7")
+    assert rob.joint_names[0] == "right_s0" and rob.kp.shape == rob.kd.shape == (7,)
+    assert np.all(rob.q_lower < rob.q_upper) and rob.effort_limit.shape == (7,)
+    base = linmpc.load_robot("baxter")
+    assert base.locked_joints == {"right_e1": 1.0, "right_w0": 0.0, "right_w1": 0.5, "right_w2": 0.0}
+    with pytest.raises(AttributeError, match="the pneumatic model of nightcrawler has no kp"):
+        linmpc.load_robot("nightcrawler").kp
+    assert linmpc.Controller is Controller

@@ -4,7 +4,6 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 
@@ -19,14 +18,19 @@ class ParameterSpec:
     enters_dynamics: bool = True   # False: only bounds or the equilibrium read it (p_min, p_max)
 
 
+def is_casadi(value) -> bool:
+    """Whether value is a CasADi SX, MX or DM (told without importing CasADi: the numeric model
+    and reading a generated folder do not need it)."""
+    return type(value).__module__.startswith("casadi")
+
+
 def like(value, reference):
     """``value`` in the array type of ``reference``, so one law serves numpy and CasADi (a
     CasADi value, a run-time parameter's symbol, stays as it is)."""
-    if isinstance(value, (ca.SX, ca.MX, ca.DM)):
+    if is_casadi(value) or not is_casadi(reference):
         return value
-    if isinstance(reference, (ca.SX, ca.MX, ca.DM)):
-        return ca.DM(value)
-    return value
+    import casadi as ca
+    return ca.DM(value)
 
 
 class ActuationModel(ABC):

@@ -12,10 +12,9 @@ torque gravity exerts). State z = [p+, p-], input u = [p+des, p-des], all per jo
 """
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 
-from .base import ActuationModel, ParameterSpec
+from .base import ActuationModel, ParameterSpec, is_casadi
 
 
 class PneumaticActuation(ActuationModel):
@@ -57,8 +56,9 @@ class PneumaticActuation(ActuationModel):
         des_plus, des_minus = self._split(u)
         rate_plus = -self.p("alpha_plus", z) * p_plus + self.p("beta_plus", z) * des_plus
         rate_minus = -self.p("alpha_minus", z) * p_minus + self.p("beta_minus", z) * des_minus
-        if isinstance(z, np.ndarray):
+        if not is_casadi(z):
             return np.concatenate([rate_plus, rate_minus])
+        import casadi as ca
         return ca.vertcat(rate_plus, rate_minus)
 
     def equilibrium(self, q, gravity):
