@@ -234,3 +234,28 @@ def test_unknown_method_and_jacobian_are_named():
         make_linearization(robot("baxter"), "xx")
     with pytest.raises(ValueError, match="jacobian must be one of exact, forward, central"):
         make_linearization(robot("baxter"), "ts", jacobian="complex")
+
+
+@pytest.mark.parametrize("name", ["baxter", "baxter7", "nightcrawler"])
+def test_hold_stays_exact_at_the_corner_of_the_parameter_ranges(name):
+    """The hold's squarings are chosen at generation from the defaults; at the corner of the
+    run-time ranges that most enlarges ||A dt|| (masses and inertias at their lowest factor, every
+    actuation parameter that enters the dynamics at its highest) it still equals scipy's expm of
+    the augmented matrix to rounding."""
+    import scipy.linalg
+    rob = robot(name)
+    fs = lin(name, "fs")
+    layout = rob.symbolic.parameters
+    corner = {"mass_scale": layout["mass_scale"].lower, "inertia_scale": layout["inertia_scale"].lower}
+    corner.update({key: layout[key].upper for key, spec in rob.actuation.parameters.items()
+                   if spec.enters_dynamics})
+    for p in (layout.defaults, layout.vector(**corner)):
+        for x, u in zip(*random_states(rob, 4, seed=11)):
+            a, b, w = (np.array(v) for v in rob.symbolic.parametric["state_space"](x, p))
+            m, k = a.shape[0], b.shape[1]
+            augmented = np.zeros((m + k + 1, m + k + 1))
+            augmented[:m, :m], augmented[:m, m:m + k], augmented[:m, -1] = a, b, w.ravel()
+            exact = scipy.linalg.expm(augmented * rob.dt)
+            (ad, bd, cd), = fs.evaluate(x, u, p)
+            for got, want in ((ad, exact[:m, :m]), (bd, exact[:m, m:m + k]), (cd, exact[:m, -1])):
+                assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
