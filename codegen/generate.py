@@ -38,7 +38,7 @@ from .emit import emit_casadi, function_names, state_bytes
 from .paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from .qp_problem import QpProblem, reference_point
 from .render import render_library, solver_spec
-from .shape import code_shape, shape_digest
+from .shape import code_shape, shape_digest, sources_digest
 from .staging import remove_abandoned_stagings, staged_folder
 
 log = logging.getLogger(__name__)
@@ -109,6 +109,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "example": {k: example[k] for k in ("goal", "duration", "tolerance")},
         "shape": shape,
         "shape_digest": digest,
+        "sources_digest": sources_digest(folder),
         "cpu_flags": cpu_flags,
         "tools": {**{name: importlib.metadata.version(name) for name in ("casadi", "osqp", "linmpc")},
                   "daqp": solvers.daqp.DAQP_VERSION, "compiler": compiler_version()},

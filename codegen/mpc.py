@@ -29,82 +29,21 @@ Both are CasADi Functions of (x, goal, u_prev) and give the same minimizer.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from .linearization import Linearization, make_linearization
-from .methods import method_class, method_names
+from .methods import method_names
+from .mpc_settings import MpcSettings
 from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
-from .robot import mpc_tables, mpc_weights
-from .solvers import BACKENDS, SolverError, backend
+from .solvers import BACKENDS, backend
 
-FORMULATIONS = ("condensed", "sparse")
 QDES_SANITY_MARGIN_RAD = 50.0
-INPUT_BOUNDS = ("effort", "torque", "pressure", "none")
 # Above this many scalar operations the QP data stay an MX graph (compile time grows with the
 # size of scalar C: ~1e5 operations compile in seconds, ~1e6 in minutes).
 SX_INSTRUCTION_LIMIT = 300_000
-
-
-@dataclass(frozen=True)
-class MpcSettings:
-    """The formulation of one method on one robot, read from the robot file."""
-
-    horizon: int
-    hold_last: int
-    weights: dict[str, np.ndarray]        # per joint
-    input_bounds: str
-    formulation: str
-    osqp_settings: dict = field(default_factory=dict)
-    solver: str | None = None               # None: the first backend that can solve the QP
-    # every backend's settings, [mpc.<solver>] (method's key by key) over its defaults, checked
-    solver_settings: dict[str, dict] = field(default_factory=dict)
-    instances: int = 2    # OSQP methods: the pool of static workspaces (controllers at once)
-
-    @classmethod
-    def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
-        """``[mpc]`` of the robot file, with ``[mpc.<method>]`` overriding any key for one method."""
-        where = f"{robot.path}: [mpc]"
-        merged, _, solver_tables = mpc_tables(robot.path, robot.table, method)
-        solver = merged.get("solver")
-        if solver is not None:
-            try:
-                backend(solver)
-            except SolverError as err:
-                raise ValueError(f"{where} solver: {err}") from None
-        horizon = merged.get("horizon")
-        if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 2:
-            raise ValueError(f"{where} horizon must be an integer >= 2, got {horizon!r}")
-        hold_last = merged.get("hold_last", 0)
-        if not isinstance(hold_last, int) or not 0 <= hold_last < horizon:
-            raise ValueError(f"{where} hold_last must be an integer in [0, horizon), got {hold_last!r}")
-        instances = merged.get("instances", 2)
-        if not isinstance(instances, int) or isinstance(instances, bool) or not 1 <= instances <= 64:
-            raise ValueError(f"{where} instances must be an integer in [1, 64], got {instances!r}")
-        default_bounds = "pressure" if robot.actuation.name == "pneumatic" else "effort"
-        bounds = merged.get("input_bounds", default_bounds)
-        if bounds not in INPUT_BOUNDS:
-            raise ValueError(f"{where} input_bounds must be one of {', '.join(INPUT_BOUNDS)}, got {bounds!r}")
-        if bounds == "pressure" and robot.actuation.name != "pneumatic":
-            raise ValueError(f"{where} input_bounds = 'pressure' needs a pneumatic robot")
-        if bounds in ("effort", "torque") and robot.actuation.name != "impedance":
-            raise ValueError(f"{where} input_bounds = {bounds!r} needs an impedance-controlled robot "
-                             "(it bounds Kp (qdes - q) - Kd qd)")
-        default_formulation = (method_class(method).default_formulation
-                               if method in method_names() else "condensed")
-        formulation = formulation or merged.get("formulation", default_formulation)
-        if formulation not in FORMULATIONS:
-            raise ValueError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
-                             f"got {formulation!r}")
-        weights = mpc_weights(robot, method)
-        # every backend's table is checked (SolverError is a ValueError), whichever backend solves
-        solver_settings = {name: BACKENDS[name].settings(values, f"{where} (method {method}) {name}")
-                           for name, values in solver_tables.items()}
-        return cls(horizon, hold_last, weights, bounds, formulation, solver_settings["osqp"],
-                   solver, solver_settings, instances)
 
 
 def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray, params: dict):
@@ -312,6 +251,8 @@ def build_problem(robot, method: str, formulation: str | None = None,
     """The QpProblem of one method (ts, fs, ct) on a robot, as the robot file configures it."""
     settings = MpcSettings.from_robot(robot, method, formulation)
     lin = linearization or make_linearization(robot, method)
+    if settings.formulation is None:
+        settings = dataclasses.replace(settings, formulation=lin.default_formulation)
     # Built as an MX graph of matrix operations, so a large condensed QP stays a few thousand
     # nodes of generated loops; expanded to SX scalar code where that stays small (faster C).
     x = ca.MX.sym("x", robot.n_states)

@@ -279,6 +279,11 @@ class Robot:
                                 "payload_mass": np.zeros(1), "payload_com": np.zeros(3)}
         self._set_numeric_models()
         self.shape_variant = False   # True for a copy whose generated code differs from the file's
+        if "mpc" in table:            # every method's MPC settings, checked once, here
+            from .methods import method_names
+            from .mpc_settings import MpcSettings
+            for method in method_names():
+                MpcSettings.from_robot(self, method)
 
     # --- loading ---------------------------------------------------------------------------
 

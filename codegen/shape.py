@@ -100,6 +100,20 @@ def code_shape(robot, methods) -> dict:
     }
 
 
+def sources_digest(folder: Path) -> str:
+    """The digest of a generated folder's own files (everything but build/ and the manifest): the
+    emitted C as it was written, so a folder altered since is told apart."""
+    from .paths import MANIFEST
+    folder = Path(folder)
+    h = hashlib.sha256()
+    for path in sorted(folder.rglob("*")):
+        relative = path.relative_to(folder)
+        if path.is_file() and relative.parts[0] != "build" and relative.as_posix() != MANIFEST:
+            h.update(relative.as_posix().encode() + b"\0")
+            h.update(hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()
+
+
 def shape_digest(shape: dict) -> str:
     return _digest(shape)
 

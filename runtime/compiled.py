@@ -19,7 +19,7 @@ import numpy as np
 from linmpc.codegen.build import built_files, functions_library, library_name
 from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError
-from linmpc.codegen.shape import code_shape, shape_differences, shape_digest
+from linmpc.codegen.shape import code_shape, shape_differences, shape_digest, sources_digest
 
 from linmpc.codegen.robot import ROBOTS_DIR, mpc_weights
 
@@ -91,6 +91,9 @@ def check_manifest(robot, folder: Path) -> dict:
         verb = "differs" if len(differences) == 1 else "differ"
         raise GeneratedCodeError(f"{folder} was generated for another code shape: "
                                  f"{', '.join(differences)} {verb}; regenerate it with {command}")
+    if sources_digest(folder) != manifest.get("sources_digest"):
+        raise GeneratedCodeError(f"{folder}'s sources were altered since they were generated (their "
+                                 f"digest differs from {MANIFEST}'s); regenerate it with {command}")
     for method, spec in manifest["methods"].items():
         try:
             parameter_vector(robot, method, spec)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from linmpc.codegen.mpc import MpcSettings
+from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.qp_problem import OSQP_INFTY, QpProblem
 
 from .controller import USABLE_STATUSES, PythonQpSolver

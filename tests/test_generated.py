@@ -204,6 +204,45 @@ def test_effort_bounded_variant_runs_its_own_library_and_equals_the_oracle(tmp_p
     assert on_bound > 0                                   # the effort bound did bind
 
 
+def test_an_osqp_method_has_a_pool_of_controllers(generated):
+    """OSQP's generated workspaces are static: [mpc] instances (2) controllers at once; init of a
+    third says so, and a released one is taken again."""
+    from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError
+    folder, _ = generated["baxter"]
+    rob = robot("baxter")
+    first, second = CompiledMpc(rob, "fs_osqp", folder), CompiledMpc(rob, "fs_osqp", folder)
+    assert first.spec["pool"] == 2
+    with pytest.raises(GeneratedCodeError, match="init failed: NO_INSTANCE .*pool holds 2"):
+        CompiledMpc(rob, "fs_osqp", folder)
+    del first
+    third = CompiledMpc(rob, "fs_osqp", folder)
+    x, _ = rob.equilibrium()
+    assert third.step(x, rob.q_start)[1] == second.step(x, rob.q_start)[1] == 0
+
+
+def test_a_folder_of_another_shape_is_rebuilt_with_a_message(tmp_path, monkeypatch, capsys):
+    """The controller regenerates a folder whose code shape differs (here: the horizon), saying
+    which field on stderr; a folder whose sources were altered is refused."""
+    import shutil
+    from linmpc.codegen.robot import ROBOTS_DIR, load_robot
+    from linmpc.runtime.compiled import GeneratedCodeError, check_manifest
+    monkeypatch.setenv("LINMPC_GENERATED_DIR", str(tmp_path / "generated"))
+    shutil.copytree(ROBOTS_DIR / "baxter", tmp_path / "baxter")
+    path = tmp_path / "baxter" / "robot.toml"
+    first = load_robot(path)
+    generate(first, [build_problem(first, "ct")], out_dir=tmp_path / "generated")
+    path.write_text(path.read_text().replace("horizon = 20", "horizon = 12"))
+    shorter = load_robot(path)
+    controller = Controller(shorter, "ct")
+    assert "another code shape: methods.ct.horizon" in capsys.readouterr().err
+    folder = controller.backend.mpc.library.folder
+    assert check_manifest(shorter, folder)["methods"]["ct"]["horizon"] == 12
+    header = folder / "include" / "linmpc" / "linmpc_baxter.h"
+    header.write_text(header.read_text() + "/* edited */\n")
+    with pytest.raises(GeneratedCodeError, match="sources were altered since they were generated"):
+        check_manifest(shorter, folder)
+
+
 def test_controllers_share_no_state_even_from_two_threads(generated):
     """Two controllers of one method, stepped from two threads on different tasks, give each the
     inputs a controller alone gives."""

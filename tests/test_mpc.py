@@ -4,7 +4,8 @@ import pytest
 import scipy.sparse as sp
 
 from linmpc.codegen.linearization import make_linearization
-from linmpc.codegen.mpc import MpcSettings, build_problem
+from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.runtime.controller import Controller
 from linmpc.runtime.peers import high_accuracy_inputs
 

@@ -13,7 +13,8 @@ from scipy.optimize import brentq
 
 import linmpc
 from linmpc.codegen.methods import BUILTIN as METHODS
-from linmpc.codegen.mpc import MpcSettings, _blocked_inputs
+from linmpc.codegen.mpc import _blocked_inputs
+from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSolver
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.studies.closed_loop import ClosedLoopRun, run_closed_loop

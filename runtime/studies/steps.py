@@ -26,7 +26,7 @@ import click
 import numpy as np
 
 from linmpc.codegen.methods import method_names
-from linmpc.codegen.mpc import INPUT_BOUNDS
+from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 
 from ..controller import Controller
 from ..plant import Plant
