@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .robot import mpc_tables, mpc_weights
+from .robot import RobotFileError, mpc_tables, mpc_weights
 from .solvers import BACKENDS, SolverError, backend
 
 FORMULATIONS = ("condensed", "sparse")
@@ -38,33 +38,36 @@ class MpcSettings:
             try:
                 backend(solver)
             except SolverError as err:
-                raise ValueError(f"{where} solver: {err}") from None
+                raise RobotFileError(f"{where} solver: {err}") from None
         horizon = merged.get("horizon")
         if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 2:
-            raise ValueError(f"{where} horizon must be an integer >= 2, got {horizon!r}")
+            raise RobotFileError(f"{where} horizon must be an integer >= 2, got {horizon!r}")
         hold_last = merged.get("hold_last", 0)
         if not isinstance(hold_last, int) or not 0 <= hold_last < horizon:
-            raise ValueError(f"{where} hold_last must be an integer in [0, horizon), got {hold_last!r}")
+            raise RobotFileError(f"{where} hold_last must be an integer in [0, horizon), got {hold_last!r}")
         instances = merged.get("instances", 2)
         if not isinstance(instances, int) or isinstance(instances, bool) or not 1 <= instances <= 64:
-            raise ValueError(f"{where} instances must be an integer in [1, 64], got {instances!r}")
+            raise RobotFileError(f"{where} instances must be an integer in [1, 64], got {instances!r}")
         default_bounds = "pressure" if robot.actuation.name == "pneumatic" else "effort"
         bounds = merged.get("input_bounds", default_bounds)
         if bounds not in INPUT_BOUNDS:
-            raise ValueError(f"{where} input_bounds must be one of {', '.join(INPUT_BOUNDS)}, got {bounds!r}")
+            raise RobotFileError(f"{where} input_bounds must be one of {', '.join(INPUT_BOUNDS)}, got {bounds!r}")
         if bounds == "pressure" and robot.actuation.name != "pneumatic":
-            raise ValueError(f"{where} input_bounds = 'pressure' needs a pneumatic robot")
+            raise RobotFileError(f"{where} input_bounds = 'pressure' needs a pneumatic robot")
         if bounds in ("effort", "torque") and robot.actuation.name != "impedance":
-            raise ValueError(f"{where} input_bounds = {bounds!r} needs an impedance-controlled robot "
+            raise RobotFileError(f"{where} input_bounds = {bounds!r} needs an impedance-controlled robot "
                              "(it bounds Kp (qdes - q) - Kd qd)")
         # None: the method's default (its Linearization class's), resolved where the QP is built
         formulation = formulation or merged.get("formulation")
         if formulation is not None and formulation not in FORMULATIONS:
-            raise ValueError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
+            raise RobotFileError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
                              f"got {formulation!r}")
         weights = mpc_weights(robot, method)
-        # every backend's table is checked (SolverError is a ValueError), whichever backend solves
-        solver_settings = {name: BACKENDS[name].settings(values, f"{where} (method {method}) {name}")
-                           for name, values in solver_tables.items()}
+        # every backend's table is checked, whichever backend solves
+        try:
+            solver_settings = {name: BACKENDS[name].settings(values, f"{where} (method {method}) {name}")
+                               for name, values in solver_tables.items()}
+        except SolverError as err:
+            raise RobotFileError(str(err)) from None
         return cls(horizon, hold_last, weights, bounds, formulation, solver_settings["osqp"],
                    solver, solver_settings, instances)
