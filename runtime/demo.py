@@ -229,7 +229,12 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
     report += ["## Baxter step tests (Sec. VI, Table I, Fig. 4)", "",
                f"Mean over {len(tests_run)} step tests: "
                + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})" for t in tests_run) + ".",
-               "No torque limit on qdes, as in the paper's simulation (the robot file's default):", "",
+               "No torque limit on qdes, as in the paper's simulation (the robot file's default). "
+               "Actuator work (the paper's future work, energy): the integral over a test of the sum "
+               "over joints of |tau qd|, tau the actuation model's joint torque, Kp (qdes - q) - Kd qd "
+               "for the impedance arms; for Nightcrawler the chambers' torque less the joint's "
+               "stiffness and damping (the paper gives no chamber volume model, so this is the "
+               "mechanical work at the joint, not the pneumatic energy):", "",
                _table(baxter_result, baxter), "",
                "Against the paper's Table I:", "", *_table_i_comparison(baxter_result), "",
                "![baxter steps](steps_baxter.png)", "",

@@ -18,8 +18,8 @@ from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.runtime.controller import INFEASIBLE_BOUNDS, Controller, PythonQpSolver
 from linmpc.runtime.plant import Plant
 from linmpc.runtime.studies.closed_loop import ClosedLoopRun, run_closed_loop
-from linmpc.runtime.studies.metrics import max_error_over_last, step_metrics
-from linmpc.runtime.studies.steps import (failures, run_method, spring_torque, step_tests,
+from linmpc.runtime.studies.metrics import actuator_work, max_error_over_last, step_metrics
+from linmpc.runtime.studies.steps import (actuator_torque, failures, run_method, spring_torque, step_tests,
                                          steps_result, summarize)
 
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
@@ -54,7 +54,9 @@ def test_each_method_reaches_the_step_goal_within_one_degree(name, method):
     assert np.max(run.final_error_deg()) < 1.0, run.final_error_deg()
     # the run says what ran it, and the study's summary carries it into JSON and the report
     assert run.implementation == {"backend": "python", "solver": "osqp"}
-    assert {"backend": "python", "solver": "osqp"}.items() <= summarize([run]).items()
+    summary = summarize(r, [run])
+    assert {"backend": "python", "solver": "osqp"}.items() <= summary.items()
+    assert summary["work_j"].shape == (r.n_joints,) and np.all(summary["work_j"] > 0)
     # it moved the whole step, not just ended near a goal it started at
     assert np.all(np.abs(test.goal - test.start) > np.deg2rad(15))
 
@@ -181,7 +183,7 @@ def test_metrics_of_a_first_order_step_and_of_a_response_that_never_arrives():
 def synthetic_run(t, q, q_goal, diverged=False):
     n = q.shape[1]
     return ClosedLoopRun(robot="baxter", method="ct", dt=t[1] - t[0], q_start=np.zeros(n),
-                         q_goal=q_goal, t=t, q=q, qd=np.gradient(q, t, axis=0),
+                         q_goal=q_goal, t=t, q=q, qd=np.gradient(q, t, axis=0), z=np.zeros((len(t), 0)),
                          u=q[:-1], status=["solved"] * (len(t) - 1), ok=np.ones(len(t) - 1, bool),
                          iterations=np.ones(len(t) - 1), step_time_s=np.full(len(t) - 1, 1e-4),
                          diverged=diverged, implementation={"backend": "python", "solver": "osqp"})
@@ -271,3 +273,18 @@ def test_a_failure_mid_run_holds_the_input_of_the_last_good_step():
         assert not step.ok and step.status == "maximum iterations reached"
         np.testing.assert_array_equal(step.u, last_good)
         x = plant.step(x, step.u)
+
+
+def test_actuator_work_is_the_spring_and_damper_power_integrated():
+    """Baxter's impedance work over a step test equals the integral of |(Kp (qdes - q) - Kd qd) qd|
+    computed here from the run's arrays; and a held arm does no work."""
+    r = robot("baxter")
+    test = step_tests(r)[0]
+    run = run_closed_loop(controller("baxter", "ts"), Plant(r), test.start, test.goal, 0.5)
+    torque = r.kp * (run.u - run.q[:-1]) - r.kd * run.qd[:-1]
+    expected = r.dt * np.abs(torque * run.qd[:-1]).sum(axis=0)
+    np.testing.assert_allclose(actuator_work(r.dt, run.qd[:-1], actuator_torque(r, run)), expected,
+                               rtol=1e-12)
+    assert np.all(expected > 0.01)        # a 20 deg step moves every link with some joules
+    still = run_closed_loop(controller("baxter", "ts"), Plant(r), test.start, test.start, 0.2)
+    assert np.max(actuator_work(r.dt, still.qd[:-1], actuator_torque(r, still))) < 1e-9

@@ -35,6 +35,7 @@ class ClosedLoopRun:
     t: np.ndarray             # (K+1,) s
     q: np.ndarray             # (K+1, n) rad
     qd: np.ndarray            # (K+1, n) rad/s
+    z: np.ndarray             # (K+1, actuator states) Nightcrawler's chamber pressures, kPa
     u: np.ndarray             # (K, inputs) the inputs applied
     status: list[str]         # (K,) solver status of each step
     ok: np.ndarray            # (K,) False where the controller held its last safe input
@@ -97,7 +98,7 @@ def run_closed_loop(controller: Controller, plant: Plant, q_start, q_goal, durat
     return ClosedLoopRun(
         robot=robot.name, method=controller.method, dt=robot.dt,
         q_start=np.asarray(q_start, dtype=float).copy(), q_goal=q_goal.copy(),
-        t=np.arange(len(states)) * robot.dt, q=states[:, n:2 * n], qd=states[:, :n],
+        t=np.arange(len(states)) * robot.dt, q=states[:, n:2 * n], qd=states[:, :n], z=states[:, 2 * n:],
         u=np.array(inputs), status=statuses, ok=np.array(oks, dtype=bool),
         iterations=np.array(iterations), step_time_s=np.array(times), diverged=diverged,
         implementation=dict(controller.implementation))

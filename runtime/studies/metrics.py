@@ -94,6 +94,13 @@ def step_metrics(t, q, q_start, q_goal) -> StepMetrics:
     return StepMetrics(rise, settle, overshoot, sse)
 
 
+def actuator_work(dt: float, qd, torque) -> np.ndarray:
+    """Per joint, J: the integral of |tau qd| over the run, each control step's torque and
+    velocity held over its period (samples x joints; the paper's future work, energy)."""
+    power = np.abs(np.asarray(torque, dtype=float) * np.asarray(qd, dtype=float))
+    return dt * np.sum(power, axis=0)
+
+
 def max_error_over_last(t, q, q_goal, window_s: float = WINDOW_S) -> float:
     """The largest |q - q_goal| (deg) over every joint and the last window_s seconds of t
     (samples x joints, rad); inf if any sample there is not finite."""

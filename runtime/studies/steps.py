@@ -35,10 +35,13 @@ from linmpc.codegen.robot import Robot
 from .output import write_json
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 from .closed_loop import ClosedLoopRun, run_closed_loop
-from .metrics import MAX_HELD_FRACTION, METRIC_NAMES, REACHED_DEG, WINDOW_S
+from .metrics import MAX_HELD_FRACTION, METRIC_NAMES, REACHED_DEG, WINDOW_S, actuator_work
 
+# The actuator's work on a step test, J: the integral of |tau qd| (``actuator_torque``).
+ENERGY = "work_j"
 METRIC_HEADERS = {"rise_s": "90% rise (s)", "settle_s": "±5% settle (s)",
-                  "overshoot_pct": "overshoot (%)", "sse_deg": "ss error (deg)"}
+                  "overshoot_pct": "overshoot (%)", "sse_deg": "ss error (deg)",
+                  ENERGY: "actuator work (J)"}
 
 
 @dataclass(frozen=True)
@@ -134,12 +137,24 @@ def run_method(controller: Controller, plant: Plant, tests: list[StepTest], dura
     return runs
 
 
-def summarize(runs: list[ClosedLoopRun]) -> dict:
-    """One method's results over its tests: Table I metrics averaged, per-test values, timing."""
-    per_test = [run.metrics().as_dict() for run in runs]
+def actuator_torque(robot: Robot, run: ClosedLoopRun) -> np.ndarray:
+    """(steps, joints) N*m: the actuation model's joint torque at each control step, with the
+    input applied there: Kp (qdes - q) - Kd qd (impedance), or the chambers' torque less the
+    joint's stiffness and damping (pneumatic)."""
+    act = robot.actuation
+    return np.array([act.joint_torque(q, qd, z, u)
+                     for q, qd, z, u in zip(run.q[:-1], run.qd[:-1], run.z[:-1], run.u)])
+
+
+def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
+    """One method's results over its tests: Table I metrics and the actuator's work averaged,
+    per-test values, timing."""
+    per_test = [{**run.metrics().as_dict(),
+                 ENERGY: actuator_work(robot.dt, run.qd[:-1], actuator_torque(robot, run))}
+                for run in runs]
     times = np.concatenate([run.step_time_s for run in runs])
     p99 = float(np.percentile(times, 99))
-    summary = {name: np.mean([m[name] for m in per_test], axis=0) for name in METRIC_NAMES}
+    summary = {name: np.mean([m[name] for m in per_test], axis=0) for name in (*METRIC_NAMES, ENERGY)}
     summary.update({
         "reached": [run.reached() for run in runs],
         "final_error_deg": [run.final_error_deg() for run in runs],
@@ -176,7 +191,7 @@ def steps_result(robot: Robot, runs: dict[str, list[ClosedLoopRun]], tests: list
             "duration_s": float(next(iter(runs.values()))[0].t[-1]) if runs else 0.0,
             "tests": [{"start_deg": list(t.start_deg), "goal_deg": list(t.goal_deg), "note": t.note}
                       for t in tests],
-            "methods": {method: summarize(method_runs) for method, method_runs in runs.items()}}
+            "methods": {method: summarize(robot, method_runs) for method, method_runs in runs.items()}}
 
 
 def failures(result: dict) -> list[str]:
@@ -205,12 +220,13 @@ def format_value(value: float, digits: int) -> str:
 
 def metrics_table(blocks: list[tuple[str, dict]], joint_names: list[str]) -> str:
     """Table I as Markdown: one block of link rows per (label, summary)."""
-    digits = {"rise_s": 3, "settle_s": 3, "overshoot_pct": 1, "sse_deg": 2}
-    lines = ["| method | link | " + " | ".join(METRIC_HEADERS[m] for m in METRIC_NAMES) + " |",
-             "|---|---|" + "---:|" * len(METRIC_NAMES)]
+    digits = {"rise_s": 3, "settle_s": 3, "overshoot_pct": 1, "sse_deg": 2, ENERGY: 2}
+    columns = (*METRIC_NAMES, ENERGY)
+    lines = ["| method | link | " + " | ".join(METRIC_HEADERS[m] for m in columns) + " |",
+             "|---|---|" + "---:|" * len(columns)]
     for label, summary in blocks:
         for j, joint in enumerate(joint_names):
-            cells = [format_value(float(summary[m][j]), digits[m]) for m in METRIC_NAMES]
+            cells = [format_value(float(summary[m][j]), digits[m]) for m in columns]
             first = label if j == 0 else ""
             lines.append(f"| {first} | Link {j + 1} ({joint}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
