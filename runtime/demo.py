@@ -16,7 +16,7 @@ import numpy as np
 from .compiled import folder_fits
 from .generate_command import generate_robot
 from linmpc.codegen.robot import load_robot
-from .studies import accuracy
+from .studies import accuracy, payload
 from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
@@ -26,6 +26,7 @@ from .studies.steps import (METRIC_HEADERS, metrics_table, plot_planned_pressure
 from .studies.style import METHOD_LABELS
 
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
+PAYLOAD_ROBOTS = ("baxter7", "nightcrawler")
 METHODS = ("ts", "fs", "ct")
 # The robots whose generated C library is built up front when it does not fit (timed in the report);
 # a controller generates any other folder it needs itself.
@@ -171,7 +172,7 @@ def _table(result: dict, robot) -> str:
 
 def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
              accuracy_robots=ACCURACY_ROBOTS, generated_robots=GENERATED_ROBOTS, tests=None,
-             duration=None, inertia_scales=INERTIA_SCALES) -> Path:
+             duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS) -> Path:
     """Every study into ``out``; returns the report's path. The defaults are `make demo`'s; the
     others make a smaller demo: ``accuracy_robots``, ``generated_robots`` (generated and compiled
     up front if their folder does not fit; any other controller generates its own on first use), the first ``tests`` step tests per
@@ -279,6 +280,22 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
     report += ["## 7-DoF Baxter (Sec. VIII-A)", "", _table(b7_result, b7),
                "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
 
+    if payload_robots:
+        report += ["## Payload pick-up (future work)", "",
+                   "The arm steps to a goal, picks up a payload there and steps on; the controller's "
+                   "model ignores the payload (nominal), is told it at the pick-up (told), or "
+                   "estimates its mass from the one-step prediction error by recursive least squares "
+                   f"(estimated; forgetting factor {payload.FORGETTING}). All through the compiled C, "
+                   "the payload a run-time parameter. Reached: within "
+                   f"{REACHED_DEG:g} deg over the last {WINDOW_S:g} s.", ""]
+        for name in payload_robots:
+            rob = load_robot(name)
+            result, runs = payload.run_payload_study(rob, progress=progress)
+            write_json(out / f"payload_{name}.json", result)
+            payload.plot_payload(rob, runs, out / f"payload_{name}.png")
+            report += [f"### {name}: {result['payload_kg']:g} kg at {result['payload_com_m']} m in the "
+                       "last joint's frame", "", payload.payload_table(result), "",
+                       f"![payload {name}](payload_{name}.png)", ""]
     report += ["## Compute time per control step", "",
                "The generated C step's own time (the library's CLOCK_MONOTONIC, `info.step_s`: QP "
                "data, solver update and solve, checks and copies; calling it from Python adds "
