@@ -494,11 +494,17 @@ class Robot:
         q = self._vector(q, self.n_joints, "q")
         return np.array(pin.computeGeneralizedGravity(self.pinocchio_model, self._data, q))
 
-    def dynamics(self, x, u) -> np.ndarray:
-        """xdot = f(x, u), the continuous nonlinear model (Eq. 4 or Eq. 13)."""
+    def dynamics(self, x, u, torque_limit=None, joint_damping=None) -> np.ndarray:
+        """xdot = f(x, u), the continuous nonlinear model (Eq. 4 or Eq. 13). A real arm's limits,
+        which the model leaves out, for a plant: the actuator torque clamped at ``torque_limit``
+        (N*m per joint), and ``joint_damping`` (N*m*s/rad per joint) against the velocity."""
         qd, q, z = self.split_state(x)
         u = self._vector(u, self.n_inputs, "input u")
         tau = self.actuation.joint_torque(q, qd, z, u)
+        if torque_limit is not None:
+            tau = np.clip(tau, -torque_limit, torque_limit)
+        if joint_damping is not None:
+            tau = tau - joint_damping * qd
         qdd = pin.aba(self._dynamics_model, self._dynamics_data, q, qd, tau)
         return np.concatenate([qdd, qd, self.actuation.actuator_rate(z, u)])
 

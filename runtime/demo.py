@@ -152,13 +152,14 @@ def _peak_effort_ratio(robot, runs: dict) -> dict[str, float]:
 
 
 def step_study(robot, out: Path, name: str, title: str | None = None, progress=None, tests=None,
-               duration=None, inputs: bool = False) -> tuple[dict, dict]:
+               duration=None, inputs: bool = False, real_limits: bool = False) -> tuple[dict, dict]:
     """Every method on the robot's step tests (the first ``tests`` of them, all if None):
     ``<name>.json`` and, with a title, ``<name>.png`` (with ``inputs``, the inputs against their
     bounds beside the angles). Returns (JSON result, runs per method)."""
     chosen = step_tests(robot)[:tests]
-    runs = run_steps(robot, METHODS, chosen, duration, progress=progress)
+    runs = run_steps(robot, METHODS, chosen, duration, progress=progress, real_limits=real_limits)
     result = steps_result(robot, runs, chosen)
+    result["plant_real_limits"] = real_limits
     write_json(out / f"{name}.json", result)
     if title:
         plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png", title,
@@ -227,6 +228,17 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
     bounded_result, _ = step_study(bounded, out, "steps_baxter_effort_bounded",
                                    "baxter, |Kp (qdes - q)| within the URDF effort limit",
                                    progress, tests, duration, inputs=True)
+    stamp("step tests: baxter against a plant with the arm's real limits")
+    limited_result, _ = step_study(baxter, out, "steps_baxter_real_limits", None, progress, tests,
+                                   duration, real_limits=True)
+    torque_bounded = with_input_bounds(baxter, "torque")
+    limited_bounded_result, _ = step_study(torque_bounded, out, "steps_baxter_real_limits_torque_bounded",
+                                           None, progress, tests, duration, real_limits=True)
+
+    def reached(result):
+        return ", ".join(f"{METHOD_LABELS[m]} {sum(s['reached'])}/{len(s['reached'])}"
+                         for m, s in result["methods"].items())
+
     report += ["## Baxter step tests (Sec. VI, Table I, Fig. 4)", "",
                f"Mean over {len(tests_run)} step tests: "
                + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})" for t in tests_run) + ".",
@@ -244,7 +256,15 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
                + " the URDF's effort limit (50 N*m). With qdes bounded so Kp (qdes - q) stays within "
                "it (`--input-bounds effort`):", "",
                _table(bounded_result, baxter), "",
-               "![baxter effort-bounded](steps_baxter_effort_bounded.png)", ""]
+               "![baxter effort-bounded](steps_baxter_effort_bounded.png)", "",
+               "### Against a plant with the arm's real limits", "",
+               "The plant clamps the actuator torque at the URDF effort limits (50 N*m) and adds "
+               "the URDF's joint damping (0.7 N*m*s/rad), which the model has neither of. The "
+               f"unbounded MPC of Table I (goals reached: {reached(limited_result)}):", "",
+               _table(limited_result, baxter), "",
+               "The MPC with the stage-wise torque bound |Kp (qdes_k - q_k) - Kd qd_k| <= the effort "
+               f"limit (`input_bounds = \"torque\"`; goals reached: {reached(limited_bounded_result)}):", "",
+               _table(limited_bounded_result, baxter), ""]
 
     stamp("robustness: baxter (Sec. VII, Fig. 5)")
     robust, robust_runs = run_robustness(baxter, METHODS, progress=progress, scales=inertia_scales,

@@ -2,7 +2,9 @@
 
 Fixed-step RK4 on Pinocchio's compiled ABA, with the input held over the control period (what a
 zero-order-hold controller applies). The plant takes its own Robot, so a study can control a
-plant whose parameters differ from the controller's model.
+plant whose parameters differ from the controller's model; ``real_limits`` adds what the model
+leaves out of a real arm: the actuator torque clamped at the URDF's effort limits and the URDF's
+joint damping.
 """
 from __future__ import annotations
 
@@ -10,11 +12,15 @@ import numpy as np
 
 from linmpc.codegen.robot import Robot
 
+
 class Plant:
     """Simulates ``robot`` one control period (``robot.dt``) at a time."""
 
-    def __init__(self, robot: Robot, substeps: int | None = None):
+    def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False):
         self.robot = robot
+        self.real_limits = real_limits
+        self._limits = {"torque_limit": robot.effort_limit,
+                        "joint_damping": np.array(robot.pinocchio_model.damping)} if real_limits else {}
         if substeps is None:
             substeps = robot.rk4_substeps()
         if int(substeps) != substeps or substeps < 1:
@@ -22,9 +28,13 @@ class Plant:
         self.substeps = int(substeps)
         self.h = robot.dt / self.substeps
 
+    def dynamics(self, x, u) -> np.ndarray:
+        """xdot of the plant: the robot's dynamics, with the real limits if the plant has them."""
+        return self.robot.dynamics(x, u, **self._limits)
+
     def step(self, x, u) -> np.ndarray:
         """State after one control period with input u held."""
-        f = self.robot.dynamics
+        f = self.dynamics
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         h = self.h

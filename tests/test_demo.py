@@ -47,7 +47,7 @@ def test_report_has_every_section_and_markdown_tables_only(demo):
             assert all(row.count("|") == line.count("|") for row in lines[i:i + end]), line
     # accuracy (2), Table I and the paper comparison, effort-bounded, robustness, Nightcrawler,
     # baxter7, compute time
-    assert tables == 10
+    assert tables == 12
     assert not any(re.match(r"(method|TS|FS|CT) +\S", line) for line in lines)
     # the paper comparison names its columns, not the JSON keys
     assert "| TS-MPC | 90% rise (s) | 0.11, 0.08, 0.07 |" in text
@@ -80,7 +80,7 @@ def test_every_json_key_carries_its_unit(demo):
                 yield from keys(item)
 
     files = sorted(out.glob("*.json"))
-    assert len(files) == 7
+    assert len(files) == 9
     for path in files:
         found = set(keys(json.loads(path.read_text())))
         assert not found & UNITLESS_KEYS, (path.name, found & UNITLESS_KEYS)

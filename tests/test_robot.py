@@ -229,3 +229,16 @@ def test_accessors_a_driver_needs():
     with pytest.raises(AttributeError, match="the pneumatic model of nightcrawler has no kp"):
         linmpc.load_robot("nightcrawler").kp
     assert linmpc.Controller is Controller
+
+
+def test_a_plant_with_the_real_limits_clamps_the_torque_and_adds_the_urdf_damping():
+    rob = robot("baxter")
+    x, u = rob.equilibrium()
+    x = x.copy()
+    x[:3] = [0.5, -0.3, 0.2]                      # moving
+    far = u + np.array([10.0, 0.0, -10.0])        # Kp (qdes - q) = 300 and -150 N*m: beyond 50
+    limited = Plant(rob, real_limits=True)
+    tau = np.clip(rob.kp * (far - x[3:6]) - rob.kd * x[:3], -50.0, 50.0) - 0.7 * x[:3]
+    qdd = np.linalg.solve(rob.mass_matrix(x[3:6]), tau - rob.coriolis_matrix(x[3:6], x[:3]) @ x[:3])
+    np.testing.assert_allclose(limited.dynamics(x, far)[:3], qdd, rtol=1e-9)
+    assert not np.allclose(Plant(rob).dynamics(x, far)[:3], qdd)

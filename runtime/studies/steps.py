@@ -176,11 +176,13 @@ def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
 
 
 def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Robot | None = None,
-              progress: Callable[[str], None] | None = None) -> dict[str, list[ClosedLoopRun]]:
-    """Every method on every test; the plant is ``plant_robot`` (default: the controller's robot)."""
+              progress: Callable[[str], None] | None = None,
+              real_limits: bool = False) -> dict[str, list[ClosedLoopRun]]:
+    """Every method on every test; the plant is ``plant_robot`` (default: the controller's robot),
+    with the arm's real limits (torque clamped at the URDF effort, URDF damping) if asked."""
     tests = tests if tests is not None else step_tests(robot)
     duration = duration if duration is not None else duration_for(robot)
-    plant = Plant(plant_robot if plant_robot is not None else robot)
+    plant = Plant(plant_robot if plant_robot is not None else robot, real_limits=real_limits)
     return {method: run_method(Controller(robot, method), plant, tests, duration, progress)
             for method in methods}
 
@@ -407,7 +409,10 @@ def closed_loop_arguments(command):
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Fig. 4-style PNG of the first step test, with each joint's inputs against "
                    "their bounds beside it.")
-def steps_command(robot, methods, input_bounds, duration, json_file, plot_file):
+@click.option("--real-limits", is_flag=True,
+              help="A plant with the arm's real limits: the actuator torque clamped at the URDF "
+                   "effort limits, and the URDF joint damping (the model has neither).")
+def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, real_limits):
     """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII).
 
     Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
@@ -415,8 +420,9 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file):
     """
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
-    runs = run_steps(robot, methods, tests, duration, progress=progress)
+    runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits)
     result = steps_result(robot, runs, tests)
+    result["plant_real_limits"] = real_limits
     click.echo(f"{robot.name}: mean over {len(tests)} step tests")
     click.echo(metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()],
                              robot.joint_names))
