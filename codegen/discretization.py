@@ -21,13 +21,24 @@ import numpy as np
 # Pade(6) numerator coefficients c_k = (12-k)! 6! / (12! k! (6-k)!)
 PADE6 = [math.factorial(12 - k) * math.factorial(6) /
          (math.factorial(12) * math.factorial(k) * math.factorial(6 - k)) for k in range(7)]
-# ||M / 2^s||_1 at or below this keeps Pade(6)'s error at the level of rounding (Higham 2005:
+# alpha(M / 2^s) at or below this keeps Pade(6)'s error at the level of rounding (Higham 2005:
 # theta_5 = 0.25, theta_7 = 0.95 for double precision).
 SCALED_NORM_LIMIT = 0.5
 
 
+def pade_norm(m: np.ndarray) -> float:
+    """alpha_4(M) = max(||M^4||^(1/4), ||M^5||^(1/5)) (1-norms): Al-Mohy and Higham (2009, Thm 4.2)
+    bound the error of a Pade(6) approximant, whose series starts at degree 13, by this instead of
+    ||M||. It is far smaller for a manipulator's A dt (0.7 against 13 on 7-DoF Baxter), whose
+    large entries do not compound: half the squarings, each a dense product less in the hold."""
+    m = np.asarray(m, dtype=float)
+    p4 = np.linalg.matrix_power(m, 4)
+    return max(np.linalg.norm(p4, 1) ** 0.25, np.linalg.norm(p4 @ m, 1) ** 0.2)
+
+
 def squarings_for(norm_bound: float) -> int:
-    """Number of squarings that scales a matrix of 1-norm ``norm_bound`` below the limit."""
+    """Number of squarings that scales a matrix whose ``pade_norm`` is ``norm_bound`` below the
+    limit."""
     if not (np.isfinite(norm_bound) and norm_bound >= 0):
         raise ValueError(f"norm bound must be finite and non-negative, got {norm_bound}")
     if norm_bound <= SCALED_NORM_LIMIT:

@@ -5,7 +5,7 @@ import pinocchio as pin
 import pytest
 import scipy.linalg
 
-from linmpc.codegen.discretization import squarings_for, zoh, zoh_affine
+from linmpc.codegen.discretization import pade_norm, squarings_for, zoh, zoh_affine
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.runtime.plant import Plant
@@ -45,7 +45,9 @@ def test_zoh_matches_scipy_on_random_matrices(norm):
     a, b = rng.normal(size=(n, n)), rng.normal(size=(n, m))
     aug = np.block([[a, b], [np.zeros((m, n + m))]])
     dt = norm / np.abs(aug).sum(0).max()
-    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(norm))
+    # the squarings from alpha_4, the bound the generator uses (never above the 1-norm's)
+    assert pade_norm(aug * dt) <= norm * (1 + 1e-12)
+    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(pade_norm(aug * dt)))
     expected = scipy.linalg.expm(aug * dt)
     scale = max(1.0, np.abs(expected).max())
     assert np.abs(np.array(ad) - expected[:n, :n]).max() / scale < 1e-12
@@ -62,7 +64,7 @@ def test_zoh_matches_scipy_on_stiff_matrices(norm):
     b = rng.normal(size=(n, m))
     aug = np.block([[a, b], [np.zeros((m, n + m))]])
     dt = norm / np.abs(aug).sum(0).max()
-    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(norm))
+    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(pade_norm(aug * dt)))
     expected = scipy.linalg.expm(aug * dt)
     assert np.abs(np.array(ad) - expected[:n, :n]).max() < 1e-12
     assert np.abs(np.array(bd) - expected[:n, n:]).max() < 1e-12

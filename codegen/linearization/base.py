@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..discretization import squarings_for, zoh_affine
+from ..discretization import pade_norm, squarings_for, zoh_affine
 
 # States sampled to bound ||[A B] dt||_1 when the number of squarings is fixed at build time.
 NORM_SAMPLES = 64
@@ -100,10 +100,12 @@ class Linearization(ABC):
 
     @staticmethod
     def default_squarings(robot) -> int:
-        """Squarings for the largest ||[A B] dt||_1 seen over sampled states, plus one for margin.
+        """Squarings for the largest ``pade_norm`` of the augmented [[A B w], 0] dt seen over
+        sampled states, plus two for margin.
 
         The fixed-state A(x) bounds TS's Jacobian at the same states up to the Coriolis
-        derivative; the margin covers that and states outside the sample.
+        derivative; one squaring covers that and states outside the sample, one the corners of
+        the run-time parameter ranges (tests compare the hold with scipy's expm there).
         """
         rng = np.random.default_rng(0)
         x_eq, u_eq = robot.equilibrium()
@@ -114,6 +116,8 @@ class Linearization(ABC):
             if k:
                 x[:n] = rng.uniform(-2, 2, n)
                 x[n:2 * n] = rng.uniform(np.maximum(robot.q_lower, -3), np.minimum(robot.q_upper, 3))
-            a, b, _ = robot.symbolic.state_space(x)
-            worst = max(worst, float(np.abs(np.hstack([np.array(a), np.array(b)])).sum(0).max()))
-        return squarings_for(worst * robot.dt) + 1
+            a, b, w = (np.array(v, dtype=float) for v in robot.symbolic.state_space(x))
+            top = np.hstack([a, b, w.reshape(-1, 1)]) * robot.dt
+            augmented = np.vstack([top, np.zeros((top.shape[1] - top.shape[0], top.shape[1]))])
+            worst = max(worst, pade_norm(augmented))
+        return squarings_for(worst) + 2
