@@ -79,6 +79,12 @@ class ParameterVector:
             offset += p.size
         self.size = offset
 
+    @classmethod
+    def from_description(cls, entries: list[dict]) -> "ParameterVector":
+        """The layout ``describe`` wrote (a generated folder's manifest), read back."""
+        return cls([_parameter(e["name"], e["unit"], e["description"], e["default"], e["lower"],
+                               e["upper"]) for e in entries])
+
     def __add__(self, other: "ParameterVector") -> "ParameterVector":
         return ParameterVector(self.parameters + other.parameters)
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from linmpc.codegen.build import built_files, functions_library, library_name
 from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
-from linmpc.codegen.parameters import ParameterError
+from linmpc.codegen.parameters import ParameterError, ParameterVector
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest, sources_digest
 
 from linmpc.codegen.robot import ROBOTS_DIR, mpc_weights
@@ -116,29 +116,10 @@ def parameter_vector(robot, method: str, spec: dict, **changes) -> np.ndarray:
     """The run-time parameters of a method (``spec``: its manifest entry) at the robot's values
     (the generated defaults for a parameter the robot does not have: a method's own), with
     ``changes`` (by name) applied, checked against the ranges."""
-    values = {**robot_parameter_values(robot, method), **changes}
-    p = np.zeros(sum(entry["size"] for entry in spec["parameters"]))
-    for entry in spec["parameters"]:
-        name, offset, size = entry["name"], entry["offset"], entry["size"]
-        array = np.atleast_1d(np.asarray(values.get(name, entry["default"]), dtype=float))
-        if array.size == 1 and size > 1:
-            array = np.full(size, array[0])
-        if array.shape != (size,):
-            raise ParameterError(f"parameter {name} has {size} entries, got shape {array.shape}")
-        p[offset:offset + size] = array
-    unknown = set(changes) - {entry["name"] for entry in spec["parameters"]}
-    if unknown:
-        raise ParameterError(f"no run-time parameter {', '.join(sorted(unknown))}; known: "
-                             f"{', '.join(entry['name'] for entry in spec['parameters'])}")
-    for entry in spec["parameters"]:
-        lower, upper = np.array(entry["lower"], float), np.array(entry["upper"], float)
-        values_of = p[entry["offset"]:entry["offset"] + entry["size"]]
-        for k in np.flatnonzero(~np.isfinite(values_of) | (values_of < lower) | (values_of > upper)):
-            label = entry["name"] if entry["size"] == 1 else f"{entry['name']}[{k}]"
-            zero = " (zero when generated, so structurally zero)" if lower[k] == upper[k] == 0 else ""
-            raise ParameterError(f"parameter {label} = {values_of[k]:g} {entry['unit']} is outside "
-                                 f"its range [{lower[k]:g}, {upper[k]:g}]{zero}")
-    return p
+    layout = ParameterVector.from_description(spec["parameters"])
+    values = robot_parameter_values(robot, method)
+    return layout.vector(**{**{name: values[name] for name in layout.names if name in values},
+                            **changes})
 
 
 def robot_parameter_values(robot, method: str) -> dict[str, np.ndarray]:
@@ -340,6 +321,10 @@ class CompiledMpc:
         problems = self.robot.goal_problems(goal)
         if problems:
             raise ValueError("; ".join(problems))
+        return self.call(x, goal)
+
+    def call(self, x, goal) -> tuple[np.ndarray, Status, int]:
+        """``step`` on arguments already checked (Controller's own checks): the C step alone."""
         self._x[:] = x
         self._goal[:] = goal
         status = self._step(*self._pointers)

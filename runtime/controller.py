@@ -169,7 +169,7 @@ class CompiledBackend:
             n = self.robot.n_joints
             self.mpc.set_last_input(self.robot.equilibrium(x[n:2 * n])[1])
             self.started = True
-        u, status, iterations = self.mpc.step(x, q_goal)
+        u, status, iterations = self.mpc.call(x, q_goal)     # checked by Controller
         ok = status == Status.OK
         text = "solved" if ok else f"{status.name.lower()} ({self.mpc.solver_status_text()})"
         return u, text, ok, iterations, self.mpc.info.step_s

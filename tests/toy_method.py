@@ -4,20 +4,15 @@ has to show that a method is one module."""
 from __future__ import annotations
 
 import casadi as ca
-import numpy as np
 
-from linmpc.codegen.linearization import LinearBlock, Linearization
+from linmpc.codegen.linearization import FixedState
 
 
-class EulerFixedState(Linearization):
+class EulerFixedState(FixedState):
     name = "euler"
-    coupled = True
     description = "fixed state, discretized by explicit Euler"
     label, color, linestyle = "Euler", "tab:purple", ":"
 
-    def build_blocks(self, model, x0, u0):
-        a, b, w = model.state_space(x0)
+    def discretize(self, a, b, w):
         dt = self.robot.dt
-        r = self.robot
-        return [LinearBlock(ca.DM.eye(r.n_states) + dt * a, dt * b, dt * w,
-                            np.arange(r.n_states), np.arange(r.n_inputs))]
+        return ca.DM.eye(a.shape[0]) + dt * a, dt * b, dt * w

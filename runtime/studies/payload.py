@@ -25,13 +25,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import click
 import numpy as np
 
+from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import Robot
 
+from ..cli_types import ROBOT, parse_methods, progress
 from ..controller import Controller
 from ..plant import Plant
 from .metrics import REACHED_DEG, WINDOW_S, max_error_over_last
+from .output import write_json
 
 MODELS = ("nominal", "told", "estimated")
 # Per robot: (payload kg, its position m in the last joint's frame, goal A and B offsets deg from
@@ -191,34 +195,22 @@ def plot_payload(robot: Robot, runs: dict, path) -> None:
     plt.close(fig)
 
 
-def payload_command_factory():
-    import click
-
-    from ..cli_types import ROBOT, parse_methods, progress
-    from linmpc.codegen.methods import method_names
-    from .output import write_json
-
-    @click.command("payload")
-    @click.argument("robot", type=ROBOT)
-    @click.option("--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
-                  callback=lambda ctx, param, value: parse_methods(value, method_names()))
-    @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-                  help="Write each run's tracking errors and mass estimate here.")
-    @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-                  help="PNG: the tracking error of every run and the estimates against time.")
-    def payload_command(robot, methods, json_file, plot_file):
-        """A payload picked up mid-run: each method with the nominal model, told the payload,
-        and estimating its mass on line (the paper's future work)."""
-        result, runs = run_payload_study(robot, methods, progress=progress)
-        click.echo(payload_table(result))
-        if json_file:
-            write_json(json_file, result)
-            progress(f"wrote {json_file}")
-        if plot_file:
-            plot_payload(robot, runs, plot_file)
-            progress(f"wrote {plot_file}")
-
-    return payload_command
-
-
-payload_command = payload_command_factory()
+@click.command("payload")
+@click.argument("robot", type=ROBOT)
+@click.option("--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
+              callback=lambda ctx, param, value: parse_methods(value, method_names()))
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write each run's tracking errors and mass estimate here.")
+@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="PNG: the tracking error of every run and the estimates against time.")
+def payload_command(robot, methods, json_file, plot_file):
+    """A payload picked up mid-run: each method with the nominal model, told the payload, and
+    estimating its mass on line (the paper's future work)."""
+    result, runs = run_payload_study(robot, methods, progress=progress)
+    click.echo(payload_table(result))
+    if json_file:
+        write_json(json_file, result)
+        progress(f"wrote {json_file}")
+    if plot_file:
+        plot_payload(robot, runs, plot_file)
+        progress(f"wrote {plot_file}")
