@@ -74,23 +74,22 @@ def zoh(a, b, dt: float, squarings: int):
     return phi, gamma
 
 
-def zoh_function(a_sparsity: ca.Sparsity, b_sparsity: ca.Sparsity, dt: float,
-                 squarings: int) -> ca.Function:
+def zoh_function(n_states: int, n_columns: int, dt: float, squarings: int) -> ca.Function:
     """``zoh`` as a Function of matrix operations that callers keep as one call, never inlined.
 
-    Its C is a few kilobytes of loops over dense products. Inlined into scalar SX code it is
+    Its C is a few kilobytes of loops over dense products (dense: at -O3 they vectorize, 14 us
+    against 24 for the sparse pattern of 7-DoF Baxter's A). Inlined into scalar SX code it is
     ~10^5 straight-line instructions (14 states): as fast in a hot loop, but the rest of a control
     step evicts it from the instruction cache, and cold it runs 4x slower (measured).
     """
-    a, b = ca.MX.sym("A", a_sparsity), ca.MX.sym("B", b_sparsity)
+    a, b = ca.MX.sym("A", n_states, n_states), ca.MX.sym("B", n_states, n_columns)
     return ca.Function("zoh", [a, b], list(zoh(a, b, dt, squarings)), ["A", "B"], ["Ad", "Gamma"],
                        {"never_inline": True})
 
 
-def zoh_affine(a, b, w, dt: float, squarings: int):
+def zoh_affine(a, b, w, hold: ca.Function):
     """(Ad, Bd, cd) of xdot = A x + B u + w with u and w held over the step, by one call of
-    ``zoh_function`` (any CasADi type, numeric included)."""
+    ``hold`` (``zoh_function`` or its compiled C, for any CasADi type, numeric included)."""
     m = b.shape[1]
-    bw = ca.horzcat(b, w)
-    ad, gamma = zoh_function(a.sparsity(), bw.sparsity(), dt, squarings)(a, bw)
+    ad, gamma = hold(ca.densify(a), ca.densify(ca.horzcat(b, w)))
     return ad, gamma[:, :m], gamma[:, m]

@@ -5,7 +5,9 @@ import pinocchio as pin
 import pytest
 import scipy.linalg
 
-from linmpc.codegen.discretization import pade_norm, squarings_for, zoh, zoh_affine
+from linmpc.codegen.build import library_name
+from linmpc.codegen.compiled_hold import compiled_hold, hold_name, holds_called
+from linmpc.codegen.discretization import pade_norm, squarings_for, zoh, zoh_affine, zoh_function
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.runtime.plant import Plant
@@ -73,29 +75,44 @@ def test_zoh_matches_scipy_on_stiff_matrices(norm):
 def test_zoh_affine_is_input_held_over_step():
     rng = np.random.default_rng(5)
     a, b, w = rng.normal(size=(4, 4)), rng.normal(size=(4, 2)), rng.normal(size=(4, 1))
-    ad, bd, cd = zoh_affine(ca.DM(a), ca.DM(b), ca.DM(w), 0.1, 2)
+    ad, bd, cd = zoh_affine(ca.DM(a), ca.DM(b), ca.DM(w), zoh_function(4, 3, 0.1, 2))
     expected = scipy.linalg.expm(np.block([[a, b, w], [np.zeros((3, 7))]]) * 0.1)
     assert np.allclose(np.array(cd).ravel(), expected[:4, 6], atol=1e-13)
 
 
 @pytest.mark.parametrize("method", list(METHODS))
-def test_zoh_is_one_call_not_inlined_scalar_code(method):
-    """Every method's model keeps the hold as one call of a matrix-operation Function (compact C
-    that stays in the instruction cache), and that call equals the hold written out in SX."""
+def test_zoh_is_one_call_of_its_compiled_c(method):
+    """Every method's model calls the hold once, as an external of its own C (compiled at -O3
+    apart from the scalar QP data), and that C equals the hold written out in SX."""
     rob = robot("baxter7")
     lin = make_linearization(rob, method)
     f = lin.function
     calls = [k for k in range(f.n_instructions()) if f.instruction_id(k) == ca.OP_CALL]
     assert len(calls) == 1
+    assert holds_called([f], library_name(rob.name)) == [
+        hold_name(library_name(rob.name), zoh_function(rob.n_states, rob.n_inputs + 1, rob.dt,
+                                                       lin.squarings))]
     a, b, w = (ca.SX.sym(name, *shape) for name, shape in
                (("a", (rob.n_states,) * 2), ("b", (rob.n_states, rob.n_inputs)), ("w", (rob.n_states, 1))))
-    called = ca.Function("called", [a, b, w], list(zoh_affine(a, b, w, rob.dt, lin.squarings)))
+    called = ca.Function("called", [a, b, w], list(lin.discretize(a, b, w)))
     phi, gamma = zoh(a, ca.horzcat(b, w), rob.dt, lin.squarings)
     inlined = ca.Function("inlined", [a, b, w], [phi, gamma[:, :rob.n_inputs], gamma[:, rob.n_inputs]])
     x = random_states(rob, 1, seed=8)[0]
     continuous = [np.array(v, dtype=float) for v in rob.symbolic.state_space(x)]
     for got, expected in zip(called(*continuous), inlined(*continuous)):
-        assert np.allclose(np.array(got), np.array(expected), rtol=1e-12, atol=1e-12)
+        assert np.allclose(np.array(got), np.array(expected), rtol=1e-13, atol=1e-14)
+
+
+def test_compiled_hold_is_cached_by_its_code(tmp_path, monkeypatch):
+    """One compile per hold; another dt is another hold (another digest, another symbol)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    first = compiled_hold("linmpc_test", 3, 2, 0.01, 1)
+    library = next((tmp_path / "linmpc" / "holds").glob("*/*.so"))
+    stamp = library.stat().st_mtime_ns
+    assert compiled_hold("linmpc_test", 3, 2, 0.01, 1).name() == first.name()
+    assert library.stat().st_mtime_ns == stamp
+    assert compiled_hold("linmpc_test", 3, 2, 0.02, 1).name() != first.name()
+    assert not list((tmp_path / "linmpc" / "holds").glob(".*"))      # no half-written folder
 
 
 def test_squarings_rejects_bad_bound():

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..build import library_name
+from ..compiled_hold import compiled_hold
 from ..discretization import pade_norm, squarings_for, zoh_affine
 
 # States sampled to bound ||[A B] dt||_1 when the number of squarings is fixed at build time.
@@ -86,7 +88,9 @@ class Linearization(ABC):
         return self.robot.symbolic.state_space(x)
 
     def discretize(self, a, b, w):
-        return zoh_affine(a, b, w, self.robot.dt, self.squarings)
+        hold = compiled_hold(library_name(self.robot.name), a.shape[0], b.shape[1] + 1,
+                             self.robot.dt, self.squarings)
+        return zoh_affine(a, b, w, hold)
 
     def evaluate(self, x0, u0, p=None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Numeric (Ad, Bd, c) per block at a state and input (and model parameters: default
