@@ -105,6 +105,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "methods": {s["method"]: {**{k: s[k] for k in (
             "horizon", "n_blocks", "n_variables", "n_constraints", "P_nnz", "A_nnz",
             "matrices_change", "input_map", "step", "qp_data", "solver_settings", "state_bytes")},
+            "max_step_s": problem.max_step_s,
             "parameters": problem.parameters.describe(), "pool": s["solver"].get("pool"),
             "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],
             "solver_usable_statuses": s["solver"]["usable_statuses"]}

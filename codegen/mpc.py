@@ -287,7 +287,7 @@ def build_problem(robot, method: str, formulation: str | None = None,
                         A_sparsity=a_pattern, n_blocks=len(blocks), input_map=input_map,
                         matrices_change=matrices_change, horizon=settings.horizon,
                         osqp_settings=dict(settings.osqp_settings), parameters=parameters,
-                        instances=settings.instances,
+                        instances=settings.instances, max_step_s=settings.max_step_s,
                         stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
     return with_solver(robot, problem, settings)
 

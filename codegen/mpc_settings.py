@@ -11,6 +11,9 @@ from .solvers import BACKENDS, SolverError, backend
 
 FORMULATIONS = ("condensed", "sparse")
 INPUT_BOUNDS = ("effort", "torque", "pressure", "none")
+# The step's time budget when the robot file names none, as a fraction of the control period:
+# what is left is the robot driver's (sensing, sending the command).
+MAX_STEP_FRACTION = 0.8
 
 
 @dataclass(frozen=True)
@@ -27,6 +30,7 @@ class MpcSettings:
     # every backend's settings, [mpc.<solver>] (method's key by key) over its defaults, checked
     solver_settings: dict[str, dict] = field(default_factory=dict)
     instances: int = 2    # OSQP methods: the pool of static workspaces (controllers at once)
+    max_step_s: float = float("inf")   # the step's time budget, s (from_robot: default 0.8 dt)
 
     @classmethod
     def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
@@ -48,6 +52,10 @@ class MpcSettings:
         instances = merged.get("instances", 2)
         if not isinstance(instances, int) or isinstance(instances, bool) or not 1 <= instances <= 64:
             raise RobotFileError(f"{where} instances must be an integer in [1, 64], got {instances!r}")
+        max_step_s = merged.get("max_step_s", MAX_STEP_FRACTION * robot.dt)
+        if isinstance(max_step_s, bool) or not isinstance(max_step_s, (int, float)) or \
+                not (np.isfinite(max_step_s) and max_step_s > 0):
+            raise RobotFileError(f"{where} max_step_s must be a number of seconds > 0, got {max_step_s!r}")
         default_bounds = "pressure" if robot.actuation.name == "pneumatic" else "effort"
         bounds = merged.get("input_bounds", default_bounds)
         if bounds not in INPUT_BOUNDS:
@@ -70,4 +78,4 @@ class MpcSettings:
         except SolverError as err:
             raise RobotFileError(str(err)) from None
         return cls(horizon, hold_last, weights, bounds, formulation, solver_settings["osqp"],
-                   solver, solver_settings, instances)
+                   solver, solver_settings, instances, float(max_step_s))

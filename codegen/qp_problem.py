@@ -39,7 +39,8 @@ class QpProblem:
     ``parameters`` lays out p; ``data(x, goal, u_prev)`` evaluates at its defaults.
 
     ``solver`` names the backend (``codegen.solvers``) the generated controller solves the QPs
-    with, and ``solver_settings`` its settings.
+    with, and ``solver_settings`` its settings. ``max_step_s`` is the generated step's default time
+    budget: the solver stops when it is spent and the step holds the last input.
 
     ``stages`` lays out z and, the same, the constraint rows: segments in turn, each ``count``
     stages of ``size`` entries, as (count, size) pairs (entries after them are stage-less). A
@@ -61,6 +62,7 @@ class QpProblem:
     solver_settings: dict = field(default_factory=dict)
     parameters: ParameterVector = field(default_factory=lambda: ParameterVector([]))
     instances: int = 2       # controllers a solver with static workspaces (OSQP) can serve at once
+    max_step_s: float = float("inf")   # the C step's time budget, s (set_max_step_s changes it)
 
     def __post_init__(self):
         laid_out = sum(count * size for count, size in self.stages)

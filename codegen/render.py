@@ -16,7 +16,8 @@ from .robot import GOAL_TOLERANCE_RAD
 from .shape import TEMPLATES_DIR
 
 # Each method's functions in the C API (linmpc_<robot>_<method>_<function>), all exported.
-METHOD_API = ("init", "release", "step", "reset", "set_last_input", "set_params", "get_params")
+METHOD_API = ("init", "release", "step", "reset", "set_last_input", "set_params", "get_params",
+              "set_max_step_s")
 
 # The C example: a step of every joint from the start configuration, held for a while.
 EXAMPLE_STEP_RAD = float(np.deg2rad(20.0))
@@ -67,6 +68,7 @@ def solver_spec(robot, problem: QpProblem) -> dict:
         "input_map": np.asarray(problem.input_map).astype(int).tolist(),
         "inputs_per_block": int(np.asarray(problem.input_map).shape[1]),
         "stages": [list(map(int, segment)) for segment in problem.stages],
+        "max_step_s": c_double(problem.max_step_s),
         "solver_settings": dict(sorted(chosen.effective_settings(problem).items())),
         "params": {key: [c_double(v) for v in values] for key, values in (
             ("default", problem.parameters.defaults), ("lower", problem.parameters.lower),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import enum
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,7 @@ class Status(enum.IntEnum):
     SOLVER_FAILED = 3      # the solver did not solve a block: last input repeated
     NOT_INITIALIZED = 4    # a step before init (CompiledMpc initializes on construction)
     NO_INSTANCE = 5        # init: every workspace of an OSQP method's pool is taken
+    TIME_LIMIT = 6         # the step spent its time budget (max_step_s) first: last input repeated
 
 
 class StepInfo(ctypes.Structure):
@@ -226,13 +228,18 @@ class CompiledMpc:
     """One controller of a method of the generated library (a C instance of its own):
     ``step(x, goal) -> (u, status, iterations)``.
 
+    ``max_step_s``: the step's time budget, none by default: a simulation waits for its
+    controller, and its results must not depend on how loaded the machine is (the library's own
+    default, for a robot driver, is the robot file's, ``spec["max_step_s"]``).
+
     ``info`` holds the last step's details (solver status, error code, failed block, the C step's
     own time); ``solver`` names the method's QP solver (the robot file's choice, as the manifest
     records it). Controllers share no state (an OSQP method's pool limits how many exist at once).
     Construction initializes it with the robot's run-time parameters (``set_params`` changes them).
     """
 
-    def __init__(self, robot, method: str, folder: Path | None = None):
+    def __init__(self, robot, method: str, folder: Path | None = None,
+                 max_step_s: float = math.inf):
         self.library = CompiledLibrary(robot, folder)
         methods = self.library.manifest["methods"]
         if method not in methods:
@@ -252,6 +259,9 @@ class CompiledMpc:
         self._step = c("step", _int, 5)
         self._set_last_input, self._set_params = c("set_last_input", _int, 2), c("set_params", _int, 2)
         self._get_params = c("get_params", _int, 2)
+        self._set_max_step_s = self.library.cdll[f"{prefix}_set_max_step_s"]
+        self._set_max_step_s.argtypes = [ctypes.c_void_p, ctypes.c_double]
+        self._set_max_step_s.restype = _int
         # malloc's alignment (16 bytes) is at least the controller type's (a double or pointer)
         self._state = ctypes.create_string_buffer(self.spec["state_bytes"])
         self._x = np.zeros(robot.n_states)
@@ -266,6 +276,7 @@ class CompiledMpc:
         self._pointers = (ctypes.addressof(self._state), self._x.ctypes.data, self._goal.ctypes.data,
                           self._u.ctypes.data, ctypes.addressof(self.info))
         self.set_params(**{})
+        self.set_max_step_s(max_step_s)
 
     def __del__(self):
         release = getattr(self, "_release", None)
@@ -289,6 +300,16 @@ class CompiledMpc:
         p = np.zeros(sum(entry["size"] for entry in self.spec["parameters"]))
         self._get_params(self._state, p.ctypes.data)
         return p
+
+    def set_max_step_s(self, seconds: float) -> None:
+        """The step's time budget, s (> 0; inf: none): past it the solver stops and the step
+        holds the last input (Status.TIME_LIMIT)."""
+        seconds = float(seconds)
+        if not seconds > 0:
+            raise ValueError(f"max_step_s must be > 0 s, got {seconds}")
+        if self._set_max_step_s(self._state, seconds) != Status.OK:
+            raise GeneratedCodeError(f"the C library refused the time budget {seconds} s")
+        self.max_step_s = seconds
 
     def solver_status_text(self) -> str:
         """The last step's solver status as text, with the solver's name and code."""

@@ -7,6 +7,7 @@ solved by OSQP's Python interface) is the test oracle and a benchmark peer.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -141,7 +142,8 @@ class CompiledBackend:
 
     name = "compiled"
 
-    def __init__(self, robot, method: str, folder=None, generate: bool = True):
+    def __init__(self, robot, method: str, folder=None, generate: bool = True,
+                 max_step_s: float = math.inf):
         from .compiled import CompiledMpc, GeneratedCodeError, check_manifest, default_folder
         self.robot = robot
         folder = Path(folder) if folder is not None else default_folder(robot)
@@ -152,7 +154,7 @@ class CompiledBackend:
                 raise
             print(f"linmpc: {err}; generating {folder} ...", file=sys.stderr, flush=True)
             generate_folder(robot, folder)
-        self.mpc = CompiledMpc(robot, method, folder)
+        self.mpc = CompiledMpc(robot, method, folder, max_step_s)
         self.solver_name = self.mpc.solver
         self.started = False
 
@@ -198,10 +200,13 @@ class Controller:
     interface; ``formulation`` overrides the robot file's there only.
     The first step's input-rate term starts from the input that holds the arm at rest at the
     measured configuration.
+    ``max_step_s``: the C step's time budget (``set_max_step_s``), none by default: a simulated
+    plant waits for its controller. ``robot_max_step_s`` is the library's own default, the robot
+    file's ``[mpc] max_step_s`` (0.8 dt unless it says otherwise), to run as on the robot.
     """
 
     def __init__(self, robot, method: str, formulation: str | None = None, backend: str = "compiled",
-                 folder=None, generate: bool = True):
+                 folder=None, generate: bool = True, max_step_s: float = math.inf):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.robot = robot
@@ -210,7 +215,7 @@ class Controller:
             if formulation is not None:
                 raise ValueError("the compiled backend uses the robot file's formulation; "
                                  "drop formulation= or use backend='python'")
-            self.backend = CompiledBackend(robot, method, folder, generate)
+            self.backend = CompiledBackend(robot, method, folder, generate, max_step_s)
         else:
             # the QP data Function is only built where Python evaluates it
             self.backend = PythonBackend(robot, build_problem(robot, method, formulation))
@@ -236,6 +241,21 @@ class Controller:
             raise ValueError("set_params needs the compiled backend; the Python oracle takes the "
                              "parameters of the Robot it was built from (Robot.with_changes)")
         self.backend.set_params(**changes)
+
+    def set_max_step_s(self, seconds: float) -> None:
+        """The C step's time budget, s: a step that spends it holds the last input, with status
+        "time_limit"."""
+        self._compiled("set_max_step_s").set_max_step_s(seconds)
+
+    @property
+    def robot_max_step_s(self) -> float:
+        """The library's default time budget, s: the robot file's ``[mpc] max_step_s``."""
+        return float(self._compiled("robot_max_step_s").spec["max_step_s"])
+
+    def _compiled(self, what: str):
+        if not hasattr(self.backend, "mpc"):
+            raise ValueError(f"{what} needs the compiled backend; the Python oracle has no time budget")
+        return self.backend.mpc
 
     @property
     def implementation(self) -> dict:

@@ -220,6 +220,31 @@ def test_an_osqp_method_has_a_pool_of_controllers(generated):
     assert third.step(x, rob.q_start)[1] == second.step(x, rob.q_start)[1] == 0
 
 
+@pytest.mark.parametrize("method", ["ts", "fs_osqp"])
+def test_a_step_that_spends_its_time_budget_holds_the_last_input(generated, method):
+    """The step's time budget on DAQP and on OSQP: the library's default is the robot file's
+    ([mpc] max_step_s, 0.8 dt), Python's none (a simulation waits for its controller); a budget
+    spent before the solve gives TIME_LIMIT and the last input, every time."""
+    from linmpc.runtime.compiled import Status
+    folder, _ = generated["baxter"]
+    rob = robot("baxter")
+    mpc = CompiledMpc(rob, method, folder)
+    assert mpc.spec["max_step_s"] == pytest.approx(0.8 * rob.dt) and mpc.max_step_s == np.inf
+    x, _ = rob.equilibrium()
+    goal = np.clip(rob.q_start + 0.3, rob.q_lower, rob.q_upper)
+    u_last = mpc.step(x, goal)[0]
+    mpc.set_max_step_s(1e-12)
+    for _ in range(3):
+        u, status, _ = mpc.step(x, goal)
+        assert status == Status.TIME_LIMIT and mpc.info.failed_block == 0
+        assert np.array_equal(u, u_last)
+    for refused in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="max_step_s must be > 0"):
+            mpc.set_max_step_s(refused)
+    mpc.set_max_step_s(mpc.spec["max_step_s"])
+    assert mpc.step(x, goal)[1] == Status.OK
+
+
 def test_a_folder_of_another_shape_is_rebuilt_with_a_message(tmp_path, monkeypatch, capsys):
     """The controller regenerates a folder whose code shape differs (here: the horizon), saying
     which field on stderr; a folder whose sources were altered is refused."""

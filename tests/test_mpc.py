@@ -229,6 +229,8 @@ def test_method_tables_override_weights_and_osqp_settings_key_by_key():
     (lambda t: t.pop("mpc"), "has no \\[mpc\\] section"),
     (lambda t: t["mpc"].update(horizon=1), "horizon must be an integer >= 2"),
     (lambda t: t["mpc"].update(hold_last=30), "hold_last must be an integer"),
+    (lambda t: t["mpc"].update(max_step_s=0), "max_step_s must be a number of seconds > 0, got 0"),
+    (lambda t: t["mpc"].update(max_step_s="1 ms"), "max_step_s must be a number of seconds"),
     (lambda t: t["mpc"].update(formulation="dense"), "formulation must be one of condensed, sparse"),
     (lambda t: t["mpc"].update(input_bounds="pressure"), "needs a pneumatic robot"),
     (lambda t: t["mpc"]["weights"].update(velocity=[1.0, 2.0]), "weights.velocity must be"),
@@ -249,6 +251,14 @@ def edited(name, edit):
     rob.table = copy.deepcopy(rob.table)
     edit(rob.table)
     return rob
+
+
+def test_time_budget_defaults_to_most_of_the_period():
+    rob = robot("baxter")
+    assert MpcSettings.from_robot(rob, "ts").max_step_s == pytest.approx(0.8 * rob.dt)
+    chosen = edited("baxter", lambda t: t["mpc"].update(max_step_s=0.002, ct={"max_step_s": 0.001}))
+    assert MpcSettings.from_robot(chosen, "ts").max_step_s == 0.002
+    assert MpcSettings.from_robot(chosen, "ct").max_step_s == 0.001
 
 
 def test_solver_default_and_choice():

@@ -64,10 +64,10 @@ def run(command, timeout=300, **env):
 def fuzz_counts(stdout):
     """Per method, the number of steps of each status the fuzz driver printed."""
     counts = {}
-    for method, ok, invalid, data, solver in re.findall(
+    for method, ok, invalid, data, solver, time_limit in re.findall(
             r"^(\w+): \d+ steps, \d+ resets: (\d+) ok, (\d+) invalid argument, (\d+) qp data "
-            r"failed, (\d+) solver failed$", stdout, re.M):
-        counts[method] = [int(ok), int(invalid), int(data), int(solver)]
+            r"failed, (\d+) solver failed, (\d+) time limit$", stdout, re.M):
+        counts[method] = [int(ok), int(invalid), int(data), int(solver), int(time_limit)]
     return counts
 
 
@@ -86,10 +86,11 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     assert "0 violations" in result.stdout and "runtime error" not in result.stderr
     counts = fuzz_counts(result.stdout)
     assert sorted(counts) == ["ct", "fs", "fs_osqp", "ts"]
-    # Every status code, both failure paths included, was exercised: each method's ok, invalid
-    # and QP data failures; solver failures, which DAQP's exact solves make rare on random states,
-    # by some method (the fault tests below fail each backend's solver on purpose).
-    assert all(min(c[:3]) > 0 for c in counts.values()), counts
+    # Every status code, both failure paths included, was exercised: each method's ok, invalid,
+    # QP data failures and time limits (budgets spent before the solve); solver failures, which
+    # DAQP's exact solves make rare on random states, by some method (the fault tests below fail
+    # each backend's solver on purpose).
+    assert all(min(c[:3] + c[4:]) > 0 for c in counts.values()), counts
     assert sum(c[3] for c in counts.values()) > 0, counts
 
 

@@ -4,7 +4,7 @@ A backend says which ``QpProblem`` it can solve (``unsupported``), which setting
 their defaults, how its status codes read, and which template renders its part of the method's C
 (setup, reset, the solve of every block). ``emit`` writes its sources into the generated folder
 and returns what the template and the builds need beyond the common solver spec, among it
-``sources`` and ``include_dirs``: what the method's object is compiled from. Nothing downstream
+``sources``, ``include_dirs`` and ``defines``: what the method's object is compiled from. Nothing downstream
 switches on its name.
 """
 from __future__ import annotations
@@ -77,5 +77,6 @@ class SolverBackend:
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         """Write the solver's sources for ``spec['method']`` into ``folder``; returns the extra
         template context (merged into ``spec['solver']``), with ``sources`` (the C files, relative
-        to the folder, compiled into the method's object besides its glue) and ``include_dirs``."""
+        to the folder, compiled into the method's object besides its glue), ``include_dirs`` and
+        ``defines`` (preprocessor macros for those files and the glue)."""
         raise NotImplementedError

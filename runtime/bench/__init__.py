@@ -73,6 +73,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                      "p99_us": s["step"]["p99_us"], "u0_err_p99": p99(err_c),
                      "iters_median": s["iters_median"], "max_us": s["step"]["max_us"],
                      "samples": settings.repeats * len(data.x), "failures": s["failures"],
+                     "time_limited": s["time_limited"],
                      "phases": phases, "qp_build_us": qp_build,
                      "median_us_peer_steps": 1e6 * c_same_steps})
         wall, inside = python_step_times(robot, folder, method, data, cpu)
@@ -142,7 +143,7 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
                          "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
                          "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],
                          "u0_err_p99": p99(err), "iters_median": s["iters_median"],
-                         "failures": s["failures"]})
+                         "failures": s["failures"], "time_limited": s["time_limited"]})
             progress(f"  {method}: C step ({name}, not the file's solver) {s['step']['median_us']:.0f} us "
                      f"median, {s['step']['p99_us']:.0f} us p99, u0 error p99 {p99(err):.1e}")
     return rows

@@ -62,6 +62,10 @@ class ClosedLoopRun:
     def failures(self) -> int:
         return int(np.count_nonzero(~self.ok))
 
+    def time_limited(self) -> int:
+        """Steps that spent the C step's time budget and held the last input (among failures)."""
+        return sum(status.startswith("time_limit") for status in self.status)
+
 
 def run_closed_loop(controller: Controller, plant: Plant, q_start, q_goal, duration: float,
                     progress: Callable[[str], None] | None = None) -> ClosedLoopRun:

@@ -160,6 +160,7 @@ def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
         "final_error_deg": [run.final_error_deg() for run in runs],
         "diverged": [run.diverged for run in runs],
         "solver_failures": [run.failures() for run in runs],
+        "time_limited_steps": [run.time_limited() for run in runs],
         "control_steps": [len(run.status) for run in runs],
         # every run of a method has one controller: its backend and solver
         **runs[0].implementation,
@@ -177,14 +178,21 @@ def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
 
 def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Robot | None = None,
               progress: Callable[[str], None] | None = None,
-              real_limits: bool = False) -> dict[str, list[ClosedLoopRun]]:
+              real_limits: bool = False, time_budget: bool = False) -> dict[str, list[ClosedLoopRun]]:
     """Every method on every test; the plant is ``plant_robot`` (default: the controller's robot),
-    with the arm's real limits (torque clamped at the URDF effort, URDF damping) if asked."""
+    with the arm's real limits (torque clamped at the URDF effort, URDF damping) if asked. With
+    ``time_budget`` each C step has the robot file's time budget, as on the robot (else none: the
+    simulated plant waits)."""
     tests = tests if tests is not None else step_tests(robot)
     duration = duration if duration is not None else duration_for(robot)
     plant = Plant(plant_robot if plant_robot is not None else robot, real_limits=real_limits)
-    return {method: run_method(Controller(robot, method), plant, tests, duration, progress)
-            for method in methods}
+    runs = {}
+    for method in methods:
+        controller = Controller(robot, method)
+        if time_budget:
+            controller.set_max_step_s(controller.robot_max_step_s)
+        runs[method] = run_method(controller, plant, tests, duration, progress)
+    return runs
 
 
 def steps_result(robot: Robot, runs: dict[str, list[ClosedLoopRun]], tests: list[StepTest]) -> dict:
@@ -238,7 +246,7 @@ def timing_table(results: list[tuple[str, dict]]) -> str:
     """Compute time per control step and the rate it sustains, one row per (robot, method)."""
     headers = ["robot", "method", "backend (solver)", "robot rate (Hz)", "step median (ms)", "step p99 (ms)",
                "step max (ms)", "rate = 1/median (Hz)", "1/p99 (Hz)", "median iterations",
-               "solver failures", f"tests reached (≤{REACHED_DEG:g} deg over the last {WINDOW_S:g} s)"]
+               "solver failures (time limit)", f"tests reached (≤{REACHED_DEG:g} deg over the last {WINDOW_S:g} s)"]
     lines = ["| " + " | ".join(headers) + " |", "|---|---|---|" + "---:|" * (len(headers) - 3)]
     for name, result in results:
         for method, s in result["methods"].items():
@@ -247,7 +255,8 @@ def timing_table(results: list[tuple[str, dict]]) -> str:
                      f"{result['control_rate_robot_hz']:.0f}",
                      f"{t['median']:.2f}", f"{t['p99']:.2f}", f"{t['max']:.2f}",
                      f"{s['control_rate_hz']:.0f}", f"{s['control_rate_p99_hz']:.0f}",
-                     f"{s['iterations_median']:.0f}", f"{sum(s['solver_failures'])}",
+                     f"{s['iterations_median']:.0f}",
+                     f"{sum(s['solver_failures'])} ({sum(s['time_limited_steps'])})",
                      f"{sum(s['reached'])}/{len(s['reached'])}"]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -412,7 +421,12 @@ def closed_loop_arguments(command):
 @click.option("--real-limits", is_flag=True,
               help="A plant with the arm's real limits: the actuator torque clamped at the URDF "
                    "effort limits, and the URDF joint damping (the model has neither).")
-def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, real_limits):
+@click.option("--time-budget", is_flag=True,
+              help="Give each C step the robot file's time budget ([mpc] max_step_s, default 0.8 "
+                   "dt), as on the robot: a step that spends it holds the last input and is "
+                   "counted (else the simulated plant waits for the controller).")
+def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, real_limits,
+                  time_budget):
     """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII).
 
     Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
@@ -420,9 +434,11 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
     """
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
-    runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits)
+    runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits,
+                     time_budget=time_budget)
     result = steps_result(robot, runs, tests)
     result["plant_real_limits"] = real_limits
+    result["time_budget"] = time_budget
     click.echo(f"{robot.name}: mean over {len(tests)} step tests")
     click.echo(metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()],
                              robot.joint_names))
