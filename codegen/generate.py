@@ -7,7 +7,7 @@
     include/linmpc/linmpc_<robot>.h   the C API, documenting the robot (joints, limits, units)
     src/                       the C glue, rendered from codegen/templates/
     casadi/                    CasADi's C, one file per Function: each method's qp_data, dynamics, extras,
-                               and the zero-order hold they call (compiled at -O3)
+                               and the kernels they call (codegen/compiled_kernel.py: -O3)
     osqp/, daqp/               the solvers' sources (codegen/solvers/: each method's backend), with
                                their licenses; OSQP's generated workspace per method
     Makefile, CMakeLists.txt   two equivalent offline builds of build/liblinmpc_<robot>.{a,so},
@@ -35,7 +35,7 @@ from pathlib import Path
 from . import solvers
 from .build import build, compiler_version, library_name
 from .check import GenerationError, check_problem, qp_data_at
-from .compiled_hold import copy_hold, holds_called
+from .compiled_kernel import copy_kernel, kernels_called
 from .emit import emit_casadi, function_names, state_bytes
 from .paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from .qp_problem import QpProblem, reference_point
@@ -73,9 +73,9 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
     casadi_dir.mkdir(parents=True)
     for c_name, function in functions.items():
         emit_casadi(function, c_name, casadi_dir)
-    holds = holds_called(functions.values(), library_name(robot.name))
-    for hold in holds:
-        copy_hold(hold, casadi_dir)
+    kernels = kernels_called(functions.values(), library_name(robot.name))
+    for kernel in kernels:
+        copy_kernel(kernel, casadi_dir)
     scratch = folder / ".solver_scratch"
     for problem, spec in zip(problems, specs):
         chosen = solvers.backend(problem.solver)
@@ -92,7 +92,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
 
     shape = code_shape(robot, methods)
     digest = shape_digest(shape)
-    example = render_library(robot, specs, list(functions), holds, problems[0].parameters, digest,
+    example = render_library(robot, specs, list(functions), kernels, problems[0].parameters, digest,
                              cpu_flags, folder)
     return {
         "format": MANIFEST_FORMAT,
@@ -112,7 +112,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
             for s, problem in zip(specs, problems)},
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),
-        "holds": holds,
+        "kernels": kernels,
         "example": {k: example[k] for k in ("goal", "duration", "tolerance")},
         "shape": shape,
         "shape_digest": digest,

@@ -33,6 +33,8 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
+from .build import library_name
+from .compiled_kernel import compiled_kernel
 from .linearization import Linearization, make_linearization
 from .methods import method_names
 from .mpc_settings import MpcSettings
@@ -134,8 +136,10 @@ def _blocked_inputs(horizon: int, hold_last: int, v, m: int):
     return [v[m * min(k, distinct - 1): m * min(k, distinct - 1) + m] for k in range(horizon)]
 
 
-def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
-    """OSQP's (P, q) of the cost over the distinct inputs, states eliminated by the prediction.
+def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, rate, u_last, horizon, hold_last):
+    """OSQP's (P, q) of the cost over the distinct inputs, states eliminated by the prediction
+    x_{k+1} = a x_k + b u_k + c, with the diagonal weights ``stage`` on x_k - target (k = 1..N),
+    ``extra_terminal`` on x_N - target besides and ``rate`` on u_k - u_{k-1}.
 
     x_k = s_k + sum_{j<k} L_{k-1-j} u_j with L_l = A^l B and s_k the free response. The Hessian
     blocks H_ij = sum_{k>j} L_{k-1-i}' W_k L_{k-1-j} (i <= j) depend on d = j - i and on how many
@@ -144,17 +148,16 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     """
     # structurally sparse weights: the products with states that carry no weight (pressures, a
     # zero terminal weight) vanish from the graph instead of being computed as zeros
-    stage, extra_terminal = cost.stage, cost.terminal
-    m = block.B.shape[1]
-    powers = [block.B]                                  # L_0 .. L_{N-1}
+    m = b.shape[1]
+    powers = [b]                                        # L_0 .. L_{N-1}
     for _ in range(1, horizon):
-        powers.append(block.A @ powers[-1])
+        powers.append(a @ powers[-1])
     free, residual = x0, []                             # W_k (s_k - target), k = 1..N
     for k in range(1, horizon + 1):
-        free = block.A @ free + block.c
+        free = a @ free + c
         weight = stage + (extra_terminal if k == horizon else 0)
         residual.append(weight * (free - target))
-    kind = type(block.A)                                # SX, or MX for large problems
+    kind = type(a)                                      # SX, or MX for large problems
     # transposed and weighted powers once each, reused by every offset d
     transposed = [power.T for power in powers]
     weighted = [stage * power for power in powers]
@@ -169,7 +172,6 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     grad = [sum((transposed[k - 1 - j] @ residual[k - 1] for k in range(j + 1, horizon + 1)),
                 kind(m, 1)) for j in range(horizon)]
     # input-rate terms on u_0 - u_prev, u_1 - u_0, ...
-    rate = cost.rate
     for k in range(horizon):
         hess[k][k] = hess[k][k] + ca.diag(rate * (2 if k < horizon - 1 else 1))
         if k + 1 < horizon:
@@ -183,17 +185,33 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     for i in range(horizon):
         blocked_grad[var[i]] = blocked_grad[var[i]] + grad[i]
         for j in range(i, horizon):
-            a, b = var[i], var[j]
-            blocked[a][b] = blocked[a][b] + hess[i][j]
-            if a == b and i != j:                       # a lower block folded onto the diagonal
-                blocked[a][b] = blocked[a][b] + hess[i][j].T
-    upper = ca.vertcat(*[ca.horzcat(*[blocked[a][b] if b >= a else kind(m, m)
-                                      for b in range(distinct)]) for a in range(distinct)])
+            row, col = var[i], var[j]
+            blocked[row][col] = blocked[row][col] + hess[i][j]
+            if row == col and i != j:                   # a lower block folded onto the diagonal
+                blocked[row][col] = blocked[row][col] + hess[i][j].T
+    upper = ca.vertcat(*[ca.horzcat(*[blocked[row][col] if col >= row else kind(m, m)
+                                      for col in range(distinct)]) for row in range(distinct)])
     return ca.triu(2 * upper), 2 * ca.vertcat(*blocked_grad)
 
 
-def _block_qp(robot, settings, block, x, goal, u_prev, params):
-    """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular."""
+CONDENSING_INPUTS = ("A", "B", "c", "x0", "target", "stage", "terminal", "rate", "u_last")
+
+
+def _condensing_kernel(prefix: str, arguments, horizon: int, hold_last: int) -> ca.Function:
+    """``_condensed_cost`` for arguments of these shapes (the weights' structural zeros kept) as a
+    compiled kernel: loops of matrix products in a file of their own, compiled at -O3."""
+    symbols = [ca.MX.sym(name, value.sparsity() if name in ("stage", "terminal", "rate")
+                         else ca.Sparsity.dense(*value.shape))
+               for name, value in zip(CONDENSING_INPUTS, arguments)]
+    condense = ca.Function("condense", symbols, list(_condensed_cost(*symbols, horizon, hold_last)),
+                           list(CONDENSING_INPUTS), ["P", "q"])
+    return compiled_kernel(prefix, condense)
+
+
+
+def _block_qp(robot, settings, block, x, goal, u_prev, params, kernel_prefix: str | None = None):
+    """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular. ``kernel_prefix``:
+    the condensing as a compiled kernel of that library, else inline in the expression."""
     horizon, hold_last = settings.horizon, settings.hold_last
     ns, m = len(block.states), len(block.inputs)
     distinct = horizon - hold_last
@@ -208,7 +226,11 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params):
     lower, upper = _input_bounds(robot, settings, x, block.inputs, params)
 
     if settings.formulation == "condensed":
-        p_mat, q_vec = _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last)
+        arguments = (block.A, block.B, block.c, x0, target, cost.stage, cost.terminal, cost.rate, u_last)
+        if kernel_prefix is None:
+            p_mat, q_vec = _condensed_cost(*arguments, horizon, hold_last)
+        else:
+            p_mat, q_vec = _condensing_kernel(kernel_prefix, arguments, horizon, hold_last)(*arguments)
         a_mat, lo, hi = ca.DM.eye(m * distinct), ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
         if settings.input_bounds == "torque":
             G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, v, params)   # z = v
@@ -265,21 +287,30 @@ def build_problem(robot, method: str, formulation: str | None = None,
     evaluated = evaluated if isinstance(evaluated, (list, tuple)) else [evaluated]
     blocks = [type(b)(evaluated[3 * i], evaluated[3 * i + 1], evaluated[3 * i + 2], b.states, b.inputs)
               for i, b in enumerate(lin.blocks)]
-    parts = [_block_qp(robot, settings, block, x, goal, u_prev, params) for block in blocks]
-    # one pattern for all blocks, so one solver serves them in turn
-    p_pattern, a_pattern = parts[0][0].sparsity(), parts[0][2].sparsity()
-    for p_mat, _, a_mat, _, _ in parts[1:]:
-        p_pattern, a_pattern = p_pattern.unite(p_mat.sparsity()), a_pattern.unite(a_mat.sparsity())
-    outputs = [ca.vertcat(*[ca.project(part[0], p_pattern).nz[:] for part in parts]),
-               ca.densify(ca.vertcat(*[part[1] for part in parts])),
-               ca.vertcat(*[ca.project(part[2], a_pattern).nz[:] for part in parts]),
-               ca.densify(ca.vertcat(*[part[3] for part in parts])),
-               ca.densify(ca.vertcat(*[part[4] for part in parts]))]
-    qp_data = ca.Function(f"{method}_qp_data", [x, goal, u_prev, p], outputs,
-                          ["x", "goal", "u_prev", "p"], ["P", "q", "A", "l", "u"])
+
+    def qp_data_of(kernel_prefix=None):
+        parts = [_block_qp(robot, settings, block, x, goal, u_prev, params, kernel_prefix)
+                 for block in blocks]
+        # one pattern for all blocks, so one solver serves them in turn
+        p_pattern, a_pattern = parts[0][0].sparsity(), parts[0][2].sparsity()
+        for p_mat, _, a_mat, _, _ in parts[1:]:
+            p_pattern, a_pattern = p_pattern.unite(p_mat.sparsity()), a_pattern.unite(a_mat.sparsity())
+        outputs = [ca.vertcat(*[ca.project(part[0], p_pattern).nz[:] for part in parts]),
+                   ca.densify(ca.vertcat(*[part[1] for part in parts])),
+                   ca.vertcat(*[ca.project(part[2], a_pattern).nz[:] for part in parts]),
+                   ca.densify(ca.vertcat(*[part[3] for part in parts])),
+                   ca.densify(ca.vertcat(*[part[4] for part in parts]))]
+        function = ca.Function(f"{method}_qp_data", [x, goal, u_prev, p], outputs,
+                               ["x", "goal", "u_prev", "p"], ["P", "q", "A", "l", "u"])
+        return function, p_pattern, a_pattern
+
+    qp_data, p_pattern, a_pattern = qp_data_of()
     expanded = qp_data.expand()
     if expanded.n_instructions() <= SX_INSTRUCTION_LIMIT:
         qp_data = expanded
+    elif settings.formulation == "condensed":
+        # too large for scalar code: the condensing's loops become a kernel compiled at -O3
+        qp_data, p_pattern, a_pattern = qp_data_of(library_name(robot.name))
     # whether P or A follow the step's arguments (a parameter change updates them once)
     matrices_change = any(qp_data.sparsity_jac(i, o).nnz() > 0 for o in (0, 2) for i in range(3))
     input_map = np.array([b.inputs for b in blocks], dtype=int)

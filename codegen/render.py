@@ -115,7 +115,7 @@ def templates() -> jinja2.Environment:
                               lstrip_blocks=True, keep_trailing_newline=True)
 
 
-def render_library(robot, specs: list[dict], functions: list[str], holds: list[str],
+def render_library(robot, specs: list[dict], functions: list[str], kernels: list[str],
                    parameters: ParameterVector, digest: str, cpu_flags: str, folder: Path) -> dict:
     """Every template into ``folder``: the header, the C glue per method, the builds, the example
     and the fuzz driver. Returns the example's context (the manifest records its goal)."""
@@ -126,7 +126,7 @@ def render_library(robot, specs: list[dict], functions: list[str], holds: list[s
         "goal_tolerance": c_double(GOAL_TOLERANCE_RAD),
         "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
-        "solvers": specs, "functions": functions, "holds": holds, "dynamics": f"{name}_dynamics",
+        "solvers": specs, "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
         "shape_digest": digest, "example": example(robot), **robot_documentation(robot),
         "cpu_flags": cpu_flags, "method_api": METHOD_API, "n_params": parameters.size,

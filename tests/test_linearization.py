@@ -6,7 +6,7 @@ import pytest
 import scipy.linalg
 
 from linmpc.codegen.build import library_name
-from linmpc.codegen.compiled_hold import compiled_hold, hold_name, holds_called
+from linmpc.codegen.compiled_kernel import compiled_kernel, kernel_name, kernels_called
 from linmpc.codegen.discretization import pade_norm, squarings_for, zoh, zoh_affine, zoh_function
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.methods import BUILTIN as METHODS
@@ -89,9 +89,9 @@ def test_zoh_is_one_call_of_its_compiled_c(method):
     f = lin.function
     calls = [k for k in range(f.n_instructions()) if f.instruction_id(k) == ca.OP_CALL]
     assert len(calls) == 1
-    assert holds_called([f], library_name(rob.name)) == [
-        hold_name(library_name(rob.name), zoh_function(rob.n_states, rob.n_inputs + 1, rob.dt,
-                                                       lin.squarings))]
+    assert kernels_called([f], library_name(rob.name)) == [
+        kernel_name(library_name(rob.name), zoh_function(rob.n_states, rob.n_inputs + 1, rob.dt,
+                                                         lin.squarings))]
     a, b, w = (ca.SX.sym(name, *shape) for name, shape in
                (("a", (rob.n_states,) * 2), ("b", (rob.n_states, rob.n_inputs)), ("w", (rob.n_states, 1))))
     called = ca.Function("called", [a, b, w], list(lin.discretize(a, b, w)))
@@ -103,16 +103,16 @@ def test_zoh_is_one_call_of_its_compiled_c(method):
         assert np.allclose(np.array(got), np.array(expected), rtol=1e-13, atol=1e-14)
 
 
-def test_compiled_hold_is_cached_by_its_code(tmp_path, monkeypatch):
-    """One compile per hold; another dt is another hold (another digest, another symbol)."""
+def test_compiled_kernel_is_cached_by_its_code(tmp_path, monkeypatch):
+    """One compile per kernel; another dt is another hold (another digest, another symbol)."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    first = compiled_hold("linmpc_test", 3, 2, 0.01, 1)
-    library = next((tmp_path / "linmpc" / "holds").glob("*/*.so"))
+    first = compiled_kernel("linmpc_test", zoh_function(3, 2, 0.01, 1))
+    library = next((tmp_path / "linmpc" / "kernels").glob("*/*.so"))
     stamp = library.stat().st_mtime_ns
-    assert compiled_hold("linmpc_test", 3, 2, 0.01, 1).name() == first.name()
+    assert compiled_kernel("linmpc_test", zoh_function(3, 2, 0.01, 1)).name() == first.name()
     assert library.stat().st_mtime_ns == stamp
-    assert compiled_hold("linmpc_test", 3, 2, 0.02, 1).name() != first.name()
-    assert not list((tmp_path / "linmpc" / "holds").glob(".*"))      # no half-written folder
+    assert compiled_kernel("linmpc_test", zoh_function(3, 2, 0.02, 1)).name() != first.name()
+    assert not list((tmp_path / "linmpc" / "kernels").glob(".*"))      # no half-written folder
 
 
 def test_squarings_rejects_bad_bound():

@@ -325,3 +325,24 @@ def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method, hold_las
         assert np.all(np.abs(torque) <= rob.effort_limit * (1 + 1e-6))
         binding += bool(np.any(np.abs(torque) > rob.effort_limit * (1 - 1e-6)))
     assert binding > 0
+
+
+def test_condensing_kernel_equals_the_inline_condensing(tmp_path, monkeypatch):
+    """The condensing compiled as a kernel (what QP data too large for scalar code call) gives the
+    inline expression's (P, q), structural zeros of the weights included."""
+    import casadi as ca
+    from linmpc.codegen.mpc import _condensed_cost, _condensing_kernel
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    rng = np.random.default_rng(4)
+    n, m, horizon, hold_last = 6, 2, 8, 3
+    stage = ca.DM(rng.uniform(0.5, 2.0, n))
+    stage[4] = 0                                           # a state without weight (a pressure)
+    arguments = (ca.DM(0.3 * rng.normal(size=(n, n))), ca.DM(rng.normal(size=(n, m))),
+                 ca.DM(rng.normal(size=n)), ca.DM(rng.normal(size=n)), ca.DM(rng.normal(size=n)),
+                 ca.sparsify(stage), ca.sparsify(ca.DM([0, 3.0, 0, 0, 0, 0])),
+                 ca.DM(rng.uniform(0.1, 1.0, m)), ca.DM(rng.normal(size=m)))
+    kernel = _condensing_kernel("linmpc_test", arguments, horizon, hold_last)
+    assert kernel.is_a("External")
+    for got, expected in zip(kernel(*arguments), _condensed_cost(*arguments, horizon, hold_last)):
+        expected = np.array(ca.densify(expected))
+        assert np.allclose(np.array(ca.densify(got)), expected, rtol=1e-13, atol=1e-12 * abs(expected).max())

@@ -17,8 +17,8 @@ import casadi as ca
 import numpy as np
 
 from ..build import library_name
-from ..compiled_hold import compiled_hold
-from ..discretization import pade_norm, squarings_for, zoh_affine
+from ..compiled_kernel import compiled_kernel
+from ..discretization import pade_norm, squarings_for, zoh_affine, zoh_function
 
 # States sampled to bound ||[A B] dt||_1 when the number of squarings is fixed at build time.
 NORM_SAMPLES = 64
@@ -88,8 +88,8 @@ class Linearization(ABC):
         return self.robot.symbolic.state_space(x)
 
     def discretize(self, a, b, w):
-        hold = compiled_hold(library_name(self.robot.name), a.shape[0], b.shape[1] + 1,
-                             self.robot.dt, self.squarings)
+        hold = compiled_kernel(library_name(self.robot.name),
+                               zoh_function(a.shape[0], b.shape[1] + 1, self.robot.dt, self.squarings))
         return zoh_affine(a, b, w, hold)
 
     def evaluate(self, x0, u0, p=None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

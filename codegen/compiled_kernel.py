@@ -1,0 +1,101 @@
+"""Kernels: Functions of dense matrix loops, each compiled at -O3 in a C file of its own.
+
+The QP data are up to ~10^6 lines of scalar code (the linearization's SX) that only -O1 compiles
+in reasonable time (-O3: 130-145 s per 7-DoF TS or FS file against 7-11 s). The loops of matrix
+products around them, compiled in the same file, then run at -O1 speed: 7-DoF Baxter's
+zero-order hold took 34 us there against 14 us at -O3 (dense). So those loops are kernels: the
+QP data call each as a CasADi ``external``, CasADi emits a call to its symbol, and the generated
+folder compiles the kernel's own file (CasADi's code of the same Function) at -O3
+(KERNEL_OPTFLAGS). The kernels are the hold (``linearization.base``) and, where the QP data stay
+an MX graph, the condensing (``mpc``).
+
+To build the graph, CasADi needs the compiled function: each kernel is compiled once into the
+user cache. Its symbol carries the robot's library prefix, like every other symbol of the
+library, its name and a digest of its C, so two kernels never share a symbol.
+
+CasADi cannot differentiate through an external; nothing does (methods differentiate the
+continuous model, before the hold, and the QP's matrices are placed, not differentiated).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+from .build import BuildError, compiler
+from .paths import user_cache_dir
+
+KERNEL_FLAGS = ("-O3", "-fPIC", "-fno-semantic-interposition", "-shared")
+_DIGEST = 12
+
+
+def _source(function: ca.Function, name: str) -> tuple[str, str]:
+    """(C, header) of the Function under the C name ``name``."""
+    symbols = function.mx_in()
+    renamed = ca.Function(name, symbols, function.call(symbols), function.name_in(),
+                          function.name_out())
+    generator = ca.CodeGenerator(f"{name}.c", {"prefix": name, "with_header": True})
+    generator.add(renamed)
+    with tempfile.TemporaryDirectory() as tmp:
+        generator.generate(tmp + os.sep)
+        return (Path(tmp, f"{name}.c").read_text(), Path(tmp, f"{name}.h").read_text())
+
+
+def kernel_name(prefix: str, function: ca.Function) -> str:
+    """``<prefix>_kernel_<function name>_<digest of its C>``."""
+    code, _ = _source(function, "kernel")
+    return f"{prefix}_kernel_{function.name()}_{hashlib.sha256(code.encode()).hexdigest()[:_DIGEST]}"
+
+
+def kernel_folder(name: str) -> Path:
+    return user_cache_dir() / "kernels" / name
+
+
+def compiled_kernel(prefix: str, function: ca.Function) -> ca.Function:
+    """``function`` (an MX Function) as an external of its compiled C (compiled once, cached)."""
+    name = kernel_name(prefix, function)
+    folder = kernel_folder(name)
+    library = folder / f"lib{name}.so"
+    if not library.is_file():
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{name}."))
+        try:
+            code, header = _source(function, name)
+            (tmp / f"{name}.c").write_text(code)
+            (tmp / f"{name}.h").write_text(header)
+            result = subprocess.run([compiler(), *KERNEL_FLAGS, f"{name}.c", "-o", library.name, "-lm"],
+                                    cwd=tmp, capture_output=True, text=True)
+            if result.returncode != 0:
+                raise BuildError(f"compiling the kernel {name} failed:\n{result.stderr[-2000:]}")
+            try:
+                os.rename(tmp, folder)        # atomic; another process may have got there first
+            except OSError:
+                if not library.is_file():
+                    raise
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return ca.external(name, str(library))
+
+
+def kernels_called(functions, prefix: str) -> list[str]:
+    """The kernels these Functions call, by C name."""
+    pattern = re.compile(rf"^{re.escape(prefix)}_kernel_\w+_[0-9a-f]{{{_DIGEST}}}$")
+    return sorted({f.name() for function in functions for f in function.find_functions()
+                   if f.is_a("External") and pattern.match(f.name())})
+
+
+def copy_kernel(name: str, folder: Path) -> None:
+    """The kernel's C and header into a generated folder's casadi/ directory."""
+    source = kernel_folder(name)
+    for suffix in (".c", ".h"):
+        path = source / f"{name}{suffix}"
+        if not path.is_file():
+            raise BuildError(f"the compiled kernel {name} lost its source {path} (user cache "
+                             "cleared while generating?); generate again")
+        (Path(folder) / path.name).write_text(path.read_text())
