@@ -10,7 +10,9 @@ folder compiles the kernel's own file (CasADi's code of the same Function) at -O
 an MX graph, the condensing (``mpc``).
 
 To build the graph, CasADi needs the compiled function: each kernel is compiled once into the
-user cache. Its symbol carries the robot's library prefix, like every other symbol of the
+user cache, at -O1 (it serves CasADi's evaluation, the graph and the test oracle; without
+fast-math, -O1 and -O3 compute the same operations in the same order, so the same numbers, and
+-O1 compiles 7-DoF Baxter's condensing in seconds where -O3 takes a minute). Its symbol carries the robot's library prefix, like every other symbol of the
 library, its name and a digest of its C, so two kernels never share a symbol.
 
 CasADi cannot differentiate through an external; nothing does (methods differentiate the
@@ -31,7 +33,7 @@ import casadi as ca
 from .build import BuildError, compiler
 from .paths import user_cache_dir
 
-KERNEL_FLAGS = ("-O3", "-fPIC", "-fno-semantic-interposition", "-shared")
+CACHE_FLAGS = ("-O1", "-fPIC", "-shared")
 _DIGEST = 12
 
 
@@ -69,7 +71,7 @@ def compiled_kernel(prefix: str, function: ca.Function) -> ca.Function:
             code, header = _source(function, name)
             (tmp / f"{name}.c").write_text(code)
             (tmp / f"{name}.h").write_text(header)
-            result = subprocess.run([compiler(), *KERNEL_FLAGS, f"{name}.c", "-o", library.name, "-lm"],
+            result = subprocess.run([compiler(), *CACHE_FLAGS, f"{name}.c", "-o", library.name, "-lm"],
                                     cwd=tmp, capture_output=True, text=True)
             if result.returncode != 0:
                 raise BuildError(f"compiling the kernel {name} failed:\n{result.stderr[-2000:]}")
