@@ -75,7 +75,8 @@ def example_robot_data_dir() -> Path:
 
 # The keys a robot file may hold, by table ("": the top level); a table's own keys are checked
 # where it is read ([parameters]: by the actuation model; [mpc]: below and in codegen/mpc.py).
-FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters", "start", "mpc"),
+FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters", "start", "mpc",
+                 "tune"),
              "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
 # [mpc] and its method tables: these settings, the weights table and a table per solver backend.
 MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "solver", "instances")
@@ -112,6 +113,41 @@ def check_mpc_keys(path: Path, mpc: dict) -> None:
                 check(f"{section}.{method}", table[method], False)
 
     check("mpc", mpc, True)
+
+
+def check_tune_table(path: Path, tune: dict) -> None:
+    """[tune] (``linmpc tune``'s search ranges): a weights table and one per method, each weight a
+    log-uniform range [low, high] with 0 < low <= high (low = high: that weight is held there).
+    Nothing in it enters the generated code."""
+    from .methods import method_names
+    if not isinstance(tune, dict):
+        raise RobotFileError(f"{path}: 'tune' must be a table ([tune]), not {type(tune).__name__}")
+    methods = method_names()
+    _unknown_keys(path, "tune", tune, ["weights", *methods])
+    for section, table in [("tune", tune), *((f"tune.{m}", tune[m]) for m in methods if m in tune)]:
+        if section != "tune":
+            if not isinstance(table, dict):
+                raise RobotFileError(f"{path}: [tune] '{section[5:]}' must be a table ([{section}])")
+            _unknown_keys(path, section, table, ["weights"])
+        weights = table.get("weights", {})
+        if not isinstance(weights, dict):
+            raise RobotFileError(f"{path}: [{section}] 'weights' must be a table ([{section}.weights])")
+        _unknown_keys(path, f"{section}.weights", weights, WEIGHT_NAMES)
+        for name, bounds in weights.items():
+            numbers = bounds if isinstance(bounds, list) else []
+            if not (len(numbers) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                               and math.isfinite(v) for v in numbers)
+                    and 0 < numbers[0] <= numbers[1]):
+                raise RobotFileError(f"{path}: [{section}.weights] {name} must be a range [low, high] "
+                                     f"with 0 < low <= high, got {bounds!r}")
+
+
+def tune_ranges(robot, method: str) -> dict[str, tuple[float, float]]:
+    """The method's weight ranges the file's [tune] states (``[tune.<method>.weights]`` over
+    ``[tune.weights]``, key by key); weights it does not name are absent."""
+    tune = robot.table.get("tune", {})
+    ranges = {**tune.get("weights", {}), **tune.get(method, {}).get("weights", {})}
+    return {name: (float(low), float(high)) for name, (low, high) in ranges.items()}
 
 
 def mpc_tables(path: Path, table: dict, method: str) -> tuple[dict, dict, dict]:
@@ -222,6 +258,8 @@ class Robot:
                 _unknown_keys(self.path, section, table[section], known)
         if "mpc" in table:
             check_mpc_keys(self.path, table["mpc"])
+        if "tune" in table:
+            check_tune_table(self.path, table["tune"])
         self.name = r.get("name", str)
         if not NAME_PATTERN.match(self.name):
             r.fail("name", f"'{self.name}' must match {NAME_PATTERN.pattern} (it names generated C)")
