@@ -21,8 +21,8 @@ from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
 from .studies.steps import (METRIC_HEADERS, metrics_table, plot_planned_pressures, plot_responses,
-                            run_steps, spring_torque, step_tests, steps_result, timing_table,
-                            with_input_bounds)
+                            PAPER_TABLE_I, run_steps, spring_torque, step_tests, steps_result,
+                            timing_table, with_input_bounds)
 from .studies.style import METHOD_LABELS
 
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
@@ -31,12 +31,6 @@ METHODS = ("ts", "fs", "ct")
 # The robots whose generated C library is built up front when it does not fit (timed in the report);
 # a controller generates any other folder it needs itself.
 GENERATED_ROBOTS = ("baxter", "baxter7", "nightcrawler")
-# Table I of the paper (rise s, settle s, overshoot %, per link); it gives no steady-state error.
-PAPER_TABLE_I = {
-    "ts": {"rise_s": [0.11, 0.08, 0.07], "settle_s": [0.12, 0.12, 0.09], "overshoot_pct": [0.6, 8.6, 0.0]},
-    "fs": {"rise_s": [0.10, 0.10, 0.06], "settle_s": [0.28, 0.23, 0.19], "overshoot_pct": [62.2, 5.0, 22.4]},
-    "ct": {"rise_s": [0.11, 0.14, 0.11], "settle_s": [0.16, 0.23, 0.23], "overshoot_pct": [11.7, 7.8, 7.6]},
-}
 
 
 def _mean(values) -> float:

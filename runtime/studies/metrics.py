@@ -13,6 +13,13 @@ A metric that does not exist in the response (never reached 90%, never settled) 
 
 Reaching a goal is judged over the end of the run, not at its last sample: a joint oscillating
 +-2 deg about the goal passes within 0.1 deg of it twice a period (``max_error_over_last``).
+
+The tuning score (``step_score``, `linmpc tune`), in seconds, lower is better: per joint, the
+integral of |q - q_goal| over the run as a fraction of the step (a first-order response with time
+constant tau scores tau), plus its settling time (the run's length if it never settles), plus
+OVERSHOOT_COST_S per 100 % overshoot, averaged over the joints; a run that does not reach its
+goal adds its length, and so does one whose controller held its input (failed solves) on more
+than MAX_HELD_FRACTION of its steps; a run that diverged scores DIVERGED_COST times its length.
 """
 from __future__ import annotations
 
@@ -92,6 +99,33 @@ def step_metrics(t, q, q_start, q_goal) -> StepMetrics:
     overshoot = 100.0 * np.maximum(0.0, progress.max(axis=0) - 1.0)
     sse = np.rad2deg(np.abs(q_goal - q[-1]))
     return StepMetrics(rise, settle, overshoot, sse)
+
+
+# The score's price of overshoot: 10 % costs as much as settling 0.1 s later.
+OVERSHOOT_COST_S = 1.0
+# A diverged run (stopped early) scores this many times its length: worse than any that ran.
+DIVERGED_COST = 20.0
+
+
+def step_score(t, q, q_start, q_goal, duration_s: float, held_steps: int = 0,
+               diverged: bool = False) -> float:
+    """The tuning score of one step response (s; see the module's docstring): q (samples x
+    joints, rad) at times t (s) of a run meant to last ``duration_s``."""
+    if diverged:
+        return DIVERGED_COST * duration_s
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    q_start, q_goal = np.asarray(q_start, dtype=float), np.asarray(q_goal, dtype=float)
+    metrics = step_metrics(t, q, q_start, q_goal)
+    error = np.abs((q - q_goal) / (q_goal - q_start))
+    iae = np.sum(0.5 * (error[1:] + error[:-1]) * np.diff(t)[:, None], axis=0)
+    settle = np.where(np.isfinite(metrics.settle_s), metrics.settle_s, duration_s)
+    score = float(np.mean(iae + settle + OVERSHOOT_COST_S * metrics.overshoot_pct / 100.0))
+    if max_error_over_last(t, q, q_goal) > REACHED_DEG:
+        score += duration_s
+    if held_steps > MAX_HELD_FRACTION * (len(t) - 1):
+        score += duration_s
+    return score
 
 
 def actuator_work(dt: float, qd, torque) -> np.ndarray:

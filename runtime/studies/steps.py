@@ -86,6 +86,13 @@ STEP_TESTS = {
         StepTest((-15.0, 10.0, -15.0), (15.0, -10.0, 15.0), "across zero, mixed directions"),
     ],
 }
+# Table I of the paper: baxter, the mean over four step tests (rise s, settle s, overshoot %, per
+# link); it gives no steady-state error.
+PAPER_TABLE_I = {
+    "ts": {"rise_s": [0.11, 0.08, 0.07], "settle_s": [0.12, 0.12, 0.09], "overshoot_pct": [0.6, 8.6, 0.0]},
+    "fs": {"rise_s": [0.10, 0.10, 0.06], "settle_s": [0.28, 0.23, 0.19], "overshoot_pct": [62.2, 5.0, 22.4]},
+    "ct": {"rise_s": [0.11, 0.14, 0.11], "settle_s": [0.16, 0.23, 0.23], "overshoot_pct": [11.7, 7.8, 7.6]},
+}
 # Simulated time per test: enough for the slowest method to settle (Nightcrawler's pressure
 # time constants are about 0.3 s and its links swing slowly).
 DURATION_S = {"baxter": 1.0, "baxter7": 1.5, "nightcrawler": 4.0}

@@ -1,0 +1,81 @@
+"""Where the studies' tasks run: joblib's backends, with a progress bar on stderr.
+
+A task is a pure function of its arguments (runtime/studies/step_tasks.py: robot, method,
+run-time parameters, step test), so its result does not depend on where it ran. ``run_tasks``
+hands the tasks to joblib: in this process (``jobs=1``), in ``jobs`` local processes (joblib's
+loky backend, whose workers are reused from one call to the next), or, given a
+dask.distributed scheduler address, to that cluster's workers (joblib's dask backend). No
+scheduling of linmpc's own. The dask workers must see the same files as this process (the
+robot files and the generated folders: a shared file system, or the same checkout on every
+host).
+"""
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import Callable, Iterable
+
+import joblib
+from tqdm import tqdm
+
+
+class Executor:
+    """Runs batches of tasks on one backend; a dask client is opened once and closed at exit."""
+
+    def __init__(self, jobs: int = 1, dask_address: str | None = None):
+        if jobs == 0 or jobs < -1:
+            raise ValueError(f"jobs must be a positive number of processes or -1 (every core), got {jobs}")
+        self.jobs, self.dask_address = jobs, dask_address
+        self.client = None
+
+    def __enter__(self) -> "Executor":
+        if self.dask_address is not None:
+            from dask.distributed import Client
+            try:
+                self.client = Client(self.dask_address, timeout="20s")
+            except OSError as err:
+                raise RuntimeError(f"could not reach the dask scheduler at {self.dask_address}: {err}") from None
+        return self
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+
+    @property
+    def width(self) -> int:
+        """How many tasks run at once: the cluster's worker threads, or the local processes."""
+        if self.client is not None:
+            return max(1, sum(self.client.nthreads().values()))
+        return joblib.cpu_count() if self.jobs == -1 else self.jobs
+
+    @property
+    def where(self) -> str:
+        if self.client is not None:
+            return f"dask cluster {self.dask_address} ({self.width} worker threads)"
+        return "this process" if self.jobs == 1 else f"{self.width} local processes"
+
+    @contextmanager
+    def _backend(self):
+        if self.client is not None:
+            with joblib.parallel_config(backend="dask", n_jobs=-1):
+                yield
+        else:
+            with joblib.parallel_config(backend="loky", n_jobs=self.jobs):
+                yield
+
+    def map(self, function: Callable, tasks: Iterable, bar: str | None = None) -> list:
+        """[function(task) for task in tasks], in order, run on the backend; with ``bar``, a tqdm
+        progress bar of that name on stderr."""
+        tasks = list(tasks)
+        with self._backend():
+            results = joblib.Parallel(return_as="generator")(joblib.delayed(function)(t) for t in tasks)
+            if bar is not None:
+                results = tqdm(results, total=len(tasks), desc=bar, unit="task", leave=False)
+            return list(results)
+
+
+def run_tasks(function: Callable, tasks: Iterable, jobs: int = 1, dask_address: str | None = None,
+              bar: str | None = None) -> list:
+    """One batch of tasks on a fresh ``Executor``."""
+    with Executor(jobs, dask_address) as executor:
+        return executor.map(function, tasks, bar)

@@ -1,0 +1,80 @@
+"""One closed-loop step test as a task: a pure function of (robot, method, run-time parameters,
+test) that returns its metrics, so tuning trials, Monte Carlo sweeps and step-test batches can run
+anywhere joblib sends them (runtime/parallel.py) and give the same numbers.
+
+A task names its robot by the robot file's path; each process (or thread) loads the robot and
+builds each method's Controller once, over the already generated library (``generate=False``:
+``ensure_generated`` is called in the parent before dispatching, so workers never race to
+generate), and sets the task's parameters, the robot file's values with the task's changes, at
+every task. The plant is the robot as its file has it.
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from linmpc.codegen.robot import Robot, load_robot
+
+from ..compiled import default_folder, folder_fits
+from ..controller import Controller
+from ..plant import Plant
+from .closed_loop import run_closed_loop
+from .metrics import step_score
+from .steps import StepTest
+
+
+@dataclass(frozen=True)
+class StepTask:
+    robot_file: str                 # the robot file's path
+    method: str
+    start_rad: tuple[float, ...]
+    goal_rad: tuple[float, ...]
+    duration_s: float
+    # the controller's run-time parameters that differ from the robot file's, by name
+    # (weight_tracking, mass_scale, kd, payload_mass, ...; codegen/parameters.py)
+    params: dict = field(default_factory=dict)
+
+
+def step_tasks(robot: Robot, method: str, tests: list[StepTest], duration_s: float,
+               params: dict | None = None) -> list[StepTask]:
+    """One task per test, every one with the same parameters."""
+    params = {name: np.asarray(value, dtype=float).tolist() for name, value in (params or {}).items()}
+    return [StepTask(str(robot.path), method, tuple(test.start.tolist()), tuple(test.goal.tolist()),
+                     float(duration_s), params) for test in tests]
+
+
+def ensure_generated(robot: Robot) -> None:
+    """Generate and build the robot's folder here, once, if it does not fit the robot file."""
+    if not folder_fits(robot, default_folder(robot)):
+        Controller(robot, "ct")     # generates every method's library (a line on stderr says so)
+
+
+_local = threading.local()
+
+
+def _worker_state(robot_file: str, method: str) -> tuple[Controller, Plant]:
+    """This thread's Controller and nominal plant for (robot file, method), built once."""
+    cache = _local.__dict__.setdefault("cache", {})
+    key = (robot_file, method)
+    if key not in cache:
+        robot = load_robot(robot_file)
+        cache[key] = (Controller(robot, method, generate=False), Plant(robot))
+    return cache[key]
+
+
+def run_step_task(task: StepTask) -> dict:
+    """The task's closed loop and its metrics: the tuning score (s), Table I's metrics per joint,
+    the largest error over the run's last 0.2 s, whether it diverged, the held steps."""
+    controller, plant = _worker_state(task.robot_file, task.method)
+    controller.set_params(**task.params)
+    run = run_closed_loop(controller, plant, np.array(task.start_rad), np.array(task.goal_rad),
+                          task.duration_s)
+    held = run.failures()
+    metrics = run.metrics().as_dict()
+    return {"score_s": step_score(run.t, run.q, run.q_start, run.q_goal, task.duration_s, held,
+                                  run.diverged),
+            **{name: value.tolist() for name, value in metrics.items()},
+            "end_error_deg": run.end_error_deg(), "reached": run.reached(),
+            "diverged": run.diverged, "held_steps": held, "control_steps": len(run.status)}

@@ -1,0 +1,478 @@
+"""`linmpc tune ROBOT --method ct`: the method's MPC weights per joint, searched by Optuna.
+
+The search: Optuna's TPE sampler (seeded) over every weight that is nonzero in the robot file, one
+value per joint, log-uniform in the range the file's ``[tune]`` table gives (``[tune.<method>.
+weights]`` over ``[tune.weights]``; default: the file's value divided and multiplied by
+DEFAULT_RANGE_FACTOR). A weight that is zero in the file is structurally zero in the generated
+code and stays zero. The study's first trial is the file's own weights, so the study always
+knows what it has to beat.
+
+A trial runs the robot's step tests (runtime/studies/steps.py) through the compiled C with the
+trial's weights as run-time parameters (no regeneration), each test a task that joblib runs here,
+in local processes or on a dask cluster (runtime/parallel.py); a batch of trials as wide as the
+backend is asked of the study at once (Optuna's ask-and-tell interface). Objectives, lower is
+better:
+
+- ``score``: the tuning score (runtime/studies/metrics.py ``step_score``), s, averaged over the
+  tests: the integral of the tracking error as a fraction of the step, plus the settling time,
+  plus a price on overshoot, unreached goals and failed solves;
+- ``table-i``: how far the step tests' Table I metrics (per link, the mean over the tests) are
+  from the paper's Table I (baxter only): the mean over links and metrics of |measured - paper|
+  relative to the paper's value for rise and settling time, and in units of
+  TABLE_I_OVERSHOOT_SCALE_PCT for overshoot (the paper has a 0.0 %).
+
+The trials live in Optuna's RDB storage (default ``sqlite:///results/tune_<robot>.db``; a
+PostgreSQL URL works unchanged for many workers), one study per robot, method and objective: a
+second run with the same storage continues the study. The best weights are printed as a
+``[mpc.<method>.weights]`` snippet; ``--apply`` writes them into the robot file with a comment
+saying where they came from.
+"""
+from __future__ import annotations
+
+import datetime
+import math
+import os
+import re
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from linmpc.codegen.methods import method_names
+from linmpc.codegen.robot import WEIGHT_NAMES, Robot, mpc_weights, tune_ranges
+
+from ..cli_types import POSITIVE, ROBOT, progress
+from ..parallel import Executor
+from .metrics import METRIC_NAMES
+from .output import write_json
+from .step_tasks import StepTask, ensure_generated, run_step_task, step_tasks
+from .steps import PAPER_TABLE_I, duration_for, step_tests
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
+
+DEFAULT_RANGE_FACTOR = 30.0
+OBJECTIVES = {"score": "tuning score", "table-i": "distance to the paper's Table I"}
+TABLE_I_OVERSHOOT_SCALE_PCT = 10.0
+# A Table I metric the run does not have (never rose to 90 %, never settled) counts as this many
+# relative errors.
+TABLE_I_MISSING = 10.0
+# "Trials to come within this fraction of the best score"; the sensitivity study's perturbation.
+NEAR_BEST_FRACTION = 0.10
+PERTURBATION = 0.20
+SIGNIFICANT_DIGITS = 6
+
+
+@dataclass(frozen=True)
+class Dimension:
+    key: str          # the Optuna parameter name, e.g. "velocity[right_s1]"
+    weight: str       # tracking, velocity, input_rate, terminal_velocity
+    joint: int
+    low: float
+    high: float
+
+
+class WeightSpace:
+    """The weights a method's tuning searches: the file's weights, and a log-uniform dimension per
+    joint and nonzero weight (a range of one value holds that weight there, outside the search)."""
+
+    def __init__(self, robot: Robot, method: str):
+        self.robot, self.method = robot, method
+        self.file_weights = mpc_weights(robot, method)
+        ranges = tune_ranges(robot, method)
+        self.fixed: dict[tuple[str, int], float] = {}
+        self.dimensions: list[Dimension] = []
+        for name, values in self.file_weights.items():
+            for j, value in enumerate(values):
+                if value == 0:          # structurally zero in the generated code
+                    continue
+                low, high = ranges.get(name, (value / DEFAULT_RANGE_FACTOR, value * DEFAULT_RANGE_FACTOR))
+                if low == high:
+                    self.fixed[(name, j)] = low
+                else:
+                    self.dimensions.append(Dimension(f"{name}[{robot.joint_names[j]}]", name, j, low, high))
+        if not self.dimensions:
+            raise click.UsageError(f"{robot.name} {method}: no weight to tune (every weight is zero "
+                                   "in the file or held by a [tune] range of one value)")
+
+    def distributions(self) -> dict:
+        from optuna.distributions import FloatDistribution
+        return {d.key: FloatDistribution(d.low, d.high, log=True) for d in self.dimensions}
+
+    def weights(self, values: dict[str, float]) -> dict[str, np.ndarray]:
+        """The weights per joint with ``values`` (by dimension key) and the held ones set."""
+        weights = {name: array.copy() for name, array in self.file_weights.items()}
+        for (name, j), value in self.fixed.items():
+            weights[name][j] = value
+        for d in self.dimensions:
+            weights[d.weight][d.joint] = values[d.key]
+        return weights
+
+    def file_values(self) -> dict[str, float]:
+        return {d.key: float(self.file_weights[d.weight][d.joint]) for d in self.dimensions}
+
+    def describe(self) -> list[dict]:
+        return [{"key": d.key, "weight": d.weight, "joint": self.robot.joint_names[d.joint],
+                 "low": d.low, "high": d.high} for d in self.dimensions]
+
+
+def round_weights(weights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Weights to SIGNIFICANT_DIGITS digits: what the snippet prints and --apply writes."""
+    return {name: np.array([float(f"{v:.{SIGNIFICANT_DIGITS}g}") for v in values])
+            for name, values in weights.items()}
+
+
+def summarize_tests(outcomes: list[dict]) -> dict:
+    """A trial's tests: the mean score, Table I's metrics per link (mean over the tests), the
+    goals reached and solver failures."""
+    summary = {"score_s": float(np.mean([o["score_s"] for o in outcomes]))}
+    for name in METRIC_NAMES:
+        summary[name] = np.mean([o[name] for o in outcomes], axis=0).tolist()
+    summary["reached"] = sum(o["reached"] for o in outcomes)
+    summary["diverged"] = sum(o["diverged"] for o in outcomes)
+    summary["held_steps"] = sum(o["held_steps"] for o in outcomes)
+    return summary
+
+
+def table_i_distance(summary: dict, method: str) -> float:
+    """The ``table-i`` objective (see the module's docstring)."""
+    paper = PAPER_TABLE_I[method]
+    terms = []
+    for metric, values in paper.items():
+        for measured, target in zip(summary[metric], values):
+            if not math.isfinite(measured):
+                terms.append(TABLE_I_MISSING)
+            elif metric == "overshoot_pct":
+                terms.append(abs(measured - target) / TABLE_I_OVERSHOOT_SCALE_PCT)
+            else:
+                terms.append(abs(measured - target) / target)
+    return float(np.mean(terms))
+
+
+def objective_value(summary: dict, method: str, objective: str) -> float:
+    return summary["score_s"] if objective == "score" else table_i_distance(summary, method)
+
+
+def check_objective(robot: Robot, objective: str) -> None:
+    if objective not in OBJECTIVES:
+        raise click.BadParameter(f"unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}")
+    if objective == "table-i" and (robot.name != "baxter" or robot.n_joints != 3):
+        raise click.UsageError(f"the table-i objective fits the paper's Table I, which is baxter's "
+                               f"(3 links); {robot.name} has {robot.n_joints} joints")
+
+
+def default_storage(robot: Robot) -> str:
+    return f"sqlite:///results/tune_{robot.name}.db"
+
+
+def _prepare_storage(storage: str | None):
+    """Optuna's storage for a URL (None: in memory); a SQLite file's folder is created."""
+    import optuna
+    if storage is None:
+        return optuna.storages.InMemoryStorage()
+    if storage.startswith("sqlite:///"):
+        Path(storage[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+    return storage
+
+
+class Tuning:
+    """One Optuna study of a robot's method: created, or continued from its storage."""
+
+    def __init__(self, robot: Robot, method: str, objective: str = "score", storage: str | None = None,
+                 study_name: str | None = None, seed: int = 0, tests=None, duration_s: float | None = None):
+        import optuna
+        check_objective(robot, objective)
+        self.robot, self.method, self.objective, self.seed = robot, method, objective, seed
+        self.space = WeightSpace(robot, method)
+        self.tests = tests if tests is not None else step_tests(robot)
+        self.duration_s = float(duration_s if duration_s is not None else duration_for(robot))
+        self.storage_url = storage
+        self.study_name = study_name or f"{robot.name}-{method}-{objective}"
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        # constant_liar: the trials of a batch, asked before any is told, spread out
+        sampler = optuna.samplers.TPESampler(seed=seed, constant_liar=True)
+        self.study = optuna.create_study(storage=_prepare_storage(storage), study_name=self.study_name,
+                                         sampler=sampler, direction="minimize", load_if_exists=True)
+        setup = {"robot_file": str(robot.path), "objective": objective, "duration_s": self.duration_s,
+                 "tests_deg": [[list(t.start_deg), list(t.goal_deg)] for t in self.tests],
+                 "space": self.space.describe()}
+        recorded = {key: self.study.user_attrs[key] for key in setup if key in self.study.user_attrs}
+        if recorded and recorded != {key: setup[key] for key in recorded}:
+            differs = ", ".join(key for key in recorded if recorded[key] != setup[key])
+            raise click.UsageError(f"study '{self.study_name}' in {storage} was run with another "
+                                   f"{differs}; give another --study-name or --storage")
+        for key, value in setup.items():
+            self.study.set_user_attr(key, value)
+        if not self.study.trials:     # the file's own weights first: what the search must beat
+            self.study.enqueue_trial(self.space.file_values(), user_attrs={"file_weights": True})
+
+    def tasks(self, weights: dict[str, np.ndarray]) -> list[StepTask]:
+        return step_tasks(self.robot, self.method, self.tests, self.duration_s,
+                          {f"weight_{name}": value for name, value in weights.items()})
+
+    def evaluate(self, weight_sets: list[dict], executor: Executor) -> list[dict]:
+        """Each weight set's test summary, every test of every set one task of one batch."""
+        tasks = [task for weights in weight_sets for task in self.tasks(weights)]
+        outcomes = executor.map(run_step_task, tasks)
+        per = len(self.tests)
+        return [summarize_tests(outcomes[i * per:(i + 1) * per]) for i in range(len(weight_sets))]
+
+    def run(self, trials: int, executor: Executor, bar: bool = True) -> None:
+        """``trials`` more trials, in batches as wide as the executor."""
+        from optuna.trial import TrialState
+        from tqdm import tqdm
+        ensure_generated(self.robot)
+        distributions = self.space.distributions()
+        done = 0
+        with tqdm(total=trials, desc=f"tune {self.robot.name} {self.method}", unit="trial",
+                  disable=not bar) as progress_bar:
+            while done < trials:
+                batch = [self.study.ask(distributions) for _ in range(min(executor.width, trials - done))]
+                summaries = self.evaluate([self.space.weights(t.params) for t in batch], executor)
+                for trial, summary in zip(batch, summaries):
+                    trial.set_user_attr("summary", summary)
+                    self.study.tell(trial, objective_value(summary, self.method, self.objective),
+                                    state=TrialState.COMPLETE)
+                done += len(batch)
+                progress_bar.update(len(batch))
+                progress_bar.set_postfix(best=f"{self.study.best_value:.4g}")
+
+    # --- what the study found ------------------------------------------------------------
+
+    def completed(self):
+        from optuna.trial import TrialState
+        return [t for t in self.study.trials if t.state == TrialState.COMPLETE]
+
+    def file_trial(self):
+        return next((t for t in self.completed() if t.user_attrs.get("file_weights")), None)
+
+    def best_weights(self) -> dict[str, np.ndarray]:
+        return round_weights(self.space.weights(self.study.best_trial.params))
+
+    def result(self) -> dict:
+        trials = self.completed()
+        values = np.array([t.value for t in trials])
+        best_so_far = np.minimum.accumulate(values)
+        best = self.study.best_trial
+        file_trial = self.file_trial()
+        return {"robot": self.robot.name, "method": self.method, "objective": self.objective,
+                "objective_unit": "s" if self.objective == "score" else "1",
+                "storage": self.storage_url, "study_name": self.study_name, "seed": self.seed,
+                "duration_s": self.duration_s, "tests": len(self.tests),
+                "joint_names": self.robot.joint_names, "dt_s": self.robot.dt,
+                "trials": len(trials), "space": self.space.describe(),
+                "values": values.tolist(), "best_so_far": best_so_far.tolist(),
+                "best_value": float(best.value), "best_trial": best.number,
+                "file_value": float(file_trial.value) if file_trial else None,
+                "improved": file_trial is not None and best.number != file_trial.number
+                and best.value < file_trial.value,
+                "trials_to_near_best": trials_to_near_best(best_so_far),
+                "best_weights": self.best_weights(), "best_summary": best.user_attrs["summary"],
+                "file_summary": file_trial.user_attrs["summary"] if file_trial else None}
+
+
+def trials_to_near_best(best_so_far, fraction: float = NEAR_BEST_FRACTION) -> int:
+    """Trials until the best so far is within ``fraction`` of the final best (1-based)."""
+    best_so_far = np.asarray(best_so_far, dtype=float)
+    target = best_so_far[-1] + fraction * abs(best_so_far[-1])
+    return int(np.flatnonzero(best_so_far <= target)[0]) + 1
+
+
+def sensitivity(tuning: Tuning, executor: Executor, samples: int, seed: int = 0) -> dict:
+    """The objective around the best weights: every tuned weight times an independent factor drawn
+    uniformly from [1 - PERTURBATION, 1 + PERTURBATION], ``samples`` times; the relative change of
+    the objective against the best (%)."""
+    rng = np.random.default_rng(seed)
+    best = tuning.study.best_trial
+    weight_sets = []
+    for _ in range(samples):
+        values = {key: value * rng.uniform(1 - PERTURBATION, 1 + PERTURBATION)
+                  for key, value in best.params.items()}
+        weight_sets.append(tuning.space.weights(values))
+    values = np.array([objective_value(s, tuning.method, tuning.objective)
+                       for s in tuning.evaluate(weight_sets, executor)])
+    change = 100.0 * (values / best.value - 1.0)
+    return {"samples": samples, "perturbation_pct": 100 * PERTURBATION,
+            "change_median_pct": float(np.median(change)), "change_max_pct": float(np.max(change)),
+            "change_min_pct": float(np.min(change))}
+
+
+# --- the robot file ----------------------------------------------------------------------------
+
+def toml_array(values) -> str:
+    return "[" + ", ".join(repr(float(v)) for v in values) + "]"
+
+
+def weights_snippet(method: str, weights: dict[str, np.ndarray], note: str) -> str:
+    """A ``[mpc.<method>.weights]`` table with every weight per joint, the note as a comment above."""
+    lines = [f"# {line}" for line in note.splitlines()]
+    lines.append(f"[mpc.{method}.weights]")
+    lines += [f"{name} = {toml_array(weights[name])}" for name in WEIGHT_NAMES if name in weights]
+    return "\n".join(lines)
+
+
+def source_note(result: dict, command: str) -> str:
+    label = OBJECTIVES[result["objective"]]
+    unit = " s" if result["objective_unit"] == "s" else ""
+    before = (f"; the file's weights {result['file_value']:.4g}{unit}" if result["file_value"] is not None
+              else "")
+    return (f"Tuned by `{command}` on {datetime.date.today().isoformat()}: {label} "
+            f"{result['best_value']:.4g}{unit}{before};\n"
+            f"best of {result['trials']} trials (Optuna TPE, seed {result['seed']}) of study "
+            f"'{result['study_name']}' in {result['storage'] or 'memory'}.")
+
+
+_HEADER = re.compile(r"^\s*\[\s*([A-Za-z0-9_.\s]+?)\s*\]\s*(#.*)?$")
+
+
+def replace_method_weights(text: str, method: str, snippet: str) -> str:
+    """The robot file's text with its ``[mpc.<method>.weights]`` table (and a comment right above
+    it written by an earlier --apply) replaced by ``snippet``, or the snippet appended."""
+    lines = text.splitlines()
+    target = f"mpc.{method}.weights"
+    start = next((i for i, line in enumerate(lines)
+                  if (m := _HEADER.match(line)) and m.group(1).replace(" ", "") == target), None)
+    if start is None:
+        return text.rstrip("\n") + "\n\n" + snippet + "\n"
+    end = next((i for i in range(start + 1, len(lines)) if _HEADER.match(lines[i])), len(lines))
+    while end > start + 1 and (not lines[end - 1].strip() or lines[end - 1].lstrip().startswith("#")):
+        end -= 1     # comments and blank lines at the table's end belong to what follows
+    first = start
+    if first > 0 and lines[first - 1].startswith("# Tuned by `linmpc tune"):
+        first -= 1
+    elif first > 1 and lines[first - 2].startswith("# Tuned by `linmpc tune"):
+        first -= 2
+    return "\n".join(lines[:first] + snippet.splitlines() + lines[end:]) + "\n"
+
+
+def apply_weights(robot: Robot, method: str, weights: dict[str, np.ndarray], note: str) -> Path:
+    """Writes the weights into the robot file as ``[mpc.<method>.weights]`` with the note, after
+    checking that the new file loads and gives these weights; atomically (a temporary file renamed
+    over the old), so the file is never half-written."""
+    path = Path(robot.path)
+    text = replace_method_weights(path.read_text(), method, weights_snippet(method, weights, note))
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=".robot.", suffix=".toml")
+    try:
+        with os.fdopen(handle, "w") as stream:
+            stream.write(text)
+        written = Robot(Path(temporary))
+        got = mpc_weights(written, method)
+        if any(not np.array_equal(got[name], weights[name]) for name in weights):
+            raise RuntimeError(f"{path}: the rewritten file gives other {method} weights than the tuned "
+                               "ones; left unchanged")
+        os.chmod(temporary, path.stat().st_mode & 0o777)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --- output ----------------------------------------------------------------------------------
+
+def result_lines(result: dict) -> list[str]:
+    """What `linmpc tune` prints: the study, the best against the file's weights."""
+    label = OBJECTIVES[result["objective"]]
+    unit = " s" if result["objective_unit"] == "s" else ""
+    lines = [f"{result['robot']} {METHOD_LABELS.get(result['method'], result['method'])}: "
+             f"{result['trials']} trials in study '{result['study_name']}' "
+             f"({result['storage'] or 'in memory'})"]
+    if result["file_value"] is not None:
+        lines.append(f"  the file's weights: {label} {result['file_value']:.4g}{unit}")
+    lines.append(f"  best (trial {result['best_trial']}): {label} {result['best_value']:.4g}{unit}"
+                 f", within {100 * NEAR_BEST_FRACTION:g} % of it after "
+                 f"{result['trials_to_near_best']} trials")
+    best = result["best_summary"]
+    lines.append(f"  at the best: goals reached {best['reached']}/{result['tests']}, mean rise "
+                 f"{np.mean(best['rise_s']):.3f} s, settle {np.mean(best['settle_s']):.3f} s, "
+                 f"overshoot {np.mean(best['overshoot_pct']):.1f} %")
+    return lines
+
+
+def plot_best_so_far(curves: list[tuple[str, str, list[float]]], path: Path, ylabel: str,
+                     title: str) -> None:
+    """Best-so-far against trials, one line per (label, method, best_so_far)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    for label, method, best in curves:
+        ax.plot(np.arange(1, len(best) + 1), best, color=METHOD_COLORS.get(method),
+                ls=METHOD_LINESTYLES.get(method, "-"), label=label)
+    ax.set_xlabel("trial")
+    ax.set_ylabel(ylabel)
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@click.command("tune")
+@click.argument("robot", type=ROBOT)
+@click.option("--method", type=click.Choice(method_names()), default="ct", show_default=True,
+              help="The method whose weights to tune.")
+@click.option("--trials", type=click.IntRange(min=1), default=50, show_default=True,
+              help="Trials to run now (added to the study's earlier ones).")
+@click.option("--objective", type=click.Choice(list(OBJECTIVES)), default="score", show_default=True,
+              help="score: the tuning score of the step tests; table-i: closeness to the paper's "
+                   "Table I (baxter).")
+@click.option("--storage", default=None,
+              help="Optuna RDB storage URL  [default: sqlite:///results/tune_<robot>.db]")
+@click.option("--study-name", default=None, help="[default: <robot>-<method>-<objective>]")
+@click.option("--seed", type=int, default=0, show_default=True, help="The TPE sampler's seed.")
+@click.option("--jobs", type=int, default=1, show_default=True,
+              help="Local processes running the step tests (-1: every core).")
+@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
+              help="Run the step tests on this dask.distributed scheduler (tcp://host:8786) instead.")
+@click.option("--duration", type=POSITIVE, default=None,
+              help="Simulated time per step test, s (default per robot, as `linmpc steps`).")
+@click.option("--apply", "apply_", is_flag=True,
+              help="Write the best weights into the robot file ([mpc.<method>.weights], with a note).")
+@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write the study's trials, best weights and metrics here.")
+@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="PNG of the best value so far against trials.")
+def tune_command(robot, method, trials, objective, storage, study_name, seed, jobs, dask_address,
+                 duration, apply_, json_file, plot_file):
+    """Tune a method's MPC weights per joint with Optuna (TPE) on the step tests.
+
+    Each trial runs the robot's step tests through the compiled C with its weights as run-time
+    parameters. A second run with the same storage continues the study. Prints the best weights
+    as a [mpc.<method>.weights] snippet for the robot file.
+    """
+    storage = storage or default_storage(robot)
+    started = time.perf_counter()
+    tuning = Tuning(robot, method, objective, storage, study_name, seed, duration_s=duration)
+    earlier = len(tuning.completed())
+    with Executor(jobs, dask_address) as executor:
+        progress(f"[tune] {robot.name} {method}: {trials} trials on {executor.where}"
+                 + (f", continuing {earlier} earlier ones" if earlier else ""))
+        tuning.run(trials, executor)
+    result = tuning.result()
+    result["wall_time_s"] = time.perf_counter() - started
+    for line in result_lines(result):
+        click.echo(line)
+    command = f"linmpc tune {robot.name} --method {method}" + \
+        (f" --objective {objective}" if objective != "score" else "")
+    note = source_note(result, command)
+    click.echo("")
+    if result["improved"] or result["file_value"] is None:
+        click.echo(weights_snippet(method, result["best_weights"], note))
+    else:
+        click.echo(f"No trial improved on the file's weights ({result['file_value']:.4g}); "
+                   "nothing to apply.")
+    if json_file:
+        write_json(json_file, result)
+        progress(f"wrote {json_file}")
+    if plot_file:
+        plot_best_so_far([(METHOD_LABELS.get(method, method), method, result["best_so_far"])], plot_file,
+                         OBJECTIVES[objective], f"{robot.name}: Optuna TPE, study '{tuning.study_name}'")
+        progress(f"wrote {plot_file}")
+    if apply_ and result["improved"]:
+        path = apply_weights(robot, method, result["best_weights"], note)
+        progress(f"wrote the best {method} weights into {path}")
