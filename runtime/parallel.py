@@ -11,17 +11,37 @@ host).
 """
 from __future__ import annotations
 
+import importlib
 from contextlib import contextmanager
 from typing import Callable, Iterable
 
-import joblib
-from tqdm import tqdm
+import click
+
+# What tuning and the parallel studies need beyond linmpc's own dependencies: the 'tune' extra.
+TUNE_EXTRA = ("optuna", "joblib", "distributed", "tqdm")
+
+
+class ParallelError(click.ClickException):
+    """A backend that cannot run: a module of the 'tune' extra missing, a scheduler out of reach
+    (one line; the command line exits with status 1)."""
+
+
+def require_tune_extra(*modules: str) -> None:
+    """Imports the extra's modules (default: all), or one line saying how to install them."""
+    for name in modules or TUNE_EXTRA:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            raise ParallelError(f"{name} is not installed: tuning and the parallel studies need "
+                                    "linmpc's 'tune' extra (pip install -e '.[tune]'; make install "
+                                    "installs it)") from None
 
 
 class Executor:
     """Runs batches of tasks on one backend; a dask client is opened once and closed at exit."""
 
     def __init__(self, jobs: int = 1, dask_address: str | None = None):
+        require_tune_extra("joblib", "tqdm", *(("distributed",) if dask_address is not None else ()))
         if jobs == 0 or jobs < -1:
             raise ValueError(f"jobs must be a positive number of processes or -1 (every core), got {jobs}")
         self.jobs, self.dask_address = jobs, dask_address
@@ -33,7 +53,7 @@ class Executor:
             try:
                 self.client = Client(self.dask_address, timeout="20s")
             except OSError as err:
-                raise RuntimeError(f"could not reach the dask scheduler at {self.dask_address}: {err}") from None
+                raise ParallelError(f"could not reach the dask scheduler at {self.dask_address}: {err}") from None
         return self
 
     def __exit__(self, *exc):
@@ -44,6 +64,7 @@ class Executor:
     @property
     def width(self) -> int:
         """How many tasks run at once: the cluster's worker threads, or the local processes."""
+        import joblib
         if self.client is not None:
             return max(1, sum(self.client.nthreads().values()))
         return joblib.cpu_count() if self.jobs == -1 else self.jobs
@@ -56,6 +77,7 @@ class Executor:
 
     @contextmanager
     def _backend(self):
+        import joblib
         if self.client is not None:
             with joblib.parallel_config(backend="dask", n_jobs=-1):
                 yield
@@ -66,6 +88,8 @@ class Executor:
     def map(self, function: Callable, tasks: Iterable, bar: str | None = None) -> list:
         """[function(task) for task in tasks], in order, run on the backend; with ``bar``, a tqdm
         progress bar of that name on stderr."""
+        import joblib
+        from tqdm import tqdm
         tasks = list(tasks)
         with self._backend():
             results = joblib.Parallel(return_as="generator")(joblib.delayed(function)(t) for t in tasks)

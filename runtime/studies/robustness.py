@@ -10,6 +10,14 @@ the Kd test triples the controller's Kd. Each variant runs the robot's four step
 Stable: in every test the arm stays bounded (never pi rad from its goal) and spends the last
 WINDOW_S (0.2 s) within STABLE_DEG of the goal on every joint, i.e. it has come to rest near the goal
 rather than diverging or oscillating.
+
+The Monte Carlo sweep (``--monte-carlo SAMPLES``) draws the controller model's errors at random
+instead: each link's mass and rotational inertia scaled by independent factors log-uniform in
+[1/MC_SCALE, MC_SCALE], each joint's Kd by one log-uniform in [1/KD_FACTOR, KD_FACTOR], and a
+payload on the last link the model believes in, uniform in [0, the payload study's mass] at that
+study's position (runtime/studies/payload.py). Every sample runs the step tests of every method
+as tasks (runtime/studies/step_tasks.py) through joblib: here, in local processes (``--jobs``) or
+on a dask cluster (``--dask``), with the same numbers wherever they run.
 """
 from __future__ import annotations
 
@@ -19,6 +27,7 @@ import click
 import numpy as np
 
 from ..cli_types import progress
+from ..parallel import Executor
 from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
@@ -30,6 +39,7 @@ from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 INERTIA_SCALES = (0.25, 0.5, 1.0, 1.5, 2.0)
 KD_FACTOR = 3.0
 STABLE_DEG = 2.0
+MC_SCALE = 2.0
 
 
 def variants(robot: Robot, scales=INERTIA_SCALES) -> list[tuple[str, str, Robot]]:
@@ -147,6 +157,76 @@ def plot_robustness(robot: Robot, result: dict, all_runs: dict, path: Path) -> P
     return metrics
 
 
+def monte_carlo_models(robot: Robot, samples: int, seed: int = 0) -> list[dict]:
+    """The controller model's run-time parameters of each Monte Carlo sample (see the module)."""
+    from .payload import DEFAULT_SETTINGS, SETTINGS
+    payload_kg, payload_com = SETTINGS.get(robot.name, DEFAULT_SETTINGS)[:2]
+    rng = np.random.default_rng(seed)
+    n = robot.n_joints
+
+    def log_uniform(factor, size):
+        return np.exp(rng.uniform(-np.log(factor), np.log(factor), size))
+
+    models = []
+    for _ in range(samples):
+        model = {"mass_scale": log_uniform(MC_SCALE, n), "inertia_scale": log_uniform(MC_SCALE, n),
+                 "payload_mass": [rng.uniform(0.0, payload_kg)], "payload_com": list(payload_com)}
+        if "kd" in robot.actuation.values:
+            model["kd"] = robot.actuation.values["kd"] * log_uniform(KD_FACTOR, n)
+        models.append(model)
+    return models
+
+
+def run_monte_carlo(robot: Robot, methods, samples: int, executor: Executor, seed: int = 0,
+                    tests=None, duration=None) -> dict:
+    """Every method on the step tests with each sample's controller model, the plant nominal:
+    per method and sample, stable or not and the mean over tests and links of Table I's metrics."""
+    from .step_tasks import ensure_generated, run_step_task, step_tasks
+    from .steps import duration_for
+    tests = tests if tests is not None else step_tests(robot)
+    duration = duration if duration is not None else duration_for(robot)
+    models = monte_carlo_models(robot, samples, seed)
+    ensure_generated(robot)
+    tasks = [task for method in methods for model in models
+             for task in step_tasks(robot, method, tests, duration, model)]
+    outcomes = executor.map(run_step_task, tasks, bar=f"monte carlo {robot.name}")
+    per_sample = len(tests)
+    result = {"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt,
+              "duration_s": duration, "samples": samples, "seed": seed, "mass_inertia_factor_max": MC_SCALE,
+              "kd_factor_max": KD_FACTOR, "stable_deg": STABLE_DEG, "stable_window_s": WINDOW_S,
+              "models": models, "methods": {}}
+    for m, method in enumerate(methods):
+        rows = []
+        for k in range(samples):
+            start = (m * samples + k) * per_sample
+            runs = outcomes[start:start + per_sample]
+            rows.append({"stable": all(not r["diverged"] and r["end_error_deg"] <= STABLE_DEG for r in runs),
+                         "end_error_deg": max(r["end_error_deg"] for r in runs),
+                         **{key: _mean([r[key] for r in runs]) for key in ("rise_s", "settle_s", "overshoot_pct")}})
+        result["methods"][method] = rows
+    return result
+
+
+def monte_carlo_table(result: dict) -> str:
+    """Markdown, one row per method: the share of stable samples and the median and worst of the
+    metrics over the samples."""
+    lines = [f"{result['samples']} controller models: each link's mass and inertia x"
+             f"[1/{result['mass_inertia_factor_max']:g}, {result['mass_inertia_factor_max']:g}], each "
+             f"Kd x[1/{result['kd_factor_max']:g}, {result['kd_factor_max']:g}] (log-uniform), a payload "
+             "the plant does not carry; the plant nominal. Median (worst) over the samples of the mean "
+             "over links and tests.", "",
+             "| method | stable | 90% rise (s) | ±5% settle (s) | overshoot (%) | largest error, last "
+             f"{result['stable_window_s']:g} s (deg) |", "|---|---:|---:|---:|---:|---:|"]
+    for method, rows in result["methods"].items():
+        cells = [f"{sum(r['stable'] for r in rows)}/{len(rows)}"]
+        for key, digits in (("rise_s", 3), ("settle_s", 3), ("overshoot_pct", 1), ("end_error_deg", 2)):
+            values = np.array([r[key] for r in rows], dtype=float)
+            worst = np.max(values) if np.all(np.isfinite(values)) else float("nan")
+            cells.append(f"{format_value(float(np.median(values)), digits)} ({format_value(worst, digits)})")
+        lines.append(f"| {METHOD_LABELS[method]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 @click.command("robustness")
 @closed_loop_arguments
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
@@ -154,9 +234,29 @@ def plot_robustness(robot: Robot, result: dict, all_runs: dict, path: Path) -> P
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Fig. 5-style PNG (Kd x3); the metrics against the perturbation go beside it "
                    "as *_metrics.png.")
-def robustness_command(robot, methods, input_bounds, json_file, plot_file):
-    """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII)."""
+@click.option("--monte-carlo", "samples", type=click.IntRange(min=1), default=None, metavar="SAMPLES",
+              help="Instead: this many random controller models (mass, inertia, Kd, payload).")
+@click.option("--seed", type=int, default=0, show_default=True, help="The Monte Carlo draws' seed.")
+@click.option("--jobs", type=int, default=1, show_default=True,
+              help="Monte Carlo: local processes running the step tests (-1: every core).")
+@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
+              help="Monte Carlo: run the step tests on this dask.distributed scheduler instead.")
+def robustness_command(robot, methods, input_bounds, json_file, plot_file, samples, seed, jobs,
+                       dask_address):
+    """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII);
+    or, with --monte-carlo, random controller models."""
     robot = with_input_bounds(robot, input_bounds)
+    if samples is not None:
+        if plot_file:
+            raise click.UsageError("--plot is the fixed sweep's; the Monte Carlo sweep has --json")
+        with Executor(jobs, dask_address) as executor:
+            progress(f"[robustness] {robot.name}: {samples} random controller models on {executor.where}")
+            result = run_monte_carlo(robot, methods, samples, executor, seed)
+        click.echo(monte_carlo_table(result))
+        if json_file:
+            write_json(json_file, result)
+            progress(f"wrote {json_file}")
+        return
     result, all_runs = run_robustness(robot, methods, progress=progress)
     click.echo(robustness_table(result))
     if json_file:

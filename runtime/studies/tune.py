@@ -45,7 +45,7 @@ from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import WEIGHT_NAMES, Robot, mpc_weights, tune_ranges
 
 from ..cli_types import POSITIVE, ROBOT, progress
-from ..parallel import Executor
+from ..parallel import Executor, require_tune_extra
 from .metrics import METRIC_NAMES
 from .output import write_json
 from .step_tasks import StepTask, ensure_generated, run_step_task, step_tasks
@@ -157,9 +157,9 @@ def objective_value(summary: dict, method: str, objective: str) -> float:
 def check_objective(robot: Robot, objective: str) -> None:
     if objective not in OBJECTIVES:
         raise click.BadParameter(f"unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}")
-    if objective == "table-i" and (robot.name != "baxter" or robot.n_joints != 3):
-        raise click.UsageError(f"the table-i objective fits the paper's Table I, which is baxter's "
-                               f"(3 links); {robot.name} has {robot.n_joints} joints")
+    if objective == "table-i" and robot.name != "baxter":
+        raise click.UsageError(f"the table-i objective fits the paper's Table I, which is baxter's; "
+                               f"{robot.name} is another robot")
 
 
 def default_storage(robot: Robot) -> str:
@@ -181,6 +181,7 @@ class Tuning:
 
     def __init__(self, robot: Robot, method: str, objective: str = "score", storage: str | None = None,
                  study_name: str | None = None, seed: int = 0, tests=None, duration_s: float | None = None):
+        require_tune_extra("optuna")
         import optuna
         check_objective(robot, objective)
         self.robot, self.method, self.objective, self.seed = robot, method, objective, seed
