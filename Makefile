@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 ROBOT  ?= baxter
 
-.PHONY: install demo test generate bench clean
+.PHONY: install demo test generate bench tune clean
 
 install: $(STAMP)
 
@@ -20,6 +20,14 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# results/tune_study.{md,json,png}: is CT easier to tune? Every method of baxter, baxter7 and
+# nightcrawler tuned by Optuna with the same budget, the sensitivity around each best, and baxter's
+# weights fitted to the paper's Table I (~20 min on 2 cores at 100 trials; TRIALS=, JOBS=)
+TRIALS ?= 100
+JOBS   ?= 2
+tune: $(STAMP)
+	$(VENV)/bin/linmpc tune-study --trials $(TRIALS) --jobs $(JOBS) --out results
 
 # generated/$(ROBOT)/: the robot's controllers as a compiled C library (make generate ROBOT=nightcrawler
 # [METHODS=ct]: some methods only; NATIVE=1: compiled for this CPU only)

@@ -92,10 +92,10 @@ from .studies.commands import accuracy_command, jacobians_command  # noqa: E402
 from .studies.payload import payload_command  # noqa: E402
 from .studies.robustness import robustness_command  # noqa: E402
 from .studies.steps import steps_command  # noqa: E402
-from .studies.tune import tune_command  # noqa: E402
+from .studies.tune import tune_command, tune_study_command  # noqa: E402
 
 for command in (accuracy_command, jacobians_command, steps_command, robustness_command,
-                payload_command, tune_command, generate_command, bench_command, longrun_command):
+                payload_command, tune_command, tune_study_command, generate_command, bench_command, longrun_command):
     cli.add_command(command)
 
 def main():

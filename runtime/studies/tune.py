@@ -282,8 +282,8 @@ def trials_to_near_best(best_so_far, fraction: float = NEAR_BEST_FRACTION) -> in
 
 def sensitivity(tuning: Tuning, executor: Executor, samples: int, seed: int = 0) -> dict:
     """The objective around the best weights: every tuned weight times an independent factor drawn
-    uniformly from [1 - PERTURBATION, 1 + PERTURBATION], ``samples`` times; the relative change of
-    the objective against the best (%)."""
+    uniformly from [1 - PERTURBATION, 1 + PERTURBATION], ``samples`` times; the objective's change
+    against the best (%): the median of its size, and the largest increase."""
     rng = np.random.default_rng(seed)
     best = tuning.study.best_trial
     weight_sets = []
@@ -295,8 +295,8 @@ def sensitivity(tuning: Tuning, executor: Executor, samples: int, seed: int = 0)
                        for s in tuning.evaluate(weight_sets, executor)])
     change = 100.0 * (values / best.value - 1.0)
     return {"samples": samples, "perturbation_pct": 100 * PERTURBATION,
-            "change_median_pct": float(np.median(change)), "change_max_pct": float(np.max(change)),
-            "change_min_pct": float(np.min(change))}
+            "change_pct": change.tolist(), "change_median_size_pct": float(np.median(np.abs(change))),
+            "change_max_pct": float(np.max(change))}
 
 
 # --- the robot file ----------------------------------------------------------------------------
@@ -477,3 +477,179 @@ def tune_command(robot, method, trials, objective, storage, study_name, seed, jo
     if apply_ and result["improved"]:
         path = apply_weights(robot, method, result["best_weights"], note)
         progress(f"wrote the best {method} weights into {path}")
+
+
+# --- the tuning study: is CT easier to tune? ------------------------------------------------------
+
+STUDY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
+STUDY_METHODS = ("ts", "fs", "ct")
+
+
+def run_tuning_study(executor: Executor, trials: int, sensitivity_samples: int, fit_trials: int,
+                     robots=STUDY_ROBOTS, methods=STUDY_METHODS, seed: int = 0,
+                     progress=None) -> dict:
+    """Every method of every robot tuned with the same trial budget (a fresh study in memory each,
+    the same seed), and the sensitivity around each best; then, on baxter, each method's weights
+    fitted to the paper's Table I (``fit_trials`` each, none if 0)."""
+    from linmpc.codegen.robot import load_robot
+    result = {"trials": trials, "seed": seed, "sensitivity_samples": sensitivity_samples,
+              "perturbation_pct": 100 * PERTURBATION, "near_best_pct": 100 * NEAR_BEST_FRACTION,
+              "where": executor.where, "robots": {}, "table_i_fit": {}}
+    for name in robots:
+        robot = load_robot(name)
+        result["robots"][name] = {"joint_names": robot.joint_names, "dt_s": robot.dt, "methods": {}}
+        for method in methods:
+            if progress:
+                progress(f"[tune study] {name} {method}: {trials} trials")
+            started = time.perf_counter()
+            tuning = Tuning(robot, method, seed=seed)
+            tuning.run(trials, executor)
+            entry = tuning.result()
+            entry["sensitivity"] = sensitivity(tuning, executor, sensitivity_samples, seed)
+            entry["wall_time_s"] = time.perf_counter() - started
+            result["robots"][name]["methods"][method] = entry
+    if fit_trials:
+        baxter = load_robot("baxter")
+        for method in methods:
+            if progress:
+                progress(f"[tune study] baxter {method}: fitting Table I, {fit_trials} trials")
+            tuning = Tuning(baxter, method, objective="table-i", seed=seed)
+            tuning.run(fit_trials, executor)
+            result["table_i_fit"][method] = tuning.result()
+    return result
+
+
+def _within(entry: dict) -> str:
+    return f"{entry['trials_to_near_best']}/{entry['trials']}"
+
+
+def tuning_study_report(result: dict, figure: str) -> list[str]:
+    """The study as Markdown: per robot and method the file's and the best score, the trials to
+    come within NEAR_BEST_FRACTION of the best, the spread under the perturbations; the Table I
+    fit against the paper."""
+    lines = [f"Optuna TPE (seed {result['seed']}), {result['trials']} trials per robot and method "
+             f"on {result['where']}, the first the robot file's weights; the objective the tuning "
+             "score (s, lower is better: runtime/studies/metrics.py) over the robot's four step "
+             f"tests. Sensitivity: the best weights each times a factor uniform in "
+             f"±{result['perturbation_pct']:g} %, {result['sensitivity_samples']} samples; the score's "
+             "change against the best: the median of its size (the largest increase).", "",
+             "| robot | method | weights tuned | file's score (s) | best score (s) | trials to within "
+             f"{result['near_best_pct']:g} % | score change at ±{result['perturbation_pct']:g} % (%) "
+             "| best: goals reached |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for name, robot in result["robots"].items():
+        for method, e in robot["methods"].items():
+            s = e["sensitivity"]
+            lines.append(f"| {name} | {METHOD_LABELS[method]} | {len(e['space'])} | {e['file_value']:.3f} "
+                         f"| {e['best_value']:.3f} | {_within(e)} | {s['change_median_size_pct']:.1f} "
+                         f"({s['change_max_pct']:+.1f}) | {e['best_summary']['reached']}/{e['tests']} |")
+    lines += ["", f"![best score so far against trials]({figure})", ""]
+    for name, robot in result["robots"].items():
+        entries = robot["methods"]
+        if "ct" not in entries or len(entries) < 2:
+            continue
+        others = [m for m in entries if m != "ct"]
+        ct = entries["ct"]
+        fewer = all(ct["trials_to_near_best"] <= entries[m]["trials_to_near_best"] for m in others)
+        flatter = all(ct["sensitivity"]["change_median_size_pct"]
+                      <= entries[m]["sensitivity"]["change_median_size_pct"] for m in others)
+        lines.append(f"- {name}: CT came within {result['near_best_pct']:g} % of its best after "
+                     f"{ct['trials_to_near_best']} trials ("
+                     + ", ".join(f"{METHOD_LABELS[m]} {entries[m]['trials_to_near_best']}" for m in others)
+                     + f"): {'no more than' if fewer else 'more than'} "
+                     f"{'the others' if len(others) > 1 else METHOD_LABELS[others[0]]}; its score moves by "
+                     f"{ct['sensitivity']['change_median_size_pct']:.1f} % (median) under the perturbations, "
+                     + ("the least" if flatter else "not the least") + " of the methods.")
+    fit = result.get("table_i_fit") or {}
+    if fit:
+        lines += ["", "### Fitting the paper's Table I (baxter)", "",
+                  f"Weights searched ({next(iter(fit.values()))['trials']} trials per method) for the "
+                  "step tests' Table I metrics (mean over the four tests) closest to the paper's: the "
+                  "distance is the mean over links and metrics of the relative error of rise and "
+                  f"settling time and the overshoot error in units of {TABLE_I_OVERSHOOT_SCALE_PCT:g} "
+                  "percentage points (0 = Table I exactly; the file's weights give the first trial's).", "",
+                  "| method | distance: file's weights | best | metric | paper (links 1-3) | best fit (links 1-3) |",
+                  "|---|---:|---:|---|---|---|"]
+        for method, e in fit.items():
+            for k, metric in enumerate(("rise_s", "settle_s", "overshoot_pct")):
+                fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
+                paper = ", ".join(f"{v:g}" for v in PAPER_TABLE_I[method][metric])
+                ours = ", ".join("—" if not math.isfinite(v) else fmt.format(v)
+                                 for v in e["best_summary"][metric])
+                head = (f"| {METHOD_LABELS[method]} | {e['file_value']:.3f} | {e['best_value']:.3f} |" if k == 0
+                        else "| | | |")
+                lines.append(f"{head} {_METRIC_LABELS[metric]} | {paper} | {ours} |")
+        if {"ts", "fs"} <= set(fit):
+            fs_os = fit["fs"]["best_summary"]["overshoot_pct"][0]
+            ts_os = fit["ts"]["best_summary"]["overshoot_pct"][0]
+            lines += ["", f"- Link 1 overshoot at the best fits: FS {fs_os:.1f} % (the paper 62.2 %), "
+                      f"TS {ts_os:.1f} % (the paper 0.6 %): "
+                      + ("weights exist that give FS the paper's large overshoot while TS keeps its small "
+                         "one." if fs_os >= 0.5 * 62.2 and ts_os <= 5.0 else
+                         "these searches found no weights reproducing FS's 62 % with TS near 0.6 %.")]
+    return lines
+
+
+_METRIC_LABELS = {"rise_s": "90% rise (s)", "settle_s": "±5% settle (s)", "overshoot_pct": "overshoot (%)"}
+
+
+def plot_tuning_study(result: dict, path: Path) -> None:
+    """Best score so far against trials: a panel per robot, a line per method; the Table I fit's
+    distance in a last panel."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    panels = [(name, "tuning score (s)", robot["methods"]) for name, robot in result["robots"].items()]
+    if result.get("table_i_fit"):
+        panels.append(("baxter: fit to Table I", "distance to Table I", result["table_i_fit"]))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
+    for ax, (title, ylabel, entries) in zip(axes[0], panels):
+        for method, e in entries.items():
+            best = e["best_so_far"]
+            ax.plot(np.arange(1, len(best) + 1), best, color=METHOD_COLORS.get(method),
+                    ls=METHOD_LINESTYLES.get(method, "-"), label=METHOD_LABELS[method])
+        ax.set_yscale("log")
+        ax.set_xlabel("trial", fontsize=8)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Optuna TPE, seed {result['seed']}: best value so far (trial 1: the robot file's weights)",
+                 fontsize=9)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@click.command("tune-study")
+@click.option("--trials", type=click.IntRange(min=1), default=100, show_default=True,
+              help="Trials per robot and method.")
+@click.option("--fit-trials", type=click.IntRange(min=0), default=None,
+              help="Trials per method fitting baxter to the paper's Table I (0: none)  [default: --trials]")
+@click.option("--sensitivity-samples", type=click.IntRange(min=1), default=16, show_default=True,
+              help="Perturbed weight sets around each best.")
+@click.option("--robots", default=",".join(STUDY_ROBOTS), show_default=True, help="Comma-separated robots.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--jobs", type=int, default=1, show_default=True,
+              help="Local processes running the step tests (-1: every core).")
+@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
+              help="Run the step tests on this dask.distributed scheduler instead.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
+              show_default=True, help="Folder for tune_study.md, .json and .png.")
+def tune_study_command(trials, fit_trials, sensitivity_samples, robots, seed, jobs, dask_address, out):
+    """Is CT easier to tune? Every method of each robot tuned with the same budget (`make tune`)."""
+    names = [name.strip() for name in robots.split(",") if name.strip()]
+    started = time.perf_counter()
+    with Executor(jobs, dask_address) as executor:
+        result = run_tuning_study(executor, trials, sensitivity_samples,
+                                  trials if fit_trials is None else fit_trials, names, seed=seed,
+                                  progress=progress)
+    result["wall_time_s"] = time.perf_counter() - started
+    out.mkdir(parents=True, exist_ok=True)
+    plot_tuning_study(result, out / "tune_study.png")
+    text = "\n".join(["# Tuning study", "", *tuning_study_report(result, "tune_study.png"), "",
+                      f"The study took {result['wall_time_s']:.0f} s.", ""])
+    (out / "tune_study.md").write_text(text)
+    write_json(out / "tune_study.json", result)
+    click.echo(text)
+    progress(f"wrote {out / 'tune_study.md'}, {out / 'tune_study.json'} and {out / 'tune_study.png'}")
