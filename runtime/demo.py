@@ -1,8 +1,9 @@
 """`make demo`: the paper's study, written to a results folder as a Markdown report, PNGs and JSON.
 
 Sections: model accuracy (Sec. V, Fig. 3) on the three paper robots, Baxter step tests (Sec. VI,
-Table I, Fig. 4), robustness (Sec. VII, Fig. 5), Nightcrawler (Sec. VIII-B, Fig. 8) and the
-7-DoF Baxter (Sec. VIII-A). Every comparison with the paper in the report is computed from the
+Table I, Fig. 4), robustness (Sec. VII, Fig. 5), Nightcrawler (Sec. VIII-B, Fig. 8), the
+7-DoF Baxter (Sec. VIII-A), payload pick-up and a short tuning study (the paper's claim that CT is
+easier to tune; `make tune` runs the full one). Every comparison with the paper in the report is computed from the
 measured data against the paper's published numbers (PAPER_TABLE_I) and statements.
 """
 from __future__ import annotations
@@ -27,6 +28,11 @@ from .studies.style import METHOD_LABELS
 
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 PAYLOAD_ROBOTS = ("baxter7", "nightcrawler")
+# The demo's tuning study: a short budget (`make tune` runs 100 trials), in two local processes.
+TUNE_ROBOTS = ("baxter", "baxter7", "nightcrawler")
+TUNE_TRIALS = 16
+TUNE_SENSITIVITY_SAMPLES = 4
+TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
 # The robots whose generated C library is built up front when it does not fit (timed in the report);
 # a controller generates any other folder it needs itself.
@@ -167,11 +173,15 @@ def _table(result: dict, robot) -> str:
 
 def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
              accuracy_robots=ACCURACY_ROBOTS, generated_robots=GENERATED_ROBOTS, tests=None,
-             duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS) -> Path:
+             duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS,
+             tune_robots=TUNE_ROBOTS, tune_trials=TUNE_TRIALS,
+             tune_sensitivity_samples=TUNE_SENSITIVITY_SAMPLES, tune_jobs=TUNE_JOBS) -> Path:
     """Every study into ``out``; returns the report's path. The defaults are `make demo`'s; the
     others make a smaller demo: ``accuracy_robots``, ``generated_robots`` (generated and compiled
     up front if their folder does not fit; any other controller generates its own on first use), the first ``tests`` step tests per
-    robot, ``duration`` s per test (None: the robot's own), the robustness sweep's scales."""
+    robot, ``duration`` s per test (None: the robot's own), the robustness sweep's scales, the
+    tuning study's robots, trials per method (also baxter's Table I fit), sensitivity samples and
+    processes (its step tests are always the robots' own four)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -310,6 +320,20 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
             report += [f"### {name}: {result['payload_kg']:g} kg at {result['payload_com_m']} m in the "
                        "last joint's frame", "", payload.payload_table(result), "",
                        f"![payload {name}](payload_{name}.png)", ""]
+    if tune_robots:
+        stamp("tuning study")
+        from .parallel import Executor
+        from .studies.tune import plot_tuning_study, run_tuning_study, tuning_study_report
+        with Executor(tune_jobs) as executor:
+            study = run_tuning_study(executor, tune_trials, tune_sensitivity_samples, tune_trials,
+                                     robots=tune_robots, progress=progress)
+        write_json(out / "tune_study.json", study)
+        plot_tuning_study(study, out / "tune_study.png")
+        report += ["## Tuning study (is CT easier to tune?)", "",
+                   f"The paper's claim that CT is easier to tune than TS and FS, measured on a short "
+                   f"budget (`make tune` runs 100 trials per method; `linmpc tune ROBOT --method ct` "
+                   "tunes one method and writes its weights into the robot file).", "",
+                   *tuning_study_report(study, "tune_study.png"), ""]
     report += ["## Compute time per control step", "",
                "The generated C step's own time (the library's CLOCK_MONOTONIC, `info.step_s`: QP "
                "data, solver update and solve, checks and copies; calling it from Python adds "

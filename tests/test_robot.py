@@ -190,6 +190,18 @@ def test_joint_not_in_urdf(tmp_path):
     ("[mpc.weights]", "[mpc.osqp]\nrho_typo = 1.0\n[mpc.weights]",
      r"robot.toml: \[mpc\] \(method ts\) osqp: unknown osqp setting 'rho_typo'"),
     ("[start]", "[start]\nqq = 1", r"\[start\] has no key 'qq' \(did you mean 'q'\?\)"),
+    # [tune]: linmpc tune's weight ranges
+    ("[start]", "[tune.weights]\ntrackng = [1.0, 2.0]\n[start]",
+     r"\[tune.weights\] has no key 'trackng' \(did you mean 'tracking'\?\)"),
+    ("[start]", "[tune.ct_.weights]\ntracking = [1.0, 2.0]\n[start]",
+     r"\[tune\] has no key 'ct_' \(did you mean 'ct'\?\)"),
+    ("[start]", "[tune.ct]\nweigths = {}\n[start]", r"\[tune.ct\] has no key 'weigths' \(did you mean 'weights'\?\)"),
+    ("[start]", "[tune.weights]\ntracking = [2.0, 1.0]\n[start]",
+     r"\[tune.weights\] tracking must be a range \[low, high\] with 0 < low <= high, got \[2.0, 1.0\]"),
+    ("[start]", "[tune.fs.weights]\nvelocity = 5.0\n[start]",
+     r"\[tune.fs.weights\] velocity must be a range \[low, high\] with 0 < low <= high, got 5.0"),
+    ("[start]", "[tune.weights]\nvelocity = [0.0, 5.0]\n[start]", r"velocity must be a range"),
+    ("[start]", "[tune]\nweights = 3\n[start]", r"\[tune\] 'weights' must be a table \(\[tune.weights\]\)"),
 ])
 def test_bad_parameter_file(tmp_path, old, new, message):
     path = _copy_robot(tmp_path)

@@ -124,12 +124,12 @@ def _tune(args, tmp_path, name="t"):
 
 def test_tune_improves_on_the_file_or_says_so_and_resumes_from_its_storage(tmp_path):
     first, data = _tune(["baxter", "--method", "ct", "--trials", "6"], tmp_path, "first")
-    assert data["trials"] == 6 and len(data["values"]) == 6
+    assert data["trials"] == 6 and len(data["trial_score_s"]) == 6
     # trial 0 is the file's weights; the best is never worse than them
-    assert data["values"][0] == data["file_value"] and data["best_value"] <= data["file_value"]
-    assert data["best_so_far"] == list(np.minimum.accumulate(data["values"]))
+    assert data["trial_score_s"][0] == data["file_score_s"] and data["best_score_s"] <= data["file_score_s"]
+    assert data["best_so_far_score_s"] == list(np.minimum.accumulate(data["trial_score_s"]))
     if data["improved"]:
-        assert data["best_value"] < data["file_value"]
+        assert data["best_score_s"] < data["file_score_s"]
         snippet = first.stdout[first.stdout.index("# Tuned by"):]
         table = tomllib.loads(snippet)["mpc"]["ct"]["weights"]
         assert table["tracking"] == data["best_weights"]["tracking"]
@@ -139,8 +139,8 @@ def test_tune_improves_on_the_file_or_says_so_and_resumes_from_its_storage(tmp_p
 
     second, resumed = _tune(["baxter", "--method", "ct", "--trials", "3"], tmp_path, "second")
     assert "continuing 6 earlier ones" in second.stderr
-    assert resumed["trials"] == 9 and resumed["values"][:6] == data["values"]
-    assert resumed["best_value"] <= data["best_value"]
+    assert resumed["trials"] == 9 and resumed["trial_score_s"][:6] == data["trial_score_s"]
+    assert resumed["best_score_s"] <= data["best_score_s"]
 
 
 def test_the_best_weights_score_again_what_the_study_recorded(tmp_path):

@@ -54,6 +54,8 @@ from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 
 DEFAULT_RANGE_FACTOR = 30.0
 OBJECTIVES = {"score": "tuning score", "table-i": "distance to the paper's Table I"}
+# The JSON name of each objective's values, with its unit (the distance has none)
+OBJECTIVE_KEYS = {"score": "score_s", "table-i": "distance"}
 TABLE_I_OVERSHOOT_SCALE_PCT = 10.0
 # A Table I metric the run does not have (never rose to 90 %, never settled) counts as this many
 # relative errors.
@@ -257,20 +259,25 @@ class Tuning:
         best_so_far = np.minimum.accumulate(values)
         best = self.study.best_trial
         file_trial = self.file_trial()
+        key = OBJECTIVE_KEYS[self.objective]
         return {"robot": self.robot.name, "method": self.method, "objective": self.objective,
-                "objective_unit": "s" if self.objective == "score" else "1",
                 "storage": self.storage_url, "study_name": self.study_name, "seed": self.seed,
                 "duration_s": self.duration_s, "tests": len(self.tests),
                 "joint_names": self.robot.joint_names, "dt_s": self.robot.dt,
                 "trials": len(trials), "space": self.space.describe(),
-                "values": values.tolist(), "best_so_far": best_so_far.tolist(),
-                "best_value": float(best.value), "best_trial": best.number,
-                "file_value": float(file_trial.value) if file_trial else None,
+                f"trial_{key}": values.tolist(), f"best_so_far_{key}": best_so_far.tolist(),
+                f"best_{key}": float(best.value), "best_trial": best.number,
+                f"file_{key}": float(file_trial.value) if file_trial else None,
                 "improved": file_trial is not None and best.number != file_trial.number
                 and best.value < file_trial.value,
                 "trials_to_near_best": trials_to_near_best(best_so_far),
                 "best_weights": self.best_weights(), "best_summary": best.user_attrs["summary"],
                 "file_summary": file_trial.user_attrs["summary"] if file_trial else None}
+
+
+def objective_of(result: dict, what: str):
+    """A result's objective values: ``what`` is trial, best_so_far, best or file."""
+    return result[f"{what}_{OBJECTIVE_KEYS[result['objective']]}"]
 
 
 def trials_to_near_best(best_so_far, fraction: float = NEAR_BEST_FRACTION) -> int:
@@ -315,11 +322,11 @@ def weights_snippet(method: str, weights: dict[str, np.ndarray], note: str) -> s
 
 def source_note(result: dict, command: str) -> str:
     label = OBJECTIVES[result["objective"]]
-    unit = " s" if result["objective_unit"] == "s" else ""
-    before = (f"; the file's weights {result['file_value']:.4g}{unit}" if result["file_value"] is not None
+    unit = " s" if result["objective"] == "score" else ""
+    before = (f"; the file's weights {objective_of(result, 'file'):.4g}{unit}" if objective_of(result, "file") is not None
               else "")
     return (f"Tuned by `{command}` on {datetime.date.today().isoformat()}: {label} "
-            f"{result['best_value']:.4g}{unit}{before};\n"
+            f"{objective_of(result, 'best'):.4g}{unit}{before};\n"
             f"best of {result['trials']} trials (Optuna TPE, seed {result['seed']}) of study "
             f"'{result['study_name']}' in {result['storage'] or 'memory'}.")
 
@@ -375,13 +382,13 @@ def apply_weights(robot: Robot, method: str, weights: dict[str, np.ndarray], not
 def result_lines(result: dict) -> list[str]:
     """What `linmpc tune` prints: the study, the best against the file's weights."""
     label = OBJECTIVES[result["objective"]]
-    unit = " s" if result["objective_unit"] == "s" else ""
+    unit = " s" if result["objective"] == "score" else ""
     lines = [f"{result['robot']} {METHOD_LABELS.get(result['method'], result['method'])}: "
              f"{result['trials']} trials in study '{result['study_name']}' "
              f"({result['storage'] or 'in memory'})"]
-    if result["file_value"] is not None:
-        lines.append(f"  the file's weights: {label} {result['file_value']:.4g}{unit}")
-    lines.append(f"  best (trial {result['best_trial']}): {label} {result['best_value']:.4g}{unit}"
+    if objective_of(result, "file") is not None:
+        lines.append(f"  the file's weights: {label} {objective_of(result, 'file'):.4g}{unit}")
+    lines.append(f"  best (trial {result['best_trial']}): {label} {objective_of(result, 'best'):.4g}{unit}"
                  f", within {100 * NEAR_BEST_FRACTION:g} % of it after "
                  f"{result['trials_to_near_best']} trials")
     best = result["best_summary"]
@@ -462,16 +469,16 @@ def tune_command(robot, method, trials, objective, storage, study_name, seed, jo
         (f" --objective {objective}" if objective != "score" else "")
     note = source_note(result, command)
     click.echo("")
-    if result["improved"] or result["file_value"] is None:
+    if result["improved"] or objective_of(result, "file") is None:
         click.echo(weights_snippet(method, result["best_weights"], note))
     else:
-        click.echo(f"No trial improved on the file's weights ({result['file_value']:.4g}); "
+        click.echo(f"No trial improved on the file's weights ({objective_of(result, 'file'):.4g}); "
                    "nothing to apply.")
     if json_file:
         write_json(json_file, result)
         progress(f"wrote {json_file}")
     if plot_file:
-        plot_best_so_far([(METHOD_LABELS.get(method, method), method, result["best_so_far"])], plot_file,
+        plot_best_so_far([(METHOD_LABELS.get(method, method), method, objective_of(result, "best_so_far"))], plot_file,
                          OBJECTIVES[objective], f"{robot.name}: Optuna TPE, study '{tuning.study_name}'")
         progress(f"wrote {plot_file}")
     if apply_ and result["improved"]:
@@ -539,8 +546,8 @@ def tuning_study_report(result: dict, figure: str) -> list[str]:
     for name, robot in result["robots"].items():
         for method, e in robot["methods"].items():
             s = e["sensitivity"]
-            lines.append(f"| {name} | {METHOD_LABELS[method]} | {len(e['space'])} | {e['file_value']:.3f} "
-                         f"| {e['best_value']:.3f} | {_within(e)} | {s['change_median_size_pct']:.1f} "
+            lines.append(f"| {name} | {METHOD_LABELS[method]} | {len(e['space'])} | {objective_of(e, 'file'):.3f} "
+                         f"| {objective_of(e, 'best'):.3f} | {_within(e)} | {s['change_median_size_pct']:.1f} "
                          f"({s['change_max_pct']:+.1f}) | {e['best_summary']['reached']}/{e['tests']} |")
     lines += ["", f"![best score so far against trials]({figure})", ""]
     for name, robot in result["robots"].items():
@@ -575,7 +582,7 @@ def tuning_study_report(result: dict, figure: str) -> list[str]:
                 paper = ", ".join(f"{v:g}" for v in PAPER_TABLE_I[method][metric])
                 ours = ", ".join("—" if not math.isfinite(v) else fmt.format(v)
                                  for v in e["best_summary"][metric])
-                head = (f"| {METHOD_LABELS[method]} | {e['file_value']:.3f} | {e['best_value']:.3f} |" if k == 0
+                head = (f"| {METHOD_LABELS[method]} | {objective_of(e, 'file'):.3f} | {objective_of(e, 'best'):.3f} |" if k == 0
                         else "| | | |")
                 lines.append(f"{head} {_METRIC_LABELS[metric]} | {paper} | {ours} |")
         if {"ts", "fs"} <= set(fit):
@@ -604,7 +611,7 @@ def plot_tuning_study(result: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
     for ax, (title, ylabel, entries) in zip(axes[0], panels):
         for method, e in entries.items():
-            best = e["best_so_far"]
+            best = objective_of(e, "best_so_far")
             ax.plot(np.arange(1, len(best) + 1), best, color=METHOD_COLORS.get(method),
                     ls=METHOD_LINESTYLES.get(method, "-"), label=METHOD_LABELS[method])
         ax.set_yscale("log")
