@@ -1,7 +1,7 @@
 """Where the studies' tasks run: joblib's backends, with a progress bar on stderr.
 
 A task is a pure function of its arguments (runtime/studies/step_tasks.py: robot, method,
-run-time parameters, step test), so its result does not depend on where it ran. ``run_tasks``
+run-time parameters, step test), so its result does not depend on where it ran. An ``Executor``
 hands the tasks to joblib: in this process (``jobs=1``), in ``jobs`` local processes (joblib's
 loky backend, whose workers are reused from one call to the next), or, given a
 dask.distributed scheduler address, to that cluster's workers (joblib's dask backend). No
@@ -43,7 +43,8 @@ class Executor:
     def __init__(self, jobs: int = 1, dask_address: str | None = None):
         require_tune_extra("joblib", "tqdm", *(("distributed",) if dask_address is not None else ()))
         if jobs == 0 or jobs < -1:
-            raise ValueError(f"jobs must be a positive number of processes or -1 (every core), got {jobs}")
+            raise click.BadParameter(f"{jobs} is neither a number of processes nor -1 (every core)",
+                                     param_hint="'--jobs'")
         self.jobs, self.dask_address = jobs, dask_address
         self.client = None
 
@@ -97,9 +98,3 @@ class Executor:
                 results = tqdm(results, total=len(tasks), desc=bar, unit="task", leave=False)
             return list(results)
 
-
-def run_tasks(function: Callable, tasks: Iterable, jobs: int = 1, dask_address: str | None = None,
-              bar: str | None = None) -> list:
-    """One batch of tasks on a fresh ``Executor``."""
-    with Executor(jobs, dask_address) as executor:
-        return executor.map(function, tasks, bar)

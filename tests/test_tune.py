@@ -231,3 +231,13 @@ def test_tune_runs_its_trials_on_a_dask_cluster(cluster, tmp_path):
                          tmp_path)
     assert f"on dask cluster {cluster.scheduler_address} (2 worker threads)" in result.stderr
     assert data["trials"] == 2
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--storage", "not a url"], "Invalid value for '--storage': cannot open Optuna storage 'not a url'"),
+    (["--jobs", "0"], "Invalid value for '--jobs': 0 is neither a number of processes nor -1"),
+    (["--method", "xy"], "Invalid value for '--method'"),
+])
+def test_bad_tune_arguments_are_usage_errors(args, message):
+    result = CliRunner().invoke(cli, ["tune", "baxter", "--trials", "1", *args])
+    assert result.exit_code == 2 and message in result.output

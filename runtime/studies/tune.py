@@ -195,8 +195,13 @@ class Tuning:
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         # constant_liar: the trials of a batch, asked before any is told, spread out
         sampler = optuna.samplers.TPESampler(seed=seed, constant_liar=True)
-        self.study = optuna.create_study(storage=_prepare_storage(storage), study_name=self.study_name,
-                                         sampler=sampler, direction="minimize", load_if_exists=True)
+        from sqlalchemy.exc import SQLAlchemyError
+        try:
+            self.study = optuna.create_study(storage=_prepare_storage(storage), study_name=self.study_name,
+                                             sampler=sampler, direction="minimize", load_if_exists=True)
+        except (SQLAlchemyError, ValueError, OSError) as err:
+            raise click.BadParameter(f"cannot open Optuna storage {storage!r}: {err}",
+                                     param_hint="'--storage'") from None
         setup = {"robot_file": str(robot.path), "objective": objective, "duration_s": self.duration_s,
                  "tests_deg": [[list(t.start_deg), list(t.goal_deg)] for t in self.tests],
                  "space": self.space.describe()}
@@ -455,9 +460,9 @@ def tune_command(robot, method, trials, objective, storage, study_name, seed, jo
     """
     storage = storage or default_storage(robot)
     started = time.perf_counter()
-    tuning = Tuning(robot, method, objective, storage, study_name, seed, duration_s=duration)
-    earlier = len(tuning.completed())
     with Executor(jobs, dask_address) as executor:
+        tuning = Tuning(robot, method, objective, storage, study_name, seed, duration_s=duration)
+        earlier = len(tuning.completed())
         progress(f"[tune] {robot.name} {method}: {trials} trials on {executor.where}"
                  + (f", continuing {earlier} earlier ones" if earlier else ""))
         tuning.run(trials, executor)
