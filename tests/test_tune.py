@@ -241,3 +241,21 @@ def test_tune_runs_its_trials_on_a_dask_cluster(cluster, tmp_path):
 def test_bad_tune_arguments_are_usage_errors(args, message):
     result = CliRunner().invoke(cli, ["tune", "baxter", "--trials", "1", *args])
     assert result.exit_code == 2 and message in result.output
+
+
+def test_monte_carlo_sweep_in_local_processes_matches_this_process(tmp_path):
+    runs = {}
+    for jobs in ("1", "2"):
+        result = CliRunner().invoke(cli, ["robustness", "baxter", "--methods", "ct", "--monte-carlo", "2",
+                                          "--jobs", jobs, "--json", str(tmp_path / f"mc{jobs}.json")])
+        assert result.exit_code == 0, result.output
+        assert "| CT-MPC |" in result.stdout
+        runs[jobs] = (tmp_path / f"mc{jobs}.json").read_text()
+    assert runs["1"] == runs["2"]
+    data = json.loads(runs["1"])
+    assert len(data["models"]) == len(data["methods"]["ct"]) == 2
+    model = data["models"][0]
+    assert all(0.5 <= f <= 2.0 for f in model["mass_scale"] + model["inertia_scale"])
+    assert 0.0 <= model["payload_mass"][0] <= 2.0
+    nominal_kd = robot("baxter").kd
+    assert np.all(model["kd"] >= nominal_kd / 3 - 1e-12) and np.all(model["kd"] <= nominal_kd * 3 + 1e-12)

@@ -245,6 +245,9 @@ def robustness_command(robot, methods, input_bounds, json_file, plot_file, sampl
                        dask_address):
     """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII);
     or, with --monte-carlo, random controller models."""
+    if samples is not None and input_bounds is not None:
+        raise click.UsageError("--input-bounds changes the generated code, and the Monte Carlo tasks run "
+                               "the robot file's: set input_bounds in the file instead")
     robot = with_input_bounds(robot, input_bounds)
     if samples is not None:
         if plot_file:

@@ -39,7 +39,12 @@ class StepTask:
 
 def step_tasks(robot: Robot, method: str, tests: list[StepTest], duration_s: float,
                params: dict | None = None) -> list[StepTask]:
-    """One task per test, every one with the same parameters."""
+    """One task per test, every one with the same parameters. A task names its robot by its file,
+    so ``robot`` must be the robot as its file has it (not a ``with_mpc`` or ``with_changes``
+    copy: put a copy's run-time parameters in ``params``)."""
+    if robot.shape_variant:
+        raise ValueError(f"{robot.name}: a copy with other MPC settings or dt cannot be sent as a task "
+                         "(a task loads the robot file); change the file instead")
     params = {name: np.asarray(value, dtype=float).tolist() for name, value in (params or {}).items()}
     return [StepTask(str(robot.path), method, tuple(test.start.tolist()), tuple(test.goal.tolist()),
                      float(duration_s), params) for test in tests]
