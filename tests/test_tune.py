@@ -256,6 +256,5 @@ def test_monte_carlo_sweep_in_local_processes_matches_this_process(tmp_path):
     assert len(data["models"]) == len(data["methods"]["ct"]) == 2
     model = data["models"][0]
     assert all(0.5 <= f <= 2.0 for f in model["mass_scale"] + model["inertia_scale"])
-    assert 0.0 <= model["payload_mass"][0] <= 2.0
-    nominal_kd = robot("baxter").kd
-    assert np.all(model["kd"] >= nominal_kd / 3 - 1e-12) and np.all(model["kd"] <= nominal_kd * 3 + 1e-12)
+    assert 0.0 <= model["payload_kg"] <= 2.0 and model["payload_com_m"] == [0.0, 0.0, 0.1]
+    assert all(1 / 3 - 1e-12 <= f <= 3 + 1e-12 for f in model["kd_scale"])

@@ -177,6 +177,15 @@ def monte_carlo_models(robot: Robot, samples: int, seed: int = 0) -> list[dict]:
     return models
 
 
+def _model_json(robot: Robot, model: dict) -> dict:
+    """A sample's controller model for the JSON, quantities with their units in the keys."""
+    out = {"mass_scale": model["mass_scale"], "inertia_scale": model["inertia_scale"],
+           "payload_kg": model["payload_mass"][0], "payload_com_m": model["payload_com"]}
+    if "kd" in model:
+        out["kd_scale"] = np.asarray(model["kd"]) / np.where(robot.kd > 0, robot.kd, 1.0)
+    return out
+
+
 def run_monte_carlo(robot: Robot, methods, samples: int, executor: Executor, seed: int = 0,
                     tests=None, duration=None) -> dict:
     """Every method on the step tests with each sample's controller model, the plant nominal:
@@ -194,7 +203,7 @@ def run_monte_carlo(robot: Robot, methods, samples: int, executor: Executor, see
     result = {"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt,
               "duration_s": duration, "samples": samples, "seed": seed, "mass_inertia_factor_max": MC_SCALE,
               "kd_factor_max": KD_FACTOR, "stable_deg": STABLE_DEG, "stable_window_s": WINDOW_S,
-              "models": models, "methods": {}}
+              "models": [_model_json(robot, model) for model in models], "methods": {}}
     for m, method in enumerate(methods):
         rows = []
         for k in range(samples):
