@@ -565,7 +565,7 @@ def tuning_study_report(result: dict, figure: str) -> list[str]:
         flatter = all(ct["sensitivity"]["change_median_size_pct"]
                       <= entries[m]["sensitivity"]["change_median_size_pct"] for m in others)
         lines.append(f"- {name}: CT came within {result['near_best_pct']:g} % of its best after "
-                     f"{ct['trials_to_near_best']} trials ("
+                     f"{ct['trials_to_near_best']} trial(s) ("
                      + ", ".join(f"{METHOD_LABELS[m]} {entries[m]['trials_to_near_best']}" for m in others)
                      + f"): {'no more than' if fewer else 'more than'} "
                      f"{'the others' if len(others) > 1 else METHOD_LABELS[others[0]]}; its score moves by "
@@ -591,13 +591,16 @@ def tuning_study_report(result: dict, figure: str) -> list[str]:
                         else "| | | |")
                 lines.append(f"{head} {_METRIC_LABELS[metric]} | {paper} | {ours} |")
         if {"ts", "fs"} <= set(fit):
-            fs_os = fit["fs"]["best_summary"]["overshoot_pct"][0]
-            ts_os = fit["ts"]["best_summary"]["overshoot_pct"][0]
-            lines += ["", f"- Link 1 overshoot at the best fits: FS {fs_os:.1f} % (the paper 62.2 %), "
-                      f"TS {ts_os:.1f} % (the paper 0.6 %): "
-                      + ("weights exist that give FS the paper's large overshoot while TS keeps its small "
-                         "one." if fs_os >= 0.5 * 62.2 and ts_os <= 5.0 else
-                         "these searches found no weights reproducing FS's 62 % with TS near 0.6 %.")]
+            fs_os, ts_os = (fit[m]["best_summary"]["overshoot_pct"][0] for m in ("fs", "ts"))
+            paper_fs, paper_ts = (PAPER_TABLE_I[m]["overshoot_pct"][0] for m in ("fs", "ts"))
+            both = (abs(fs_os - paper_fs) <= TABLE_I_OVERSHOOT_SCALE_PCT
+                    and abs(ts_os - paper_ts) <= TABLE_I_OVERSHOOT_SCALE_PCT)
+            lines += ["", f"- Link 1 overshoot at the best fits: FS {fs_os:.1f} % (the paper {paper_fs:g} %), "
+                      f"TS {ts_os:.1f} % (the paper {paper_ts:g} %): "
+                      + (f"both within {TABLE_I_OVERSHOOT_SCALE_PCT:g} points of the paper, so weights of "
+                         "their own reproduce FS's large overshoot beside TS's small one." if both else
+                         f"not both within {TABLE_I_OVERSHOOT_SCALE_PCT:g} points of the paper: these "
+                         "searches found no weights reproducing FS's overshoot with TS's.")]
     return lines
 
 
