@@ -21,6 +21,15 @@ import click
 TUNE_EXTRA = ("optuna", "joblib", "distributed", "tqdm")
 
 
+def executor_options(command):
+    """--jobs and --dask, what every command that runs tasks takes (``Executor(jobs, dask)``)."""
+    command = click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
+                           help="Run the step tests on this dask.distributed scheduler "
+                                "(tcp://host:8786) instead, through joblib's dask backend.")(command)
+    return click.option("--jobs", type=int, default=1, show_default=True,
+                        help="Local processes running the step tests (-1: every core).")(command)
+
+
 class ParallelError(click.ClickException):
     """A backend that cannot run: a module of the 'tune' extra missing, a scheduler out of reach
     (one line; the command line exits with status 1)."""

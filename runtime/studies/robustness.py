@@ -27,7 +27,7 @@ import click
 import numpy as np
 
 from ..cli_types import progress
-from ..parallel import Executor
+from ..parallel import Executor, executor_options
 from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
@@ -246,14 +246,13 @@ def monte_carlo_table(result: dict) -> str:
 @click.option("--monte-carlo", "samples", type=click.IntRange(min=1), default=None, metavar="SAMPLES",
               help="Instead: this many random controller models (mass, inertia, Kd, payload).")
 @click.option("--seed", type=int, default=0, show_default=True, help="The Monte Carlo draws' seed.")
-@click.option("--jobs", type=int, default=1, show_default=True,
-              help="Monte Carlo: local processes running the step tests (-1: every core).")
-@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
-              help="Monte Carlo: run the step tests on this dask.distributed scheduler instead.")
+@executor_options
 def robustness_command(robot, methods, input_bounds, json_file, plot_file, samples, seed, jobs,
                        dask_address):
     """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII);
     or, with --monte-carlo, random controller models."""
+    if samples is None and (jobs != 1 or dask_address is not None):
+        raise click.UsageError("--jobs and --dask run the Monte Carlo sweep's tasks: add --monte-carlo SAMPLES")
     if samples is not None and input_bounds is not None:
         raise click.UsageError("--input-bounds changes the generated code, and the Monte Carlo tasks run "
                                "the robot file's: set input_bounds in the file instead")

@@ -45,7 +45,7 @@ from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import WEIGHT_NAMES, Robot, mpc_weights, tune_ranges
 
 from ..cli_types import POSITIVE, ROBOT, progress
-from ..parallel import Executor, require_tune_extra
+from ..parallel import Executor, executor_options, require_tune_extra
 from .metrics import METRIC_NAMES
 from .output import write_json
 from .step_tasks import StepTask, ensure_generated, run_step_task, step_tasks
@@ -438,10 +438,7 @@ def plot_best_so_far(curves: list[tuple[str, str, list[float]]], path: Path, yla
               help="Optuna RDB storage URL  [default: sqlite:///results/tune_<robot>.db]")
 @click.option("--study-name", default=None, help="[default: <robot>-<method>-<objective>]")
 @click.option("--seed", type=int, default=0, show_default=True, help="The TPE sampler's seed.")
-@click.option("--jobs", type=int, default=1, show_default=True,
-              help="Local processes running the step tests (-1: every core).")
-@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
-              help="Run the step tests on this dask.distributed scheduler (tcp://host:8786) instead.")
+@executor_options
 @click.option("--duration", type=POSITIVE, default=None,
               help="Simulated time per step test, s (default per robot, as `linmpc steps`).")
 @click.option("--apply", "apply_", is_flag=True,
@@ -645,10 +642,7 @@ def plot_tuning_study(result: dict, path: Path) -> None:
               help="Perturbed weight sets around each best.")
 @click.option("--robots", default=",".join(STUDY_ROBOTS), show_default=True, help="Comma-separated robots.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--jobs", type=int, default=1, show_default=True,
-              help="Local processes running the step tests (-1: every core).")
-@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
-              help="Run the step tests on this dask.distributed scheduler instead.")
+@executor_options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
               show_default=True, help="Folder for tune_study.md, .json and .png.")
 def tune_study_command(trials, fit_trials, sensitivity_samples, robots, seed, jobs, dask_address, out):
