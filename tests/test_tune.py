@@ -258,3 +258,18 @@ def test_monte_carlo_sweep_in_local_processes_matches_this_process(tmp_path):
     assert all(0.5 <= f <= 2.0 for f in model["mass_scale"] + model["inertia_scale"])
     assert 0.0 <= model["payload_kg"] <= 2.0 and model["payload_com_m"] == [0.0, 0.0, 0.1]
     assert all(1 / 3 - 1e-12 <= f <= 3 + 1e-12 for f in model["kd_scale"])
+
+
+def test_tune_study_writes_its_report_json_and_figure(tmp_path):
+    result = CliRunner().invoke(cli, ["tune-study", "--robots", "baxter", "--trials", "2",
+                                      "--sensitivity-samples", "1", "--fit-trials", "0", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert result.stdout.startswith("# Tuning study")
+    data = json.loads((tmp_path / "tune_study.json").read_text())
+    entries = data["robots"]["baxter"]["methods"]
+    assert set(entries) == {"ts", "fs", "ct"} and data["table_i_fit"] == {}
+    for e in entries.values():
+        assert e["trials"] == 2 and len(e["sensitivity"]["change_pct"]) == 1
+        assert e["best_score_s"] <= e["file_score_s"] and 1 <= e["trials_to_near_best"] <= 2
+    assert (tmp_path / "tune_study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| baxter | CT-MPC | 9 |" in (tmp_path / "tune_study.md").read_text()
