@@ -558,16 +558,20 @@ def tuning_study_report(result: dict, figure: str) -> list[str]:
             continue
         others = [m for m in entries if m != "ct"]
         ct = entries["ct"]
-        fewer = all(ct["trials_to_near_best"] <= entries[m]["trials_to_near_best"] for m in others)
+        slower = [METHOD_LABELS[m] for m in others
+                  if ct["trials_to_near_best"] > entries[m]["trials_to_near_best"]]
         flatter = all(ct["sensitivity"]["change_median_size_pct"]
                       <= entries[m]["sensitivity"]["change_median_size_pct"] for m in others)
+        kept = [METHOD_LABELS[m] for m, e in entries.items() if not e["improved"]]
         lines.append(f"- {name}: CT came within {result['near_best_pct']:g} % of its best after "
                      f"{ct['trials_to_near_best']} trial(s) ("
                      + ", ".join(f"{METHOD_LABELS[m]} {entries[m]['trials_to_near_best']}" for m in others)
-                     + f"): {'no more than' if fewer else 'more than'} "
-                     f"{'the others' if len(others) > 1 else METHOD_LABELS[others[0]]}; its score moves by "
+                     + "): " + (f"more than {' and '.join(slower)}" if slower else "no more than the others")
+                     + "; its score moves by "
                      f"{ct['sensitivity']['change_median_size_pct']:.1f} % (median) under the perturbations, "
-                     + ("the least" if flatter else "not the least") + " of the methods.")
+                     + ("the least" if flatter else "not the least") + " of the methods"
+                     + (f"; no trial improved on the file's weights for {', '.join(kept)}" if kept else "")
+                     + ".")
     fit = result.get("table_i_fit") or {}
     if fit:
         lines += ["", "### Fitting the paper's Table I (baxter)", "",
