@@ -223,15 +223,16 @@ def monte_carlo_table(result: dict) -> str:
              f"[1/{result['mass_inertia_factor_max']:g}, {result['mass_inertia_factor_max']:g}], each "
              f"Kd x[1/{result['kd_factor_max']:g}, {result['kd_factor_max']:g}] (log-uniform), a payload "
              "the plant does not carry; the plant nominal. Median (worst) over the samples of the mean "
-             "over links and tests.", "",
+             "over links and tests (—: the sample's arm did not rise or settle in some test).", "",
              "| method | stable | 90% rise (s) | ±5% settle (s) | overshoot (%) | largest error, last "
              f"{result['stable_window_s']:g} s (deg) |", "|---|---:|---:|---:|---:|---:|"]
     for method, rows in result["methods"].items():
         cells = [f"{sum(r['stable'] for r in rows)}/{len(rows)}"]
         for key, digits in (("rise_s", 3), ("settle_s", 3), ("overshoot_pct", 1), ("end_error_deg", 2)):
-            values = np.array([r[key] for r in rows], dtype=float)
-            worst = np.max(values) if np.all(np.isfinite(values)) else float("nan")
-            cells.append(f"{format_value(float(np.median(values)), digits)} ({format_value(worst, digits)})")
+            # a metric a sample does not have (never settled) ranks as the worst
+            values = np.nan_to_num(np.array([r[key] for r in rows], dtype=float), nan=np.inf)
+            cells.append(f"{format_value(float(np.median(values)), digits)} "
+                         f"({format_value(float(np.max(values)), digits)})")
         lines.append(f"| {METHOD_LABELS[method]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
