@@ -5,14 +5,14 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 ROBOT  ?= baxter
 
-.PHONY: install demo test generate bench clean
+.PHONY: install demo test generate bench tune clean
 
 install: $(STAMP)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,tune]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -20,6 +20,14 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# results/tune_study.{md,json,png}: is CT easier to tune? Every method of baxter, baxter7 and
+# nightcrawler tuned by Optuna with the same budget, the sensitivity around each best, and baxter's
+# weights fitted to the paper's Table I (~20 min on 2 cores at 100 trials; TRIALS=, JOBS=)
+TRIALS ?= 100
+JOBS   ?= 2
+tune: $(STAMP)
+	$(VENV)/bin/linmpc tune-study --trials $(TRIALS) --jobs $(JOBS) --out results
 
 # generated/$(ROBOT)/: the robot's controllers as a compiled C library (make generate ROBOT=nightcrawler
 # [METHODS=ct]: some methods only; NATIVE=1: compiled for this CPU only)
@@ -30,7 +38,7 @@ generate: $(STAMP)
 # and by the peers (OSQP Python, CasADi conic, CVXPY) on recorded closed-loop data (~15 min, 2 cores)
 BENCH_STAMP := $(VENV)/.bench-installed
 $(BENCH_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet -e '.[test,bench]'
+	$(PY) -m pip install --quiet -e '.[test,tune,bench]'
 	touch $(BENCH_STAMP)
 
 bench: $(BENCH_STAMP)
