@@ -288,3 +288,34 @@ def test_actuator_work_is_the_spring_and_damper_power_integrated():
     assert np.all(expected > 0.01)        # a 20 deg step moves every link with some joules
     still = run_closed_loop(controller("baxter", "ts"), Plant(r), test.start, test.start, 0.2)
     assert np.max(actuator_work(r.dt, still.qd[:-1], actuator_torque(r, still))) < 1e-9
+
+
+def test_actuator_work_equals_the_analytic_value_on_one_joint(tmp_path):
+    """A 1-DoF arm turning about the vertical (no gravity) under a constant qdes is a damped
+    oscillator, I qdd = Kp (qdes - q) - Kd qd = tau, so |tau qd| = |d(I qd^2 / 2)/dt|: from rest
+    the work is twice the kinetic energy at each peak of |qd|, summed. The peaks fall by
+    exp(-zeta pi / sqrt(1 - zeta^2)) a half period, so the work is I qd_1^2 / (1 - r^2) with
+    qd_1 = A wn exp(-zeta wn t_1), t_1 = atan2(sqrt(1 - zeta^2), zeta) / wd."""
+    from linmpc.runtime.synthetic_chain import write_chain
+    # lightly damped (zeta 0.11: about 20 oscillations in 3 s); dt 1 ms, so the sampled
+    # integral's error, O((wd dt)^2), is about 1e-4 (at the chain's 5 ms it is 2e-3)
+    r = linmpc.load_robot(write_chain(tmp_path, 1)).with_changes(kd=0.15, dt=0.001)
+    assert r.gravity(np.array([0.7]))[0] == 0.0
+    inertia = r.mass_matrix(np.zeros(1))[0, 0]
+    kp, kd = r.kp[0], r.kd[0]
+    wn = math.sqrt(kp / inertia)
+    zeta = kd / (2 * math.sqrt(kp * inertia))
+    root = math.sqrt(1 - zeta ** 2)
+    step_rad = 0.3
+    t1 = math.atan2(root, zeta) / (wn * root)
+    first_peak = step_rad * wn * math.exp(-zeta * wn * t1)
+    expected = inertia * first_peak ** 2 / (1 - math.exp(-2 * zeta * math.pi / root))
+
+    x, _ = r.equilibrium(np.zeros(1))
+    u = np.array([step_rad])
+    states = Plant(r).simulate(x, np.tile(u, (int(round(3.0 / r.dt)), 1)))[:-1]
+    qd, q = states[:, :1], states[:, 1:2]
+    torque = np.array([r.actuation.joint_torque(qj, qdj, np.zeros(0), u) for qj, qdj in zip(q, qd)])
+    work = actuator_work(r.dt, qd, torque)
+    assert expected > 1.0                     # joules: a real swing, not a rounding-sized one
+    np.testing.assert_allclose(work, [expected], rtol=5e-4)
