@@ -186,6 +186,27 @@ def generate_folder(robot, folder: Path) -> Path:
 BACKENDS = ("compiled", "python")
 
 
+def checked_step_arguments(robot, x, q_goal) -> tuple[np.ndarray, np.ndarray]:
+    """(x, q_goal) as arrays, the goal clamped onto the joint limits it is within tolerance of;
+    a ValueError names the entry that is misshapen, not finite, or a goal outside the limits."""
+    r = robot
+    x = np.asarray(x, dtype=float)
+    q_goal = np.asarray(q_goal, dtype=float)
+    if x.shape != (r.n_states,):
+        raise ValueError(f"state x must have shape ({r.n_states},), got {x.shape}")
+    if q_goal.shape != (r.n_joints,):
+        raise ValueError(f"q_goal must have shape ({r.n_joints},), got {q_goal.shape}")
+    for i in np.flatnonzero(~np.isfinite(x)):
+        raise ValueError(f"state x[{i}] ({r.state_entry_name(i)}) is {x[i]}")
+    for j in np.flatnonzero(~np.isfinite(q_goal)):
+        raise ValueError(f"q_goal[{j}] ({r.joint_names[j]}) is {q_goal[j]}")
+    problems = r.goal_problems(q_goal)
+    if problems:
+        raise ValueError(f"{'; '.join(problems)} (goals within {GOAL_TOLERANCE_RAD:g} rad of a "
+                         "limit are taken as on it)")
+    return x, r.clamp_goal(q_goal)
+
+
 class Controller:
     """``Controller(robot, method).step(x, q_goal)`` -> StepResult.
 
@@ -245,27 +266,9 @@ class Controller:
     def reset(self):
         self.backend.reset()
 
-    def _check(self, x, q_goal):
-        r = self.robot
-        x = np.asarray(x, dtype=float)
-        q_goal = np.asarray(q_goal, dtype=float)
-        if x.shape != (r.n_states,):
-            raise ValueError(f"state x must have shape ({r.n_states},), got {x.shape}")
-        if q_goal.shape != (r.n_joints,):
-            raise ValueError(f"q_goal must have shape ({r.n_joints},), got {q_goal.shape}")
-        for i in np.flatnonzero(~np.isfinite(x)):
-            raise ValueError(f"state x[{i}] ({r.state_entry_name(i)}) is {x[i]}")
-        for j in np.flatnonzero(~np.isfinite(q_goal)):
-            raise ValueError(f"q_goal[{j}] ({r.joint_names[j]}) is {q_goal[j]}")
-        problems = r.goal_problems(q_goal)
-        if problems:
-            raise ValueError(f"{'; '.join(problems)} (goals within {GOAL_TOLERANCE_RAD:g} rad of a "
-                             "limit are taken as on it)")
-        return x, r.clamp_goal(q_goal)
-
     def step(self, x, q_goal) -> StepResult:
         start = time.perf_counter()
-        x, q_goal = self._check(x, q_goal)
+        x, q_goal = checked_step_arguments(self.robot, x, q_goal)
         u, status, ok, iterations, compute = self.backend.step(x, q_goal)
         return StepResult(u=u, status=status, ok=ok, iterations=iterations,
                           time_s=time.perf_counter() - start, compute_s=compute)

@@ -28,7 +28,7 @@ import numpy as np
 from linmpc.codegen.methods import method_names
 from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 
-from ..controller import Controller
+from ..nmpc import BASELINES, controller_for
 from ..plant import Plant
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from linmpc.codegen.robot import Robot
@@ -127,7 +127,7 @@ def duration_for(robot: Robot) -> float:
     return DURATION_S.get(robot.name, DEFAULT_DURATION_S)
 
 
-def run_method(controller: Controller, plant: Plant, tests: list[StepTest], duration: float,
+def run_method(controller, plant: Plant, tests: list[StepTest], duration: float,
                progress: Callable[[str], None] | None = None) -> list[ClosedLoopRun]:
     runs = []
     for i, test in enumerate(tests):
@@ -183,7 +183,7 @@ def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Rob
     tests = tests if tests is not None else step_tests(robot)
     duration = duration if duration is not None else duration_for(robot)
     plant = Plant(plant_robot if plant_robot is not None else robot, real_limits=real_limits)
-    return {method: run_method(Controller(robot, method), plant, tests, duration, progress)
+    return {method: run_method(controller_for(robot, method), plant, tests, duration, progress)
             for method in methods}
 
 
@@ -251,6 +251,13 @@ def timing_table(results: list[tuple[str, dict]]) -> str:
                      f"{sum(s['reached'])}/{len(s['reached'])}"]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def baseline_note(summary: dict) -> str:
+    """What a baseline's row in the timing table is: a Python solve, not a real-time step."""
+    return (f"{summary['backend']} ({summary['solver']}) is the nonlinear MPC baseline, solved in Python: "
+            f"median {summary['step_time_ms']['median']:.0f} ms a step, not real-time; the upper "
+            "bound on control quality the linearizations are compared with.")
 
 
 def spring_torque(robot: Robot, run: ClosedLoopRun) -> np.ndarray:
@@ -395,8 +402,10 @@ def closed_loop_arguments(command):
              "measured state; 'torque' keeps Kp (qdes - q) - Kd qd in it at every stage of the "
              "horizon).")(command)
     command = click.option(
-        "--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
-        callback=lambda ctx, param, value: parse_methods(value, method_names()))(command)
+        "--methods", default="ts,fs,ct", show_default=True,
+        help="Comma-separated methods; 'nmpc' adds the nonlinear MPC baseline (TS's problem on the "
+             "nonlinear model, solved by IPOPT in Python: the upper bound on quality, not real-time).",
+        callback=lambda ctx, param, value: parse_methods(value, method_names() + list(BASELINES)))(command)
     return click.argument("robot", type=ROBOT)(command)
 
 
@@ -428,6 +437,9 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
                              robot.joint_names))
     click.echo("")
     click.echo(timing_table([(robot.name, result)]))
+    for method in methods:
+        if method in BASELINES:
+            click.echo(f"\n{baseline_note(result['methods'][method])}")
     if json_file:
         write_json(json_file, result)
         progress(f"wrote {json_file}")
