@@ -15,6 +15,7 @@ import numpy as np
 
 from .compiled import folder_fits
 from .generate_command import generate_robot
+from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.robot import load_robot
 from .studies import accuracy, payload
 from .studies.metrics import REACHED_DEG, WINDOW_S
@@ -28,6 +29,9 @@ from .studies.style import METHOD_LABELS
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 PAYLOAD_ROBOTS = ("baxter7", "nightcrawler")
 METHODS = ("ts", "fs", "ct")
+# The nonlinear MPC baseline's run, s: Fig. 4's step settles in under 0.2 s, and each of its
+# steps costs about 0.5 s of IPOPT (so 150 steps, not Table I's four tests of 300)
+NMPC_DURATION_S = 0.5
 # The robots whose generated C library is built up front when it does not fit (timed in the report);
 # a controller generates any other folder it needs itself.
 GENERATED_ROBOTS = ("baxter", "baxter7", "nightcrawler")
@@ -171,13 +175,49 @@ def _table(result: dict, robot) -> str:
     return metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()], robot.joint_names)
 
 
+def nmpc_section(robot, out: Path, progress=None, duration: float = NMPC_DURATION_S) -> list[str]:
+    """The nonlinear MPC baseline beside the linearized MPCs on the robot's first step test,
+    ``duration`` s (the baseline's solves take most of the demo's time otherwise):
+    ``steps_<robot>_nmpc.{json,png}`` and the report's lines."""
+    test = step_tests(robot)[0]
+    runs = run_steps(robot, [*METHODS, "nmpc"], [test], duration, progress=progress)
+    result = steps_result(robot, runs, [test])
+    name = f"steps_{robot.name}_nmpc"
+    write_json(out / f"{name}.json", result)
+    plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png",
+                   f"{robot.name}: the linearized MPCs and the nonlinear MPC ({test.note})")
+    s = result["methods"]["nmpc"]
+    gaps = []
+    for m in METHODS:
+        other = result["methods"][m]
+        gaps.append(f"{METHOD_LABELS[m]} {_mean(other['rise_s']) - _mean(s['rise_s']):+.3f} s rise, "
+                    f"{_mean(other['overshoot_pct']) - _mean(s['overshoot_pct']):+.1f} % overshoot, "
+                    f"{float(np.sum(other['work_j']) - np.sum(s['work_j'])):+.2f} J")
+    return [f"## Nonlinear MPC baseline ({robot.name})", "",
+            f"TS's problem (cost, horizon of {MpcSettings.from_robot(robot, 'ts').horizon} steps, hold, "
+            "input bounds) on the nonlinear model itself: multiple shooting with the plant's "
+            "zero-order-hold RK4, solved by IPOPT through CasADi's nlpsol in Python (backend "
+            f"`{s['backend']}`), warm-started from the shifted last solution; beside it the "
+            f"linearized MPCs on the same test ({test.note}, {duration:g} s). The baseline is the "
+            "upper bound on control quality, not a real-time controller: its median step took "
+            f"{s['step_time_ms']['median']:.0f} ms against the robot's {1e3 * robot.dt:.2f} ms period.", "",
+            _table(result, robot), "",
+            "Each linearization against the baseline (mean over links of rise and overshoot, "
+            "summed actuator work): " + "; ".join(gaps) + ".", "",
+            timing_table([(robot.name, result)]), "",
+            f"![{robot.name} nonlinear MPC]({name}.png)", ""]
+
+
 def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
              accuracy_robots=ACCURACY_ROBOTS, generated_robots=GENERATED_ROBOTS, tests=None,
-             duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS) -> Path:
+             duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS,
+             nmpc_duration: float | None = NMPC_DURATION_S) -> Path:
     """Every study into ``out``; returns the report's path. The defaults are `make demo`'s; the
     others make a smaller demo: ``accuracy_robots``, ``generated_robots`` (generated and compiled
     up front if their folder does not fit; any other controller generates its own on first use), the first ``tests`` step tests per
-    robot, ``duration`` s per test (None: the robot's own), the robustness sweep's scales."""
+    robot, ``duration`` s per test (None: the robot's own), the robustness sweep's scales, the
+    the nonlinear MPC baseline's run beside baxter's first step test (``nmpc_duration`` s; None:
+    none)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -265,6 +305,10 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
                "The MPC with the stage-wise torque bound |Kp (qdes_k - q_k) - Kd qd_k| <= the effort "
                f"limit (`input_bounds = \"torque\"`; goals reached: {reached(limited_bounded_result)}):", "",
                _table(limited_bounded_result, baxter), ""]
+
+    if nmpc_duration:
+        stamp("nonlinear MPC baseline: baxter, first step test")
+        report += nmpc_section(baxter, out, progress, nmpc_duration)
 
     stamp("robustness: baxter (Sec. VII, Fig. 5)")
     robust, robust_runs = run_robustness(baxter, METHODS, progress=progress, scales=inertia_scales,
