@@ -90,11 +90,12 @@ from .generate_command import generate_command  # noqa: E402
 from .longrun import longrun_command  # noqa: E402
 from .studies.commands import accuracy_command, jacobians_command  # noqa: E402
 from .studies.payload import payload_command  # noqa: E402
+from .studies.poses import poses_command  # noqa: E402
 from .studies.robustness import robustness_command  # noqa: E402
 from .studies.steps import steps_command  # noqa: E402
 
 for command in (accuracy_command, jacobians_command, steps_command, robustness_command,
-                payload_command, generate_command, bench_command, longrun_command):
+                payload_command, poses_command, generate_command, bench_command, longrun_command):
     cli.add_command(command)
 
 def main():
