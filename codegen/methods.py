@@ -14,13 +14,27 @@ import re
 METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 # name -> "module of codegen.linearization:class"
 BUILTIN = {"ts": "taylor_series:TaylorSeries", "fs": "fixed_state:FixedState",
-           "ct": "coupling_torque:CouplingTorque"}
+           "ct": "coupling_torque:CouplingTorque", "cartesian": "cartesian_position:CartesianPosition"}
+# Methods a robot generates only when its file asks, with a table [mpc.<method>] (their classes'
+# ``opt_in``; named here so that reading which a robot generates imports no CasADi)
+BUILTIN_OPT_IN = ("cartesian",)
 _registered: dict[str, type] = {}
 
 
 def method_names() -> list[str]:
     """Every known method's name: the built-in ones in the paper's order, then registered ones."""
     return list(BUILTIN) + [name for name in _registered if name not in BUILTIN]
+
+
+def methods_for(robot) -> list[str]:
+    """The methods a robot generates: every known one, less the opt-in ones whose [mpc.<method>]
+    table its file does not have."""
+    tables = robot.table.get("mpc", {})
+
+    def opt_in(name):
+        return name in BUILTIN_OPT_IN or getattr(_registered.get(name), "opt_in", False)
+
+    return [name for name in method_names() if not opt_in(name) or name in tables]
 
 
 def method_class(name: str) -> type:

@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from .linearization import Linearization, make_linearization
-from .methods import method_names
+from .methods import methods_for
 from .mpc_settings import MpcSettings
 from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
@@ -69,7 +69,7 @@ class _BlockCost:
     """The weights of one block, laid out over its states and inputs: CasADi columns of the
     run-time weights, structurally zero where the robot file's weight is zero."""
 
-    def __init__(self, robot, states: np.ndarray, inputs: np.ndarray, params: dict):
+    def __init__(self, robot, states: np.ndarray, inputs: np.ndarray, params: dict, output=None):
         n = robot.n_joints
         kind = type(params["weight_tracking"])
 
@@ -77,8 +77,15 @@ class _BlockCost:
             return params[f"weight_{name}"][int(joint)] if applies else kind(1, 1)
 
         self.stage = ca.vertcat(*[                   # diagonal weight on x_k, k = 1..N
-            entry("velocity", s, True) if s < n else entry("tracking", s % n, s < 2 * n)
+            entry("velocity", s, True) if s < n else entry("tracking", s % n, s < 2 * n and output is None)
             for s in states])
+        # the method's tracked output (Linearization.tracked_output) in place of the joint angles:
+        # ||C x_k - y||^2 weighted by weight_tracking[0], i.e. x' Q x - 2 x' C' w y, Q = w C'C
+        self.output = None
+        if output is not None:
+            c_mat, y = output
+            weight = params["weight_tracking"][0]
+            self.output = (weight * (c_mat.T @ c_mat), weight * (c_mat.T @ y), c_mat, y, weight)
         self.terminal = ca.vertcat(*[entry("terminal_velocity", s, s < n) for s in states])
         self.rate = params["weight_input_rate"][list(map(int, inputs % n))]   # on u_k - u_{k-1}
         is_angle = (states >= n) & (states < 2 * n)
@@ -153,11 +160,14 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     for k in range(1, horizon + 1):
         free = block.A @ free + block.c
         weight = stage + (extra_terminal if k == horizon else 0)
-        residual.append(weight * (free - target))
+        residual.append(weight * (free - target)
+                        + (cost.output[0] @ free - cost.output[1] if cost.output is not None else 0))
     kind = type(block.A)                                # SX, or MX for large problems
     # transposed and weighted powers once each, reused by every offset d
     transposed = [power.T for power in powers]
     weighted = [stage * power for power in powers]
+    if cost.output is not None:
+        weighted = [w + cost.output[0] @ power for w, power in zip(weighted, powers)]
     weighted_end = [extra_terminal * power for power in powers]
     hess = [[None] * horizon for _ in range(horizon)]
     for d in range(horizon):
@@ -192,12 +202,13 @@ def _condensed_cost(block, x0, target, cost, u_last, horizon, hold_last):
     return ca.triu(2 * upper), 2 * ca.vertcat(*blocked_grad)
 
 
-def _block_qp(robot, settings, block, x, goal, u_prev, params):
-    """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular."""
+def _block_qp(robot, settings, block, x, goal, u_prev, params, output=None):
+    """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular; ``output``: the
+    linearization's tracked output (C, y) over the block's states, None for the joint angles."""
     horizon, hold_last = settings.horizon, settings.hold_last
     ns, m = len(block.states), len(block.inputs)
     distinct = horizon - hold_last
-    cost = _BlockCost(robot, block.states, block.inputs, params)
+    cost = _BlockCost(robot, block.states, block.inputs, params, output)
     x0 = x[list(block.states)]
     kind = type(x)
     target = kind.zeros(ns)
@@ -234,6 +245,9 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params):
         weight = cost.stage + (cost.terminal if k == horizon - 1 else 0)
         err = xk - target
         objective += ca.dot(err, weight * err)
+        if cost.output is not None:
+            _, _, c_mat, y, w = cost.output
+            objective += w * ca.sumsqr(c_mat @ xk - y)
     for k in range(horizon):
         step = us[k] - (u_last if k == 0 else us[k - 1])
         objective += ca.dot(step, cost.rate * step)
@@ -265,7 +279,10 @@ def build_problem(robot, method: str, formulation: str | None = None,
     evaluated = evaluated if isinstance(evaluated, (list, tuple)) else [evaluated]
     blocks = [type(b)(evaluated[3 * i], evaluated[3 * i + 1], evaluated[3 * i + 2], b.states, b.inputs)
               for i, b in enumerate(lin.blocks)]
-    parts = [_block_qp(robot, settings, block, x, goal, u_prev, params) for block in blocks]
+    output = lin.tracked_output(x, goal, p[:lin.parameters.size])
+    if output is not None and len(blocks) != 1:
+        raise ValueError(f"method {method!r}: a tracked output needs one block over the whole state")
+    parts = [_block_qp(robot, settings, block, x, goal, u_prev, params, output) for block in blocks]
     # one pattern for all blocks, so one solver serves them in turn
     p_pattern, a_pattern = parts[0][0].sparsity(), parts[0][2].sparsity()
     for p_mat, _, a_mat, _, _ in parts[1:]:
@@ -316,5 +333,5 @@ def _stages(settings, n_states: int, n_inputs: int) -> tuple[tuple[int, int], ..
 
 
 def build_problems(robot, methods=None) -> list[QpProblem]:
-    """The QpProblems of these methods (default: every known one)."""
-    return [build_problem(robot, method) for method in methods or method_names()]
+    """The QpProblems of these methods (default: every one the robot generates)."""
+    return [build_problem(robot, method) for method in methods or methods_for(robot)]

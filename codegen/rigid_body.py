@@ -191,3 +191,18 @@ def coriolis_matrix(tree: RigidBodyTree, q, qd):
     """
     zero = ca.DM.zeros(tree.n)
     return 0.5 * ca.jacobian(rnea(tree, q, qd, zero, gravity=False), qd)
+
+
+def point_position(tree: RigidBodyTree, q, joint: int, offset):
+    """Base-frame position of a point fixed in joint ``joint``'s frame (0-based) at ``offset``:
+    the placements and joint rotations composed along the chain from the base."""
+    chain = []
+    while joint >= 0:
+        chain.append(joint)
+        joint = tree.parents[joint] - 1
+    rot, pos = ca.DM.eye(3), ca.DM.zeros(3)
+    for i in reversed(chain):
+        placement = tree.placements[i]
+        pos = pos + rot @ ca.DM(placement[:3, 3])
+        rot = rot @ ca.DM(placement[:3, :3]) @ _rotation(tree.axes[i], q[i])
+    return pos + rot @ ca.DM(np.asarray(offset, dtype=float))

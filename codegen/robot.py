@@ -78,7 +78,8 @@ def example_robot_data_dir() -> Path:
 FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters", "start", "mpc"),
              "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
 # [mpc] and its method tables: these settings, the weights table and a table per solver backend.
-MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "solver", "instances")
+MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "solver", "instances",
+                "end_effector")
 WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 
 

@@ -58,8 +58,8 @@ def default_folder(robot) -> Path:
     (``Robot.with_mpc``, another dt) gets a folder of its own, so the two never replace each other."""
     if not robot.shape_variant:
         return generated_dir() / robot.name
-    from linmpc.codegen.methods import method_names
-    return generated_dir() / f"{robot.name}.{shape_digest(code_shape(robot, method_names()))[:12]}"
+    from linmpc.codegen.methods import methods_for
+    return generated_dir() / f"{robot.name}.{shape_digest(code_shape(robot, methods_for(robot)))[:12]}"
 
 
 def regenerate_command(robot, folder: Path) -> str:

@@ -1,8 +1,9 @@
 """`make demo`: the paper's study, written to a results folder as a Markdown report, PNGs and JSON.
 
 Sections: model accuracy (Sec. V, Fig. 3) on the three paper robots, Baxter step tests (Sec. VI,
-Table I, Fig. 4), robustness (Sec. VII, Fig. 5), Nightcrawler (Sec. VIII-B, Fig. 8) and the
-7-DoF Baxter (Sec. VIII-A). Every comparison with the paper in the report is computed from the
+Table I, Fig. 4), the nonlinear MPC baseline beside them, robustness (Sec. VII, Fig. 5),
+Nightcrawler (Sec. VIII-B, Fig. 8), the 7-DoF Baxter (Sec. VIII-A) and its pose-to-pose moves
+(Figs. 6-7), the payload pick-up and the compute time. Every comparison with the paper in the report is computed from the
 measured data against the paper's published numbers (PAPER_TABLE_I) and statements.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ from .compiled import folder_fits
 from .generate_command import generate_robot
 from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.robot import load_robot
-from .studies import accuracy, payload
+from .studies import accuracy, payload, poses
 from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
@@ -211,7 +212,8 @@ def nmpc_section(robot, out: Path, progress=None, duration: float = NMPC_DURATIO
 def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
              accuracy_robots=ACCURACY_ROBOTS, generated_robots=GENERATED_ROBOTS, tests=None,
              duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS,
-             nmpc_duration: float | None = NMPC_DURATION_S) -> Path:
+             nmpc_duration: float | None = NMPC_DURATION_S,
+             poses_duration: float | None = poses.DURATION_S) -> Path:
     """Every study into ``out``; returns the report's path. The defaults are `make demo`'s; the
     others make a smaller demo: ``accuracy_robots``, ``generated_robots`` (generated and compiled
     up front if their folder does not fit; any other controller generates its own on first use), the first ``tests`` step tests per
@@ -343,6 +345,25 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
                               progress, tests, duration)
     report += ["## 7-DoF Baxter (Sec. VIII-A)", "", _table(b7_result, b7),
                "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
+
+    if poses_duration:
+        stamp("pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)")
+        result, series = poses.run_poses(b7, METHODS, poses_duration, progress)
+        write_json(out / "poses_baxter7.json", result)
+        poses.plot_poses(result, series, out / "poses_baxter7.png")
+        report += ["## Pose to pose (Sec. VIII-A, Figs. 6-7)", "",
+                   "Baxter's right gripper from rest at pose 1 to pose 2 and back, joint goals by "
+                   "inverse kinematics of the poses (position and orientation; damped least squares "
+                   "from the start pose), against the nonlinear plant, "
+                   f"{poses_duration:g} s a move. The paper's Fig. 6 shows its poses only as photographs; "
+                   "these are the gripper's poses at two configurations around the start pose, "
+                   "rounded (runtime/studies/poses.py says why). "
+                   + poses.poses_description(result), "",
+                   poses.poses_table(result), "",
+                   "The paper's Fig. 7 compares CT-MPC with the Cartesian-position MPC of its "
+                   "reference [2] on the position error only; joint-space MPC also drives the "
+                   "orientation error to zero, since the joint goal fixes the whole pose.", "",
+                   "![baxter7 pose to pose](poses_baxter7.png)", ""]
 
     if payload_robots:
         report += ["## Payload pick-up (future work)", "",

@@ -47,7 +47,7 @@ NATIVE_FLAGS = "-march=native"
 def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bool = False,
                    methods=None, native: bool = False):
     """Generate and build the robot's library (default problems: ``methods``, default every
-    method, as the robot file configures them); returns (folder, problems)."""
+    method the robot generates, as the robot file configures them); returns (folder, problems)."""
     from linmpc.codegen.generate import generate
     from linmpc.codegen.mpc import build_problems
 
@@ -68,10 +68,11 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
                    "~/.cache/linmpc/generated]")
 @click.option("--timing", is_flag=True,
               help="Also emit the linearization and discretization alone (as `linmpc bench` does).")
-@click.option("--methods", default=",".join(method_names()), show_default=True,
-              callback=lambda ctx, param, value: parse_methods(value, method_names()),
+@click.option("--methods", default=None,
+              callback=lambda ctx, param, value: value and parse_methods(value, method_names()),
               help="Comma-separated methods to generate (CT alone compiles in seconds where TS and "
-                   "FS take minutes, e.g. beyond 8 joints).")
+                   "FS take minutes, e.g. beyond 8 joints)  [default: every method the robot file "
+                   "generates: ts, fs, ct, and any opt-in method it has a [mpc.<method>] table for]")
 @click.option("--solver", type=click.Choice(list(BACKENDS)), default=None,
               help="Solve every method's QPs with this solver instead of the robot file's choice "
                    "(the folder then serves only a robot with that override, as `linmpc bench` "

@@ -12,10 +12,13 @@ from linmpc.runtime.studies.robustness import robustness_table
 # The small demo: baxter's accuracy only, no robot generated up front (the controllers generate what they need), the first step
 # test of each robot for 0.6 s, the robustness sweep at three scales and Kd x3.
 SMALL = dict(accuracy_robots=("baxter",), generated_robots=(), tests=1, duration=0.6,
-             inertia_scales=(0.25, 1.0, 2.0), payload_robots=("baxter",))
+             inertia_scales=(0.25, 1.0, 2.0), payload_robots=("baxter",), nmpc_duration=0.1,
+             poses_duration=0.3)
 SECTIONS = ["## Model accuracy (Sec. V, Fig. 3)", "## Baxter step tests (Sec. VI, Table I, Fig. 4)",
+            "## Nonlinear MPC baseline (baxter)",
             "## Robustness (Sec. VII, Fig. 5)", "## Nightcrawler (Sec. VIII-B, Fig. 8)",
-            "## 7-DoF Baxter (Sec. VIII-A)", "## Payload pick-up (future work)",
+            "## 7-DoF Baxter (Sec. VIII-A)", "## Pose to pose (Sec. VIII-A, Figs. 6-7)",
+            "## Payload pick-up (future work)",
             "## Compute time per control step"]
 # Keys that once named a quantity without its unit (or the joints two ways)
 UNITLESS_KEYS = {"dt", "duration", "horizon", "horizons", "joints", "input", "t", "q", "qd"}
@@ -46,8 +49,8 @@ def test_report_has_every_section_and_markdown_tables_only(demo):
             end = next((k for k, row in enumerate(lines[i:]) if not row.startswith("|")), len(lines) - i)
             assert all(row.count("|") == line.count("|") for row in lines[i:i + end]), line
     # accuracy (2), Table I and the paper comparison, effort-bounded, robustness, Nightcrawler,
-    # baxter7, compute time
-    assert tables == 12
+    # baxter7, compute time; the nonlinear MPC's metrics and timing, the poses' errors
+    assert tables == 15
     assert not any(re.match(r"(method|TS|FS|CT) +\S", line) for line in lines)
     # the paper comparison names its columns, not the JSON keys
     assert "| TS-MPC | 90% rise (s) | 0.11, 0.08, 0.07 |" in text
@@ -62,7 +65,8 @@ def test_report_links_every_figure_it_wrote(demo):
     assert {"accuracy_baxter.png", "accuracy_baxter_horizons.png", "steps_baxter.png",
             "steps_baxter_effort_bounded.png", "robustness_baxter.png",
             "robustness_baxter_metrics.png", "nightcrawler.png", "nightcrawler_plan.png",
-            "steps_baxter7.png", "payload_baxter.png"} == set(written)
+            "steps_baxter7.png", "payload_baxter.png", "steps_baxter_nmpc.png",
+            "poses_baxter7.png"} == set(written)
     for name in written:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / name).stat().st_size > 20_000
 

@@ -58,6 +58,7 @@ class Linearization(ABC):
     linestyle: str = "-"                  # on top of the colour, for grey print
     default_formulation: str = "condensed"
     timing_name: str = "state_space"      # the benchmark's name for its continuous model's Function
+    opt_in: bool = False                  # generated only for robots whose file has [mpc.<name>]
 
     def __init__(self, robot, squarings: int | None = None):
         self.robot = robot
@@ -79,6 +80,13 @@ class Linearization(ABC):
     @abstractmethod
     def build_blocks(self, model: ParametrizedModel, x0, u0) -> list[LinearBlock]:
         """The discrete blocks as CasADi expressions of the symbols x0, u0 and model.p."""
+
+    def tracked_output(self, x, goal, p):
+        """What the MPC's tracking weight acts on. None: the joint angles against the goal, one
+        weight per joint. Else (C, y), expressions of the measured state x, the goal and the
+        model parameters p: the stage cost tracks ||C x_k - y||^2, weighted by the first entry of
+        weight_tracking, in place of the joint angles."""
+        return None
 
     def continuous_affine(self, x, u):
         """(A, B, w) of the continuous affine model the method discretizes, at the robot's own

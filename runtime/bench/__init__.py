@@ -25,7 +25,7 @@ from typing import Callable
 import click
 import numpy as np
 
-from linmpc.codegen.methods import method_names
+from linmpc.codegen.methods import methods_for
 from linmpc.codegen.mpc import build_problem
 
 from ..compiled import GeneratedCodeError
@@ -43,7 +43,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                 peers_too: bool = True) -> list[dict]:
     from ..peers import high_accuracy_inputs
 
-    methods = list(methods or method_names())
+    methods = list(methods or methods_for(robot))
     folder = ensure_library(robot, parent, progress, methods)
     data = record(robot, folder, settings, progress, methods)
     cpu = bench_cpu(settings)
@@ -163,7 +163,7 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
     chain_rows = []
     if chain_sizes:
         for robot in chain_robots(chain_sizes, work / "robots"):
-            methods = [m for m in method_names()
+            methods = [m for m in methods_for(robot)
                        if m == "ct" or robot.n_joints <= settings.coupled_max_joints]
             progress(f"--- {robot.name}: {', '.join(methods)} ({time.perf_counter() - start:.0f} s so far)")
             try:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from linmpc.codegen.build import library_name
-from linmpc.codegen.methods import method_class, method_names
+from linmpc.codegen.methods import method_class, methods_for
 
 from ..compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from ..controller import StepResult
@@ -25,7 +25,7 @@ def ensure_library(robot, parent: Path, progress, methods=None, solver=None) -> 
     stale or short of a method. ``solver``: every method on that solver (``robot`` must then be
     the file's robot ``with_mpc(solver=solver)``, whose library it is)."""
     folder = parent / robot.name
-    methods = list(methods or method_names())
+    methods = list(methods or methods_for(robot))
     try:
         manifest = CompiledLibrary(robot, folder).manifest
         kinds = {method_class(m).timing_name for m in methods}
