@@ -16,6 +16,7 @@ import numpy as np
 
 from .compiled import folder_fits
 from .generate_command import generate_robot
+from linmpc.codegen.methods import methods_for
 from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.robot import load_robot
 from .studies import accuracy, payload, poses
@@ -348,7 +349,7 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
 
     if poses_duration:
         stamp("pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)")
-        result, series = poses.run_poses(b7, METHODS, poses_duration, progress)
+        result, series = poses.run_poses(b7, methods_for(b7), poses_duration, progress)
         write_json(out / "poses_baxter7.json", result)
         poses.plot_poses(result, series, out / "poses_baxter7.png")
         report += ["## Pose to pose (Sec. VIII-A, Figs. 6-7)", "",
@@ -360,9 +361,14 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
                    "rounded (runtime/studies/poses.py says why). "
                    + poses.poses_description(result), "",
                    poses.poses_table(result), "",
-                   "The paper's Fig. 7 compares CT-MPC with the Cartesian-position MPC of its "
-                   "reference [2] on the position error only; joint-space MPC also drives the "
-                   "orientation error to zero, since the joint goal fixes the whole pose.", "",
+                   "Cartesian-MPC is the Cartesian-position MPC of the paper's reference [2], "
+                   "which its Fig. 7 compares with CT-MPC: FS's model, its cost on the gripper's "
+                   "position only (linearized by the position Jacobian at the measured state), the "
+                   "arm's other freedoms left to the velocity and input-rate weights. It brings the "
+                   "position to the goal and leaves the orientation where the move takes it; the "
+                   "joint-space MPCs (TS, FS, CT) drive both to zero, since the joint goal fixes "
+                   "the whole pose, which is the paper's point that CT \"has the potential\" to "
+                   "control orientation.", "",
                    "![baxter7 pose to pose](poses_baxter7.png)", ""]
 
     if payload_robots:

@@ -2,7 +2,8 @@
 
 The paper moved Baxter's right arm between two end-effector poses (its Fig. 6, shown only as
 photographs) and plotted the gripper's distance from the goal position against time (Fig. 7),
-for CT-MPC and the Cartesian-position MPC of its reference [2]. Here every method moves the arm
+for CT-MPC and the Cartesian-position MPC of its reference [2] (here the method ``cartesian``,
+codegen/linearization/cartesian_position.py). Here every method moves the arm
 from rest at pose 1 to pose 2 and back, against the nonlinear plant; the joint goals come from
 inverse kinematics of the poses (position and orientation, damped least squares from the
 robot's start configuration, Pinocchio's frame Jacobian), checked by forward kinematics.
@@ -240,8 +241,10 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
 
 @click.command("poses")
 @click.argument("robot", type=ROBOT)
-@click.option("--methods", default="ts,fs,ct", show_default=True,
-              help="Comma-separated methods ('nmpc': the nonlinear MPC baseline, about 0.5 s a step).",
+@click.option("--methods", default="ts,fs,ct,cartesian", show_default=True,
+              help="Comma-separated methods: 'cartesian' is the Cartesian-position MPC of the "
+                   "paper's reference [2] (robots whose file has [mpc.cartesian]); 'nmpc' the "
+                   "nonlinear MPC baseline (seconds a step at 7 DoF).",
               callback=lambda ctx, param, value: parse_methods(value, method_names() + list(BASELINES)))
 @click.option("--duration", type=POSITIVE, default=DURATION_S, show_default=True,
               help="Simulated time per move, s.")
