@@ -100,3 +100,11 @@ def test_it_brings_the_position_to_the_goal_and_leaves_the_orientation():
         x = plant.step(x, step.u)
     position, orientation = poses.pose_errors(poses.frame_placement(rob, frame, x[7:14]), goal)
     assert position < 1e-3 and orientation > np.deg2rad(10)
+
+
+def test_a_method_the_robot_does_not_generate_is_a_usage_error():
+    from click.testing import CliRunner
+    from linmpc.runtime.cli import cli
+    result = CliRunner().invoke(cli, ["steps", "baxter", "--methods", "cartesian"])
+    assert result.exit_code == 2
+    assert "baxter does not generate cartesian" in result.output and "[mpc.<method>]" in result.output

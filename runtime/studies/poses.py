@@ -32,7 +32,7 @@ from linmpc.codegen.robot import Robot
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from ..nmpc import BASELINES
 from .output import write_json
-from .steps import StepTest, run_steps
+from .steps import StepTest, check_methods_available, run_steps
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 
 
@@ -255,6 +255,7 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
                    "against time, pose 1 -> 2 and 2 -> 1.")
 def poses_command(robot, methods, duration, json_file, plot_file):
     """Pose to pose (Sec. VIII-A, Figs. 6-7): the gripper between two poses, joint goals by IK."""
+    check_methods_available(robot, methods)
     result, series = run_poses(robot, methods, duration, progress)
     click.echo(poses_description(result))
     click.echo("")

@@ -23,7 +23,7 @@ from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
 from .output import write_json
-from .steps import (closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
+from .steps import (check_methods_available, closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
                     steps_result, with_input_bounds)
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 
@@ -156,6 +156,7 @@ def plot_robustness(robot: Robot, result: dict, all_runs: dict, path: Path) -> P
                    "as *_metrics.png.")
 def robustness_command(robot, methods, input_bounds, json_file, plot_file):
     """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII)."""
+    check_methods_available(robot, methods)
     robot = with_input_bounds(robot, input_bounds)
     result, all_runs = run_robustness(robot, methods, progress=progress)
     click.echo(robustness_table(result))

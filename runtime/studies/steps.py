@@ -25,7 +25,7 @@ from typing import Callable
 import click
 import numpy as np
 
-from linmpc.codegen.methods import method_names
+from linmpc.codegen.methods import method_names, methods_for
 from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 
 from ..nmpc import BASELINES, controller_for
@@ -393,6 +393,17 @@ def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: P
 
 # --- command -----------------------------------------------------------------------------------
 
+def check_methods_available(robot: Robot, methods) -> None:
+    """A usage error naming a method the robot does not generate (an opt-in one its file has no
+    [mpc.<method>] table for)."""
+    available = methods_for(robot) + list(BASELINES)
+    missing = [m for m in methods if m not in available]
+    if missing:
+        raise click.UsageError(f"{robot.name} does not generate {', '.join(missing)} (an opt-in "
+                               f"method needs a [mpc.<method>] table in the robot file); it has "
+                               f"{', '.join(available)}")
+
+
 def closed_loop_arguments(command):
     """ROBOT, --methods and --input-bounds: what every closed-loop study command takes."""
     command = click.option(
@@ -427,6 +438,7 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
     Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
     over the last 0.2 s of the test) or its solver fails on more than 1 % of the steps.
     """
+    check_methods_available(robot, methods)
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
     runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits)
