@@ -1,7 +1,7 @@
 """The nonlinear MPC baseline: TS's problem (cost, horizon, hold, input bounds) on the nonlinear
 model itself, solved by IPOPT through CasADi's nlpsol. The upper bound on control quality that
-the linearizations are measured against, not a real-time controller: a step takes tens to
-hundreds of milliseconds, and it runs in Python, not in the generated C.
+the linearizations are measured against, not a real-time controller: a step takes hundreds of
+milliseconds (baxter: 0.3-0.5 s), and it runs in Python, not in the generated C.
 
 The prediction is multiple shooting: x_{k+1} = F(x_k, u_k), F the same zero-order-hold RK4 as the
 plant (``Plant``: the input held over the control period, ``Robot.rk4_substeps`` steps), on the
@@ -9,8 +9,9 @@ robot's symbolic dynamics (the Functions the linearizations are built from). The
 bounds and the move blocking are codegen/mpc.py's, with TS's settings from the robot file
 (``[mpc]`` and ``[mpc.ts]``): the same weights per joint, the same per-step bounds on the inputs
 and, with ``input_bounds = "torque"``, the same stage torque rows. Each solve starts from the
-last solution shifted one stage on (the inputs and predicted states; IPOPT restarts its
-barrier), the first from the input that holds the arm at rest and the measured state.
+last solution shifted one stage on (the inputs, predicted states and multipliers, IPOPT's
+barrier started small), the first, and the one after a failed solve, cold from the input that
+holds the arm at rest and the measured state.
 
 Every output names it by its backend, ``casadi-ipopt``: it is a baseline beside the compiled
 methods, never a stand-in for one.
@@ -33,6 +34,10 @@ from .controller import StepResult, checked_step_arguments
 SETTINGS_OF = "ts"
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
                  "ipopt.tol": 1e-8, "ipopt.max_iter": 200}
+# Warm starts: the shifted primal and dual solution, the barrier started small and the guess
+# kept where it is (on baxter's Fig. 4 step: 3 iterations a step instead of 6, the same inputs)
+WARM_START_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+                      "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9}
 
 
 def rk4_step(robot) -> ca.Function:
@@ -115,7 +120,10 @@ class NonlinearMpc:
             ca.vertcat(ca.repmat(lower, distinct, 1), -unbounded),
             ca.vertcat(ca.repmat(upper, distinct, 1), unbounded), g_lower, g_upper])
         nlp = {"x": w, "p": ca.vertcat(x0, goal, u_last), "f": objective, "g": g}
-        self.solver = ca.nlpsol("nmpc", "ipopt", nlp, IPOPT_OPTIONS)
+        # the constraint rows stage by stage: the defects, then any torque rows
+        self._row_blocks = [(0, ns)] + ([(defects.numel(), m)] if settings.input_bounds == "torque" else [])
+        self.cold_solver = ca.nlpsol("nmpc_cold", "ipopt", nlp, IPOPT_OPTIONS)
+        self.warm_solver = ca.nlpsol("nmpc", "ipopt", nlp, {**IPOPT_OPTIONS, **WARM_START_OPTIONS})
         self.reset()
 
     @property
@@ -124,15 +132,26 @@ class NonlinearMpc:
 
     def reset(self):
         self.u_applied: np.ndarray | None = None
-        self._guess: np.ndarray | None = None
+        self._guess: dict | None = None     # the next solve's warm start (x0, lam_x0, lam_g0)
 
-    def _shifted(self, w: np.ndarray) -> np.ndarray:
-        """The solution one stage on: each distinct input and predicted state takes the next
-        one's value, the last repeats."""
+    def _shifted(self, solution) -> dict:
+        """The solution one stage on: each distinct input, predicted state and their multipliers
+        take the next stage's value, the last repeats."""
         m, ns = self.robot.n_inputs, self.robot.n_states
-        v = w[:self.n_inputs_total].reshape(-1, m)
-        xs = w[self.n_inputs_total:].reshape(-1, ns)
-        return np.concatenate([np.vstack([v[1:], v[-1:]]).ravel(), np.vstack([xs[1:], xs[-1:]]).ravel()])
+        split = self.n_inputs_total
+
+        def shift(values, width):
+            stages = values.reshape(-1, width)
+            return np.vstack([stages[1:], stages[-1:]]).ravel()
+
+        def shift_variables(w):
+            return np.concatenate([shift(w[:split], m), shift(w[split:], ns)])
+
+        lam_g = np.array(solution["lam_g"], dtype=float).ravel()
+        rows = [shift(lam_g[offset:offset + width * self.horizon], width) for offset, width in self._row_blocks]
+        return {"x0": shift_variables(np.array(solution["x"], dtype=float).ravel()),
+                "lam_x0": shift_variables(np.array(solution["lam_x"], dtype=float).ravel()),
+                "lam_g0": np.concatenate(rows)}
 
     def step(self, x, q_goal) -> StepResult:
         start = time.perf_counter()
@@ -141,21 +160,24 @@ class NonlinearMpc:
         n = r.n_joints
         if self.u_applied is None:
             self.u_applied = r.equilibrium(x[n:2 * n])[1]
-        if self._guess is None:
+        if self._guess is None:             # cold: the rest input and the measured state throughout
             distinct = self.n_inputs_total // r.n_inputs
-            self._guess = np.concatenate([np.tile(self.u_applied, distinct), np.tile(x, self.horizon)])
+            solver, guess = self.cold_solver, {"x0": np.concatenate([np.tile(self.u_applied, distinct),
+                                                                      np.tile(x, self.horizon)])}
+        else:
+            solver, guess = self.warm_solver, self._guess
         lbx, ubx, lbg, ubg = self._bounds(x)
         solve_start = time.perf_counter()
-        solution = self.solver(x0=self._guess, p=np.concatenate([x, q_goal, self.u_applied]),
-                               lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        solution = solver(**guess, p=np.concatenate([x, q_goal, self.u_applied]),
+                          lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         compute = time.perf_counter() - solve_start
-        stats = self.solver.stats()
+        stats = solver.stats()
         w = np.array(solution["x"], dtype=float).ravel()
         ok = bool(stats["success"]) and np.all(np.isfinite(w))
         if ok:
             self.u_applied = w[:r.n_inputs].copy()
-            self._guess = self._shifted(w)
-        else:                                    # hold the last input; start the next solve afresh
+            self._guess = self._shifted(solution)
+        else:                                    # hold the last input; start the next solve cold
             self._guess = None
         status = "solved" if ok else f"ipopt: {stats['return_status']}"
         return StepResult(u=self.u_applied.copy(), status=status, ok=ok,
