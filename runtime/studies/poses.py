@@ -239,12 +239,12 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
     plt.close(fig)
 
 
-@click.command("poses")
+@click.command("poses", short_help="Pose to pose: the gripper between two poses, joint goals by IK.")
 @click.argument("robot", type=ROBOT)
 @click.option("--methods", default="ts,fs,ct,cartesian", show_default=True,
               help="Comma-separated methods: 'cartesian' is the Cartesian-position MPC of the "
                    "paper's reference [2] (robots whose file has [mpc.cartesian]); 'nmpc' the "
-                   "nonlinear MPC baseline (seconds a step at 7 DoF).",
+                   "nonlinear MPC baseline (not real-time: 0.3-0.5 s a step at 3 DoF, more at 7).",
               callback=lambda ctx, param, value: parse_methods(value, method_names() + list(BASELINES)))
 @click.option("--duration", type=POSITIVE, default=DURATION_S, show_default=True,
               help="Simulated time per move, s.")
