@@ -14,16 +14,17 @@ import re
 METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 # name -> "module of codegen.linearization:class"
 BUILTIN = {"ts": "taylor_series:TaylorSeries", "fs": "fixed_state:FixedState",
-           "ct": "coupling_torque:CouplingTorque", "cartesian": "cartesian_position:CartesianPosition"}
-# Methods a robot generates only when its file asks, with a table [mpc.<method>] (their classes'
-# ``opt_in``; named here so that reading which a robot generates imports no CasADi)
-BUILTIN_OPT_IN = ("cartesian",)
+           "ct": "coupling_torque:CouplingTorque"}
+# Built-in methods a robot generates only when its file asks, with a table [mpc.<method>] (their
+# classes' ``opt_in``; named apart so that reading which a robot generates imports no CasADi)
+BUILTIN_OPT_IN = {"cartesian": "cartesian_position:CartesianPosition"}
 _registered: dict[str, type] = {}
 
 
 def method_names() -> list[str]:
-    """Every known method's name: the built-in ones in the paper's order, then registered ones."""
-    return list(BUILTIN) + [name for name in _registered if name not in BUILTIN]
+    """Every known method's name: the paper's in its order, the opt-in built-in ones, then
+    registered ones."""
+    return list(BUILTIN) + list(BUILTIN_OPT_IN) + [name for name in _registered if name not in BUILTIN]
 
 
 def methods_for(robot) -> list[str]:
@@ -40,11 +41,12 @@ def methods_for(robot) -> list[str]:
 def method_class(name: str) -> type:
     if name in _registered:
         return _registered[name]
-    if name not in BUILTIN:
+    builtin = {**BUILTIN, **BUILTIN_OPT_IN}
+    if name not in builtin:
         from .solvers.base import close_match
         raise ValueError(f"unknown linearization method {name!r}{close_match(name, method_names())}; "
                          f"known: {', '.join(method_names())}")
-    module, cls = BUILTIN[name].split(":")
+    module, cls = builtin[name].split(":")
     return getattr(importlib.import_module(f"{__package__}.linearization.{module}"), cls)
 
 
@@ -52,7 +54,7 @@ def register(cls: type) -> type:
     """Make a ``Linearization`` subclass known by its ``name`` (usable as a class decorator)."""
     if not METHOD_PATTERN.match(cls.name or ""):
         raise ValueError(f"method name {cls.name!r} must match {METHOD_PATTERN.pattern}")
-    if cls.name in BUILTIN:
+    if cls.name in BUILTIN or cls.name in BUILTIN_OPT_IN:
         raise ValueError(f"method {cls.name!r} is built in")
     _registered[cls.name] = cls
     return cls

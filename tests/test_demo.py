@@ -84,7 +84,7 @@ def test_every_json_key_carries_its_unit(demo):
                 yield from keys(item)
 
     files = sorted(out.glob("*.json"))
-    assert len(files) == 9
+    assert len(files) == 11      # with the nonlinear MPC baseline's and the poses' 
     for path in files:
         found = set(keys(json.loads(path.read_text())))
         assert not found & UNITLESS_KEYS, (path.name, found & UNITLESS_KEYS)

@@ -153,7 +153,8 @@ def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None
     tests = [StepTest(tuple(np.rad2deg(goals[a])), tuple(np.rad2deg(goals[b])),
                       f"{poses[a]['name']} -> {poses[b]['name']}") for a, b in moves]
     runs = run_steps(robot, methods, tests, duration, progress=progress)
-    result = {"robot": robot.name, "frame": frame, "dt_s": robot.dt, "duration_s": duration,
+    result = {"robot": robot.name, "joint_names": robot.joint_names, "frame": frame, "dt_s": robot.dt,
+              "duration_s": duration,
               "within_m": WITHIN_M, "poses": poses, "moves": []}
     series = {}
     for index, (a, b) in enumerate(moves):
