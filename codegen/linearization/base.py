@@ -59,6 +59,7 @@ class Linearization(ABC):
     default_formulation: str = "condensed"
     timing_name: str = "state_space"      # the benchmark's name for its continuous model's Function
     opt_in: bool = False                  # generated only for robots whose file has [mpc.<name>]
+    prediction_model_of: str | None = None  # predicts with this method's model (a cost variant)
 
     def __init__(self, robot, squarings: int | None = None):
         self.robot = robot

@@ -30,6 +30,7 @@ class CartesianPosition(FixedState):
     description = "fixed state, the cost on the end effector's position only (the paper's ref. [2])"
     label, color, linestyle = "Cartesian", "tab:red", (0, (3, 1, 1, 1))
     opt_in = True
+    prediction_model_of = "fs"
 
     def __init__(self, robot, squarings: int | None = None):
         settings, _, _ = mpc_tables(robot.path, robot.table, self.name)

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from linmpc.codegen.linearization import Linearization, make_linearization
-from linmpc.codegen.methods import methods_for
+from linmpc.codegen.methods import method_class, methods_for
 
 from ..plant import Plant
 from linmpc.codegen.robot import Robot
@@ -152,7 +152,8 @@ def run_accuracy_study(robot: Robot, horizon: int = PAPER_HORIZON, dt: float | N
     x_true = plant.simulate(x0, np.tile(u, (sweep_steps, 1)))
 
     predictions, errors, sweep = {}, {}, {h: {} for h in sweep_horizons}
-    for method in methods_for(robot):
+    # a method that predicts with another's model (the Cartesian MPC: FS's) adds no row of its own
+    for method in [m for m in methods_for(robot) if method_class(m).prediction_model_of is None]:
         progress(f"{robot.name}: {method.upper()} predictions, {count} horizons of {horizon} steps "
                  f"and the sweep over {', '.join(map(str, sweep_horizons))} steps")
         linearization = make_linearization(robot, method)
