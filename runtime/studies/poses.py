@@ -245,7 +245,7 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
 @click.option("--methods", default="ts,fs,ct,cartesian", show_default=True,
               help="Comma-separated methods: 'cartesian' is the Cartesian-position MPC of the "
                    "paper's reference [2] (robots whose file has [mpc.cartesian]); 'nmpc' the "
-                   "nonlinear MPC baseline (not real-time: 0.3-0.5 s a step at 3 DoF, more at 7).",
+                   "nonlinear MPC baseline (not real-time: 0.3-1 s a step at 3 DoF, more at 7).",
               callback=lambda ctx, param, value: parse_methods(value, method_names() + list(BASELINES)))
 @click.option("--duration", type=POSITIVE, default=DURATION_S, show_default=True,
               help="Simulated time per move, s.")
