@@ -36,7 +36,7 @@ import numpy as np
 from .build import library_name
 from .compiled_kernel import compiled_kernel
 from .linearization import Linearization, make_linearization
-from .methods import method_names
+from .methods import methods_for
 from .mpc_settings import MpcSettings
 from .parameters import mpc_parameters
 from .qp_problem import QpProblem, reference_point
@@ -71,7 +71,7 @@ class _BlockCost:
     """The weights of one block, laid out over its states and inputs: CasADi columns of the
     run-time weights, structurally zero where the robot file's weight is zero."""
 
-    def __init__(self, robot, states: np.ndarray, inputs: np.ndarray, params: dict):
+    def __init__(self, robot, states: np.ndarray, inputs: np.ndarray, params: dict, output=None):
         n = robot.n_joints
         kind = type(params["weight_tracking"])
 
@@ -79,8 +79,19 @@ class _BlockCost:
             return params[f"weight_{name}"][int(joint)] if applies else kind(1, 1)
 
         self.stage = ca.vertcat(*[                   # diagonal weight on x_k, k = 1..N
-            entry("velocity", s, True) if s < n else entry("tracking", s % n, s < 2 * n)
+            entry("velocity", s, True) if s < n else entry("tracking", s % n, s < 2 * n and output is None)
             for s in states])
+        # the method's tracked output (Linearization.tracked_output) in place of the joint angles:
+        # ||C x_k - y||^2 weighted by weight_tracking[0], i.e. x' Q x - 2 x' C' w y, Q = w C'C
+        self.output = None
+        ns = len(states)
+        # its stage term x'Qx - 2x'g (Q = w C'C, g = w C'y), structurally zero without one
+        self.output_weight, self.output_target = kind(ns, ns), kind(ns, 1)
+        if output is not None:
+            c_mat, y = output
+            weight = params["weight_tracking"][0]
+            self.output = (c_mat, y, weight)
+            self.output_weight, self.output_target = weight * (c_mat.T @ c_mat), weight * (c_mat.T @ y)
         self.terminal = ca.vertcat(*[entry("terminal_velocity", s, s < n) for s in states])
         self.rate = params["weight_input_rate"][list(map(int, inputs % n))]   # on u_k - u_{k-1}
         is_angle = (states >= n) & (states < 2 * n)
@@ -136,10 +147,13 @@ def _blocked_inputs(horizon: int, hold_last: int, v, m: int):
     return [v[m * min(k, distinct - 1): m * min(k, distinct - 1) + m] for k in range(horizon)]
 
 
-def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, rate, u_last, horizon, hold_last):
+def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, output_weight, output_target, rate,
+                    u_last, horizon, hold_last):
     """OSQP's (P, q) of the cost over the distinct inputs, states eliminated by the prediction
     x_{k+1} = a x_k + b u_k + c, with the diagonal weights ``stage`` on x_k - target (k = 1..N),
-    ``extra_terminal`` on x_N - target besides and ``rate`` on u_k - u_{k-1}.
+    ``extra_terminal`` on x_N - target besides, a tracked output's x_k'Qx_k - 2x_k'g
+    (``output_weight`` Q, ``output_target`` g; structurally zero without one) and ``rate`` on
+    u_k - u_{k-1}.
 
     x_k = s_k + sum_{j<k} L_{k-1-j} u_j with L_l = A^l B and s_k the free response. The Hessian
     blocks H_ij = sum_{k>j} L_{k-1-i}' W_k L_{k-1-j} (i <= j) depend on d = j - i and on how many
@@ -156,11 +170,11 @@ def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, rate, u_last, ho
     for k in range(1, horizon + 1):
         free = a @ free + c
         weight = stage + (extra_terminal if k == horizon else 0)
-        residual.append(weight * (free - target))
+        residual.append(weight * (free - target) + output_weight @ free - output_target)
     kind = type(a)                                      # SX, or MX for large problems
     # transposed and weighted powers once each, reused by every offset d
     transposed = [power.T for power in powers]
-    weighted = [stage * power for power in powers]
+    weighted = [stage * power + output_weight @ power for power in powers]
     weighted_end = [extra_terminal * power for power in powers]
     hess = [[None] * horizon for _ in range(horizon)]
     for d in range(horizon):
@@ -194,13 +208,16 @@ def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, rate, u_last, ho
     return ca.triu(2 * upper), 2 * ca.vertcat(*blocked_grad)
 
 
-CONDENSING_INPUTS = ("A", "B", "c", "x0", "target", "stage", "terminal", "rate", "u_last")
+CONDENSING_INPUTS = ("A", "B", "c", "x0", "target", "stage", "terminal", "output_weight",
+                     "output_target", "rate", "u_last")
+# inputs whose structural zeros shape the kernel (the others are dense)
+SPARSE_CONDENSING_INPUTS = ("stage", "terminal", "output_weight", "output_target", "rate")
 
 
 def _condensing_kernel(prefix: str, arguments, horizon: int, hold_last: int) -> ca.Function:
     """``_condensed_cost`` for arguments of these shapes (the weights' structural zeros kept) as a
     compiled kernel: loops of matrix products in a file of their own, compiled at -O3."""
-    symbols = [ca.MX.sym(name, value.sparsity() if name in ("stage", "terminal", "rate")
+    symbols = [ca.MX.sym(name, value.sparsity() if name in SPARSE_CONDENSING_INPUTS
                          else ca.Sparsity.dense(*value.shape))
                for name, value in zip(CONDENSING_INPUTS, arguments)]
     condense = ca.Function("condense", symbols, list(_condensed_cost(*symbols, horizon, hold_last)),
@@ -208,14 +225,15 @@ def _condensing_kernel(prefix: str, arguments, horizon: int, hold_last: int) -> 
     return compiled_kernel(prefix, condense)
 
 
-
-def _block_qp(robot, settings, block, x, goal, u_prev, params, kernel_prefix: str | None = None):
-    """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular. ``kernel_prefix``:
-    the condensing as a compiled kernel of that library, else inline in the expression."""
+def _block_qp(robot, settings, block, x, goal, u_prev, params, output=None,
+              kernel_prefix: str | None = None):
+    """(P, q, A, l, u) of one block as CasADi expressions, P upper-triangular. ``output``: the
+    linearization's tracked output (C, y) over the block's states, None for the joint angles;
+    ``kernel_prefix``: the condensing as a compiled kernel of that library, else inline."""
     horizon, hold_last = settings.horizon, settings.hold_last
     ns, m = len(block.states), len(block.inputs)
     distinct = horizon - hold_last
-    cost = _BlockCost(robot, block.states, block.inputs, params)
+    cost = _BlockCost(robot, block.states, block.inputs, params, output)
     x0 = x[list(block.states)]
     kind = type(x)
     target = kind.zeros(ns)
@@ -226,7 +244,8 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params, kernel_prefix: st
     lower, upper = _input_bounds(robot, settings, x, block.inputs, params)
 
     if settings.formulation == "condensed":
-        arguments = (block.A, block.B, block.c, x0, target, cost.stage, cost.terminal, cost.rate, u_last)
+        arguments = (block.A, block.B, block.c, x0, target, cost.stage, cost.terminal,
+                     cost.output_weight, cost.output_target, cost.rate, u_last)
         if kernel_prefix is None:
             p_mat, q_vec = _condensed_cost(*arguments, horizon, hold_last)
         else:
@@ -256,6 +275,9 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params, kernel_prefix: st
         weight = cost.stage + (cost.terminal if k == horizon - 1 else 0)
         err = xk - target
         objective += ca.dot(err, weight * err)
+        if cost.output is not None:
+            c_mat, y, w = cost.output
+            objective += w * ca.sumsqr(c_mat @ xk - y)
     for k in range(horizon):
         step = us[k] - (u_last if k == 0 else us[k - 1])
         objective += ca.dot(step, cost.rate * step)
@@ -287,9 +309,12 @@ def build_problem(robot, method: str, formulation: str | None = None,
     evaluated = evaluated if isinstance(evaluated, (list, tuple)) else [evaluated]
     blocks = [type(b)(evaluated[3 * i], evaluated[3 * i + 1], evaluated[3 * i + 2], b.states, b.inputs)
               for i, b in enumerate(lin.blocks)]
+    output = lin.tracked_output(x, goal, p[:lin.parameters.size])
+    if output is not None and len(blocks) != 1:
+        raise ValueError(f"method {method!r}: a tracked output needs one block over the whole state")
 
     def qp_data_of(kernel_prefix=None):
-        parts = [_block_qp(robot, settings, block, x, goal, u_prev, params, kernel_prefix)
+        parts = [_block_qp(robot, settings, block, x, goal, u_prev, params, output, kernel_prefix)
                  for block in blocks]
         # one pattern for all blocks, so one solver serves them in turn
         p_pattern, a_pattern = parts[0][0].sparsity(), parts[0][2].sparsity()
@@ -347,5 +372,5 @@ def _stages(settings, n_states: int, n_inputs: int) -> tuple[tuple[int, int], ..
 
 
 def build_problems(robot, methods=None) -> list[QpProblem]:
-    """The QpProblems of these methods (default: every known one)."""
-    return [build_problem(robot, method) for method in methods or method_names()]
+    """The QpProblems of these methods (default: every one the robot generates)."""
+    return [build_problem(robot, method) for method in methods or methods_for(robot)]

@@ -80,7 +80,7 @@ FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters"
              "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
 # [mpc] and its method tables: these settings, the weights table and a table per solver backend.
 MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "solver", "instances",
-                "max_step_s")
+                "max_step_s", "end_effector")
 WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 
 

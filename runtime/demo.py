@@ -1,9 +1,11 @@
 """`make demo`: the paper's study, written to a results folder as a Markdown report, PNGs and JSON.
 
 Sections: model accuracy (Sec. V, Fig. 3) on the three paper robots, Baxter step tests (Sec. VI,
-Table I, Fig. 4), robustness (Sec. VII, Fig. 5), Nightcrawler (Sec. VIII-B, Fig. 8), the
-7-DoF Baxter (Sec. VIII-A), payload pick-up and a short tuning study (the paper's claim that CT is
-easier to tune; `make tune` runs the full one). Every comparison with the paper in the report is computed from the
+Table I, Fig. 4), the nonlinear MPC baseline beside them, robustness (Sec. VII, Fig. 5),
+Nightcrawler (Sec. VIII-B, Fig. 8), the 7-DoF Baxter (Sec. VIII-A) and its pose-to-pose moves
+(Figs. 6-7), the payload pick-up, the compute time and a short tuning study (the paper's claim
+that CT is easier to tune; `make tune` runs the full one). Every comparison with the paper in the
+report is computed from the
 measured data against the paper's published numbers (PAPER_TABLE_I) and statements.
 """
 from __future__ import annotations
@@ -16,8 +18,10 @@ import numpy as np
 
 from .compiled import folder_fits
 from .generate_command import generate_robot
+from linmpc.codegen.methods import methods_for
+from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.robot import load_robot
-from .studies import accuracy, payload
+from .studies import accuracy, payload, poses
 from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
@@ -34,6 +38,9 @@ TUNE_TRIALS = 16
 TUNE_SENSITIVITY_SAMPLES = 4
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
+# The nonlinear MPC baseline's run, s: Fig. 4's step settles in under 0.2 s, and each of its
+# steps costs about 0.5 s of IPOPT (so 150 steps, not Table I's four tests of 300)
+NMPC_DURATION_S = 0.5
 # The robots whose generated C library is built up front when it does not fit (timed in the report);
 # a controller generates any other folder it needs itself.
 GENERATED_ROBOTS = ("baxter", "baxter7", "nightcrawler")
@@ -171,17 +178,54 @@ def _table(result: dict, robot) -> str:
     return metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()], robot.joint_names)
 
 
+def nmpc_section(robot, out: Path, progress=None, duration: float = NMPC_DURATION_S) -> list[str]:
+    """The nonlinear MPC baseline beside the linearized MPCs on the robot's first step test,
+    ``duration`` s (the baseline's solves take most of the demo's time otherwise):
+    ``steps_<robot>_nmpc.{json,png}`` and the report's lines."""
+    test = step_tests(robot)[0]
+    runs = run_steps(robot, [*METHODS, "nmpc"], [test], duration, progress=progress)
+    result = steps_result(robot, runs, [test])
+    name = f"steps_{robot.name}_nmpc"
+    write_json(out / f"{name}.json", result)
+    plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png",
+                   f"{robot.name}: the linearized MPCs and the nonlinear MPC ({test.note})")
+    s = result["methods"]["nmpc"]
+    gaps = []
+    for m in METHODS:
+        other = result["methods"][m]
+        gaps.append(f"{METHOD_LABELS[m]} {_mean(other['rise_s']) - _mean(s['rise_s']):+.3f} s rise, "
+                    f"{_mean(other['overshoot_pct']) - _mean(s['overshoot_pct']):+.1f} % overshoot, "
+                    f"{float(np.sum(other['work_j']) - np.sum(s['work_j'])):+.2f} J")
+    return [f"## Nonlinear MPC baseline ({robot.name})", "",
+            f"TS's problem (cost, horizon of {MpcSettings.from_robot(robot, 'ts').horizon} steps, hold, "
+            "input bounds) on the nonlinear model itself: multiple shooting with the plant's "
+            "zero-order-hold RK4, solved by IPOPT through CasADi's nlpsol in Python (backend "
+            f"`{s['backend']}`), warm-started from the shifted last solution; beside it the "
+            f"linearized MPCs on the same test ({test.note}, {duration:g} s). The baseline is the "
+            "upper bound on control quality, not a real-time controller: its median step took "
+            f"{s['step_time_ms']['median']:.0f} ms against the robot's {1e3 * robot.dt:.2f} ms period.", "",
+            _table(result, robot), "",
+            "Each linearization against the baseline (mean over links of rise and overshoot, "
+            "summed actuator work): " + "; ".join(gaps) + ".", "",
+            timing_table([(robot.name, result)]), "",
+            f"![{robot.name} nonlinear MPC]({name}.png)", ""]
+
+
 def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
              accuracy_robots=ACCURACY_ROBOTS, generated_robots=GENERATED_ROBOTS, tests=None,
              duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS,
              tune_robots=TUNE_ROBOTS, tune_trials=TUNE_TRIALS,
-             tune_sensitivity_samples=TUNE_SENSITIVITY_SAMPLES, tune_jobs=TUNE_JOBS) -> Path:
+             tune_sensitivity_samples=TUNE_SENSITIVITY_SAMPLES, tune_jobs=TUNE_JOBS,
+             nmpc_duration: float | None = NMPC_DURATION_S,
+             poses_duration: float | None = poses.DURATION_S) -> Path:
     """Every study into ``out``; returns the report's path. The defaults are `make demo`'s; the
     others make a smaller demo: ``accuracy_robots``, ``generated_robots`` (generated and compiled
     up front if their folder does not fit; any other controller generates its own on first use), the first ``tests`` step tests per
     robot, ``duration`` s per test (None: the robot's own), the robustness sweep's scales, the
     tuning study's robots, trials per method (also baxter's Table I fit), sensitivity samples and
-    processes (its step tests are always the robots' own four)."""
+    processes (its step tests are always the robots' own four), the nonlinear MPC baseline's run
+    beside baxter's first step test (``nmpc_duration`` s; None: none) and the pose-to-pose moves
+    (``poses_duration`` s each; None: none)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -270,6 +314,10 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
                f"limit (`input_bounds = \"torque\"`; goals reached: {reached(limited_bounded_result)}):", "",
                _table(limited_bounded_result, baxter), ""]
 
+    if nmpc_duration:
+        stamp("nonlinear MPC baseline: baxter, first step test")
+        report += nmpc_section(baxter, out, progress, nmpc_duration)
+
     stamp("robustness: baxter (Sec. VII, Fig. 5)")
     robust, robust_runs = run_robustness(baxter, METHODS, progress=progress, scales=inertia_scales,
                                          tests=tests_run, duration=duration)
@@ -304,6 +352,30 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
     report += ["## 7-DoF Baxter (Sec. VIII-A)", "", _table(b7_result, b7),
                "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
 
+    if poses_duration:
+        stamp("pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)")
+        result, series = poses.run_poses(b7, methods_for(b7), poses_duration, progress)
+        write_json(out / "poses_baxter7.json", result)
+        poses.plot_poses(result, series, out / "poses_baxter7.png")
+        report += ["## Pose to pose (Sec. VIII-A, Figs. 6-7)", "",
+                   "Baxter's right gripper from rest at pose 1 to pose 2 and back, joint goals by "
+                   "inverse kinematics of the poses (position and orientation; damped least squares "
+                   "from the start pose), against the nonlinear plant, "
+                   f"{poses_duration:g} s a move. The paper's Fig. 6 shows its poses only as photographs; "
+                   "these are the gripper's poses at two configurations around the start pose, "
+                   "rounded (runtime/studies/poses.py says why). "
+                   + poses.poses_description(result), "",
+                   poses.poses_table(result), "",
+                   "Cartesian-MPC is the Cartesian-position MPC of the paper's reference [2], "
+                   "which its Fig. 7 compares with CT-MPC: FS's model, its cost on the gripper's "
+                   "position only (linearized by the position Jacobian at the measured state), the "
+                   "arm's other freedoms left to the velocity and input-rate weights. It brings the "
+                   "position to the goal and leaves the orientation where the move takes it; the "
+                   "joint-space MPCs (TS, FS, CT) drive both to zero, since the joint goal fixes "
+                   "the whole pose, which is the paper's point that CT \"has the potential\" to "
+                   "control orientation.", "",
+                   "![baxter7 pose to pose](poses_baxter7.png)", ""]
+
     if payload_robots:
         report += ["## Payload pick-up (future work)", "",
                    "The arm steps to a goal, picks up a payload there and steps on; the controller's "
@@ -330,8 +402,8 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
         write_json(out / "tune_study.json", study)
         plot_tuning_study(study, out / "tune_study.png")
         report += ["## Tuning study (is CT easier to tune?)", "",
-                   f"The paper's claim that CT is easier to tune than TS and FS, measured on a short "
-                   f"budget (`make tune` runs 100 trials per method; `linmpc tune ROBOT --method ct` "
+                   "The paper's claim that CT is easier to tune than TS and FS, measured on a short "
+                   "budget (`make tune` runs 100 trials per method; `linmpc tune ROBOT --method ct` "
                    "tunes one method and writes its weights into the robot file).", "",
                    *tuning_study_report(study, "tune_study.png"), ""]
     report += ["## Compute time per control step", "",

@@ -329,7 +329,7 @@ def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method, hold_las
 
 def test_condensing_kernel_equals_the_inline_condensing(tmp_path, monkeypatch):
     """The condensing compiled as a kernel (what QP data too large for scalar code call) gives the
-    inline expression's (P, q), structural zeros of the weights included."""
+    inline expression's (P, q), structural zeros of the weights and a tracked output included."""
     import casadi as ca
     from linmpc.codegen.mpc import _condensed_cost, _condensing_kernel
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
@@ -337,9 +337,11 @@ def test_condensing_kernel_equals_the_inline_condensing(tmp_path, monkeypatch):
     n, m, horizon, hold_last = 6, 2, 8, 3
     stage = ca.DM(rng.uniform(0.5, 2.0, n))
     stage[4] = 0                                           # a state without weight (a pressure)
+    output = rng.normal(size=(3, n))                       # a tracked output C x (Cartesian MPC)
     arguments = (ca.DM(0.3 * rng.normal(size=(n, n))), ca.DM(rng.normal(size=(n, m))),
                  ca.DM(rng.normal(size=n)), ca.DM(rng.normal(size=n)), ca.DM(rng.normal(size=n)),
                  ca.sparsify(stage), ca.sparsify(ca.DM([0, 3.0, 0, 0, 0, 0])),
+                 ca.DM(output.T @ output), ca.DM(output.T @ rng.normal(size=3)),
                  ca.DM(rng.uniform(0.1, 1.0, m)), ca.DM(rng.normal(size=m)))
     kernel = _condensing_kernel("linmpc_test", arguments, horizon, hold_last)
     assert kernel.is_a("External")

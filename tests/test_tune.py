@@ -3,7 +3,6 @@ run (runtime/parallel.py): the score on known responses, a short study that impr
 robot file or says it did not, resuming from storage, --apply, and a sweep giving the same numbers
 in this process and on a dask LocalCluster."""
 import json
-import shutil
 import sys
 
 import numpy as np

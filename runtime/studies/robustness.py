@@ -32,7 +32,7 @@ from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
 from .output import write_json
-from .steps import (closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
+from .steps import (check_methods_available, closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
                     steps_result, with_input_bounds)
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 
@@ -252,6 +252,7 @@ def robustness_command(robot, methods, input_bounds, json_file, plot_file, sampl
                        dask_address):
     """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII);
     or, with --monte-carlo, random controller models."""
+    check_methods_available(robot, methods)
     if samples is None and (jobs != 1 or dask_address is not None):
         raise click.UsageError("--jobs and --dask run the Monte Carlo sweep's tasks: add --monte-carlo SAMPLES")
     if samples is not None and input_bounds is not None:

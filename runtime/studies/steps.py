@@ -25,10 +25,10 @@ from typing import Callable
 import click
 import numpy as np
 
-from linmpc.codegen.methods import method_names
+from linmpc.codegen.methods import method_names, methods_for
 from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 
-from ..controller import Controller
+from ..nmpc import BASELINES, controller_for
 from ..plant import Plant
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from linmpc.codegen.robot import Robot
@@ -134,7 +134,7 @@ def duration_for(robot: Robot) -> float:
     return DURATION_S.get(robot.name, DEFAULT_DURATION_S)
 
 
-def run_method(controller: Controller, plant: Plant, tests: list[StepTest], duration: float,
+def run_method(controller, plant: Plant, tests: list[StepTest], duration: float,
                progress: Callable[[str], None] | None = None) -> list[ClosedLoopRun]:
     runs = []
     for i, test in enumerate(tests):
@@ -195,7 +195,7 @@ def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Rob
     plant = Plant(plant_robot if plant_robot is not None else robot, real_limits=real_limits)
     runs = {}
     for method in methods:
-        controller = Controller(robot, method)
+        controller = controller_for(robot, method)
         if time_budget:
             controller.set_max_step_s(controller.robot_max_step_s)
         runs[method] = run_method(controller, plant, tests, duration, progress)
@@ -267,6 +267,13 @@ def timing_table(results: list[tuple[str, dict]]) -> str:
                      f"{sum(s['reached'])}/{len(s['reached'])}"]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def baseline_note(summary: dict) -> str:
+    """What a baseline's row in the timing table is: a Python solve, not a real-time step."""
+    return (f"{summary['backend']} ({summary['solver']}) is the nonlinear MPC baseline, solved in Python: "
+            f"median {summary['step_time_ms']['median']:.0f} ms a step, not real-time; the upper "
+            "bound on control quality the linearizations are compared with.")
 
 
 def spring_torque(robot: Robot, run: ClosedLoopRun) -> np.ndarray:
@@ -402,6 +409,17 @@ def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: P
 
 # --- command -----------------------------------------------------------------------------------
 
+def check_methods_available(robot: Robot, methods) -> None:
+    """A usage error naming a method the robot does not generate (an opt-in one its file has no
+    [mpc.<method>] table for)."""
+    available = methods_for(robot) + list(BASELINES)
+    missing = [m for m in methods if m not in available]
+    if missing:
+        raise click.UsageError(f"{robot.name} does not generate {', '.join(missing)} (an opt-in "
+                               f"method needs a [mpc.<method>] table in the robot file); it has "
+                               f"{', '.join(available)}")
+
+
 def closed_loop_arguments(command):
     """ROBOT, --methods and --input-bounds: what every closed-loop study command takes."""
     command = click.option(
@@ -411,8 +429,10 @@ def closed_loop_arguments(command):
              "measured state; 'torque' keeps Kp (qdes - q) - Kd qd in it at every stage of the "
              "horizon).")(command)
     command = click.option(
-        "--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
-        callback=lambda ctx, param, value: parse_methods(value, method_names()))(command)
+        "--methods", default="ts,fs,ct", show_default=True,
+        help="Comma-separated methods; 'nmpc' adds the nonlinear MPC baseline (TS's problem on the "
+             "nonlinear model, solved by IPOPT in Python: the upper bound on quality, not real-time).",
+        callback=lambda ctx, param, value: parse_methods(value, method_names() + list(BASELINES)))(command)
     return click.argument("robot", type=ROBOT)(command)
 
 
@@ -439,6 +459,11 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
     Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
     over the last 0.2 s of the test) or its solver fails on more than 1 % of the steps.
     """
+    check_methods_available(robot, methods)
+    baselines = [m for m in methods if m in BASELINES]
+    if time_budget and baselines:
+        raise click.UsageError(f"--time-budget is the generated C's; the baseline {', '.join(baselines)} "
+                               "is not a real-time controller and has none")
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
     runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits,
@@ -451,6 +476,9 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
                              robot.joint_names))
     click.echo("")
     click.echo(timing_table([(robot.name, result)]))
+    for method in methods:
+        if method in BASELINES:
+            click.echo(f"\n{baseline_note(result['methods'][method])}")
     if json_file:
         write_json(json_file, result)
         progress(f"wrote {json_file}")
