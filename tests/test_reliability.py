@@ -22,6 +22,7 @@ from hypothesis import given, settings, strategies as st
 import linmpc
 from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem, build_problems
+from linmpc.codegen.render import EXAMPLE_DURATION_S
 from linmpc.codegen.solvers.daqp import DAQP
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
@@ -95,7 +96,8 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
 
 
 def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
-    result = run([sanitized / "example_main"], **SANITIZER_ENV)
+    # no time budget: the sanitizers slow OSQP's steps past 0.8 dt
+    result = run([sanitized / "example_main", EXAMPLE_DURATION_S, "inf"], **SANITIZER_ENV)
     assert result.returncode == 0, result.stdout + result.stderr[-4000:]
     assert result.stdout.count("reached the goal") == 4
 
