@@ -32,10 +32,11 @@ from .studies.style import METHOD_LABELS
 
 ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 PAYLOAD_ROBOTS = ("baxter7", "nightcrawler")
-# The demo's tuning study: a short budget (`make tune` runs 100 trials), in two local processes.
+# The demo's tuning study: a short budget (`make tune` runs 100 trials), in two local processes,
+# that keeps `make demo` within 10 minutes on 2 cores.
 TUNE_ROBOTS = ("baxter", "baxter7", "nightcrawler")
-TUNE_TRIALS = 16
-TUNE_SENSITIVITY_SAMPLES = 4
+TUNE_TRIALS = 8
+TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
 # The nonlinear MPC baseline's run, s: Fig. 4's step settles in under 0.2 s, and each of its

@@ -59,8 +59,10 @@ def source_dir() -> Path:
     log.warning("fetching DAQP %s's C sources from PyPI (once, into %s)", DAQP_VERSION, cached.parent)
     cached.parent.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cached.parent.parent) as tmp:
+        # the source distribution of DAQP alone: ":all:" would build pip's build requirements
+        # from source too (3 min on a fresh pip cache, against 7 s)
         result = subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--no-binary",
-                                 ":all:", "--no-deps", f"daqp=={DAQP_VERSION}", "-d", tmp],
+                                 "daqp", "--no-deps", f"daqp=={DAQP_VERSION}", "-d", tmp],
                                 capture_output=True, text=True)
         sdist = Path(tmp) / DAQP_SDIST
         if result.returncode != 0 or not sdist.is_file():
