@@ -35,7 +35,7 @@ PAYLOAD_ROBOTS = ("baxter7", "nightcrawler")
 # The demo's tuning study: a short budget (`make tune` runs 100 trials), in two local processes,
 # that keeps `make demo` within 10 minutes on 2 cores.
 TUNE_ROBOTS = ("baxter", "baxter7", "nightcrawler")
-TUNE_TRIALS = 8
+TUNE_TRIALS = 6
 TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
