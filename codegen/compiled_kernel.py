@@ -17,6 +17,11 @@ library, its name and a digest of its C, so two kernels never share a symbol.
 
 CasADi cannot differentiate through an external; nothing does (methods differentiate the
 continuous model, before the hold, and the QP's matrices are placed, not differentiated).
+
+Inside a kernel, CasADi emits an MX matrix product as a generic loop through memory whose output
+may alias its operands, so every multiply-add waits on the store of the one before. The small
+products therefore go through ``straight_line``: a call of a scalar (SX) Function of the
+operands' sparsity, which CasADi emits once as straight-line code with its operands in registers.
 """
 from __future__ import annotations
 
@@ -35,6 +40,28 @@ from .paths import user_cache_dir
 
 CACHE_FLAGS = ("-O1", "-fPIC", "-shared")
 _DIGEST = 12
+
+
+_STRAIGHT_LINE: dict[tuple, ca.Function] = {}
+
+
+def straight_line(name: str, build, *operands):
+    """``build(*operands)``; for MX operands as a call of an SX Function of their sparsity (one
+    Function per name and sparsity, shared by every call), so the kernel's C computes it in
+    straight-line scalar code (7-DoF Baxter's condensing: 195 -> 60 us at -O3)."""
+    if not all(isinstance(operand, ca.MX) for operand in operands):
+        return build(*operands)
+    key = (name,) + tuple(operand.sparsity().serialize() for operand in operands)
+    if key not in _STRAIGHT_LINE:
+        symbols = [ca.SX.sym(f"x{i}", operand.sparsity()) for i, operand in enumerate(operands)]
+        digest = hashlib.sha256(repr(key).encode()).hexdigest()[:_DIGEST]
+        _STRAIGHT_LINE[key] = ca.Function(f"{name}_{digest}", symbols, [build(*symbols)])
+    return _STRAIGHT_LINE[key](*operands)
+
+
+def times(x, y):
+    """x @ y, in straight-line code for MX operands."""
+    return straight_line("times", lambda p, q: p @ q, x, y)
 
 
 def _source(function: ca.Function, name: str) -> tuple[str, str]:

@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from .build import library_name
-from .compiled_kernel import compiled_kernel
+from .compiled_kernel import compiled_kernel, straight_line, times
 from .linearization import Linearization, make_linearization
 from .methods import methods_for
 from .mpc_settings import MpcSettings
@@ -161,30 +161,39 @@ def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, output_weight, o
     against O(N^3) for AD through the prediction (a tenth of the expression at 4 states/joint).
     """
     # structurally sparse weights: the products with states that carry no weight (pressures, a
-    # zero terminal weight) vanish from the graph instead of being computed as zeros
+    # zero terminal weight) vanish from the graph instead of being computed as zeros; the small
+    # products are straight-line code (compiled_kernel.straight_line)
+    def add_transposed_times(total, x, y):           # total + x' y
+        return straight_line("add_transposed_times", lambda t, p, q: t + p.T @ q, total, x, y)
+
     m = b.shape[1]
+    kind = type(a)                                      # SX, or MX for large problems
     powers = [b]                                        # L_0 .. L_{N-1}
     for _ in range(1, horizon):
-        powers.append(a @ powers[-1])
+        powers.append(times(a, powers[-1]))
     free, residual = x0, []                             # W_k (s_k - target), k = 1..N
     for k in range(1, horizon + 1):
-        free = a @ free + c
+        free = times(a, free) + c
         weight = stage + (extra_terminal if k == horizon else 0)
         residual.append(weight * (free - target) + output_weight @ free - output_target)
-    kind = type(a)                                      # SX, or MX for large problems
-    # transposed and weighted powers once each, reused by every offset d
-    transposed = [power.T for power in powers]
-    weighted = [stage * power + output_weight @ power for power in powers]
+    # weighted powers once each, reused by every offset d
+    weighted = [straight_line("weigh", lambda s, w, p: s * p + w @ p, stage, output_weight, power)
+                for power in powers]
     weighted_end = [extra_terminal * power for power in powers]
     hess = [[None] * horizon for _ in range(horizon)]
     for d in range(horizon):
         running = kind(m, m)
         for t in range(horizon - d):                  # t = N-1-j: the number of terms less one
-            running = running + transposed[t + d] @ weighted[t]
+            running = add_transposed_times(running, powers[t + d], weighted[t])
             j = horizon - 1 - t
-            hess[j - d][j] = running + transposed[t + d] @ weighted_end[t]
-    grad = [sum((transposed[k - 1 - j] @ residual[k - 1] for k in range(j + 1, horizon + 1)),
-                kind(m, 1)) for j in range(horizon)]
+            hess[j - d][j] = (add_transposed_times(running, powers[t + d], weighted_end[t])
+                              if weighted_end[t].nnz() else running)
+    grad = []
+    for j in range(horizon):
+        total = kind(m, 1)
+        for k in range(j + 1, horizon + 1):
+            total = add_transposed_times(total, powers[k - 1 - j], residual[k - 1])
+        grad.append(total)
     # input-rate terms on u_0 - u_prev, u_1 - u_0, ...
     for k in range(horizon):
         hess[k][k] = hess[k][k] + ca.diag(rate * (2 if k < horizon - 1 else 1))
@@ -203,9 +212,16 @@ def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, output_weight, o
             blocked[row][col] = blocked[row][col] + hess[i][j]
             if row == col and i != j:                   # a lower block folded onto the diagonal
                 blocked[row][col] = blocked[row][col] + hess[i][j].T
-    upper = ca.vertcat(*[ca.horzcat(*[blocked[row][col] if col >= row else kind(m, m)
-                                      for col in range(distinct)]) for row in range(distinct)])
-    return ca.triu(2 * upper), 2 * ca.vertcat(*blocked_grad)
+    upper = [blocked[row][col] for col in range(distinct) for row in range(col + 1)]
+
+    def assemble(*blocks):                              # 2 triu([blocked]), columns in turn
+        it = iter(blocks)
+        columns = [[next(it) for _ in range(col + 1)] for col in range(distinct)]
+        kind_of = type(blocks[0])
+        return ca.triu(2 * ca.vertcat(*[ca.horzcat(*[columns[col][row] if col >= row else kind_of(m, m)
+                                                     for col in range(distinct)])
+                                        for row in range(distinct)]))
+    return straight_line("assemble", assemble, *upper), 2 * ca.vertcat(*blocked_grad)
 
 
 CONDENSING_INPUTS = ("A", "B", "c", "x0", "target", "stage", "terminal", "output_weight",
