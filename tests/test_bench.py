@@ -47,6 +47,9 @@ def test_bench_rows(bench):
     assert {r["solver"] for r in file_rows.values()} == {"daqp"}
     assert set(other_rows) == {"ts", "fs", "ct"} and {r["solver"] for r in other_rows.values()} == {"osqp"}
     assert {r["solver"] for r in rows if r["impl"] == "casadi-daqp"} == {"daqp"}
+    # the C step's u0 error is over the steps it solved; the held ones are counted apart
+    for row in list(file_rows.values()) + list(other_rows.values()):
+        assert row["u0_err_steps"] + row["held_steps"] == 4 and row["held_steps"] <= row["failures"], row
     assert (root / "results" / "bench.md").read_text().startswith("# linmpc benchmark")
 
 

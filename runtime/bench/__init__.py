@@ -30,7 +30,7 @@ from linmpc.codegen.mpc import build_problem
 
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress
-from .common import BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu, is_file_solver_row, p99, quantiles, u0_errors
+from .common import BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu, is_file_solver_row, p99, quantiles, solved_u0_error, u0_errors
 from .drive import build_driver, run_driver
 from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
 from .record import ensure_library, record
@@ -55,14 +55,14 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
     rows, chosen = [], {}
     for method in methods:
         s = summary[method]
-        u_c, t_c, it_c = per_step[method]
+        record_c = per_step[method]
         problem = build_problem(robot, method)
         chosen[method] = problem.solver
-        qps = peer_problems(robot, problem, u_c, data, steps, folder)
+        qps = peer_problems(robot, problem, record_c.u, data, steps, folder)
         progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10)")
         reference = np.array([high_accuracy_inputs(problem, q[3]) for q in qps])
-        err_c = u0_errors(u_c[:steps], reference)
-        c_same_steps = float(np.median(t_c[:steps]))
+        accuracy = solved_u0_error(record_c, reference, steps)
+        c_same_steps = float(np.median(record_c.step_s[:steps]))
         phases = {name: {k: s[name][k] for k in ("median_us", "p99_us")}
                   for name in ("qp_data", "update", "solve", "linearization", "discretization")}
         qp_build = s["qp_data"]["median_us"] - s["linearization"]["median_us"] \
@@ -70,25 +70,26 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         base = {"robot": robot.name, "method": method, "joints": robot.n_joints}
         rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "robot_file_solver": True,
                      "median_us": s["step"]["median_us"],
-                     "p99_us": s["step"]["p99_us"], "u0_err_p99": p99(err_c),
+                     "p99_us": s["step"]["p99_us"], **accuracy,
                      "iters_median": s["iters_median"], "max_us": s["step"]["max_us"],
                      "samples": settings.repeats * len(data.x), "failures": s["failures"],
                      "time_limited": s["time_limited"],
                      "phases": phases, "qp_build_us": qp_build,
                      "median_us_peer_steps": 1e6 * c_same_steps})
         wall, inside = python_step_times(robot, folder, method, data, cpu)
-        rows.append({**base, "impl": "linmpc-python", "solver": problem.solver, **quantiles(wall), "u0_err_p99": p99(err_c),
+        rows.append({**base, "impl": "linmpc-python", "solver": problem.solver, **quantiles(wall), **accuracy,
                      "iters_median": s["iters_median"],
                      "python_overhead_us": 1e6 * float(np.median(wall - inside)),
                      "ratio": float(np.median(wall)) / (1e-6 * s["step"]["median_us"])})
         progress(f"  {method}: C step ({problem.solver}) {s['step']['median_us']:.0f} us median, "
                  f"{s['step']['p99_us']:.0f} us p99, {s['iters_median']:.0f} iterations, "
-                 f"u0 error p99 {p99(err_c):.1e}; from Python {1e6 * np.median(wall):.0f} us")
+                 f"u0 error p99 {accuracy['u0_err_p99']:.1e} ({accuracy['held_steps']} held); "
+                 f"from Python {1e6 * np.median(wall):.0f} us")
         if not peers_too:
             continue
         times = python_path_times(problem, qps, cpu)
         rows.append({**base, "impl": "linmpc-python-casadi", "solver": "osqp", **quantiles(times),
-                     "u0_err_p99": p99(err_c), "iters_median": s["iters_median"],
+                     **accuracy, "iters_median": s["iters_median"],
                      "ratio": float(np.median(times)) / c_same_steps})
         for peer in make_peers(robot, problem, progress):
             times, u0, iterations, failures = time_peer(peer, problem, qps, robot, cpu)
@@ -135,17 +136,19 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
         driver = build_driver(variant, folder, fits)
         summary, per_step = run_driver(variant, driver, data, fits, settings)
         for method in fits:
-            s, (u_c, _, _) = summary[method], per_step[method]
+            s, record_c = summary[method], per_step[method]
             problem = problems[method]
-            qps = peer_problems(variant, problem, u_c, data, steps, folder)
-            err = u0_errors(u_c[:steps], np.array([high_accuracy_inputs(problem, q[3]) for q in qps]))
+            qps = peer_problems(variant, problem, record_c.u, data, steps, folder)
+            accuracy = solved_u0_error(record_c, np.array([high_accuracy_inputs(problem, q[3]) for q in qps]),
+                                       steps)
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
                          "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
                          "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],
-                         "u0_err_p99": p99(err), "iters_median": s["iters_median"],
+                         **accuracy, "iters_median": s["iters_median"],
                          "failures": s["failures"], "time_limited": s["time_limited"]})
             progress(f"  {method}: C step ({name}, not the file's solver) {s['step']['median_us']:.0f} us "
-                     f"median, {s['step']['p99_us']:.0f} us p99, u0 error p99 {p99(err):.1e}")
+                     f"median, {s['step']['p99_us']:.0f} us p99, u0 error p99 {accuracy['u0_err_p99']:.1e} "
+                     f"over its {accuracy['u0_err_steps']} solved steps ({accuracy['held_steps']} held)")
     return rows
 
 

@@ -68,6 +68,16 @@ def u0_errors(u, reference) -> np.ndarray:
     return np.max(np.abs(np.asarray(u) - reference), axis=1)
 
 
+def solved_u0_error(record, reference, steps: int) -> dict:
+    """The u0 error of the generated step's own solutions over the first ``steps`` steps: its p99
+    over the steps that applied their solution, apart from the steps that held the last input
+    (a time limit or a failed solve: counted, not compared)."""
+    solved = record.status[:steps] == 0
+    err = u0_errors(record.u[:steps][solved], reference[solved])
+    return {"u0_err_p99": p99(err) if len(err) else float("nan"),
+            "u0_err_steps": int(np.count_nonzero(solved)), "held_steps": int(steps - np.count_nonzero(solved))}
+
+
 def p99(values) -> float:
     return float(np.percentile(values, 99))
 

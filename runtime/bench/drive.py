@@ -6,6 +6,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,8 +40,16 @@ def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     return driver
 
 
+class StepRecord(NamedTuple):
+    """The first timed pass of one method, per step."""
+    u: np.ndarray              # the input the step returned (the held one where it did not solve)
+    step_s: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray         # LINMPC_OK (0) where the step applied its own solution
+
+
 def run_driver(robot, driver: Path, data: Recording, methods, settings: BenchSettings):
-    """The driver's JSON, and per method the first pass's (u, step time, iterations) per step."""
+    """The driver's JSON, and per method the first pass's ``StepRecord``."""
     with tempfile.TemporaryDirectory() as scratch:
         data_file, u_file = Path(scratch) / "data.bin", Path(scratch) / "u.bin"
         records = np.hstack([data.x, data.goal, data.start[:, None].astype(float)])
@@ -52,5 +61,6 @@ def run_driver(robot, driver: Path, data: Recording, methods, settings: BenchSet
         per_step = np.fromfile(u_file, dtype="<f8").reshape(len(methods), len(records), -1)
     summary = json.loads(result.stdout)["methods"]
     m = robot.n_inputs
-    return summary, {method: (per_step[i, :, :m], per_step[i, :, m], per_step[i, :, m + 1])
+    return summary, {method: StepRecord(per_step[i, :, :m], per_step[i, :, m], per_step[i, :, m + 1],
+                                        per_step[i, :, m + 2].astype(int))
                      for i, method in enumerate(methods)}

@@ -18,19 +18,21 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
              f"One core, medians and p99 over {settings.repeats} passes of recorded closed-loop data "
              f"(linmpc-c); peers and Python paths over the first {settings.peer_steps} steps of the "
              "first run, timed on their solve call only. Ratio: median over linmpc-c's median on the "
-             "same steps. u0 error: p99 of max|u0 - u0_ref|, u0_ref solved by OSQP at 1e-10. "
+             "same steps. u0 error: p99 of max|u0 - u0_ref|, u0_ref solved by OSQP at 1e-10; for "
+             "linmpc-c over the steps that applied their own solution, the steps that held the last "
+             "input (time limit, failed solve) counted apart in 'held'. "
              "linmpc-python: the generated step called from Python; linmpc-python-casadi: CasADi's "
              "QP data Function from Python, then OSQP's Python interface. The peers get the QP data "
              "free; casadi-hpipm gets the condensed form of the same MPC (CasADi gives HPIPM one "
              "stage, a dense IPM). linmpc-c rows whose solver is not the robot file's choice time "
              "the same C step generated with that solver instead (ratio against the file's).", "",
-             "| robot | method | impl | solver | median (us) | p99 (us) | ratio vs linmpc-c | u0 err p99 (rad) | iterations |",
-             "|---|---|---|---|---:|---:|---:|---:|---:|"]
+             "| robot | method | impl | solver | median (us) | p99 (us) | ratio vs linmpc-c | u0 err p99 (rad) | held | iterations |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = 1.0 if is_file_solver_row(r) else r.get("ratio")
         lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['impl']} | {r['solver']} | {_fmt(r['median_us'])} | "
                      f"{_fmt(r['p99_us'])} | {_fmt(ratio, 2)} | {r['u0_err_p99']:.1e} | "
-                     f"{_fmt(r['iters_median'])} |")
+                     f"{r.get('held_steps', '—')} | {_fmt(r['iters_median'])} |")
     lines += ["", "## Where linmpc-c's step goes (medians, us)", "",
               "| robot | method | solver | step | QP data | = linearization | + discretization | + QP build | solver update | solver solve | from Python: extra |",
               "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
