@@ -6,8 +6,8 @@ products around them, compiled in the same file, then run at -O1 speed: 7-DoF Ba
 zero-order hold took 34 us there against 14 us at -O3 (dense). So those loops are kernels: the
 QP data call each as a CasADi ``external``, CasADi emits a call to its symbol, and the generated
 folder compiles the kernel's own file (CasADi's code of the same Function) at -O3
-(KERNEL_OPTFLAGS). The kernels are the hold (``linearization.base``) and, where the QP data stay
-an MX graph, the condensing (``mpc``).
+(KERNEL_OPTFLAGS). The kernels are the hold (``linearization.base``) and, for condensed blocks
+larger than ``mpc.KERNEL_BLOCK_INSTRUCTIONS``, the condensing (``mpc``).
 
 To build the graph, CasADi needs the compiled function: each kernel is compiled once into the
 user cache, at -O1 (it serves CasADi's evaluation, the graph and the test oracle; without

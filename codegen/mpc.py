@@ -46,6 +46,11 @@ QDES_SANITY_MARGIN_RAD = 50.0
 # Above this many scalar operations the QP data stay an MX graph (compile time grows with the
 # size of scalar C: ~1e5 operations compile in seconds, ~1e6 in minutes).
 SX_INSTRUCTION_LIMIT = 300_000
+# Condensed blocks above this many scalar operations each are condensed by the compiled kernel:
+# its straight-line products at -O3 beat inline scalar code at -O1 there (Nightcrawler's CT,
+# 36k a block: QP data 84 -> 56 us; baxter's TS, 44k: 15 -> 12 us), and lose below it, where the
+# kernel's calls cost more than they save (7-DoF Baxter's CT, 4.6k a block: 26 -> 43 us).
+KERNEL_BLOCK_INSTRUCTIONS = 20_000
 
 
 def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray, params: dict):
@@ -347,11 +352,12 @@ def build_problem(robot, method: str, formulation: str | None = None,
 
     qp_data, p_pattern, a_pattern = qp_data_of()
     expanded = qp_data.expand()
-    if expanded.n_instructions() <= SX_INSTRUCTION_LIMIT:
-        qp_data = expanded
-    elif settings.formulation == "condensed":
-        # too large for scalar code: the condensing's loops become a kernel compiled at -O3
+    if settings.formulation == "condensed" and \
+            expanded.n_instructions() > KERNEL_BLOCK_INSTRUCTIONS * len(blocks):
+        # the condensing's loops become a kernel compiled at -O3
         qp_data, p_pattern, a_pattern = qp_data_of(library_name(robot.name))
+    elif expanded.n_instructions() <= SX_INSTRUCTION_LIMIT:
+        qp_data = expanded
     # whether P or A follow the step's arguments (a parameter change updates them once)
     matrices_change = any(qp_data.sparsity_jac(i, o).nnz() > 0 for o in (0, 2) for i in range(3))
     input_map = np.array([b.inputs for b in blocks], dtype=int)

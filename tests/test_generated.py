@@ -432,3 +432,30 @@ def test_torque_bound_holds_on_the_prediction_and_the_plant(torque_bounded, meth
     assert saturated > 5                      # the bound was what shaped the response
     assert np.max(np.abs(np.rad2deg(x[n:2 * n] - goal))) < 1.0
 
+
+
+# The studies through the generated DAQP step against the Python path on OSQP: the same QPs, so
+# the same Table I (baxter) and Fig. 8 (nightcrawler) metrics within 0.5 %, with floors for the
+# values near zero (a hundredth of a percent of overshoot, a thousandth of a degree).
+SOLVER_AGREEMENT_ATOL = {"rise_s": 1e-4, "settle_s": 1e-4, "overshoot_pct": 0.01, "sse_deg": 1e-3}
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_studies_through_each_solver_agree_within_half_a_percent(generated, name):
+    from linmpc.runtime.studies.steps import run_method, step_tests, steps_result
+
+    folder, problems = generated[name]
+    rob = robot(name)
+    tests = step_tests(rob)[:1 if name == "nightcrawler" else None]
+    duration = 1.0 if name == "baxter" else 2.5
+    results = {}
+    for backend in ("compiled", "python"):
+        controllers = {m: Controller(rob, m, backend=backend, folder=folder) for m in METHODS}
+        runs = {m: run_method(c, Plant(rob), tests, duration) for m, c in controllers.items()}
+        results[backend] = steps_result(rob, runs, tests)["methods"]
+    for method in METHODS:
+        compiled, python = results["compiled"][method], results["python"][method]
+        assert (compiled["solver"], python["solver"]) == (problems[method].solver, "osqp")
+        for key, atol in SOLVER_AGREEMENT_ATOL.items():
+            np.testing.assert_allclose(compiled[key], python[key], rtol=5e-3, atol=atol,
+                                       err_msg=f"{name} {method} {key}")

@@ -328,7 +328,7 @@ def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method, hold_las
 
 
 def test_condensing_kernel_equals_the_inline_condensing(tmp_path, monkeypatch):
-    """The condensing compiled as a kernel (what QP data too large for scalar code call) gives the
+    """The condensing compiled as a kernel (what QP data with large condensed blocks call) gives the
     inline expression's (P, q), structural zeros of the weights and a tracked output included."""
     import casadi as ca
     from linmpc.codegen.mpc import _condensed_cost, _condensing_kernel
