@@ -313,8 +313,15 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params, output=None,
 
 def build_problem(robot, method: str, formulation: str | None = None,
                   linearization: Linearization | None = None) -> QpProblem:
-    """The QpProblem of one method (ts, fs, ct) on a robot, as the robot file configures it."""
+    """The QpProblem of one method (ts, fs, ct) on a robot, as the robot file configures it.
+
+    ``formulation`` overrides the file's; where the file's solver does not solve that form
+    (DAQP the sparse one, the Riccati solver the condensed one), the default solver of that form
+    solves it, and the problem says which."""
     settings = MpcSettings.from_robot(robot, method, formulation)
+    if formulation is not None and settings.solver is not None and \
+            formulation not in backend(settings.solver).formulations:
+        settings = dataclasses.replace(settings, solver=None)
     lin = linearization or make_linearization(robot, method)
     if settings.formulation is None:
         settings = dataclasses.replace(settings, formulation=lin.default_formulation)

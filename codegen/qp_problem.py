@@ -9,8 +9,8 @@ identical sparsity (one coupled QP for TS and FS, one per joint for CT), each
 
 in OSQP's form. The Python path evaluates ``qp_data`` and calls OSQP's Python interface; the
 code generator emits the same Function as C and pairs it with the problem's solver backend
-(``solver``: DAQP or OSQP's generated solver). Nothing downstream knows which linearization
-produced the data.
+(``solver``: DAQP, OSQP's generated solver or the Riccati solver). Nothing downstream knows which
+linearization produced the data.
 """
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ import casadi as ca
 import click
 
 from linmpc.codegen.methods import method_names
-from linmpc.codegen.solvers import BACKENDS
+from linmpc.codegen.solvers import BACKENDS, solver_override
 
 from .cli_types import ROBOT, parse_methods
 
@@ -74,22 +74,22 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
                    "FS take minutes, e.g. beyond 8 joints)  [default: every method the robot file "
                    "generates: ts, fs, ct, and any opt-in method it has a [mpc.<method>] table for]")
 @click.option("--solver", type=click.Choice(list(BACKENDS)), default=None,
-              help="Solve every method's QPs with this solver instead of the robot file's choice "
-                   "(the folder then serves only a robot with that override, as `linmpc bench` "
-                   "uses it).")
+              help="Solve every method's QPs with this solver instead of the robot file's choice, "
+                   "in the form it solves (riccati: sparse; daqp: condensed); the folder then "
+                   "serves only a robot with that override, as `linmpc bench` uses it.")
 @click.option("--native", is_flag=True,
               help=f"Compile for this machine's CPU ({NATIVE_FLAGS}): faster, but the library "
                    "then runs only on CPUs with the same instruction set.")
 def generate_command(robot, generated_dir, timing, methods, solver, native):
     """Generate and build the robot's controllers as C: CasADi's C, each method's QP solver
-    (DAQP or OSQP), a C API, a CMake package and a pkg-config file."""
+    (DAQP, OSQP or the Riccati solver), a C API, a CMake package and a pkg-config file."""
     from linmpc.codegen.build import BuildError, built_files
     from linmpc.codegen.generate import GenerationError
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     start = time.perf_counter()
     if solver is not None:
-        robot = robot.with_mpc(solver=solver)
+        robot = robot.with_mpc(**solver_override(solver))
     try:
         folder, problems = generate_robot(robot, out_dir=generated_dir, timing=timing,
                                           methods=methods, native=native)

@@ -41,11 +41,14 @@ def test_bench_rows(bench):
         assert row["robot"] == "baxter" and row["impl"] in IMPLS
         for key in ("median_us", "p99_us", "u0_err_p99", "iters_median"):
             assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (row, key)
-    # every row names its solver; the file's choice (DAQP) and, as extra rows, the same C step on OSQP
+    # every row names its solver; the file's choice (DAQP) and, as extra rows, the same C step on
+    # the other backends
     file_rows = {r["method"]: r for r in rows if r["impl"] == "linmpc-c" and r["robot_file_solver"]}
-    other_rows = {r["method"]: r for r in rows if r["impl"] == "linmpc-c" and not r["robot_file_solver"]}
+    other_rows = {(r["method"], r["solver"]): r for r in rows
+                  if r["impl"] == "linmpc-c" and not r["robot_file_solver"]}
     assert {r["solver"] for r in file_rows.values()} == {"daqp"}
-    assert set(other_rows) == {"ts", "fs", "ct"} and {r["solver"] for r in other_rows.values()} == {"osqp"}
+    # OSQP on the file's form; the Riccati solver on the sparse form it solves
+    assert set(other_rows) == {(m, s) for m in ("ts", "fs", "ct") for s in ("osqp", "riccati")}
     assert {r["solver"] for r in rows if r["impl"] == "casadi-daqp"} == {"daqp"}
     # the C step's u0 error is over the steps it solved; the held ones are counted apart
     for row in list(file_rows.values()) + list(other_rows.values()):

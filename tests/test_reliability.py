@@ -23,6 +23,7 @@ import linmpc
 from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.codegen.render import EXAMPLE_DURATION_S
+from linmpc.codegen.solvers import solver_override
 from linmpc.codegen.solvers.daqp import DAQP
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
@@ -43,11 +44,14 @@ OSQP_DATA_VALIDATION_ERROR = 1
 
 @pytest.fixture(scope="module")
 def baxter_real(tmp_path_factory):
-    """(folder, problems): baxter's TS, FS and CT as the robot file configures them (DAQP), and FS
-    in the sparse form on OSQP, so the fuzz and the sanitizers cover both solver backends."""
+    """(folder, problems): baxter's TS, FS and CT as the robot file configures them (DAQP), FS in
+    the sparse form on OSQP and TS in the sparse form on the Riccati solver, so the fuzz and the
+    sanitizers cover every solver backend."""
     rob = robot("baxter")
     problems = build_problems(rob)
     problems.append(dataclasses.replace(build_problem(rob, "fs", "sparse"), method="fs_osqp"))
+    problems.append(dataclasses.replace(build_problem(rob.with_mpc(**solver_override("riccati")), "ts"),
+                                        method="ts_riccati"))
     return generate(rob, problems, out_dir=tmp_path_factory.mktemp("real")), problems
 
 
@@ -86,7 +90,7 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
     assert "0 violations" in result.stdout and "runtime error" not in result.stderr
     counts = fuzz_counts(result.stdout)
-    assert sorted(counts) == ["ct", "fs", "fs_osqp", "ts"]
+    assert sorted(counts) == ["ct", "fs", "fs_osqp", "ts", "ts_riccati"]
     # Every status code, both failure paths included, was exercised: each method's ok, invalid,
     # QP data failures and time limits (budgets spent before the solve); solver failures, which
     # DAQP's exact solves make rare on random states, by some method (the fault tests below fail
@@ -99,7 +103,7 @@ def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
     # no time budget: the sanitizers slow OSQP's steps past 0.8 dt
     result = run([sanitized / "example_main", EXAMPLE_DURATION_S, "inf"], **SANITIZER_ENV)
     assert result.returncode == 0, result.stdout + result.stderr[-4000:]
-    assert result.stdout.count("reached the goal") == 4
+    assert result.stdout.count("reached the goal") == 5      # every method of baxter_real
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")

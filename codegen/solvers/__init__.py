@@ -1,16 +1,18 @@
-"""The QP solver backends a generated controller can run, one module each (osqp, daqp).
+"""The QP solver backends a generated controller can run, one module each (daqp, osqp, riccati).
 
 ``BACKENDS`` lists them in order of preference: a method whose robot file names no solver gets
 the first that can solve its QP (DAQP for condensed problems, which `linmpc bench` shows faster
-and exact; OSQP for the rest). ``select`` checks a named choice against the problem.
+and exact; OSQP for the rest). The Riccati solver serves the sparse form where a robot file
+chooses it (``solver = "riccati"``). ``backend`` checks a name.
 """
 from __future__ import annotations
 
 from .base import SolverBackend, SolverError, close_match
 from .daqp import DAQP
 from .osqp import OSQP
+from .riccati import RICCATI
 
-BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (DAQP, OSQP)}
+BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (DAQP, OSQP, RICCATI)}
 
 
 def backend(name: str) -> SolverBackend:
@@ -20,4 +22,12 @@ def backend(name: str) -> SolverBackend:
     return BACKENDS[name]
 
 
-__all__ = ["BACKENDS", "SolverBackend", "SolverError", "backend"]
+def solver_override(name: str) -> dict:
+    """The ``[mpc]`` settings that put every method on this solver (``Robot.with_mpc``): its name
+    and, for a backend of one form (DAQP: condensed, Riccati: sparse), that form."""
+    chosen = backend(name)
+    form = {"formulation": chosen.formulations[0]} if len(chosen.formulations) == 1 else {}
+    return {"solver": name, **form}
+
+
+__all__ = ["BACKENDS", "SolverBackend", "SolverError", "backend", "solver_override"]

@@ -30,6 +30,17 @@ def close_match(key: str, known) -> str:
     return f" (did you mean {found[0]!r}?)" if found else ""
 
 
+def constant_nonzeros(problem: QpProblem, output: int) -> np.ndarray:
+    """Which nonzeros of ``qp_data``'s output ``output`` (0: P, 2: A) depend on none of its
+    arguments (the same at every step and every run-time parameter), one block's."""
+    nnz = (problem.P_sparsity if output == 0 else problem.A_sparsity).nnz()
+    varying = np.zeros(nnz, dtype=bool)
+    for i in range(problem.qp_data.n_in()):
+        jac = problem.qp_data.sparsity_jac(i, output)
+        varying[np.unique(np.array(jac.get_triplet()[0], dtype=int)) % nnz] = True
+    return ~varying
+
+
 class SolverBackend:
     """The interface every backend module implements (class attributes are data, not state)."""
 
@@ -40,6 +51,7 @@ class SolverBackend:
     defaults: dict = {}                # every setting it takes, with its default
     statuses: dict[int, str] = {}      # its status codes as text
     usable_statuses: tuple[int, ...] = ()   # codes whose solution a step applies
+    formulations: tuple[str, ...] = ("condensed", "sparse")   # the QP forms it can solve
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         """Why this backend cannot solve ``problem`` (data: qp_data at the reference point), or None."""

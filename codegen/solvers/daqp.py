@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
-from .base import SolverBackend, SolverError
+from .base import SolverBackend, SolverError, constant_nonzeros
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +102,7 @@ class DaqpBackend(SolverBackend):
                 -4: "iteration limit", -5: "non-convex", -6: "overdetermined initial working set",
                 -7: "time limit", -8: "unsupported"}
     usable_statuses = (1, 4)
+    formulations = ("condensed",)
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         _, _, _, lower, upper = data
@@ -127,13 +128,10 @@ class DaqpBackend(SolverBackend):
         rows, cols = (np.array(v) for v in problem.A_sparsity.get_triplet())
         leading = rows < n
         nnz = problem.A_sparsity.nnz()
-        varying = np.zeros(nnz, dtype=bool)          # A's nonzeros that depend on the arguments
-        for i in range(problem.qp_data.n_in()):
-            jac = problem.qp_data.sparsity_jac(i, 2)
-            varying[np.unique(np.array(jac.get_triplet()[0], dtype=int)) % nnz] = True
         identity = (problem.n_constraints >= n and np.count_nonzero(leading) == n
                     and np.array_equal(rows[leading], cols[leading])
-                    and np.all(data[2][:nnz][leading] == 1.0) and not np.any(varying[leading]))
+                    and np.all(data[2][:nnz][leading] == 1.0)
+                    and np.all(constant_nonzeros(problem, 2)[leading]))
         return n if identity else 0
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:

@@ -111,12 +111,12 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
     (``robot_file_solver`` False): the C step on OSQP where the file chose DAQP, and so on
     (``chosen``: method -> the file's solver). u0 accuracy on the QPs that step itself solved
     (its own last inputs in the rate term)."""
-    from linmpc.codegen.solvers import BACKENDS
+    from linmpc.codegen.solvers import BACKENDS, solver_override
 
     from ..peers import high_accuracy_inputs
     rows = []
     for name in BACKENDS:
-        variant = robot.with_mpc(solver=name)
+        variant = robot.with_mpc(**solver_override(name))
         problems = {}                 # the methods this backend can solve, not the file's choice
         for method, solver in chosen.items():
             if solver == name:

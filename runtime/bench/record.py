@@ -23,7 +23,7 @@ from .common import BenchSettings, GENERATE_TIMEOUT_S, Recording
 def ensure_library(robot, parent: Path, progress, methods=None, solver=None) -> Path:
     """build/bench/<robot>/ with ``methods`` and the timing functions, regenerated only when
     stale or short of a method. ``solver``: every method on that solver (``robot`` must then be
-    the file's robot ``with_mpc(solver=solver)``, whose library it is)."""
+    the file's robot ``with_mpc(**solver_override(solver))``, whose library it is)."""
     folder = parent / robot.name
     methods = list(methods or methods_for(robot))
     try:

@@ -1,0 +1,142 @@
+"""A Riccati recursion for the sparse (stage-wise) QP, with a primal-dual active set on the inputs' box.
+
+The sparse formulation's QP (``mpc._block_qp``) is an optimal-control problem in OSQP's form:
+z = [v_0 .. v_{D-1}, x_1 .. x_N], the dynamics x_{k+1} = A_k x_k + B_k v_{s(k)} + c_k as equality
+rows (s(k) = min(k, D-1): move blocking), box rows on the v, and a cost whose Hessian couples v_j
+only with v_{j-1} and v_{j+1} (the input rate) and each x_k only with itself. This backend reads
+those stage matrices out of the QP data by index maps made here from the sparsity, and solves by
+dynamic programming over the state augmented with the last input, s_k = [x_k; v_{k-1}]: one
+backward recursion and one forward pass, O(N (n + m)^2 m) work against O((N m)^3) for a dense
+factorization of the condensed problem.
+
+Box bounds: a primal-dual active set (semismooth Newton). Each iteration fixes the inputs of the
+active set at their bounds, solves the rest exactly by the recursion, then frees the fixed inputs
+whose multiplier has the wrong sign and fixes the free ones beyond a bound. The first iteration
+starts from the last step's active set, shifted one stage on; with no bound active it is the only
+one. A solve that has not settled within ``max_iterations`` returns "iteration limit" and the step
+holds the last input.
+
+An iteration after the first recomputes only the stages up to the latest one whose active set
+changed: the later value functions stand. It is linmpc's own C (codegen/templates/
+solver_riccati.c.j2), checked against DAQP's exact solution of the condensed form of the same MPC
+(tests/test_riccati.py).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .base import SolverBackend, constant_nonzeros
+
+if TYPE_CHECKING:
+    from ..qp_problem import QpProblem
+
+
+class _Layout:
+    """Where the stage matrices sit in the sparse QP's data (one block; every block alike)."""
+
+    def __init__(self, problem: QpProblem, data):
+        (self.decisions, self.m), (self.horizon, self.n) = problem.stages
+        self.inputs = self.decisions * self.m                 # z[:inputs] = v, then the states
+        self.problem, self.data = problem, data
+
+    def variable(self, index: int) -> tuple[str, int, int]:
+        """('v', j, i) or ('x', k, i) (k = 1..N) of a variable."""
+        if index < self.inputs:
+            return "v", index // self.m, index % self.m
+        k, i = divmod(index - self.inputs, self.n)
+        return "x", k + 1, i
+
+    def maps(self) -> tuple[dict, str | None]:
+        """The index maps, or why the QP is not of this shape."""
+        p, n, m, nd = self.problem, self.n, self.m, self.decisions
+        if p.n_variables != self.inputs + self.horizon * n or p.n_constraints != p.n_variables:
+            return {}, "its rows are not the inputs' box and the dynamics alone (extra constraint rows)"
+        P, _, A, lower, upper = (np.asarray(v)[:size] for v, size in zip(
+            self.data, (p.P_sparsity.nnz(), p.n_variables, p.A_sparsity.nnz(), p.n_constraints,
+                        p.n_constraints)))
+        fixed_a = constant_nonzeros(p, 2)
+        rows, cols = (np.array(v) for v in p.A_sparsity.get_triplet())
+        a_src, a_dst, b_src, b_dst = [], [], [], []
+        for k_nz, (r, c) in enumerate(zip(rows, cols)):
+            kind, stage, i = self.variable(int(c))
+            if r < self.inputs:
+                if r != c or A[k_nz] != 1.0 or not fixed_a[k_nz]:
+                    return {}, "its first rows are not an identity on the inputs (a box)"
+                continue
+            k, row = divmod(int(r) - self.inputs, n)            # x_{k+1} = A x_k + B v + c
+            if kind == "x" and stage == k + 1:
+                if i != row or A[k_nz] != 1.0 or not fixed_a[k_nz]:
+                    return {}, f"dynamics row {r} is not x_{k + 1} = ..."
+            elif kind == "x" and stage == k:
+                a_src.append(k_nz)
+                a_dst.append((k * n + row) * n + i)
+            elif kind == "v" and stage == min(k, nd - 1):
+                b_src.append(k_nz)
+                b_dst.append((k * n + row) * m + i)
+            else:
+                return {}, f"dynamics row {r} couples stage {k} with another stage's variable"
+        if not np.array_equal(lower[self.inputs:], upper[self.inputs:]):
+            return {}, "its dynamics rows are not equalities"
+        q_src, q_dst, r_src, r_dst, c_src, c_dst = [], [], [], [], [], []
+        rows, cols = (np.array(v) for v in p.P_sparsity.get_triplet())
+        for k_nz, (r, c) in enumerate(zip(rows, cols)):
+            (kind_r, stage_r, i), (kind_c, stage_c, j) = self.variable(int(r)), self.variable(int(c))
+            if kind_r == kind_c == "x" and stage_r == stage_c:
+                q_src += [k_nz, k_nz]
+                q_dst += [(stage_r * n + i) * n + j, (stage_r * n + j) * n + i]
+            elif kind_r == kind_c == "v" and stage_r == stage_c:
+                r_src += [k_nz, k_nz]
+                r_dst += [(stage_r * m + i) * m + j, (stage_r * m + j) * m + i]
+            elif kind_r == kind_c == "v" and stage_c == stage_r + 1:   # v_{j-1}' C_j v_j
+                c_src.append(k_nz)
+                c_dst.append((stage_c * m + i) * m + j)
+            else:
+                return {}, "its cost couples states of different stages, or states with inputs"
+        return {"a_src": a_src, "a_dst": a_dst, "b_src": b_src, "b_dst": b_dst,
+                "q_src": q_src, "q_dst": q_dst, "r_src": r_src, "r_dst": r_dst,
+                "c_src": c_src, "c_dst": c_dst}, None
+
+
+class RiccatiBackend(SolverBackend):
+    name = "riccati"
+    description = "Riccati recursion with a primal-dual active set (stage-wise, exact)"
+    license = "linmpc's own code, under the project's license"
+    template = "solver_riccati.c.j2"
+    defaults = {"max_iterations": 30, "bound_tol": 1e-9, "multiplier_tol": 1e-9,
+                "warm_start": True}
+    statuses = {1: "solved", 2: "iteration limit", 3: "not positive definite", 4: "time limit"}
+    usable_statuses = (1,)
+    formulations = ("sparse",)
+
+    def unsupported(self, problem: QpProblem, data) -> str | None:
+        if len(problem.stages) != 2:
+            return "it is not the sparse formulation's stage-wise QP: use formulation = \"sparse\""
+        return _Layout(problem, data).maps()[1]
+
+    def state_bytes(self, problem: QpProblem, spec: dict) -> int:
+        """solver_state's size: the stages (A, B, c, Q; R, C), the recursion (S, s, the
+        Q-functions and laws, the states), z, and each block's active set."""
+        (nd, m), (horizon, n) = problem.stages
+        na = n + m
+        doubles = (horizon * (n * n + n * m + n) + (horizon + 1) * (n * n + na * na + 2 * na)
+                   + nd * (3 * m * m + 2 * m * na + 2 * m) + problem.n_variables)
+        return 8 * doubles + 4 * problem.n_blocks * problem.n_variables + 64
+
+    def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
+        maps, reason = _Layout(problem, data).maps()
+        if reason:
+            raise ValueError(f"method {problem.method!r}: the riccati solver cannot solve it: {reason}")
+        (nd, m), (horizon, n) = problem.stages
+        settings = self.effective_settings(problem)
+        return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
+                "warm_start": settings["warm_start"],
+                "max_iterations": int(settings["max_iterations"]),
+                "bound_tol": repr(float(settings["bound_tol"])),
+                "multiplier_tol": repr(float(settings["multiplier_tol"])),
+                "sources": [], "include_dirs": [], "defines": []}
+
+
+RICCATI = RiccatiBackend()

@@ -1,0 +1,80 @@
+"""The Riccati backend (codegen/solvers/riccati.py) on the sparse form: its steps equal an exact
+active-set solution of the same MPC (DAQP through CasADi's conic interface, on the condensed
+form: the same minimizer, another formulation and another solver) along closed loops on
+7-DoF Baxter, whose effort bounds become active, and on Nightcrawler, whose last five inputs are
+one variable and whose pressures reach their bounds; the QP shapes it cannot solve are refused by
+name; a step past its time budget holds the last input."""
+import numpy as np
+import pytest
+
+from linmpc.codegen.generate import generate
+from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.solvers import solver_override
+from linmpc.runtime.compiled import CompiledMpc, Status
+from linmpc.runtime.peers import CasadiConic
+from linmpc.runtime.plant import Plant
+
+from conftest import robot
+
+# robot: (method, steps, goal offset from the start pose, u0 tolerance in the input's unit)
+CASES = {"baxter7": ("ts", 120, np.deg2rad(40.0), 1e-8), "nightcrawler": ("fs", 200, np.deg2rad(30.0), 1e-6)}
+_libraries = {}
+
+
+def riccati_library(name, tmp_path_factory):
+    if name not in _libraries:
+        variant = robot(name).with_mpc(**solver_override("riccati"))
+        problem = build_problem(variant, CASES[name][0])
+        folder = generate(variant, [problem], out_dir=tmp_path_factory.mktemp(f"riccati_{name}"))
+        _libraries[name] = (variant, problem, folder)
+    return _libraries[name]
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_steps_equal_an_exact_active_set_solution(name, tmp_path_factory):
+    variant, problem, folder = riccati_library(name, tmp_path_factory)
+    method, steps, offset, tolerance = CASES[name]
+    assert problem.solver == "riccati" and problem.stages[1][0] == problem.horizon
+    controller = CompiledMpc(variant, method, folder)
+    condensed = build_problem(robot(name), method, "condensed")
+    reference = CasadiConic(condensed, "daqp")
+    plant = Plant(variant)
+    x, u_prev = variant.equilibrium()
+    goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
+    worst, bounded, iterations = 0.0, 0, []
+    for k in range(steps):
+        u, status, its = controller.step(x, goal)
+        assert status == Status.OK, (k, controller.solver_status_text())
+        data = problem.data(x, goal, u_prev)
+        expected, _, ok = reference.solve(condensed.data(x, goal, u_prev))
+        assert ok, k
+        worst = max(worst, float(np.max(np.abs(u - expected))))
+        lower, upper = data[3][:problem.n_inputs], data[4][:problem.n_inputs]
+        bounded += bool(np.any(np.isclose(u, lower, atol=1e-9) | np.isclose(u, upper, atol=1e-9)))
+        iterations.append(its)
+        u_prev = u
+        x = plant.step(x, u)
+    assert worst < tolerance, worst
+    # the active-set path ran: first inputs on a bound, and steps of more than one recursion
+    assert bounded > 0 and max(iterations) > 1, (bounded, max(iterations))
+
+
+def test_shapes_it_cannot_solve_are_refused_by_name():
+    rob = robot("baxter7")
+    with pytest.raises(ValueError, match="riccati.*formulation = \"sparse\""):
+        build_problem(rob.with_mpc(solver="riccati"), "ts")
+    with pytest.raises(ValueError, match="riccati.*extra constraint rows"):
+        build_problem(rob.with_mpc(**solver_override("riccati"), input_bounds="torque"), "ts")
+
+
+def test_a_step_past_its_time_budget_holds_the_last_input(tmp_path_factory):
+    variant, problem, folder = riccati_library("baxter7", tmp_path_factory)
+    controller = CompiledMpc(variant, "ts", folder)
+    x, _ = variant.equilibrium()
+    goal = variant.q_start + 0.3
+    u_first, status, _ = controller.step(x, goal)
+    assert status == Status.OK
+    controller.set_max_step_s(1e-12)
+    u_held, status, _ = controller.step(x, goal)
+    assert status == Status.TIME_LIMIT and controller.info.failed_block == 0
+    np.testing.assert_array_equal(u_held, u_first)
