@@ -62,7 +62,7 @@ def test_steps_equal_an_exact_active_set_solution(name, tmp_path_factory):
 def test_shapes_it_cannot_solve_are_refused_by_name():
     rob = robot("baxter7")
     with pytest.raises(ValueError, match="riccati.*formulation = \"sparse\""):
-        build_problem(rob.with_mpc(solver="riccati"), "ts")
+        build_problem(rob.with_mpc(solver="riccati", formulation="condensed"), "ts")
     with pytest.raises(ValueError, match="riccati.*extra constraint rows"):
         build_problem(rob.with_mpc(**solver_override("riccati"), input_bounds="torque"), "ts")
 
