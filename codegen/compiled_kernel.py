@@ -48,7 +48,7 @@ _STRAIGHT_LINE: dict[tuple, ca.Function] = {}
 def straight_line(name: str, build, *operands):
     """``build(*operands)``; for MX operands as a call of an SX Function of their sparsity (one
     Function per name and sparsity, shared by every call), so the kernel's C computes it in
-    straight-line scalar code (7-DoF Baxter's condensing: 195 -> 60 us at -O3)."""
+    straight-line scalar code (7-DoF Baxter's condensing at -O3, timed from Python: 195 -> 80 us)."""
     if not all(isinstance(operand, ca.MX) for operand in operands):
         return build(*operands)
     key = (name,) + tuple(operand.sparsity().serialize() for operand in operands)

@@ -30,6 +30,19 @@ def close_match(key: str, known) -> str:
     return f" (did you mean {found[0]!r}?)" if found else ""
 
 
+def identity_rows(problem: QpProblem, data, count: int) -> bool:
+    """Whether the first ``count`` constraint rows are the identity on the first ``count``
+    variables at every step: one nonzero each, on the diagonal, a 1.0 that depends on none of
+    qp_data's arguments (simple bounds on those variables). ``data``: qp_data at a point."""
+    rows, cols = (np.array(v) for v in problem.A_sparsity.get_triplet())
+    leading = rows < count
+    nnz = problem.A_sparsity.nnz()
+    return (problem.n_constraints >= count and np.count_nonzero(leading) == count
+            and np.array_equal(rows[leading], cols[leading])
+            and bool(np.all(np.asarray(data[2])[:nnz][leading] == 1.0))
+            and bool(np.all(constant_nonzeros(problem, 2)[leading])))
+
+
 def constant_nonzeros(problem: QpProblem, output: int) -> np.ndarray:
     """Which nonzeros of ``qp_data``'s output ``output`` (0: P, 2: A) depend on none of its
     arguments (the same at every step and every run-time parameter), one block's."""

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
-from .base import SolverBackend, SolverError, constant_nonzeros
+from .base import SolverBackend, SolverError, identity_rows
 
 log = logging.getLogger(__name__)
 
@@ -120,20 +120,6 @@ class DaqpBackend(SolverBackend):
         # DAQPWorkspace and DAQPProblem: under 1 KiB of fields each; DAQPSettings under 512 bytes
         return problem.n_blocks * (8 * per_block + 2048) + 512
 
-    @staticmethod
-    def _simple_bound_rows(problem: QpProblem, data) -> int:
-        """How many leading constraint rows are the identity at every step (DAQP's simple bounds,
-        no matrix): all n or none."""
-        n = problem.n_variables
-        rows, cols = (np.array(v) for v in problem.A_sparsity.get_triplet())
-        leading = rows < n
-        nnz = problem.A_sparsity.nnz()
-        identity = (problem.n_constraints >= n and np.count_nonzero(leading) == n
-                    and np.array_equal(rows[leading], cols[leading])
-                    and np.all(data[2][:nnz][leading] == 1.0)
-                    and np.all(constant_nonzeros(problem, 2)[leading]))
-        return n if identity else 0
-
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         target = folder / "daqp"
         if not target.exists():
@@ -144,7 +130,8 @@ class DaqpBackend(SolverBackend):
         settings = self.effective_settings(problem)
         n = problem.n_variables
         rows, cols = (np.array(v) for v in problem.P_sparsity.get_triplet())
-        simple = self._simple_bound_rows(problem, data)
+        # the leading rows as DAQP's simple bounds (no matrix): all n or none
+        simple = n if identity_rows(problem, data, n) else 0
         a_rows, a_cols = (np.array(v) for v in problem.A_sparsity.get_triplet())
         general = np.flatnonzero(a_rows >= simple)     # the nonzeros of the general rows
         return {"simple_rows": simple, "general_rows": problem.n_constraints - simple,

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .base import SolverBackend, constant_nonzeros
+from .base import SolverBackend, constant_nonzeros, identity_rows
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
@@ -57,15 +57,15 @@ class _Layout:
         P, _, A, lower, upper = (np.asarray(v)[:size] for v, size in zip(
             self.data, (p.P_sparsity.nnz(), p.n_variables, p.A_sparsity.nnz(), p.n_constraints,
                         p.n_constraints)))
+        if not identity_rows(p, self.data, self.inputs):
+            return {}, "its first rows are not an identity on the inputs (a box)"
         fixed_a = constant_nonzeros(p, 2)
         rows, cols = (np.array(v) for v in p.A_sparsity.get_triplet())
         a_src, a_dst, b_src, b_dst = [], [], [], []
         for k_nz, (r, c) in enumerate(zip(rows, cols)):
-            kind, stage, i = self.variable(int(c))
             if r < self.inputs:
-                if r != c or A[k_nz] != 1.0 or not fixed_a[k_nz]:
-                    return {}, "its first rows are not an identity on the inputs (a box)"
                 continue
+            kind, stage, i = self.variable(int(c))
             k, row = divmod(int(r) - self.inputs, n)            # x_{k+1} = A x_k + B v + c
             if kind == "x" and stage == k + 1:
                 if i != row or A[k_nz] != 1.0 or not fixed_a[k_nz]:
@@ -126,9 +126,7 @@ class RiccatiBackend(SolverBackend):
         return 8 * doubles + 4 * problem.n_blocks * problem.n_variables + 64
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
-        maps, reason = _Layout(problem, data).maps()
-        if reason:
-            raise ValueError(f"method {problem.method!r}: the riccati solver cannot solve it: {reason}")
+        maps, _ = _Layout(problem, data).maps()       # the shape was checked (unsupported)
         (nd, m), (horizon, n) = problem.stages
         settings = self.effective_settings(problem)
         return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,

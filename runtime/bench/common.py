@@ -8,6 +8,8 @@ import numpy as np
 
 from linmpc.codegen.paths import work_dir
 
+from ..compiled import Status
+
 
 BENCH_DIR = work_dir("bench")
 IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
@@ -72,7 +74,7 @@ def solved_u0_error(record, reference, steps: int) -> dict:
     """The u0 error of the generated step's own solutions over the first ``steps`` steps: its p99
     over the steps that applied their solution, apart from the steps that held the last input
     (a time limit or a failed solve: counted, not compared)."""
-    solved = record.status[:steps] == 0
+    solved = record.status[:steps] == Status.OK
     err = u0_errors(record.u[:steps][solved], reference[solved])
     return {"u0_err_p99": p99(err) if len(err) else float("nan"),
             "u0_err_steps": int(np.count_nonzero(solved)), "held_steps": int(steps - np.count_nonzero(solved))}
