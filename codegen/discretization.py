@@ -87,6 +87,50 @@ def zoh_function(n_states: int, n_columns: int, dt: float, squarings: int) -> ca
                        {"never_inline": True})
 
 
+# zoh_response sums the exponential's Taylor series over substeps on which alpha(A h) is at most
+# this: the largest term, about alpha^4 / 4!, stays near 10 x the state, so rounding near 10 eps.
+RESPONSE_STEP_NORM = 4.0
+
+
+def response_steps(norm_bound: float) -> tuple[int, int]:
+    """(substeps, degree) for ``zoh_response`` of an A dt whose ``pade_norm`` is at most
+    ``norm_bound``: substeps of alpha at most RESPONSE_STEP_NORM, each summed to the degree whose
+    next term, alpha^(m+1) / (m+1)!, is below the unit roundoff."""
+    if not (np.isfinite(norm_bound) and norm_bound >= 0):
+        raise ValueError(f"norm bound must be finite and non-negative, got {norm_bound}")
+    substeps = max(1, math.ceil(norm_bound / RESPONSE_STEP_NORM))
+    alpha = norm_bound / substeps
+    degree, term = 1, alpha
+    while term > 2.0 ** -53:
+        degree += 1
+        term *= alpha / degree
+    return substeps, degree - 1
+
+
+def zoh_response(a, g, x0, dt: float, substeps: int, degree: int):
+    """x(dt) of xdot = A x + g from x(0) = x0 with g held, for any CasADi type: the hold's one-step
+    prediction Ad x0 + Bd u + cd (g = B u + w) without forming Ad. Each substep h adds the terms
+    h^k / k! A^(k-1) (A x + g), k = 1 .. degree: matrix-vector products, O(n^2) each where the
+    hold's matrix products are O(n^3)."""
+    h = dt / substeps
+    x = x0
+    for _ in range(substeps):
+        term = h * (a @ x + g)
+        total = x + term
+        for k in range(2, degree + 1):
+            term = (h / k) * (a @ term)
+            total = total + term
+        x = total
+    return x
+
+
+def zoh_response_function(n_states: int, dt: float, substeps: int, degree: int) -> ca.Function:
+    """``zoh_response`` as one Function of matrix-vector products, never inlined (as ``zoh_function``)."""
+    a, g, x0 = ca.MX.sym("A", n_states, n_states), ca.MX.sym("g", n_states), ca.MX.sym("x0", n_states)
+    return ca.Function("zoh_response", [a, g, x0], [zoh_response(a, g, x0, dt, substeps, degree)],
+                       ["A", "g", "x0"], ["x1"], {"never_inline": True})
+
+
 def zoh_affine(a, b, w, hold: ca.Function):
     """(Ad, Bd, cd) of xdot = A x + B u + w with u and w held over the step, by one call of
     ``hold`` (``zoh_function`` or its compiled C, for any CasADi type, numeric included)."""

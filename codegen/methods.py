@@ -17,7 +17,8 @@ BUILTIN = {"ts": "taylor_series:TaylorSeries", "fs": "fixed_state:FixedState",
            "ct": "coupling_torque:CouplingTorque"}
 # Built-in methods a robot generates only when its file asks, with a table [mpc.<method>] (their
 # classes' ``opt_in``; named apart so that reading which a robot generates imports no CasADi)
-BUILTIN_OPT_IN = {"cartesian": "cartesian_position:CartesianPosition"}
+BUILTIN_OPT_IN = {"cartesian": "cartesian_position:CartesianPosition",
+                  "ctj": "coupling_torque_joint:CouplingTorqueJointHold"}
 _registered: dict[str, type] = {}
 
 

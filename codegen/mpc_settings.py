@@ -31,6 +31,8 @@ class MpcSettings:
     solver_settings: dict[str, dict] = field(default_factory=dict)
     instances: int = 2    # OSQP methods: the pool of static workspaces (controllers at once)
     max_step_s: float = float("inf")   # the step's time budget, s (from_robot: default 0.8 dt)
+    # the form the Python oracle (OSQP's Python interface) solves; None: ``formulation``
+    python_formulation: str | None = None
 
     @classmethod
     def from_robot(cls, robot, method: str, formulation: str | None = None) -> "MpcSettings":
@@ -70,6 +72,10 @@ class MpcSettings:
         if formulation is not None and formulation not in FORMULATIONS:
             raise RobotFileError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "
                              f"got {formulation!r}")
+        python_formulation = merged.get("python_formulation")
+        if python_formulation is not None and python_formulation not in FORMULATIONS:
+            raise RobotFileError(f"{where} python_formulation must be one of {', '.join(FORMULATIONS)}, "
+                                 f"got {python_formulation!r}")
         weights = mpc_weights(robot, method)
         # every backend's table is checked, whichever backend solves
         try:
@@ -78,4 +84,4 @@ class MpcSettings:
         except SolverError as err:
             raise RobotFileError(str(err)) from None
         return cls(horizon, hold_last, weights, bounds, formulation, solver_settings["osqp"],
-                   solver, solver_settings, instances, float(max_step_s))
+                   solver, solver_settings, instances, float(max_step_s), python_formulation)

@@ -79,8 +79,8 @@ FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters"
                  "tune"),
              "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
 # [mpc] and its method tables: these settings, the weights table and a table per solver backend.
-MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "solver", "instances",
-                "max_step_s", "end_effector")
+MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "python_formulation", "solver",
+                "instances", "max_step_s", "end_effector")
 WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 
 

@@ -79,7 +79,8 @@ def code_shape(robot, methods) -> dict:
         # the file's settings as given (a default is the generator's, in its digest)
         settings, _, solver_tables = mpc_tables(robot.path, robot.table, method)
         method_fields[method] = {
-            **settings,
+            # python_formulation is the Python oracle's alone: it shapes no generated code
+            **{key: value for key, value in settings.items() if key != "python_formulation"},
             "solver_settings": {name: BACKENDS[name].settings(values, f"{robot.path}: [mpc] {name}")
                                 for name, values in solver_tables.items()},
             "weights_nonzero": {k: (v > 0).tolist() for k, v in mpc_weights(robot, method).items()},

@@ -18,6 +18,7 @@ import osqp
 import scipy.sparse as sp
 
 from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.qp_problem import QpProblem
 from linmpc.codegen.robot import GOAL_TOLERANCE_RAD
 
@@ -218,7 +219,8 @@ class Controller:
     ``generate=False``; the robot's run-time parameters (its masses, inertias, payload, Kp, Kd,
     weights: ``Robot.with_changes``) are set in it, and ``set_params`` changes them. "python" is
     the test oracle: the same QP data Function evaluated by CasADi, solved by OSQP's Python
-    interface; ``formulation`` overrides the robot file's there only.
+    interface, in the form the file's ``python_formulation`` names (default: its formulation);
+    ``formulation`` overrides both, there only.
     The first step's input-rate term starts from the input that holds the arm at rest at the
     measured configuration.
     ``max_step_s``: the C step's time budget (``set_max_step_s``), none by default: a simulated
@@ -238,7 +240,9 @@ class Controller:
                                  "drop formulation= or use backend='python'")
             self.backend = CompiledBackend(robot, method, folder, generate, max_step_s)
         else:
-            # the QP data Function is only built where Python evaluates it
+            # the QP data Function is only built where Python evaluates it; in the form the file
+            # gives OSQP's Python interface (python_formulation), unless told otherwise
+            formulation = formulation or MpcSettings.from_robot(robot, method).python_formulation
             self.backend = PythonBackend(robot, build_problem(robot, method, formulation))
 
     @property

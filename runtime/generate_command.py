@@ -21,23 +21,28 @@ from .cli_types import ROBOT, parse_methods
 
 def timing_functions(robot, problems) -> list[ca.Function]:
     """For the problems of linmpc's methods: ``<kind>`` (x, u_prev) -> (A, B, w), the continuous
-    affine model, and ``<kind>_zoh`` (A, B, w) -> (Ad, Bd, cd), the method's zero-order hold."""
+    affine model, and ``<kind>_<hold>`` (A, B, w) -> three outputs, the method's hold
+    (``Linearization.timing_name``, ``hold_name``, ``timed_hold``)."""
     from linmpc.codegen.linearization import make_linearization
     from linmpc.codegen.methods import method_class, method_names
 
     x, u = ca.SX.sym("x", robot.n_states), ca.SX.sym("u", robot.n_inputs)
-    kinds = {}   # methods that share a continuous model (FS and CT) share its Function
+    # methods that share a continuous model (FS and CT) share its Function, and a hold its own
+    kinds, holds = {}, {}
     for problem in problems:
         if problem.method in method_names():
-            kinds.setdefault(method_class(problem.method).timing_name, problem.method)
-    functions = []
+            cls = method_class(problem.method)
+            kinds.setdefault(cls.timing_name, problem.method)
+            holds.setdefault(f"{cls.timing_name}_{cls.hold_name}", problem.method)
+    functions, continuous = [], {}
     for kind, method in kinds.items():
+        continuous[kind] = list(make_linearization(robot, method).continuous_affine(x, u))
+        functions.append(ca.Function(kind, [x, u], continuous[kind], ["x", "u_prev"], ["A", "B", "w"]))
+    for hold, method in holds.items():
         lin = make_linearization(robot, method)
-        continuous = list(lin.continuous_affine(x, u))
-        functions.append(ca.Function(kind, [x, u], continuous, ["x", "u_prev"], ["A", "B", "w"]))
-        a, b, w = (ca.SX.sym(name, e.sparsity()) for name, e in zip("ABw", continuous))
-        functions.append(ca.Function(f"{kind}_zoh", [a, b, w], list(lin.discretize(a, b, w)),
-                                     ["A", "B", "w"], ["Ad", "Bd", "cd"]))
+        a, b, w = (ca.SX.sym(name, e.sparsity()) for name, e in zip("ABw", continuous[lin.timing_name]))
+        functions.append(ca.Function(hold, [a, b, w], list(lin.timed_hold(a, b, w)), ["A", "B", "w"],
+                                     ["hold0", "hold1", "hold2"]))
     return functions
 
 

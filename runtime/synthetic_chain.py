@@ -3,7 +3,8 @@
 ``write_chain(parent, n)`` writes the robot folder ``parent/chain<n>/`` (a URDF and robot.toml, as
 any robot: adding a robot is adding a folder). The arm: n revolute joints about alternating z and y
 axes, light links 0.15 m long along x, lighter towards the tip, under Baxter-like impedance gains
-(kp from 30 down to 4 N*m/rad, kd from 1 down to 0.1 N*m*s/rad) and baxter7's MPC settings.
+(kp from 30 down to 4 N*m/rad, kd from 1 down to 0.1 N*m*s/rad) and baxter7's MPC settings; it
+also generates CT-J, CT decoupled before the hold, with CT's weights.
 """
 from __future__ import annotations
 
@@ -31,6 +32,11 @@ tracking = 1000.0
 velocity = 1.5
 input_rate = 1.0
 [mpc.ct.weights]
+tracking = 300.0
+velocity = 3.0
+input_rate = 30.0
+# CT-J (codegen/linearization/coupling_torque_joint.py), CT decoupled before the hold: CT's weights
+[mpc.ctj.weights]
 tracking = 300.0
 velocity = 3.0
 input_rate = 30.0

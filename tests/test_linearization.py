@@ -1,4 +1,6 @@
 """TS, FS and CT linearizations and the zero-order-hold discretization (paper Sec. IV)."""
+import math
+
 import casadi as ca
 import numpy as np
 import pinocchio as pin
@@ -7,7 +9,8 @@ import scipy.linalg
 
 from linmpc.codegen.build import library_name
 from linmpc.codegen.compiled_kernel import compiled_kernel, kernel_name, kernels_called
-from linmpc.codegen.discretization import pade_norm, squarings_for, zoh, zoh_affine, zoh_function
+from linmpc.codegen.discretization import (pade_norm, response_steps, squarings_for, zoh, zoh_affine,
+                                           zoh_function, zoh_response)
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.runtime.plant import Plant
@@ -78,6 +81,37 @@ def test_zoh_affine_is_input_held_over_step():
     ad, bd, cd = zoh_affine(ca.DM(a), ca.DM(b), ca.DM(w), zoh_function(4, 3, 0.1, 2))
     expected = scipy.linalg.expm(np.block([[a, b, w], [np.zeros((3, 7))]]) * 0.1)
     assert np.allclose(np.array(cd).ravel(), expected[:4, 6], atol=1e-13)
+
+
+@pytest.mark.parametrize("norm", [0.05, 0.7, 3.0, 12.0, 50.0])
+def test_zoh_response_is_the_holds_one_step_prediction(norm):
+    """x(dt) by matrix-vector products equals expm's prediction, for the norms the squarings
+    allow (the bound response_steps is given) and stiff matrices as well."""
+    rng = np.random.default_rng(int(norm * 10) + 1)
+    n = 9
+    for a in (rng.normal(size=(n, n)),
+              np.linalg.qr(rng.normal(size=(n, n)))[0] @ np.diag(-np.logspace(0, 3, n))
+              @ np.linalg.qr(rng.normal(size=(n, n)))[0].T):
+        g, x0 = rng.normal(size=n), rng.normal(size=n)
+        aug = np.block([[a, g[:, None]], [np.zeros((1, n + 1))]])
+        dt = norm / np.abs(aug).sum(0).max()
+        substeps, degree = response_steps(SCALED_BOUND * 2.0 ** squarings_for(pade_norm(aug * dt)))
+        x1 = np.array(zoh_response(ca.DM(a), ca.DM(g), ca.DM(x0), dt, substeps, degree)).ravel()
+        expected = scipy.linalg.expm(aug * dt) @ np.append(x0, 1.0)
+        assert np.abs(x1 - expected[:n]).max() / max(1.0, np.abs(expected).max()) < 1e-12
+
+
+SCALED_BOUND = 0.5     # discretization.SCALED_NORM_LIMIT: the bound the squarings keep alpha under
+
+
+def test_response_steps_sum_to_the_unit_roundoff():
+    for bound in (0.0, 0.5, 4.0, 16.0, 100.0):
+        substeps, degree = response_steps(bound)
+        alpha = bound / substeps
+        assert alpha <= 4.0
+        assert alpha ** (degree + 1) / math.factorial(degree + 1) <= 2.0 ** -53
+    with pytest.raises(ValueError, match="finite and non-negative"):
+        response_steps(float("nan"))
 
 
 @pytest.mark.parametrize("method", list(METHODS))
@@ -164,6 +198,28 @@ def test_ct_blocks_are_entries_of_discrete_fs_model(name):
             assert list(s) == [i + k * rob.n_joints for k in range(len(s))]
             assert np.array_equal(a_i, ad[np.ix_(s, s)])
             assert np.array_equal(b_i, bd[np.ix_(s, inputs)])
+
+
+@pytest.mark.parametrize("name", PAPER_ROBOTS)
+def test_ctj_holds_each_joint_alone_and_predicts_the_first_step_as_the_arm(name):
+    """CT-J: joint i's Ad_i, Bd_i are the exponential of its own rows and columns of the
+    continuous model, and from (x0, u0) its one-step prediction is the arm's (FS's, as CT's)."""
+    rob = robot(name)
+    ctj = make_linearization(rob, "ctj")
+    for seed in range(3):
+        x, u = off_rest(rob, seed)
+        a, b, _ = (np.array(v, dtype=float) for v in rob.symbolic.state_space(x))
+        (ad, bd, cd), = lin(name, "fs").evaluate(x, u)
+        x1 = ad @ x + bd @ u + cd
+        for i, (a_i, b_i, d_i) in enumerate(ctj.evaluate(x, u)):
+            s, inputs = ctj.joint_indices(i)
+            ns = len(s)
+            own = scipy.linalg.expm(np.block([[a[np.ix_(s, s)], b[np.ix_(s, inputs)]],
+                                              [np.zeros((len(inputs), ns + len(inputs)))]]) * rob.dt)
+            assert np.allclose(a_i, own[:ns, :ns], rtol=1e-12, atol=1e-13)
+            assert np.allclose(b_i, own[:ns, ns:], rtol=1e-12, atol=1e-13)
+            scale = max(1.0, np.abs(x1[s]).max())
+            assert np.abs(a_i @ x[s] + b_i @ u[inputs] + d_i - x1[s]).max() / scale < 1e-12
 
 
 @pytest.mark.parametrize("name", PAPER_ROBOTS)

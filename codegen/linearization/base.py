@@ -60,6 +60,7 @@ class Linearization(ABC):
     linestyle: str = "-"                  # on top of the colour, for grey print
     default_formulation: str = "condensed"
     timing_name: str = "state_space"      # the benchmark's name for its continuous model's Function
+    hold_name: str = "zoh"                # ... and for its hold's (timed_hold), <timing_name>_<hold_name>
     opt_in: bool = False                  # generated only for robots whose file has [mpc.<name>]
     prediction_model_of: str | None = None  # predicts with this method's model (a cost variant)
 
@@ -100,6 +101,11 @@ class Linearization(ABC):
         hold = compiled_kernel(library_name(self.robot.name),
                                zoh_function(a.shape[0], b.shape[1] + 1, self.robot.dt, self.squarings))
         return zoh_affine(a, b, w, hold)
+
+    def timed_hold(self, a, b, w):
+        """The method's hold of a continuous model (A, B, w), three outputs: what the benchmark
+        times apart from the linearization (``timing_name``). Default: the whole arm's."""
+        return self.discretize(a, b, w)
 
     def evaluate(self, x0, u0, p=None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Numeric (Ad, Bd, c) per block at a state and input (and model parameters: default

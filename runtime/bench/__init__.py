@@ -25,7 +25,7 @@ from typing import Callable
 import click
 import numpy as np
 
-from linmpc.codegen.methods import methods_for
+from linmpc.codegen.methods import method_class, methods_for
 from linmpc.codegen.mpc import build_problem
 
 from ..compiled import GeneratedCodeError
@@ -168,7 +168,7 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
     if chain_sizes:
         for robot in chain_robots(chain_sizes, work / "robots"):
             methods = [m for m in methods_for(robot)
-                       if m == "ct" or robot.n_joints <= settings.coupled_max_joints]
+                       if not method_class(m).coupled or robot.n_joints <= settings.coupled_max_joints]
             progress(f"--- {robot.name}: {', '.join(methods)} ({time.perf_counter() - start:.0f} s so far)")
             try:
                 chain_rows += bench_robot(robot, settings, progress, methods=methods, parent=work,

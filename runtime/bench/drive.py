@@ -21,12 +21,12 @@ def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     from linmpc.codegen.render import templates
     prefix = library_name(robot.name)
     kind = {m: method_class(m).timing_name for m in methods}
-    kinds = sorted(set(kind.values()))
+    hold = {m: f"{kind[m]}_{method_class(m).hold_name}" for m in methods}
     context = {"robot": robot.name, "ROBOT": robot.name.upper(), "n_states": robot.n_states,
                "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
-               "functions": [f"{prefix}_{k}{suffix}" for k in kinds for suffix in ("", "_zoh")],
+               "functions": [f"{prefix}_{f}" for f in sorted(set(kind.values()) | set(hold.values()))],
                "methods": [{"method": m, "linearization": f"{prefix}_{kind[m]}",
-                            "discretization": f"{prefix}_{kind[m]}_zoh"} for m in methods]}
+                            "discretization": f"{prefix}_{hold[m]}"} for m in methods]}
     build = folder / "build"
     source = build / "bench_main.c"
     source.write_text(templates().get_template("bench_main.c.j2").render(**context))

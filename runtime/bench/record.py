@@ -28,10 +28,10 @@ def ensure_library(robot, parent: Path, progress, methods=None, solver=None) -> 
     methods = list(methods or methods_for(robot))
     try:
         manifest = CompiledLibrary(robot, folder).manifest
-        kinds = {method_class(m).timing_name for m in methods}
+        holds = {f"{method_class(m).timing_name}_{method_class(m).hold_name}" for m in methods}
         prefix = library_name(robot.name)
         if set(methods) <= set(manifest["methods"]) and \
-                all(f"{prefix}_{k}_zoh" in manifest["functions"] for k in kinds):
+                all(f"{prefix}_{hold}" in manifest["functions"] for hold in holds):
             progress(f"{robot.name}: library up to date in {folder}")
             return folder
     except GeneratedCodeError:

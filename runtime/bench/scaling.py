@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from linmpc.codegen.methods import method_names
+from linmpc.codegen.methods import method_class, method_names
 
 from ..studies.style import METHOD_COLORS
 from .common import is_file_solver_row
@@ -44,12 +44,12 @@ def plot_scaling(rows: list[dict], fits: dict, path: Path) -> None:
     for method, fit in fits.items():
         n = np.array(fit["joints"], dtype=float)
         ax.plot(n, fit["median_us"], "o-", color=METHOD_COLORS.get(method),
-                label=f"{method.upper()} linmpc-c (~n^{fit['slope']:.2f})")
+                label=f"{method_class(method).label} linmpc-c (~n^{fit['slope']:.2f})")
         peer = sorted((r["joints"], r["median_us"]) for r in rows if r["method"] == method
                       and r["impl"] == "osqp-python" and r["joints"] in fit["joints"])
         if peer:
             ax.plot(*zip(*peer), "s--", color=METHOD_COLORS.get(method), alpha=0.5,
-                    label=f"{method.upper()} osqp-python (solve only)")
+                    label=f"{method_class(method).label} osqp-python (solve only)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("joints (synthetic serial chain)")
