@@ -373,7 +373,7 @@ def build_problem(robot, method: str, formulation: str | None = None,
                         matrices_change=matrices_change, horizon=settings.horizon,
                         osqp_settings=dict(settings.osqp_settings), parameters=parameters,
                         instances=settings.instances, max_step_s=settings.max_step_s,
-                        stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
+                        formulation=settings.formulation, stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
     return with_solver(robot, problem, settings)
 
 

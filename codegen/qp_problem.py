@@ -63,6 +63,7 @@ class QpProblem:
     parameters: ParameterVector = field(default_factory=lambda: ParameterVector([]))
     instances: int = 2       # controllers a solver with static workspaces (OSQP) can serve at once
     max_step_s: float = float("inf")   # the C step's time budget, s (set_max_step_s changes it)
+    formulation: str = ""    # "condensed" or "sparse" where codegen/mpc.py built it; "" by hand
 
     def __post_init__(self):
         laid_out = sum(count * size for count, size in self.stages)

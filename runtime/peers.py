@@ -51,10 +51,12 @@ class CasadiConic:
     ``own_problem``: the same MPC in another formulation that suits the plugin better, whose QP
     data ``data_for`` evaluates (untimed) at each step. HPIPM's dense IPM gets the condensed
     form: CasADi hands it one stage, and the sparse form as one stage is a dense 420-variable
-    KKT system at 7 DoF, 140 ms a step.
+    KKT system at 7 DoF, 140 ms a step. ``hpipm_tolerance`` and ``hpipm_iterations``: its
+    residual tolerances and iteration cap (the benchmark's: 1e-6, 100).
     """
 
-    def __init__(self, problem: QpProblem, plugin: str, own_problem: QpProblem | None = None):
+    def __init__(self, problem: QpProblem, plugin: str, own_problem: QpProblem | None = None,
+                 hpipm_tolerance: float = 1e-6, hpipm_iterations: int = 100):
         self.name = f"casadi-{plugin}"
         self.solver_name = plugin
         self.own_problem = own_problem
@@ -76,8 +78,8 @@ class CasadiConic:
                    # HPIPM through CasADi needs a stage structure: one stage of inputs only
                    "hpipm": {"N": 1, "nx": [0, 0], "nu": [problem.n_variables, 0],
                              "ng": [problem.n_constraints, 0],
-                             "hpipm": {"mode": "speed", "iter_max": 100, "res_g_max": 1e-6,
-                                       "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}}}[plugin]
+                             "hpipm": {"mode": "speed", "iter_max": hpipm_iterations,
+                                       **{f"res_{r}_max": hpipm_tolerance for r in "gbdm"}}}}[plugin]
         options.update({"error_on_fail": False, "print_time": False})
         self.solver = ca.conic(self.name.replace("-", "_"), plugin,
                                {"h": full, "a": problem.A_sparsity}, options)

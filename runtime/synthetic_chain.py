@@ -21,21 +21,29 @@ EFFORT_NM = 40.0
 LIMIT_RAD = 2.5
 DT_S = 0.005                    # 200 Hz, as baxter7
 
-# baxter7's [mpc] weights (TS/FS and CT's own); the OSQP settings and formulations are the ones the
-# benchmark tuned on baxter7, so every chain runs the same controller configuration.
+# baxter7's [mpc] weights (TS/FS and CT's own), so every chain runs the same controller
+# configuration; the Riccati solver for every method, the fastest at 10-20 joints (`linmpc bench`:
+# CT-J at 20 joints 254 us a step against DAQP's 470). The CT methods' Python oracle (OSQP's
+# Python interface, its default settings) solves the condensed form, as baxter7's does.
 MPC_TOML = """
 [mpc]
 horizon = 20
-{formulation}
+formulation = "sparse"
+solver = "riccati"
+{extra}
 [mpc.weights]
 tracking = 1000.0
 velocity = 1.5
 input_rate = 1.0
+[mpc.ct]
+python_formulation = "condensed"
 [mpc.ct.weights]
 tracking = 300.0
 velocity = 3.0
 input_rate = 30.0
-# CT-J (codegen/linearization/coupling_torque_joint.py), CT decoupled before the hold: CT's weights
+# CT-J (codegen/linearization/coupling_torque_joint.py), CT with each joint's own hold: CT's settings
+[mpc.ctj]
+python_formulation = "condensed"
 [mpc.ctj.weights]
 tracking = 300.0
 velocity = 3.0
@@ -96,7 +104,7 @@ kd = {{ value = {values(_spread(KD, n))}, unit = "N*m*s/rad", source = "chosen: 
 
 [start]
 q = {{ value = {values(start)}, unit = "rad", source = "chosen: alternating 0.3 rad" }}
-""" + MPC_TOML.format(formulation=mpc_extra)
+""" + MPC_TOML.format(extra=mpc_extra)
 
 
 def write_chain(parent: Path, n: int, mpc_extra: str = "") -> Path:

@@ -275,6 +275,21 @@ def test_solver_default_and_choice():
     assert fs.solver_settings["warm_start"] is True          # the backend's default
 
 
+def test_the_python_oracle_solves_the_form_the_file_gives_it():
+    """nightcrawler's C solves the sparse form (Riccati), its Python oracle the condensed one
+    (python_formulation), which shapes no generated code; formulation= overrides it."""
+    from linmpc.codegen.methods import method_names
+    from linmpc.codegen.shape import code_shape, shape_digest
+    rob = robot("nightcrawler")
+    settings = MpcSettings.from_robot(rob, "fs")
+    assert (settings.formulation, settings.solver, settings.python_formulation) == \
+        ("sparse", "riccati", "condensed")
+    assert Controller(rob, "fs", backend="python").backend.problem.formulation == "condensed"
+    assert Controller(rob, "fs", backend="python", formulation="sparse").backend.problem.formulation == "sparse"
+    other = edited("nightcrawler", lambda t: t["mpc"].update(python_formulation="sparse"))
+    assert shape_digest(code_shape(other, method_names())) == shape_digest(code_shape(rob, method_names()))
+
+
 @pytest.mark.parametrize("edit,message", [
     (lambda t: t["mpc"].update(solver="daqpp"), r"unknown solver 'daqpp' \(did you mean 'daqp'\?\)"),
     (lambda t: t["mpc"].update(daqp={"primal_tl": 1e-6}),

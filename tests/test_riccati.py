@@ -1,6 +1,7 @@
 """The Riccati backend (codegen/solvers/riccati.py) on the sparse form: its steps equal an exact
 active-set solution of the same MPC (DAQP through CasADi's conic interface, on the condensed
-form: the same minimizer, another formulation and another solver) along closed loops on
+form: the same minimizer, another formulation and another solver), and HPIPM's interior-point
+solution of it, along closed loops on
 7-DoF Baxter, whose effort bounds become active, and on Nightcrawler, whose last five inputs are
 one variable and whose pressures reach their bounds; the QP shapes it cannot solve are refused by
 name; a step past its time budget holds the last input."""
@@ -38,6 +39,11 @@ def test_steps_equal_an_exact_active_set_solution(name, tmp_path_factory):
     controller = CompiledMpc(variant, method, folder)
     condensed = build_problem(robot(name), method, "condensed")
     reference = CasadiConic(condensed, "daqp")
+    # a second engine, an interior point: HPIPM's dense IPM (CasADi gives it the condensed QP as
+    # one stage), cold each time, 60 iterations at tolerances below what it reaches in double
+    # precision, so it runs to its cap: its iterate is then the QP's minimizer to ~1e-13
+    interior = CasadiConic(condensed, "hpipm", hpipm_tolerance=1e-12, hpipm_iterations=60)
+    worst_interior = 0.0
     plant = Plant(variant)
     x, u_prev = variant.equilibrium()
     goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
@@ -49,12 +55,17 @@ def test_steps_equal_an_exact_active_set_solution(name, tmp_path_factory):
         expected, _, ok = reference.solve(condensed.data(x, goal, u_prev))
         assert ok, k
         worst = max(worst, float(np.max(np.abs(u - expected))))
+        if k % 5 == 0:
+            interior.warm = [None] * condensed.n_blocks
+            worst_interior = max(worst_interior, float(np.max(np.abs(
+                u - interior.solve(condensed.data(x, goal, u_prev))[0]))))
         lower, upper = data[3][:problem.n_inputs], data[4][:problem.n_inputs]
         bounded += bool(np.any(np.isclose(u, lower, atol=1e-9) | np.isclose(u, upper, atol=1e-9)))
         iterations.append(its)
         u_prev = u
         x = plant.step(x, u)
     assert worst < tolerance, worst
+    assert worst_interior < tolerance, worst_interior
     # the active-set path ran: first inputs on a bound, and steps of more than one recursion
     assert bounded > 0 and max(iterations) > 1, (bounded, max(iterations))
 

@@ -190,6 +190,8 @@ def test_joint_not_in_urdf(tmp_path):
     ("[mpc.weights]", "[mpc.osqp]\nrho_typo = 1.0\n[mpc.weights]",
      r"robot.toml: \[mpc\] \(method ts\) osqp: unknown osqp setting 'rho_typo'"),
     ("[start]", "[start]\nqq = 1", r"\[start\] has no key 'qq' \(did you mean 'q'\?\)"),
+    ("horizon = 20", "horizon = 20\npython_formulation = 'dense'",
+     r"\[mpc\] python_formulation must be one of condensed, sparse, got 'dense'"),
     # [tune]: linmpc tune's weight ranges
     ("[start]", "[tune.weights]\ntrackng = [1.0, 2.0]\n[start]",
      r"\[tune.weights\] has no key 'trackng' \(did you mean 'tracking'\?\)"),

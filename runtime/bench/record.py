@@ -17,6 +17,7 @@ from linmpc.codegen.methods import method_class, methods_for
 from ..compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from ..controller import StepResult
 from ..plant import Plant
+from ..studies.style import METHOD_NAMES
 from .common import BenchSettings, GENERATE_TIMEOUT_S, Recording
 
 
@@ -100,6 +101,6 @@ def record(robot, folder: Path, settings: BenchSettings, progress, methods) -> R
     duration = settings.duration or duration_for(robot)
     for test in step_tests(robot)[:settings.tests]:
         run_closed_loop(controller, plant, test.start, test.goal, duration)
-    progress(f"{robot.name}: recorded {len(controller.x)} steps ({method.upper()} in closed loop, "
+    progress(f"{robot.name}: recorded {len(controller.x)} steps ({METHOD_NAMES[method]} in closed loop, "
              f"{settings.tests} step tests of {duration:g} s)")
     return Recording(np.array(controller.x), np.array(controller.goal), np.array(controller.start))

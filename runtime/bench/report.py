@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 
+from ..studies.style import METHOD_NAMES
 from .common import BenchSettings, IMPLS, is_file_solver_row
 
 
@@ -30,7 +31,7 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
              "|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = 1.0 if is_file_solver_row(r) else r.get("ratio")
-        lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['impl']} | {r['solver']} | {_fmt(r['median_us'])} | "
+        lines.append(f"| {r['robot']} | {METHOD_NAMES[r['method']]} | {r['impl']} | {r['solver']} | {_fmt(r['median_us'])} | "
                      f"{_fmt(r['p99_us'])} | {_fmt(ratio, 2)} | {r['u0_err_p99']:.1e} | "
                      f"{r.get('held_steps', '—')} | {_fmt(r['iters_median'])} |")
     lines += ["", "## Where linmpc-c's step goes (medians, us)", "",
@@ -42,7 +43,7 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
         if not is_file_solver_row(r):
             continue
         p = r["phases"]
-        lines.append(f"| {r['robot']} | {r['method'].upper()} | {r['solver']} | {_fmt(r['median_us'], 1)} | "
+        lines.append(f"| {r['robot']} | {METHOD_NAMES[r['method']]} | {r['solver']} | {_fmt(r['median_us'], 1)} | "
                      f"{_fmt(p['qp_data']['median_us'], 1)} | {_fmt(p['linearization']['median_us'], 1)} | "
                      f"{_fmt(p['discretization']['median_us'], 1)} | {_fmt(r['qp_build_us'], 1)} | "
                      f"{_fmt(p['update']['median_us'], 1)} | {_fmt(p['solve']['median_us'], 1)} | "
@@ -51,7 +52,7 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
         lines += ["", "## Growth with joints (synthetic chain, linmpc-c median, t = a n^slope)", "",
                   "| method | slope | a (us) | joints | max log residual |", "|---|---:|---:|---|---:|"]
         for method, f in fits.items():
-            lines.append(f"| {method.upper()} | {f['slope']:.2f} | {f['a_us']:.2f} | "
+            lines.append(f"| {METHOD_NAMES[method]} | {f['slope']:.2f} | {f['a_us']:.2f} | "
                          f"{', '.join(map(str, f['joints']))} | {f['max_log_residual']:.2f} |")
     return "\n".join(lines) + "\n"
 

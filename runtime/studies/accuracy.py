@@ -154,7 +154,7 @@ def run_accuracy_study(robot: Robot, horizon: int = PAPER_HORIZON, dt: float | N
     predictions, errors, sweep = {}, {}, {h: {} for h in sweep_horizons}
     # a method that predicts with another's model (the Cartesian MPC: FS's) adds no row of its own
     for method in [m for m in methods_for(robot) if method_class(m).prediction_model_of is None]:
-        progress(f"{robot.name}: {method.upper()} predictions, {count} horizons of {horizon} steps "
+        progress(f"{robot.name}: {METHOD_NAMES[method]} predictions, {count} horizons of {horizon} steps "
                  f"and the sweep over {', '.join(map(str, sweep_horizons))} steps")
         linearization = make_linearization(robot, method)
         predictions[method] = restarted_predictions(linearization, x_true, u, horizon, count)

@@ -33,7 +33,7 @@ from ..plant import Plant
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from linmpc.codegen.robot import Robot
 from .output import write_json
-from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, METHOD_NAMES
 from .closed_loop import ClosedLoopRun, run_closed_loop
 from .metrics import MAX_HELD_FRACTION, METRIC_NAMES, REACHED_DEG, WINDOW_S, actuator_work
 
@@ -316,7 +316,7 @@ def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, tit
         ax.plot(first.t, np.full_like(first.t, np.rad2deg(first.q_goal[j])), "k:", label="$q_{goal}$")
         for method, run in runs.items():
             ax.plot(run.t, np.rad2deg(run.q[:, j]), color=METHOD_COLORS.get(method),
-                    ls=METHOD_LINESTYLES.get(method, "-"), label=f"$q_{{{method.upper()}}}$")
+                    ls=METHOD_LINESTYLES.get(method, "-"), label=f"$q_{{{METHOD_NAMES[method]}}}$")
         ax.set_ylabel(f"Link {j + 1}\n(deg)")
         ax.grid(alpha=0.3)
     if inputs:
