@@ -61,7 +61,7 @@ class _Layout:
             return {}, "its first rows are not an identity on the inputs (a box)"
         fixed_a = constant_nonzeros(p, 2)
         rows, cols = (np.array(v) for v in p.A_sparsity.get_triplet())
-        a_src, a_dst, b_src, b_dst = [], [], [], []
+        ab_src, ab_dst = [], []      # into [A_k B_k] row-major: row x holds A_k[x, :], B_k[x, :]
         for k_nz, (r, c) in enumerate(zip(rows, cols)):
             if r < self.inputs:
                 continue
@@ -71,11 +71,11 @@ class _Layout:
                 if i != row or A[k_nz] != 1.0 or not fixed_a[k_nz]:
                     return {}, f"dynamics row {r} is not x_{k + 1} = ..."
             elif kind == "x" and stage == k:
-                a_src.append(k_nz)
-                a_dst.append((k * n + row) * n + i)
+                ab_src.append(k_nz)
+                ab_dst.append((k * n + row) * (n + m) + i)
             elif kind == "v" and stage == min(k, nd - 1):
-                b_src.append(k_nz)
-                b_dst.append((k * n + row) * m + i)
+                ab_src.append(k_nz)
+                ab_dst.append((k * n + row) * (n + m) + n + i)
             else:
                 return {}, f"dynamics row {r} couples stage {k} with another stage's variable"
         if not np.array_equal(lower[self.inputs:], upper[self.inputs:]):
@@ -95,8 +95,7 @@ class _Layout:
                 c_dst.append((stage_c * m + i) * m + j)
             else:
                 return {}, "its cost couples states of different stages, or states with inputs"
-        return {"a_src": a_src, "a_dst": a_dst, "b_src": b_src, "b_dst": b_dst,
-                "q_src": q_src, "q_dst": q_dst, "r_src": r_src, "r_dst": r_dst,
+        return {"ab_src": ab_src, "ab_dst": ab_dst, "q_src": q_src, "q_dst": q_dst, "r_src": r_src, "r_dst": r_dst,
                 "c_src": c_src, "c_dst": c_dst}, None
 
 
