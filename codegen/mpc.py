@@ -15,13 +15,14 @@ qdes so that the impedance torque Kp (qdes - q0) stays within the URDF's effort 
 measured q0 (the default; ``input_bounds = "none"`` drops the torque limit and keeps only a
 sanity box: the joint range widened by 50 rad on each side). ``input_bounds = "torque"`` bounds
 the impedance torque |Kp (qdes_k - q_k) - Kd qd_k| by the URDF effort at every stage k = 0..N-1 of
-the prediction (rows of the constraint matrix: in the inputs when condensed, in inputs and
-predicted states when sparse), with the sanity box on qdes.
+the prediction: rows of the constraint matrix (in the inputs when condensed, in inputs and
+predicted states when sparse) in place of the box, one per input and stage; the first bounds
+qdes_0 within a band about the measured q0, as the effort bound does.
 
 Each linearization block becomes one QP in OSQP's form, either
 - condensed (every method's default): z = the distinct inputs; states eliminated by the
-  prediction; P dense and state-dependent, A the identity of the input bounds (and the stage
-  torque rows under input_bounds = "torque"), or
+  prediction; P dense and state-dependent, A the identity of the input bounds (the stage torque
+  rows under input_bounds = "torque"), or
 - sparse: z = [inputs, x_1..x_N] with the dynamics as equality rows; P constant, A carries
   Ad, Bd (condensing costs O(N^2) dense work; OSQP solves this form, DAQP does not).
 Both are CasADi Functions of (x, goal, u_prev) and give the same minimizer.
@@ -64,7 +65,7 @@ def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray, params: d
         reach = params["effort_limit"][joints] / params["kp"][joints]
         q0 = x[[n + j for j in joints]]
         return q0 - reach, q0 + reach
-    # "none" (and "torque", whose limit is in the constraint rows): no limit here, but qdes stays
+    # "none": no limit here, but qdes stays
     # within the joint range widened by a margin far beyond any useful command (unbounded, CT's
     # qdes reaches this box for a few steps on baxter's step tests), so an absurd measured state
     # cannot produce an absurd command that later input-rate terms would chase
@@ -262,7 +263,9 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params, output=None,
     v = kind.sym("v", m * distinct)
     us = _blocked_inputs(horizon, hold_last, v, m)
     u_last = u_prev[list(block.inputs)]
-    lower, upper = _input_bounds(robot, settings, x, block.inputs, params)
+    torque = settings.input_bounds == "torque"
+    if not torque:
+        lower, upper = _input_bounds(robot, settings, x, block.inputs, params)
 
     if settings.formulation == "condensed":
         arguments = (block.A, block.B, block.c, x0, target, cost.stage, cost.terminal,
@@ -271,10 +274,10 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params, output=None,
             p_mat, q_vec = _condensed_cost(*arguments, horizon, hold_last)
         else:
             p_mat, q_vec = _condensing_kernel(kernel_prefix, arguments, horizon, hold_last)(*arguments)
-        a_mat, lo, hi = ca.DM.eye(m * distinct), ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
-        if settings.input_bounds == "torque":
-            G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, v, params)   # z = v
-            a_mat, lo, hi = ca.vertcat(a_mat, G), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
+        if torque:      # the rows of stages 0..D-1 first (staged), the held stages' after them
+            a_mat, lo, hi = _torque_rows(robot, settings, block, x0, us, v, params)   # z = v
+        else:
+            a_mat, lo, hi = ca.DM.eye(m * distinct), ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
         return p_mat, q_vec, a_mat, lo, hi
     xs = kind.sym("xs", ns * horizon)
     states = [xs[ns * k: ns * (k + 1)] for k in range(horizon)]
@@ -285,12 +288,15 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params, output=None,
     for k in range(1, horizon):
         rows.append(states[k] - block.A @ states[k - 1] - block.B @ us[k])
         rhs.append(block.c)
-    constraint = ca.vertcat(v, *rows)
-    lo = ca.vertcat(ca.repmat(lower, distinct, 1), *rhs)
-    hi = ca.vertcat(ca.repmat(upper, distinct, 1), *rhs)
-    if settings.input_bounds == "torque":    # rows after the staged ones: not shifted
-        G, g_lo, g_hi = _torque_rows(robot, settings, block, x0, us, z, params, states)
-        constraint, lo, hi = ca.vertcat(constraint, G @ z), ca.vertcat(lo, g_lo), ca.vertcat(hi, g_hi)
+    if torque:   # stages 0..D-1 in the inputs' rows, the held stages' after the dynamics
+        G, bound_lo, bound_hi = _torque_rows(robot, settings, block, x0, us, z, params, states)
+        bound_rows = G @ z
+    else:
+        bound_rows, bound_lo, bound_hi = v, ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
+    staged = m * distinct
+    constraint = ca.vertcat(bound_rows[:staged], *rows, bound_rows[staged:])
+    lo = ca.vertcat(bound_lo[:staged], *rhs, bound_lo[staged:])
+    hi = ca.vertcat(bound_hi[:staged], *rhs, bound_hi[staged:])
     objective = 0
     for k, xk in enumerate(states):
         weight = cost.stage + (cost.terminal if k == horizon - 1 else 0)

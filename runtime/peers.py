@@ -51,12 +51,13 @@ class CasadiConic:
     ``own_problem``: the same MPC in another formulation that suits the plugin better, whose QP
     data ``data_for`` evaluates (untimed) at each step. HPIPM's dense IPM gets the condensed
     form: CasADi hands it one stage, and the sparse form as one stage is a dense 420-variable
-    KKT system at 7 DoF, 140 ms a step. ``hpipm_tolerance`` and ``hpipm_iterations``: its
-    residual tolerances and iteration cap (the benchmark's: 1e-6, 100).
+    KKT system at 7 DoF, 140 ms a step. ``hpipm_tolerance``, ``hpipm_iterations`` and
+    ``hpipm_mode``: its residual tolerances, iteration cap and mode (the benchmark's: 1e-6, 100,
+    "speed").
     """
 
     def __init__(self, problem: QpProblem, plugin: str, own_problem: QpProblem | None = None,
-                 hpipm_tolerance: float = 1e-6, hpipm_iterations: int = 100):
+                 hpipm_tolerance: float = 1e-6, hpipm_iterations: int = 100, hpipm_mode: str = "speed"):
         self.name = f"casadi-{plugin}"
         self.solver_name = plugin
         self.own_problem = own_problem
@@ -78,7 +79,7 @@ class CasadiConic:
                    # HPIPM through CasADi needs a stage structure: one stage of inputs only
                    "hpipm": {"N": 1, "nx": [0, 0], "nu": [problem.n_variables, 0],
                              "ng": [problem.n_constraints, 0],
-                             "hpipm": {"mode": "speed", "iter_max": hpipm_iterations,
+                             "hpipm": {"mode": hpipm_mode, "iter_max": hpipm_iterations,
                                        **{f"res_{r}_max": hpipm_tolerance for r in "gbdm"}}}}[plugin]
         options.update({"error_on_fail": False, "print_time": False})
         self.solver = ca.conic(self.name.replace("-", "_"), plugin,
@@ -181,10 +182,12 @@ class CvxpyOsqp:
 
 
 def high_accuracy_solutions(problem: QpProblem, data) -> list[np.ndarray]:
-    """Every block's whole solution z of the QPs solved by OSQP to 1e-10, cold."""
+    """Every block's whole solution z of the QPs solved by OSQP to 1e-10, cold; NaN where OSQP
+    does not report "solved" (no reference is better than a wrong one)."""
     reference = OsqpPython(problem, {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000,
                                      "warm_starting": False})
-    return [z for z, _, _ in reference.solver.solve(data)]
+    return [z if status == "solved" else np.full_like(z, np.nan)
+            for z, status, _ in reference.solver.solve(data)]
 
 
 def high_accuracy_inputs(problem: QpProblem, data) -> np.ndarray:

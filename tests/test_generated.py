@@ -76,7 +76,7 @@ def test_generated_qp_data_equal_casadi(generated, name, method):
 @pytest.mark.parametrize("method", METHODS)
 def test_closed_loop_through_generated_code_matches_python_path(generated, name, method):
     """Same step test through both paths: the trajectories agree to the solver's tolerance,
-    each first input agrees with a high-accuracy solution of the same QP, and the goal is reached."""
+    each first input agrees with a high-accuracy solution of the same MPC, and the goal is reached."""
     folder, problems = generated[name]
     rob = robot(name)
     compiled = Controller(rob, method, backend="compiled", folder=folder)
@@ -97,8 +97,9 @@ def test_closed_loop_through_generated_code_matches_python_path(generated, name,
         step_c = compiled.step(x_c, goal)
         step_p = python.step(x_p, goal)
         assert step_c.ok and step_p.ok, (step_c.status, step_p.status)
-        if k % 10 == 0:
-            reference = high_accuracy_inputs(problems[method], problems[method].data(x_c, goal, u_prev))
+        if k % 10 == 0:     # in the form OSQP is given in Python (the file's python_formulation)
+            oracle = python.backend.problem
+            reference = high_accuracy_inputs(oracle, oracle.data(x_c, goal, u_prev))
             worst_ref = max(worst_ref, np.max(np.abs(step_c.u - reference)) / scale)
         u_prev = step_c.u
         x_c, x_p = plant.step(x_c, step_c.u), plant.step(x_p, step_p.u)

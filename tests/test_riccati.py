@@ -17,37 +17,48 @@ from linmpc.runtime.plant import Plant
 
 from conftest import robot
 
-# robot: (method, steps, goal offset from the start pose, u0 tolerance in the input's unit)
-CASES = {"baxter7": ("ts", 120, np.deg2rad(40.0), 1e-8), "nightcrawler": ("fs", 200, np.deg2rad(30.0), 1e-6)}
+# case: (robot, its [mpc] changes, method, steps, goal offset from the start pose, u0 tolerance
+# in the input's unit). baxter7-torque: the stage torque bounds, rows in each stage's input and
+# state, so a fixed input follows the state (u = (l - D x) / E).
+CASES = {"baxter7": ("baxter7", {}, "ts", 120, np.deg2rad(40.0), 1e-8),
+         "baxter7-torque": ("baxter7", {"input_bounds": "torque"}, "fs", 120, np.deg2rad(40.0), 1e-8),
+         "nightcrawler": ("nightcrawler", {}, "fs", 200, np.deg2rad(30.0), 1e-6)}
 _libraries = {}
 
 
-def riccati_library(name, tmp_path_factory):
-    if name not in _libraries:
-        variant = robot(name).with_mpc(**solver_override("riccati"))
-        problem = build_problem(variant, CASES[name][0])
+def riccati_library(case, tmp_path_factory):
+    if case not in _libraries:
+        name, changes, method = CASES[case][:3]
+        variant = robot(name).with_mpc(**solver_override("riccati"), **changes)
+        problem = build_problem(variant, method)
         folder = generate(variant, [problem], out_dir=tmp_path_factory.mktemp(f"riccati_{name}"))
-        _libraries[name] = (variant, problem, folder)
-    return _libraries[name]
+        _libraries[case] = (variant, problem, folder)
+    return _libraries[case]
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_steps_equal_an_exact_active_set_solution(name, tmp_path_factory):
-    variant, problem, folder = riccati_library(name, tmp_path_factory)
-    method, steps, offset, tolerance = CASES[name]
+@pytest.mark.parametrize("case", list(CASES))
+def test_steps_equal_an_exact_active_set_solution(case, tmp_path_factory):
+    variant, problem, folder = riccati_library(case, tmp_path_factory)
+    name, changes, method, steps, offset, tolerance = CASES[case]
     assert problem.solver == "riccati" and problem.stages[1][0] == problem.horizon
     controller = CompiledMpc(variant, method, folder)
-    condensed = build_problem(robot(name), method, "condensed")
+    condensed = build_problem(robot(name).with_mpc(**changes), method, "condensed")
     reference = CasadiConic(condensed, "daqp")
     # a second engine, an interior point: HPIPM's dense IPM (CasADi gives it the condensed QP as
-    # one stage), cold each time, 60 iterations at tolerances below what it reaches in double
-    # precision, so it runs to its cap: its iterate is then the QP's minimizer to ~1e-13
-    interior = CasadiConic(condensed, "hpipm", hpipm_tolerance=1e-12, hpipm_iterations=60)
+    # one stage), cold each time, in its "robust" mode, 60 iterations at tolerances below what it
+    # reaches in double precision, so it runs to its cap: its iterate is then the QP's minimizer
+    # well within the tolerance (1e-13 on the box)
+    interior = CasadiConic(condensed, "hpipm", hpipm_tolerance=1e-12, hpipm_iterations=60,
+                           hpipm_mode="robust")
     worst_interior = 0.0
     plant = Plant(variant)
     x, u_prev = variant.equilibrium()
     goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
     worst, bounded, iterations = 0.0, 0, []
+    # the first inputs' rows: E u_0 within bounds that hold the measured state (E = 1 for a box,
+    # Kp for the torque): their one nonzero each
+    rows = np.array(problem.A_sparsity.get_triplet()[0])
+    first_rows = [int(np.flatnonzero(rows == i)[0]) for i in range(problem.n_inputs)]
     for k in range(steps):
         u, status, its = controller.step(x, goal)
         assert status == Status.OK, (k, controller.solver_status_text())
@@ -59,7 +70,8 @@ def test_steps_equal_an_exact_active_set_solution(name, tmp_path_factory):
             interior.warm = [None] * condensed.n_blocks
             worst_interior = max(worst_interior, float(np.max(np.abs(
                 u - interior.solve(condensed.data(x, goal, u_prev))[0]))))
-        lower, upper = data[3][:problem.n_inputs], data[4][:problem.n_inputs]
+        coefficient = data[2][first_rows]
+        lower, upper = data[3][:problem.n_inputs] / coefficient, data[4][:problem.n_inputs] / coefficient
         bounded += bool(np.any(np.isclose(u, lower, atol=1e-9) | np.isclose(u, upper, atol=1e-9)))
         iterations.append(its)
         u_prev = u
@@ -74,8 +86,8 @@ def test_shapes_it_cannot_solve_are_refused_by_name():
     rob = robot("baxter7")
     with pytest.raises(ValueError, match="riccati.*formulation = \"sparse\""):
         build_problem(rob.with_mpc(solver="riccati", formulation="condensed"), "ts")
-    with pytest.raises(ValueError, match="riccati.*extra constraint rows"):
-        build_problem(rob.with_mpc(**solver_override("riccati"), input_bounds="torque"), "ts")
+    with pytest.raises(ValueError, match="riccati.*extra constraint rows"):   # the held stages' torque rows
+        build_problem(rob.with_mpc(**solver_override("riccati"), input_bounds="torque", hold_last=3), "ts")
 
 
 def test_a_step_past_its_time_budget_holds_the_last_input(tmp_path_factory):

@@ -9,9 +9,12 @@ dynamic programming over the state augmented with the last input, s_k = [x_k; v_
 backward recursion and one forward pass, O(N (n + m)^2 m) work against O((N m)^3) for a dense
 factorization of the condensed problem.
 
-Box bounds: a primal-dual active set (semismooth Newton). Each iteration fixes the inputs of the
-active set at their bounds, solves the rest exactly by the recursion, then frees the fixed inputs
-whose multiplier has the wrong sign and fixes the free ones beyond a bound. The first iteration
+Bounds: one row per input and stage, e v_{j,i} + D x_j within [l, u] with e > 0: a box (e = 1,
+D = 0: effort, pressure) or a bound that moves with the stage's state (the stage torque
+Kp qdes - Kp q - Kd qd, input_bounds = "torque"). A primal-dual active set (semismooth Newton):
+each iteration fixes the inputs of the active set on their bounds, u_i = (l - D x_j) / e, an
+affine law in the stage's state, solves the rest exactly by the recursion, then frees the fixed
+inputs whose multiplier has the wrong sign and fixes the free ones beyond a bound. The first iteration
 starts from the last step's active set, shifted one stage on; with no bound active it is the only
 one. A solve that has not settled within ``max_iterations`` returns "iteration limit" and the step
 holds the last input.
@@ -28,7 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .base import SolverBackend, constant_nonzeros, identity_rows
+from .base import SolverBackend, constant_nonzeros
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
@@ -53,17 +56,31 @@ class _Layout:
         """The index maps, or why the QP is not of this shape."""
         p, n, m, nd = self.problem, self.n, self.m, self.decisions
         if p.n_variables != self.inputs + self.horizon * n or p.n_constraints != p.n_variables:
-            return {}, "its rows are not the inputs' box and the dynamics alone (extra constraint rows)"
+            return {}, ("its rows are not one bound per input and the dynamics (extra constraint "
+                        "rows)")
         P, _, A, lower, upper = (np.asarray(v)[:size] for v, size in zip(
             self.data, (p.P_sparsity.nnz(), p.n_variables, p.A_sparsity.nnz(), p.n_constraints,
                         p.n_constraints)))
-        if not identity_rows(p, self.data, self.inputs):
-            return {}, "its first rows are not an identity on the inputs (a box)"
         fixed_a = constant_nonzeros(p, 2)
         rows, cols = (np.array(v) for v in p.A_sparsity.get_triplet())
+        # input row (j, i): e v_{j,i} + D x_j within [l, u], e > 0 (a box: e = 1, no D)
+        e_src, e_dst, d_src, d_dst = [], [], [], []
         ab_src, ab_dst = [], []      # into [A_k B_k] row-major: row x holds A_k[x, :], B_k[x, :]
         for k_nz, (r, c) in enumerate(zip(rows, cols)):
             if r < self.inputs:
+                j, i = divmod(int(r), m)
+                kind, stage, index = self.variable(int(c))
+                if (kind, stage, index) == ("v", j, i):
+                    if not A[k_nz] > 0:
+                        return {}, f"input row {r}'s coefficient on its input is not positive"
+                    e_src.append(k_nz)
+                    e_dst.append(int(r))
+                elif kind == "x" and stage == j:
+                    d_src.append(k_nz)
+                    d_dst.append(int(r) * n + index)
+                else:
+                    return {}, (f"input row {r} is not a bound on input {i} of stage {j} and that "
+                                f"stage's state")
                 continue
             kind, stage, i = self.variable(int(c))
             k, row = divmod(int(r) - self.inputs, n)            # x_{k+1} = A x_k + B v + c
@@ -78,6 +95,8 @@ class _Layout:
                 ab_dst.append((k * n + row) * (n + m) + n + i)
             else:
                 return {}, f"dynamics row {r} couples stage {k} with another stage's variable"
+        if sorted(e_dst) != list(range(self.inputs)):
+            return {}, "an input row does not bound its own input"
         if not np.array_equal(lower[self.inputs:], upper[self.inputs:]):
             return {}, "its dynamics rows are not equalities"
         q_src, q_dst, r_src, r_dst, c_src, c_dst = [], [], [], [], [], []
@@ -95,7 +114,8 @@ class _Layout:
                 c_dst.append((stage_c * m + i) * m + j)
             else:
                 return {}, "its cost couples states of different stages, or states with inputs"
-        return {"ab_src": ab_src, "ab_dst": ab_dst, "q_src": q_src, "q_dst": q_dst, "r_src": r_src, "r_dst": r_dst,
+        return {"ab_src": ab_src, "ab_dst": ab_dst, "e_src": e_src, "e_dst": e_dst,
+                "d_src": d_src, "d_dst": d_dst, "q_src": q_src, "q_dst": q_dst, "r_src": r_src, "r_dst": r_dst,
                 "c_src": c_src, "c_dst": c_dst}, None
 
 
@@ -106,7 +126,8 @@ class RiccatiBackend(SolverBackend):
     template = "solver_riccati.c.j2"
     defaults = {"max_iterations": 30, "bound_tol": 1e-9, "multiplier_tol": 1e-9,
                 "warm_start": True}
-    statuses = {1: "solved", 2: "iteration limit", 3: "not positive definite", 4: "time limit"}
+    statuses = {1: "solved", 2: "iteration limit", 3: "not positive definite", 4: "time limit",
+                5: "a bound row's input coefficient is not positive"}
     usable_statuses = (1,)
     formulations = ("sparse",)
 
@@ -121,7 +142,7 @@ class RiccatiBackend(SolverBackend):
         (nd, m), (horizon, n) = problem.stages
         na = n + m
         doubles = (horizon * (n * n + n * m + n) + (horizon + 1) * (n * n + na * na + 2 * na)
-                   + nd * (3 * m * m + 2 * m * na + 2 * m) + problem.n_variables)
+                   + nd * (3 * m * m + 2 * m * na + 3 * m + m * n) + problem.n_variables)
         return 8 * doubles + 4 * problem.n_blocks * problem.n_variables + 64
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
@@ -129,6 +150,7 @@ class RiccatiBackend(SolverBackend):
         (nd, m), (horizon, n) = problem.stages
         settings = self.effective_settings(problem)
         return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
+                "state_bounds": bool(maps["d_src"]),
                 "warm_start": settings["warm_start"],
                 "max_iterations": int(settings["max_iterations"]),
                 "bound_tol": repr(float(settings["bound_tol"])),
