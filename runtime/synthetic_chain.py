@@ -35,20 +35,13 @@ solver = "riccati"
 tracking = 1000.0
 velocity = 1.5
 input_rate = 1.0
-[mpc.ct]
+""" + "".join(f"""[mpc.{method}]
 python_formulation = "condensed"
-[mpc.ct.weights]
+[mpc.{method}.weights]
 tracking = 300.0
 velocity = 3.0
 input_rate = 30.0
-# CT-J (codegen/linearization/coupling_torque_joint.py), CT with each joint's own hold: CT's settings
-[mpc.ctj]
-python_formulation = "condensed"
-[mpc.ctj.weights]
-tracking = 300.0
-velocity = 3.0
-input_rate = 30.0
-"""
+""" for method in ("ct", "ctj"))     # CT-J (coupling_torque_joint.py) with CT's settings
 
 
 def _spread(ends: tuple[float, float], n: int, geometric: bool = False) -> np.ndarray:
