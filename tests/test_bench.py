@@ -52,7 +52,8 @@ def test_bench_rows(bench):
     assert {r["solver"] for r in rows if r["impl"] == "casadi-daqp"} == {"daqp"}
     # the C step's u0 error is over the steps it solved; the held ones are counted apart
     for row in list(file_rows.values()) + list(other_rows.values()):
-        assert row["u0_err_steps"] + row["held_steps"] == 4 and row["held_steps"] <= row["failures"], row
+        assert row["u0_err_steps"] + row["held_steps"] + row["unreferenced_steps"] == 4, row
+        assert row["held_steps"] <= row["failures"], row
     assert (root / "results" / "bench.md").read_text().startswith("# linmpc benchmark")
 
 
@@ -70,3 +71,17 @@ def test_step_phase_times(bench):
             assert all(t >= 0 for t in phases) and info.step_s > 0
             assert sum(phases) <= info.step_s
             assert np.isfinite(info.step_s)
+
+
+def test_u0_error_leaves_out_held_steps_and_steps_without_a_reference():
+    """A held step (time limit) and a step whose reference did not solve (NaN) are counted apart;
+    the p99 is over the others."""
+    from linmpc.runtime.bench.common import solved_u0_error
+    from linmpc.runtime.bench.drive import StepRecord
+    from linmpc.runtime.compiled import Status
+    u = np.array([[0.0], [1.0], [5.0], [2.0]])
+    record = StepRecord(u, np.zeros(4), np.ones(4), np.array([Status.OK, Status.OK, Status.TIME_LIMIT, Status.OK]))
+    reference = np.array([[1e-3], [np.nan], [0.0], [2.0]])
+    accuracy = solved_u0_error(record, reference, 4)
+    assert (accuracy["u0_err_steps"], accuracy["held_steps"], accuracy["unreferenced_steps"]) == (2, 1, 1)
+    assert accuracy["u0_err_p99"] == pytest.approx(np.percentile([1e-3, 0.0], 99))

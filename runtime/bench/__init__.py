@@ -13,7 +13,8 @@ against the nonlinear plant on the robot's step tests), then, on that data:
 - the peers of runtime/peers.py, each timed on its solve call alone, on the QPs the C step solved.
 
 u0 accuracy: max |u0 - u0_ref| per step against ``high_accuracy_inputs`` of the same QP, p99 over
-the first run's first ``peer_steps`` steps (the transient, the hardest part); every peer, and the
+the first run's first ``peer_steps`` steps (the transient, the hardest part) where that reference
+solved (the others are counted in ``unreferenced_steps``); every peer, and the
 C step's timing used for the ratios against the peers, come from those same steps.
 """
 from __future__ import annotations
@@ -30,7 +31,8 @@ from linmpc.codegen.mpc import build_problem
 
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress
-from .common import BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu, is_file_solver_row, p99, quantiles, solved_u0_error, u0_errors
+from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu, is_file_solver_row, p99,
+                     quantiles, referenced, solved_u0_error, u0_errors)
 from .drive import build_driver, run_driver
 from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
 from .record import ensure_library, record
@@ -83,7 +85,8 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                      "ratio": float(np.median(wall)) / (1e-6 * s["step"]["median_us"])})
         progress(f"  {method}: C step ({problem.solver}) {s['step']['median_us']:.0f} us median, "
                  f"{s['step']['p99_us']:.0f} us p99, {s['iters_median']:.0f} iterations, "
-                 f"u0 error p99 {accuracy['u0_err_p99']:.1e} ({accuracy['held_steps']} held); "
+                 f"u0 error p99 {accuracy['u0_err_p99']:.1e} ({accuracy['held_steps']} held, "
+                 f"{accuracy['unreferenced_steps']} without a reference); "
                  f"from Python {1e6 * np.median(wall):.0f} us")
         if not peers_too:
             continue
@@ -93,7 +96,8 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                      "ratio": float(np.median(times)) / c_same_steps})
         for peer in make_peers(robot, problem, progress):
             times, u0, iterations, failures = time_peer(peer, problem, qps, robot, cpu)
-            err = u0_errors(u0, reference)
+            known = referenced(reference)
+            err = u0_errors(u0[known], reference[known])
             rows.append({**base, "impl": peer.name, "solver": peer.solver_name, **quantiles(times),
                          "u0_err_p99": p99(err) if np.all(np.isfinite(err)) else float("nan"),
                          "iters_median": float(np.median(iterations)), "failures": failures,
@@ -148,7 +152,8 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
                          "failures": s["failures"], "time_limited": s["time_limited"]})
             progress(f"  {method}: C step ({name}, not the file's solver) {s['step']['median_us']:.0f} us "
                      f"median, {s['step']['p99_us']:.0f} us p99, u0 error p99 {accuracy['u0_err_p99']:.1e} "
-                     f"over its {accuracy['u0_err_steps']} solved steps ({accuracy['held_steps']} held)")
+                     f"over its {accuracy['u0_err_steps']} solved steps ({accuracy['held_steps']} held, "
+                     f"{accuracy['unreferenced_steps']} without a reference)")
     return rows
 
 

@@ -70,14 +70,23 @@ def u0_errors(u, reference) -> np.ndarray:
     return np.max(np.abs(np.asarray(u) - reference), axis=1)
 
 
+def referenced(reference) -> np.ndarray:
+    """The steps whose reference solved (``high_accuracy_inputs`` is NaN where OSQP did not)."""
+    return np.all(np.isfinite(reference), axis=1)
+
+
 def solved_u0_error(record, reference, steps: int) -> dict:
     """The u0 error of the generated step's own solutions over the first ``steps`` steps: its p99
-    over the steps that applied their solution, apart from the steps that held the last input
-    (a time limit or a failed solve: counted, not compared)."""
+    over the steps that applied their solution and have a reference, apart from the steps that
+    held the last input (a time limit or a failed solve) and the solved ones whose reference
+    did not solve: both counted, not compared."""
     solved = record.status[:steps] == Status.OK
-    err = u0_errors(record.u[:steps][solved], reference[solved])
+    compared = solved & referenced(reference)
+    err = u0_errors(record.u[:steps][compared], reference[compared])
     return {"u0_err_p99": p99(err) if len(err) else float("nan"),
-            "u0_err_steps": int(np.count_nonzero(solved)), "held_steps": int(steps - np.count_nonzero(solved))}
+            "u0_err_steps": int(np.count_nonzero(compared)),
+            "held_steps": int(steps - np.count_nonzero(solved)),
+            "unreferenced_steps": int(np.count_nonzero(solved & ~compared))}
 
 
 def p99(values) -> float:
