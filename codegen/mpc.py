@@ -277,7 +277,8 @@ def _block_qp(robot, settings, block, x, goal, u_prev, params, output=None,
         if torque:      # the rows of stages 0..D-1 first (staged), the held stages' after them
             a_mat, lo, hi = _torque_rows(robot, settings, block, x0, us, v, params)   # z = v
         else:
-            a_mat, lo, hi = ca.DM.eye(m * distinct), ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
+            a_mat = ca.DM.eye(m * distinct)
+            lo, hi = ca.repmat(lower, distinct, 1), ca.repmat(upper, distinct, 1)
         return p_mat, q_vec, a_mat, lo, hi
     xs = kind.sym("xs", ns * horizon)
     states = [xs[ns * k: ns * (k + 1)] for k in range(horizon)]
@@ -379,7 +380,8 @@ def build_problem(robot, method: str, formulation: str | None = None,
                         matrices_change=matrices_change, horizon=settings.horizon,
                         osqp_settings=dict(settings.osqp_settings), parameters=parameters,
                         instances=settings.instances, max_step_s=settings.max_step_s,
-                        formulation=settings.formulation, stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
+                        formulation=settings.formulation,
+                        stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
     return with_solver(robot, problem, settings)
 
 

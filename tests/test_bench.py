@@ -80,7 +80,8 @@ def test_u0_error_leaves_out_held_steps_and_steps_without_a_reference():
     from linmpc.runtime.bench.drive import StepRecord
     from linmpc.runtime.compiled import Status
     u = np.array([[0.0], [1.0], [5.0], [2.0]])
-    record = StepRecord(u, np.zeros(4), np.ones(4), np.array([Status.OK, Status.OK, Status.TIME_LIMIT, Status.OK]))
+    status = np.array([Status.OK, Status.OK, Status.TIME_LIMIT, Status.OK])
+    record = StepRecord(u, np.zeros(4), np.ones(4), status)
     reference = np.array([[1e-3], [np.nan], [0.0], [2.0]])
     accuracy = solved_u0_error(record, reference, 4)
     assert (accuracy["u0_err_steps"], accuracy["held_steps"], accuracy["unreferenced_steps"]) == (2, 1, 1)

@@ -285,7 +285,8 @@ def test_the_python_oracle_solves_the_form_the_file_gives_it():
     assert (settings.formulation, settings.solver, settings.python_formulation) == \
         ("sparse", "riccati", "condensed")
     assert Controller(rob, "fs", backend="python").backend.problem.formulation == "condensed"
-    assert Controller(rob, "fs", backend="python", formulation="sparse").backend.problem.formulation == "sparse"
+    overridden = Controller(rob, "fs", backend="python", formulation="sparse")
+    assert overridden.backend.problem.formulation == "sparse"
     other = edited("nightcrawler", lambda t: t["mpc"].update(python_formulation="sparse"))
     assert shape_digest(code_shape(other, method_names())) == shape_digest(code_shape(rob, method_names()))
 

@@ -14,9 +14,9 @@ D = 0: effort, pressure) or a bound that moves with the stage's state (the stage
 Kp qdes - Kp q - Kd qd, input_bounds = "torque"). A primal-dual active set (semismooth Newton):
 each iteration fixes the inputs of the active set on their bounds, u_i = (l - D x_j) / e, an
 affine law in the stage's state, solves the rest exactly by the recursion, then frees the fixed
-inputs whose multiplier has the wrong sign and fixes the free ones beyond a bound. The first iteration
-starts from the last step's active set, shifted one stage on; with no bound active it is the only
-one. A solve that has not settled within ``max_iterations`` returns "iteration limit" and the step
+inputs whose multiplier has the wrong sign and fixes the free ones beyond a bound. The first
+iteration starts from the last step's active set, shifted one stage on; with no bound active it
+is the only one. A solve that has not settled within ``max_iterations`` returns "iteration limit" and the step
 holds the last input.
 
 An iteration after the first recomputes only the stages up to the latest one whose active set
@@ -115,8 +115,8 @@ class _Layout:
             else:
                 return {}, "its cost couples states of different stages, or states with inputs"
         return {"ab_src": ab_src, "ab_dst": ab_dst, "e_src": e_src, "e_dst": e_dst,
-                "d_src": d_src, "d_dst": d_dst, "q_src": q_src, "q_dst": q_dst, "r_src": r_src, "r_dst": r_dst,
-                "c_src": c_src, "c_dst": c_dst}, None
+                "d_src": d_src, "d_dst": d_dst, "q_src": q_src, "q_dst": q_dst,
+                "r_src": r_src, "r_dst": r_dst, "c_src": c_src, "c_dst": c_dst}, None
 
 
 class RiccatiBackend(SolverBackend):

@@ -31,8 +31,8 @@ from linmpc.codegen.mpc import build_problem
 
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress
-from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu, is_file_solver_row, p99,
-                     quantiles, referenced, solved_u0_error, u0_errors)
+from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu,
+                     is_file_solver_row, p99, quantiles, referenced, solved_u0_error, u0_errors)
 from .drive import build_driver, run_driver
 from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
 from .record import ensure_library, record
