@@ -77,7 +77,7 @@ def test_poses_command_writes_json_and_figure(tmp_path):
                                       "--json", str(tmp_path / "p.json"), "--plot", str(tmp_path / "p.png")])
     assert result.exit_code == 0, result.output
     assert result.stdout.startswith("Frame `right_gripper`")
-    assert "| pose 1 -> pose 2 | CT-MPC | compiled (daqp) |" in result.stdout
+    assert "| pose 1 -> pose 2 | CT-MPC | compiled (riccati) |" in result.stdout   # baxter7's file's solver
     assert f"wrote {tmp_path / 'p.json'}" in result.stderr and "wrote" not in result.stdout
     data = json.loads((tmp_path / "p.json").read_text())
     assert [m["from"] for m in data["moves"]] == ["pose 1", "pose 2"]
