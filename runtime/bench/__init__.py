@@ -12,7 +12,8 @@ against the nonlinear plant on the robot's step tests), then, on that data:
   the Controller does without a generated library;
 - the peers of runtime/peers.py, each timed on its solve call alone, on the QPs the C step solved.
 
-u0 accuracy: max |u0 - u0_ref| per step against ``high_accuracy_inputs`` of the same QP, p99 over
+u0 accuracy: max |u0 - u0_ref| per step against ``high_accuracy_inputs`` of the same MPC (in the
+form the file's Python oracle solves, ``reference_inputs``), p99 over
 the first run's first ``peer_steps`` steps (the transient, the hardest part) where that reference
 solved (the others are counted in ``unreferenced_steps``); every peer, and the
 C step's timing used for the ratios against the peers, come from those same steps.
@@ -28,6 +29,7 @@ import numpy as np
 
 from linmpc.codegen.methods import method_class, methods_for
 from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.mpc_settings import MpcSettings
 
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress
@@ -41,10 +43,20 @@ from .scaling import chain_robots, fit_scaling, plot_scaling
 from linmpc.codegen.robot import load_robot
 
 
+def reference_inputs(robot, problem, qps) -> tuple[np.ndarray, str]:
+    """u0 of each recorded QP by OSQP at 1e-10 (NaN where it did not solve), in the form the
+    file's Python oracle solves (``python_formulation``: the same MPC, where OSQP converges;
+    nightcrawler's sparse form takes it hundreds of iterations), and that form's name."""
+    from ..peers import high_accuracy_inputs
+    form = MpcSettings.from_robot(robot, problem.method).python_formulation or problem.formulation
+    if form == problem.formulation:
+        return np.array([high_accuracy_inputs(problem, q[3]) for q in qps]), form
+    oracle = build_problem(robot, problem.method, form)
+    return np.array([high_accuracy_inputs(oracle, oracle.data(*q[:3])) for q in qps]), form
+
+
 def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: Path = BENCH_DIR,
                 peers_too: bool = True) -> list[dict]:
-    from ..peers import high_accuracy_inputs
-
     methods = list(methods or methods_for(robot))
     folder = ensure_library(robot, parent, progress, methods)
     data = record(robot, folder, settings, progress, methods)
@@ -61,8 +73,8 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         problem = build_problem(robot, method)
         chosen[method] = problem.solver
         qps = peer_problems(robot, problem, record_c.u, data, steps, folder)
-        progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10)")
-        reference = np.array([high_accuracy_inputs(problem, q[3]) for q in qps])
+        reference, form = reference_inputs(robot, problem, qps)
+        progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10, {form} form)")
         accuracy = solved_u0_error(record_c, reference, steps)
         c_same_steps = float(np.median(record_c.step_s[:steps]))
         phases = {name: {k: s[name][k] for k in ("median_us", "p99_us")}
@@ -117,7 +129,6 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
     (its own last inputs in the rate term)."""
     from linmpc.codegen.solvers import BACKENDS, solver_override
 
-    from ..peers import high_accuracy_inputs
     rows = []
     for name in BACKENDS:
         variant = robot.with_mpc(**solver_override(name))
@@ -143,7 +154,7 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
             s, record_c = summary[method], per_step[method]
             problem = problems[method]
             qps = peer_problems(variant, problem, record_c.u, data, steps, folder)
-            accuracy = solved_u0_error(record_c, np.array([high_accuracy_inputs(problem, q[3]) for q in qps]),
+            accuracy = solved_u0_error(record_c, reference_inputs(variant, problem, qps)[0],
                                        steps)
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
                          "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
