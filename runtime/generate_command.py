@@ -33,13 +33,14 @@ def timing_functions(robot, problems) -> list[ca.Function]:
         if problem.method in method_names():
             cls = method_class(problem.method)
             kinds.setdefault(cls.timing_name, problem.method)
-            holds.setdefault(f"{cls.timing_name}_{cls.hold_name}", problem.method)
+            holds.setdefault(cls.hold_function_name(), problem.method)
+    lins = {method: make_linearization(robot, method) for method in {*kinds.values(), *holds.values()}}
     functions, continuous = [], {}
     for kind, method in kinds.items():
-        continuous[kind] = list(make_linearization(robot, method).continuous_affine(x, u))
+        continuous[kind] = list(lins[method].continuous_affine(x, u))
         functions.append(ca.Function(kind, [x, u], continuous[kind], ["x", "u_prev"], ["A", "B", "w"]))
     for hold, method in holds.items():
-        lin = make_linearization(robot, method)
+        lin = lins[method]
         a, b, w = (ca.SX.sym(name, e.sparsity()) for name, e in zip("ABw", continuous[lin.timing_name]))
         functions.append(ca.Function(hold, [a, b, w], list(lin.timed_hold(a, b, w)), ["A", "B", "w"],
                                      ["hold0", "hold1", "hold2"]))

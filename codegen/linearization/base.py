@@ -102,6 +102,11 @@ class Linearization(ABC):
                                zoh_function(a.shape[0], b.shape[1] + 1, self.robot.dt, self.squarings))
         return zoh_affine(a, b, w, hold)
 
+    @classmethod
+    def hold_function_name(cls) -> str:
+        """The name of the benchmark's Function of this method's hold: ``<timing_name>_<hold_name>``."""
+        return f"{cls.timing_name}_{cls.hold_name}"
+
     def timed_hold(self, a, b, w):
         """The method's hold of a continuous model (A, B, w), three outputs: what the benchmark
         times apart from the linearization (``timing_name``). Default: the whole arm's."""

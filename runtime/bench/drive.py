@@ -21,7 +21,7 @@ def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     from linmpc.codegen.render import templates
     prefix = library_name(robot.name)
     kind = {m: method_class(m).timing_name for m in methods}
-    hold = {m: f"{kind[m]}_{method_class(m).hold_name}" for m in methods}
+    hold = {m: method_class(m).hold_function_name() for m in methods}
     context = {"robot": robot.name, "ROBOT": robot.name.upper(), "n_states": robot.n_states,
                "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
                "functions": [f"{prefix}_{f}" for f in sorted(set(kind.values()) | set(hold.values()))],

@@ -29,7 +29,7 @@ def ensure_library(robot, parent: Path, progress, methods=None, solver=None) -> 
     methods = list(methods or methods_for(robot))
     try:
         manifest = CompiledLibrary(robot, folder).manifest
-        holds = {f"{method_class(m).timing_name}_{method_class(m).hold_name}" for m in methods}
+        holds = {method_class(m).hold_function_name() for m in methods}
         prefix = library_name(robot.name)
         if set(methods) <= set(manifest["methods"]) and \
                 all(f"{prefix}_{hold}" in manifest["functions"] for hold in holds):
