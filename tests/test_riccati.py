@@ -26,14 +26,17 @@ CASES = {"baxter7": ("baxter7", {}, "ts", 120, np.deg2rad(40.0), 1e-8),
 _libraries = {}
 
 
-def riccati_library(case, tmp_path_factory):
-    if case not in _libraries:
+def riccati_library(case, tmp_path_factory, **settings):
+    """(robot variant, problem, folder) of a case, with these Riccati settings."""
+    key = (case, tuple(sorted(settings.items())))
+    if key not in _libraries:
         name, changes, method = CASES[case][:3]
-        variant = robot(name).with_mpc(**solver_override("riccati"), **changes)
+        variant = robot(name).with_mpc(**solver_override("riccati"), **changes,
+                                       **({"riccati": settings} if settings else {}))
         problem = build_problem(variant, method)
         folder = generate(variant, [problem], out_dir=tmp_path_factory.mktemp(f"riccati_{name}"))
-        _libraries[case] = (variant, problem, folder)
-    return _libraries[case]
+        _libraries[key] = (variant, problem, folder)
+    return _libraries[key]
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -80,6 +83,39 @@ def test_steps_equal_an_exact_active_set_solution(case, tmp_path_factory):
     assert worst_interior < tolerance, worst_interior
     # the active-set path ran: first inputs on a bound, and steps of more than one recursion
     assert bounded > 0 and max(iterations) > 1, (bounded, max(iterations))
+
+
+@pytest.mark.parametrize("case", ["baxter7-torque", "nightcrawler"])
+def test_updates_equal_the_recursion_run_again(case, tmp_path_factory):
+    """An iteration whose inputs changed status updates the last factorization's solution by the
+    changed inputs' responses (max_updates of them); with max_updates = 0 it runs the recursion
+    again. Both are the same minimizer: along the same closed loop they give the same inputs and
+    take the same active-set iterations. baxter7-torque: bounds that move with the state;
+    nightcrawler: the last inputs one variable (move blocking)."""
+    name, _, method, steps, offset, tolerance = CASES[case]
+    variant, problem, updating = riccati_library(case, tmp_path_factory)
+    assert problem.solver_settings["max_updates"] > 0
+    recomputing_variant, _, recomputing = riccati_library(case, tmp_path_factory, max_updates=0)
+    controllers = [CompiledMpc(variant, method, updating),
+                   CompiledMpc(recomputing_variant, method, recomputing)]
+    plant = Plant(variant)
+    x, _ = variant.equilibrium()
+    goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
+    worst, iterations = 0.0, []
+    for _ in range(steps):
+        (u, status, its), (u_again, status_again, its_again) = (c.step(x, goal) for c in controllers)
+        assert status == status_again == Status.OK
+        worst = max(worst, float(np.max(np.abs(u - u_again))))
+        iterations.append((its, its_again))
+        x = plant.step(x, u)
+    assert worst < 1e-3 * tolerance, worst
+    iterations = np.array(iterations)
+    assert np.mean(iterations[:, 0] == iterations[:, 1]) > 0.98 and iterations[:, 0].max() > 2
+
+
+def test_settings_below_their_least_value_are_refused():
+    with pytest.raises(ValueError, match="riccati setting 'max_updates' must be at least 0, got -1"):
+        build_problem(robot("baxter7").with_mpc(**solver_override("riccati"), riccati={"max_updates": -1}), "ts")
 
 
 def test_shapes_it_cannot_solve_are_refused_by_name():

@@ -62,6 +62,7 @@ class SolverBackend:
     license: str = ""                  # the solver's license, stated in the generated folder
     template: str = ""                 # the C partial the method template includes
     defaults: dict = {}                # every setting it takes, with its default
+    minimums: dict = {}                # the least value a numeric setting may take
     statuses: dict[int, str] = {}      # its status codes as text
     usable_statuses: tuple[int, ...] = ()   # codes whose solution a step applies
     formulations: tuple[str, ...] = ("condensed", "sparse")   # the QP forms it can solve
@@ -92,6 +93,9 @@ class SolverBackend:
                 raise SolverError(f"{where}: {self.name} setting {key!r} must be "
                                   f"{'true or false' if kind is bool else 'a finite ' + kind.__name__}"
                                   f", got {value!r}")
+            if key in self.minimums and value < self.minimums[key]:
+                raise SolverError(f"{where}: {self.name} setting {key!r} must be at least "
+                                  f"{self.minimums[key]}, got {value!r}")
             merged[key] = kind(value)
         return merged
 

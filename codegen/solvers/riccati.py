@@ -1,4 +1,4 @@
-"""A Riccati recursion for the sparse (stage-wise) QP, with a primal-dual active set on the inputs' box.
+"""A Riccati recursion for the sparse (stage-wise) QP, with a primal-dual active set on the inputs' bounds.
 
 The sparse formulation's QP (``mpc._block_qp``) is an optimal-control problem in OSQP's form:
 z = [v_0 .. v_{D-1}, x_1 .. x_N], the dynamics x_{k+1} = A_k x_k + B_k v_{s(k)} + c_k as equality
@@ -16,13 +16,23 @@ each iteration fixes the inputs of the active set on their bounds, u_i = (l - D 
 affine law in the stage's state, solves the rest exactly by the recursion, then frees the fixed
 inputs whose multiplier has the wrong sign and fixes the free ones beyond a bound. The first
 iteration starts from the last step's active set, shifted one stage on; with no bound active it
-is the only one. A solve that has not settled within ``max_iterations`` returns "iteration limit" and the step
-holds the last input.
+is the only one. A solve that has not settled within ``max_iterations`` returns "iteration
+limit" and the step holds the last input.
 
-An iteration after the first recomputes only the stages up to the latest one whose active set
-changed: the later value functions stand. It is linmpc's own C (codegen/templates/
-solver_riccati.c.j2), checked against DAQP's exact solution of the condensed form of the same MPC
-(tests/test_riccati.py).
+An iteration after the first does not run the recursion again where few inputs changed status
+(``max_updates``, default 12): it updates the last factorization's solution. Each such input gets
+its response on the factorization (one backward pass from its stage, linear terms only, and one
+forward pass: about a twentieth of the recursion): per unit of a force along its bound row if the
+factorization had it free, per unit shift of its value if fixed. The solution for the new active
+set is the factorization's plus the responses times the theta that puts every fixed one on its
+bound and gives every freed one a zero multiplier, a dense solve of one row per changed input (the
+Schur complement of the active set's change). A response is computed once per factorization and
+input. Where more inputs changed (a step after a new goal: tens), or those rows are singular, the
+recursion runs again from the latest stage that changed: the later value functions stand.
+``max_updates = 0`` always runs it (tests/test_riccati.py: the same inputs either way).
+
+It is linmpc's own C (codegen/templates/solver_riccati.c.j2), checked against DAQP's exact
+solution of the condensed form of the same MPC and HPIPM's (tests/test_riccati.py).
 """
 from __future__ import annotations
 
@@ -124,8 +134,9 @@ class RiccatiBackend(SolverBackend):
     description = "Riccati recursion with a primal-dual active set (stage-wise, exact)"
     license = "linmpc's own code, under the project's license"
     template = "solver_riccati.c.j2"
-    defaults = {"max_iterations": 30, "bound_tol": 1e-9, "multiplier_tol": 1e-9,
+    defaults = {"max_iterations": 30, "max_updates": 12, "bound_tol": 1e-9, "multiplier_tol": 1e-9,
                 "warm_start": True}
+    minimums = {"max_iterations": 1, "max_updates": 0, "bound_tol": 0.0, "multiplier_tol": 0.0}
     statuses = {1: "solved", 2: "iteration limit", 3: "not positive definite", 4: "time limit",
                 5: "a bound row's input coefficient is not positive"}
     usable_statuses = (1,)
@@ -137,13 +148,17 @@ class RiccatiBackend(SolverBackend):
         return _Layout(problem, data).maps()[1]
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
-        """solver_state's size: the stages (A, B, c, Q; R, C), the recursion (S, s, the
-        Q-functions and laws, the states), z, and each block's active set."""
+        """solver_state's size: the stages (A, B, c, Q; R, C, E, D), the factorization (S, s, the
+        Q-functions, Cholesky factors and laws), the solutions, the update slots' responses, and
+        the active sets."""
         (nd, m), (horizon, n) = problem.stages
-        na = n + m
-        doubles = (horizon * (n * n + n * m + n) + (horizon + 1) * (n * n + na * na + 2 * na)
-                   + nd * (3 * m * m + 2 * m * na + 3 * m + m * n) + problem.n_variables)
-        return 8 * doubles + 4 * problem.n_blocks * problem.n_variables + 64
+        na, inputs = n + m, nd * m
+        slots = max(self.effective_settings(problem)["max_updates"], 1)
+        doubles = (horizon * (n * na + n) + (horizon + 1) * (n * n + na * na + na)
+                   + nd * (4 * m * m + 3 * m * na + 3 * m + m * n)
+                   + 2 * problem.n_variables + inputs + slots * (problem.n_variables + inputs))
+        ints = 2 * inputs + 1 + problem.n_blocks * problem.n_variables
+        return 8 * doubles + 4 * ints + 64
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         maps, _ = _Layout(problem, data).maps()       # the shape was checked (unsupported)
@@ -153,6 +168,7 @@ class RiccatiBackend(SolverBackend):
                 "state_bounds": bool(maps["d_src"]),
                 "warm_start": settings["warm_start"],
                 "max_iterations": int(settings["max_iterations"]),
+                "max_updates": int(settings["max_updates"]),
                 "bound_tol": repr(float(settings["bound_tol"])),
                 "multiplier_tol": repr(float(settings["multiplier_tol"])),
                 "sources": [], "include_dirs": [], "defines": []}
