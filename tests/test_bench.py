@@ -54,6 +54,8 @@ def test_bench_rows(bench):
     for row in list(file_rows.values()) + list(other_rows.values()):
         assert row["u0_err_steps"] + row["held_steps"] + row["unreferenced_steps"] == 4, row
         assert row["held_steps"] <= row["failures"], row
+        # each step's best pass is at most its first pass, whose slowest step is within max_us
+        assert 0 < row["p99_best_pass_us"] <= row.get("max_us", math.inf), row
     assert (root / "results" / "bench.md").read_text().startswith("# linmpc benchmark")
 
 

@@ -85,6 +85,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "robot_file_solver": True,
                      "median_us": s["step"]["median_us"],
                      "p99_us": s["step"]["p99_us"], **accuracy,
+                     "p99_best_pass_us": s["step_best_pass"]["p99_us"],
                      "iters_median": s["iters_median"], "max_us": s["step"]["max_us"],
                      "samples": settings.repeats * len(data.x), "failures": s["failures"],
                      "time_limited": s["time_limited"],
@@ -96,7 +97,8 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                      "python_overhead_us": 1e6 * float(np.median(wall - inside)),
                      "ratio": float(np.median(wall)) / (1e-6 * s["step"]["median_us"])})
         progress(f"  {method}: C step ({problem.solver}) {s['step']['median_us']:.0f} us median, "
-                 f"{s['step']['p99_us']:.0f} us p99, {s['iters_median']:.0f} iterations, "
+                 f"{s['step']['p99_us']:.0f} us p99 ({s['step_best_pass']['p99_us']:.0f} over each "
+                 f"step's best pass), {s['iters_median']:.0f} iterations, "
                  f"u0 error p99 {accuracy['u0_err_p99']:.1e} ({accuracy['held_steps']} held, "
                  f"{accuracy['unreferenced_steps']} without a reference); "
                  f"from Python {1e6 * np.median(wall):.0f} us")
@@ -159,6 +161,7 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
                          "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
                          "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],
+                         "p99_best_pass_us": s["step_best_pass"]["p99_us"],
                          **accuracy, "iters_median": s["iters_median"],
                          "failures": s["failures"], "time_limited": s["time_limited"]})
             progress(f"  {method}: C step ({name}, not the file's solver) {s['step']['median_us']:.0f} us "

@@ -27,13 +27,16 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
              "QP data Function from Python, then OSQP's Python interface. The peers get the QP data "
              "free; casadi-hpipm gets the condensed form of the same MPC (CasADi gives HPIPM one "
              "stage, a dense IPM). linmpc-c rows whose solver is not the robot file's choice time "
-             "the same C step generated with that solver instead (ratio against the file's).", "",
-             "| robot | method | impl | solver | median (us) | p99 (us) | ratio vs linmpc-c | u0 err p99 (rad) | held | iterations |",
-             "|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
+             "the same C step generated with that solver instead (ratio against the file's). "
+             "p99 best pass: the p99 over the steps of each step's fastest pass, the step's own "
+             "work without what interrupts one pass (linmpc-c rows).", "",
+             "| robot | method | impl | solver | median (us) | p99 (us) | p99 best pass (us) | ratio vs linmpc-c | u0 err p99 (rad) | held | iterations |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = 1.0 if is_file_solver_row(r) else r.get("ratio")
         lines.append(f"| {r['robot']} | {METHOD_NAMES[r['method']]} | {r['impl']} | {r['solver']} | {_fmt(r['median_us'])} | "
-                     f"{_fmt(r['p99_us'])} | {_fmt(ratio, 2)} | {r['u0_err_p99']:.1e} | "
+                     f"{_fmt(r['p99_us'])} | {_fmt(r.get('p99_best_pass_us'))} | {_fmt(ratio, 2)} | "
+                     f"{r['u0_err_p99']:.1e} | "
                      f"{r.get('held_steps', '—')} | {_fmt(r['iters_median'])} |")
     lines += ["", "## Where linmpc-c's step goes (medians, us)", "",
               "| robot | method | solver | step | QP data | = linearization | + discretization | + QP build | solver update | solver solve | from Python: extra |",
