@@ -7,6 +7,14 @@ full step are, if anything, flattering to the peers.
 """
 from __future__ import annotations
 
+import contextlib
+import io
+import itertools
+import os
+import re
+import shutil
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
@@ -123,6 +131,7 @@ class CvxpyOsqp:
 
     name = "cvxpy"
     solver_name = "osqp"
+    solved_statuses = ("optimal",)
 
     def __init__(self, problem: QpProblem, robot, linearization):
         import cvxpy as cp
@@ -166,7 +175,8 @@ class CvxpyOsqp:
         n = len(goal)
         u = np.empty(self.problem.n_inputs)
         ok = True
-        for (prob, par, inputs, block), (a, b, c), (lo, hi) in zip(self.instances, model_blocks, bounds):
+        for index, ((prob, par, inputs, block), (a, b, c), (lo, hi)) in enumerate(
+                zip(self.instances, model_blocks, bounds)):
             par["A"].value, par["B"].value, par["c"].value = a, b, c
             par["x0"].value = x[block.states]
             target = np.zeros(len(block.states))
@@ -175,10 +185,74 @@ class CvxpyOsqp:
             par["goal"].value = target
             par["u_last"].value = u_prev[block.inputs]
             par["lo"].value, par["hi"].value = lo, hi
-            prob.solve(**self.solve_options)
-            ok = ok and prob.status == "optimal"
+            self._solve_block(index, prob)
+            ok = ok and prob.status in self.solved_statuses
             u[block.inputs] = inputs.value[:, 0] if inputs.value is not None else np.nan
         return u, 0, ok
+
+    def _solve_block(self, index: int, prob) -> None:
+        prob.solve(**self.solve_options)
+
+
+_CVXPYGEN_PACKAGES = itertools.count()
+
+
+class Cvxpygen(CvxpyOsqp):
+    """The same CVXPY MPC generated to C by cvxpygen with its OSQP backend, as a user of that tool
+    would: one generated solver per block, with the robot file's OSQP settings, compiled once into
+    ``folder`` (a Python extension of its C code), the parameters handed over per step. Its time
+    is its own clock around its C solve (parameter update and OSQP; ``own_clock``), not the Python
+    wrapper's."""
+
+    name = "cvxpygen"
+    own_clock = True
+    solved_statuses = ("solved",)        # OSQP's own status text, which cvxpygen passes on
+
+    def __init__(self, problem: QpProblem, robot, linearization, folder: Path, progress=print):
+        import importlib
+        import sys
+        import time
+
+        import cvxpygen.cpg
+        super().__init__(problem, robot, linearization)
+        eps = problem.osqp_settings
+        self.solve_options = {"warm_start": True, "eps_abs": eps["eps_abs"],
+                              "eps_rel": eps["eps_rel"], "max_iter": eps["max_iter"]}
+        self.methods = []       # each block's solve method: CVXPY keeps one registry for all problems
+        folder.mkdir(parents=True, exist_ok=True)
+        # cvxpygen imports its generated wrapper as the package named by code_dir, relative to
+        # the working directory
+        here, sys.path[:0] = os.getcwd(), [str(folder)]
+        try:
+            os.chdir(folder)
+            for index, (prob, _, _, _) in enumerate(self.instances):
+                start = time.perf_counter()
+                # a name no module of this process had: an extension loads once per process
+                package = re.sub(r"\W", "_", f"cpg{next(_CVXPYGEN_PACKAGES)}_{robot.name}_"
+                                             f"{problem.method}_{index}")
+                shutil.rmtree(package, ignore_errors=True)
+                with contextlib.redirect_stdout(io.StringIO()):
+                    cvxpygen.cpg.generate_code(prob, code_dir=package, solver="OSQP",
+                                               solver_opts=dict(eps), prefix=f"{package}_")
+                prob.register_solve(package, importlib.import_module(f"{package}.cpg_solver").cpg_solve)
+                self.methods.append(package)
+                progress(f"  {problem.method}: cvxpygen solver {index + 1} of {len(self.instances)} "
+                         f"generated and compiled in {time.perf_counter() - start:.0f} s")
+        finally:
+            os.chdir(here)
+            sys.path.remove(str(folder))
+        self.seconds = 0.0
+
+    def solve(self, model_blocks, x, goal, u_prev, bounds):
+        self.seconds, self.iterations = 0.0, 0
+        u, _, ok = super().solve(model_blocks, x, goal, u_prev, bounds)
+        return u, self.iterations, ok
+
+    def _solve_block(self, index: int, prob) -> None:
+        prob.solve(method=self.methods[index], **self.solve_options)
+        stats = prob.solution.attr["solver_specific_stats"]
+        self.seconds += stats["time"]
+        self.iterations += stats["iter"]
 
 
 def high_accuracy_solutions(problem: QpProblem, data) -> list[np.ndarray]:

@@ -21,11 +21,12 @@ def bench(tmp_path_factory):
         "--work", str(root / "work"), "--repeats", "1", "--peer-steps", "4", "--tests", "1",
         "--duration", "0.03"])
     # every row there is, or a non-zero status that names the missing ones on one line: here only
-    # CVXPY can be missing (an optional dependency, `pip install .[bench]`)
-    if importlib.util.find_spec("cvxpy") is None:
+    # CVXPY and cvxpygen can be missing (optional dependencies, `pip install .[bench]`)
+    missing = [name for name in ("cvxpy", "cvxpygen") if importlib.util.find_spec(name) is None]
+    if missing:
         assert result.exit_code == 1, result.output
-        assert result.stderr.strip().splitlines()[-1] == \
-            "Error: incomplete benchmark: no cvxpy rows for baxter ts, fs, ct"
+        assert result.stderr.strip().splitlines()[-1] == "Error: incomplete benchmark: " + "; ".join(
+            f"no {name} rows for baxter ts, fs, ct" for name in missing)
     else:
         assert result.exit_code == 0, result.output
     assert "rows for" not in result.stdout and "C driver" in result.stderr

@@ -108,7 +108,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         rows.append({**base, "impl": "linmpc-python-casadi", "solver": "osqp", **quantiles(times),
                      **accuracy, "iters_median": s["iters_median"],
                      "ratio": float(np.median(times)) / c_same_steps})
-        for peer in make_peers(robot, problem, progress):
+        for peer in make_peers(robot, problem, progress, parent / "cvxpygen"):
             times, u0, iterations, failures = time_peer(peer, problem, qps, robot, cpu)
             known = referenced(reference)
             err = u0_errors(u0[known], reference[known])

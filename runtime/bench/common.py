@@ -13,7 +13,7 @@ from ..compiled import Status
 
 BENCH_DIR = work_dir("bench")
 IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
-         "casadi-daqp", "casadi-hpipm", "cvxpy")
+         "casadi-daqp", "casadi-hpipm", "cvxpy", "cvxpygen")
 ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
 DEFAULT_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)

@@ -45,7 +45,8 @@ def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, 
     return out
 
 
-def make_peers(robot, problem, progress):
+def make_peers(robot, problem, progress, work: Path):
+    """The peers of one method (``work``: where cvxpygen's generated solvers go)."""
     from .. import peers
     made = [peers.OsqpPython(problem), peers.CasadiConic(problem, "osqp")]
     has_states = len(problem.stages) > 1          # the sparse form: predicted states in z
@@ -54,7 +55,9 @@ def make_peers(robot, problem, progress):
                                 robot, problem.method, "condensed") if has_states else None),
                             "casadi-hpipm"),
                            (lambda: peers.CvxpyOsqp(problem, robot, make_linearization(robot, problem.method)),
-                            "cvxpy")):
+                            "cvxpy"),
+                           (lambda: peers.Cvxpygen(problem, robot, make_linearization(robot, problem.method),
+                                                   work / robot.name, progress), "cvxpygen")):
         try:
             made.append(factory())
         except Exception as err:   # a peer that cannot express the problem is reported, not fatal
@@ -63,6 +66,8 @@ def make_peers(robot, problem, progress):
 
 
 def time_peer(peer, problem, qps, robot, cpu):
+    """The peer's solve call over the QPs: per step its time (by its own clock where it has one,
+    ``own_clock``), first inputs, iterations; and how many steps it did not solve."""
     from ..peers import CvxpyOsqp
     lin = make_linearization(robot, problem.method) if isinstance(peer, CvxpyOsqp) else None
     times, u0, iterations, failures = [], [], [], 0
@@ -78,7 +83,8 @@ def time_peer(peer, problem, qps, robot, cpu):
                 data = peer.data_for(x, goal, u_prev, qp)
                 t = time.perf_counter()
                 u, it, ok = peer.solve(data)
-            times.append(time.perf_counter() - t)
+            elapsed = time.perf_counter() - t
+            times.append(peer.seconds if getattr(peer, "own_clock", False) else elapsed)
             u0.append(u)
             iterations.append(it)
             failures += not ok
