@@ -199,8 +199,11 @@ _CVXPYGEN_PACKAGES = itertools.count()
 
 class Cvxpygen(CvxpyOsqp):
     """The same CVXPY MPC generated to C by cvxpygen with its OSQP backend, as a user of that tool
-    would: one generated solver per block, with the robot file's OSQP settings, compiled once into
-    ``folder`` (a Python extension of its C code), the parameters handed over per step. Its time
+    would: one generated solver per block, compiled once into ``folder`` (a Python extension of
+    its C code), the parameters handed over per step. Like the CVXPY peer it gets the robot file's
+    tolerances and iteration cap, OSQP's defaults otherwise (the file's rho and scaling are tuned
+    to linmpc's form of the QP, not CVXPY's; with baxter7's CT settings, scaling = 0 and rho
+    adapted every 10 iterations, cvxpygen's generated solver crashed in its first solve). Its time
     is its own clock around its C solve (parameter update and OSQP; ``own_clock``), not the Python
     wrapper's."""
 
@@ -233,7 +236,7 @@ class Cvxpygen(CvxpyOsqp):
                 shutil.rmtree(package, ignore_errors=True)
                 with contextlib.redirect_stdout(io.StringIO()):
                     cvxpygen.cpg.generate_code(prob, code_dir=package, solver="OSQP",
-                                               solver_opts=dict(eps), prefix=f"{package}_")
+                                               prefix=f"{package}_")
                 prob.register_solve(package, importlib.import_module(f"{package}.cpg_solver").cpg_solve)
                 self.methods.append(package)
                 progress(f"  {problem.method}: cvxpygen solver {index + 1} of {len(self.instances)} "
