@@ -126,7 +126,10 @@ class CvxpyOsqp:
     """The MPC written in CVXPY, as a user would (sparse form, parameters), solved by OSQP.
 
     DPP keeps the canonicalization cached: only the parameters change between steps. It is
-    given each step's linear blocks, so it shares linmpc's linearization but not its QP.
+    given each step's linear blocks, so it shares linmpc's linearization but not its QP; a
+    method's tracked output (``Linearization.tracked_output``: the Cartesian MPC's end effector)
+    is two more parameters, C and y of its ||C x_k - y||^2. It writes the inputs' bounds as a box,
+    so it refuses the stage torque bound.
     """
 
     name = "cvxpy"
@@ -137,7 +140,17 @@ class CvxpyOsqp:
         import cvxpy as cp
         self.cp, self.problem, self.linearization = cp, problem, linearization
         settings = MpcSettings.from_robot(robot, problem.method)
+        if settings.input_bounds == "torque":
+            raise ValueError("its model bounds the inputs by a box: the stage torque rows are not "
+                             "written in it")
         n = robot.n_joints
+        x, goal = ca.SX.sym("x", robot.n_states), ca.SX.sym("goal", n)
+        p = ca.SX.sym("p", linearization.parameters.size)
+        output = linearization.tracked_output(x, goal, p)
+        # (C, y) at a step; the model parameters' values are the problem's defaults
+        self.tracked = None if output is None else (
+            ca.Function("tracked_output", [x, goal, p], list(output)),
+            problem.parameters.defaults[:linearization.parameters.size])
         self.instances = []
         eps = problem.osqp_settings
         self.solve_options = {"solver": cp.OSQP, "warm_start": True, "eps_abs": eps["eps_abs"],
@@ -149,12 +162,17 @@ class CvxpyOsqp:
             par = {"A": cp.Parameter((ns, ns)), "B": cp.Parameter((ns, m)), "c": cp.Parameter(ns),
                    "x0": cp.Parameter(ns), "goal": cp.Parameter(ns), "u_last": cp.Parameter(m),
                    "lo": cp.Parameter(m), "hi": cp.Parameter(m)}
+            if self.tracked is not None:
+                rows = output[0].shape[0]
+                par["C"], par["y"] = cp.Parameter((rows, ns)), cp.Parameter(rows)
             inputs = cp.Variable((m, distinct))
             states = cp.Variable((ns, horizon + 1))
             joint = block.states % n
             angle = (block.states >= n) & (block.states < 2 * n)
             velocity = block.states < n
-            stage = np.where(angle, w["tracking"][joint], np.where(velocity, w["velocity"][joint], 0))
+            tracked_angle = angle & (self.tracked is None)     # else the output is tracked
+            stage = np.where(tracked_angle, w["tracking"][joint],
+                             np.where(velocity, w["velocity"][joint], 0))
             terminal = np.where(velocity, w["terminal_velocity"][joint], 0)
             rate = w["input_rate"][block.inputs % n]
             u_at = [inputs[:, min(k, distinct - 1)] for k in range(horizon)]
@@ -164,6 +182,8 @@ class CvxpyOsqp:
                 err = cp.multiply(angle, states[:, k + 1] - par["goal"]) + cp.multiply(~angle, states[:, k + 1])
                 weight = stage + (terminal if k == horizon - 1 else 0)
                 cost += cp.sum(cp.multiply(weight, cp.square(err)))
+                if self.tracked is not None:
+                    cost += w["tracking"][0] * cp.sum_squares(par["C"] @ states[:, k + 1] - par["y"])
                 step = u_at[k] - (par["u_last"] if k == 0 else u_at[k - 1])
                 cost += cp.sum(cp.multiply(rate, cp.square(step)))
             for j in range(distinct):
@@ -185,6 +205,10 @@ class CvxpyOsqp:
             par["goal"].value = target
             par["u_last"].value = u_prev[block.inputs]
             par["lo"].value, par["hi"].value = lo, hi
+            if self.tracked is not None:
+                function, p = self.tracked
+                c_mat, y = (np.array(v) for v in function(x, goal, p))
+                par["C"].value, par["y"].value = c_mat[:, block.states], y.ravel()
             self._solve_block(index, prob)
             ok = ok and prob.status in self.solved_statuses
             u[block.inputs] = inputs.value[:, 0] if inputs.value is not None else np.nan
