@@ -223,8 +223,8 @@ _CVXPYGEN_PACKAGES = itertools.count()
 
 class Cvxpygen(CvxpyOsqp):
     """The same CVXPY MPC generated to C by cvxpygen with its OSQP backend, as a user of that tool
-    would: one generated solver per block, compiled once into ``folder`` (a Python extension of
-    its C code), the parameters handed over per step. Like the CVXPY peer it gets the robot file's
+    would: one generated solver per block, compiled into ``folder`` when the peer is made (every
+    bench run; a Python extension of its C code), the parameters handed over per step. Like the CVXPY peer it gets the robot file's
     tolerances and iteration cap, OSQP's defaults otherwise (the file's rho and scaling are tuned
     to linmpc's form of the QP, not CVXPY's; with baxter7's CT settings, scaling = 0 and rho
     adapted every 10 iterations, cvxpygen's generated solver crashed in its first solve). Its time
@@ -242,9 +242,7 @@ class Cvxpygen(CvxpyOsqp):
 
         import cvxpygen.cpg
         super().__init__(problem, robot, linearization)
-        eps = problem.osqp_settings
-        self.solve_options = {"warm_start": True, "eps_abs": eps["eps_abs"],
-                              "eps_rel": eps["eps_rel"], "max_iter": eps["max_iter"]}
+        self.solve_options = {k: v for k, v in self.solve_options.items() if k != "solver"}
         self.methods = []       # each block's solve method: CVXPY keeps one registry for all problems
         folder.mkdir(parents=True, exist_ok=True)
         # cvxpygen imports its generated wrapper as the package named by code_dir, relative to

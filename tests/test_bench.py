@@ -18,7 +18,7 @@ def bench(tmp_path_factory):
     root = tmp_path_factory.mktemp("bench")
     result = CliRunner().invoke(cli, [
         "bench", "--robots", "baxter", "--chain", "", "--out", str(root / "results"),
-        "--work", str(root / "work"), "--repeats", "1", "--peer-steps", "4", "--tests", "1",
+        "--work", str(root / "work"), "--repeats", "2", "--peer-steps", "4", "--tests", "1",
         "--duration", "0.03"])
     # every row there is, or a non-zero status that names the missing ones on one line: here only
     # CVXPY and cvxpygen can be missing (optional dependencies, `pip install .[bench]`)
@@ -55,8 +55,9 @@ def test_bench_rows(bench):
     for row in list(file_rows.values()) + list(other_rows.values()):
         assert row["u0_err_steps"] + row["held_steps"] + row["unreferenced_steps"] == 4, row
         assert row["held_steps"] <= row["failures"], row
-        # each step's best pass is at most its first pass, whose slowest step is within max_us
-        assert 0 < row["p99_best_pass_us"] <= row.get("max_us", math.inf), row
+        # each step's best of the 2 passes is at most either; over these few steps the p99 is the
+        # slowest step, so the best passes' p99 is at most the p99 over both passes
+        assert 0 < row["p99_best_pass_us"] <= row["p99_us"], row
     assert (root / "results" / "bench.md").read_text().startswith("# linmpc benchmark")
 
 

@@ -81,7 +81,7 @@ def test_steps_equal_an_exact_active_set_solution(case, tmp_path_factory):
         x = plant.step(x, u)
     assert worst < tolerance, worst
     assert worst_interior < tolerance, worst_interior
-    # the active-set path ran: first inputs on a bound, and steps of more than one recursion
+    # the active-set path ran: first inputs on a bound, and steps of more than one iteration
     assert bounded > 0 and max(iterations) > 1, (bounded, max(iterations))
 
 
@@ -101,14 +101,18 @@ def test_updates_equal_the_recursion_run_again(case, tmp_path_factory):
     plant = Plant(variant)
     x, _ = variant.equilibrium()
     goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
-    worst, iterations = 0.0, []
+    worst, iterations, rounded_apart = 0.0, [], 0
     for _ in range(steps):
         (u, status, its), (u_again, status_again, its_again) = (c.step(x, goal) for c in controllers)
         assert status == status_again == Status.OK
         worst = max(worst, float(np.max(np.abs(u - u_again))))
+        rounded_apart += bool(np.any(u != u_again))
         iterations.append((its, its_again))
         x = plant.step(x, u)
     assert worst < 1e-3 * tolerance, worst
+    # the updates ran: the two libraries' operations are the same where no step updated, so
+    # their inputs would be equal to the bit
+    assert rounded_apart > 0
     iterations = np.array(iterations)
     assert np.mean(iterations[:, 0] == iterations[:, 1]) > 0.98 and iterations[:, 0].max() > 2
 

@@ -27,8 +27,9 @@ factorization had it free, per unit shift of its value if fixed. The solution fo
 set is the factorization's plus the responses times the theta that puts every fixed one on its
 bound and gives every freed one a zero multiplier, a dense solve of one row per changed input (the
 Schur complement of the active set's change). A response is computed once per factorization and
-input. Where more inputs changed (a step after a new goal: tens), or those rows are singular, the
-recursion runs again from the latest stage that changed: the later value functions stand.
+input. Where more inputs changed (a step after a new goal: tens), where ``max_updates`` responses
+were computed since the factorization, or where those rows are singular, the recursion runs
+again from the latest stage that changed: the later value functions stand.
 ``max_updates = 0`` always runs it (tests/test_riccati.py: the same inputs either way).
 
 It is linmpc's own C (codegen/templates/solver_riccati.c.j2), checked against DAQP's exact
@@ -153,12 +154,18 @@ class RiccatiBackend(SolverBackend):
         the active sets."""
         (nd, m), (horizon, n) = problem.stages
         na, inputs = n + m, nd * m
-        slots = max(self.effective_settings(problem)["max_updates"], 1)
+        slots = max(self._max_updates(problem), 1)
         doubles = (horizon * (n * na + n) + (horizon + 1) * (n * n + na * na + na)
                    + nd * (4 * m * m + 3 * m * na + 3 * m + m * n)
-                   + 2 * problem.n_variables + inputs + slots * (problem.n_variables + inputs))
+                   + 2 * problem.n_variables + inputs + slots * (problem.n_variables + inputs)
+                   + slots * (slots + 1))
         ints = 2 * inputs + 1 + problem.n_blocks * problem.n_variables
         return 8 * doubles + 4 * ints + 64
+
+    def _max_updates(self, problem: QpProblem) -> int:
+        """The setting, at most one response per input (more could never be used)."""
+        (nd, m), _ = problem.stages
+        return min(int(self.effective_settings(problem)["max_updates"]), nd * m)
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         maps, _ = _Layout(problem, data).maps()       # the shape was checked (unsupported)
@@ -168,7 +175,7 @@ class RiccatiBackend(SolverBackend):
                 "state_bounds": bool(maps["d_src"]),
                 "warm_start": settings["warm_start"],
                 "max_iterations": int(settings["max_iterations"]),
-                "max_updates": int(settings["max_updates"]),
+                "max_updates": self._max_updates(problem),
                 "bound_tol": repr(float(settings["bound_tol"])),
                 "multiplier_tol": repr(float(settings["multiplier_tol"])),
                 "sources": [], "include_dirs": [], "defines": []}
