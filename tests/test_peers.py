@@ -27,6 +27,7 @@ def test_the_cvxpy_model_has_linmpc_qps_minimizer(method):
                           "tol_feas": 1e-10}
     x, u_prev = rob.equilibrium()
     rng = np.random.default_rng(3)
+    bounded = 0
     for offset in (0.3, -0.5):
         goal = np.clip(rob.q_start + offset, rob.q_lower, rob.q_upper)
         state = x + 0.05 * rng.standard_normal(len(x))
@@ -38,7 +39,10 @@ def test_the_cvxpy_model_has_linmpc_qps_minimizer(method):
         expected, _, solved = exact.solve(condensed.data(state, goal, u_prev))
         assert solved
         np.testing.assert_allclose(u, expected, atol=1e-5)
-
+        lo, hi = (np.concatenate([b[i] for b in bounds]) for i in (0, 1))
+        inputs = np.concatenate(problem.input_map)
+        bounded += int(np.sum(np.isclose(u[inputs], lo, atol=1e-6) | np.isclose(u[inputs], hi, atol=1e-6)))
+    assert bounded > 0      # the bounds' parameters took part
 
 def test_the_cvxpy_model_refuses_the_stage_torque_bound():
     rob = robot("baxter7").with_mpc(input_bounds="torque")
