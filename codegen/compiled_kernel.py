@@ -22,6 +22,8 @@ Inside a kernel, CasADi emits an MX matrix product as a generic loop through mem
 may alias its operands, so every multiply-add waits on the store of the one before. The small
 products therefore go through ``straight_line``: a call of a scalar (SX) Function of the
 operands' sparsity, which CasADi emits once as straight-line code with its operands in registers.
+The large dense ones go through a product in register tiles (templates/kernel_dense_product.c.j2)
+that replaces CasADi's in each kernel's C and adds the same terms in the same order.
 """
 from __future__ import annotations
 
@@ -34,9 +36,11 @@ import tempfile
 from pathlib import Path
 
 import casadi as ca
+import jinja2
 
 from .build import BuildError, compiler
 from .paths import user_cache_dir
+from .shape import TEMPLATES_DIR
 
 CACHE_FLAGS = ("-O1", "-fPIC", "-shared")
 _DIGEST = 12
@@ -64,8 +68,35 @@ def times(x, y):
     return straight_line("times", lambda p, q: p @ q, x, y)
 
 
+# CasADi's dense product, as its code generator defines it; the tiled product takes its name and
+# calls it, renamed, for the operands it does not tile.
+CASADI_DENSE_PRODUCT = ("void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,\n"
+                        "    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {\n")
+# Tiles of z of 4 columns by 8 rows (16 two-double registers at the baseline x86-64 ISA) beat
+# 2 to 8 columns by 4 to 8 rows on the 40-state hold. Below 17 rows the compiler unrolls CasADi's
+# loop and it is faster (holds of 8-16 states: 1.3-2x); from 18 on the tiles are (2.3-3x).
+TILE_COLUMNS, TILE_ROWS, TILED_MIN_ROWS = 4, 8, 17
+
+
+def with_tiled_products(code: str) -> str:
+    """A kernel's C with its dense products in register tiles (the same numbers)."""
+    if "casadi_mtimes_dense(" not in code:
+        return code
+    if code.count(CASADI_DENSE_PRODUCT) != 1:
+        raise BuildError(f"CasADi {ca.__version__} defines casadi_mtimes_dense other than as "
+                         "linmpc's tiled product expects (codegen/compiled_kernel.py)")
+    start = code.index(CASADI_DENSE_PRODUCT)
+    end = code.index("\n}\n", start) + 3
+    loop = "static " + code[start:end].replace("casadi_mtimes_dense(", "casadi_mtimes_dense_loop(", 1)
+    template = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
+                                  undefined=jinja2.StrictUndefined).get_template(
+                                      "kernel_dense_product.c.j2")
+    tiled = template.render(columns=TILE_COLUMNS, rows=TILE_ROWS, min_rows=TILED_MIN_ROWS)
+    return code[:start] + loop + "\n" + tiled + code[end:]
+
+
 def _source(function: ca.Function, name: str) -> tuple[str, str]:
-    """(C, header) of the Function under the C name ``name``."""
+    """(C, header) of the Function under the C name ``name``, its dense products tiled."""
     symbols = function.mx_in()
     renamed = ca.Function(name, symbols, function.call(symbols), function.name_in(),
                           function.name_out())
@@ -73,7 +104,8 @@ def _source(function: ca.Function, name: str) -> tuple[str, str]:
     generator.add(renamed)
     with tempfile.TemporaryDirectory() as tmp:
         generator.generate(tmp + os.sep)
-        return (Path(tmp, f"{name}.c").read_text(), Path(tmp, f"{name}.h").read_text())
+        return (with_tiled_products(Path(tmp, f"{name}.c").read_text()),
+                Path(tmp, f"{name}.h").read_text())
 
 
 def kernel_name(prefix: str, function: ca.Function) -> str:

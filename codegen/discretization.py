@@ -1,10 +1,12 @@
 """Zero-order-hold discretization (paper Eq. 18) by a matrix exponential CasADi can emit.
 
 ``casadi.expm`` needs a plugin the wheel does not ship and has no SX support, so the exponential
-of the augmented matrix M = [[A, B, w], [0, 0, 0]] dt is computed here by a Pade(6) approximant
-with scaling and squaring. Everything stays in the top block rows: powers of M are
-[A^k, A^(k-1) [B w]] dt^k, and squaring [[Phi, Gam], [0, I]] gives [[Phi^2, Phi Gam + Gam], [0, I]],
-so the zero rows of M are never multiplied. The result is
+of the augmented matrix M = [[A, B, w], [0, 0, 0]] dt is computed here by its Taylor series of
+degree 18 with scaling and squaring. The series needs matrix products only (a Pade approximant
+also needs a linear solve, which CasADi emits as a sparse QR: half of a 40-state hold's time).
+Everything stays in the top block rows: powers of M are [A^k, A^(k-1) [B w]] dt^k, and squaring
+[[Phi, Gam], [0, I]] gives [[Phi^2, Phi Gam + Gam], [0, I]], so the zero rows of M are never
+multiplied. The result is
 
     x_{k+1} = Ad x_k + Bd u_k + cd,   [Ad, Bd, cd] = top rows of expm(M),
 
@@ -18,26 +20,29 @@ import math
 import casadi as ca
 import numpy as np
 
-# Pade(6) numerator coefficients c_k = (12-k)! 6! / (12! k! (6-k)!)
-PADE6 = [math.factorial(12 - k) * math.factorial(6) /
-         (math.factorial(12) * math.factorial(k) * math.factorial(6 - k)) for k in range(7)]
-# alpha(M / 2^s) at or below this keeps Pade(6)'s error at the level of rounding (Higham 2005:
-# theta_5 = 0.25, theta_7 = 0.95 for double precision).
-SCALED_NORM_LIMIT = 0.5
+# T_18(X) = sum_j X^(4j) P_j(X), P_j of degree <= 3 (Paterson-Stockmeyer): 3 products for X^2 .. X^4
+# and 4 for the Horner steps in X^4, 7 in all.
+TAYLOR_DEGREE = 18
+TAYLOR_BLOCK = 4
+TAYLOR_COEFFICIENTS = [1.0 / math.factorial(k) for k in range(TAYLOR_DEGREE + 1)]
+# alpha(M / 2^s) at or below this keeps the series' remainder under the unit roundoff: by Al-Mohy
+# and Higham (2009, Thm 4.2 with p = 4, p (p - 1) <= 19) it is at most sum_{k>18} alpha^k / k!,
+# 8e-18 at alpha = 1.
+SCALED_NORM_LIMIT = 1.0
 
 
-def pade_norm(m: np.ndarray) -> float:
-    """alpha_4(M) = max(||M^4||^(1/4), ||M^5||^(1/5)) (1-norms): Al-Mohy and Higham (2009, Thm 4.2)
-    bound the error of a Pade(6) approximant, whose series starts at degree 13, by this instead of
+def alpha_norm(m: np.ndarray) -> float:
+    """alpha_4(M) = max(||M^4||^(1/4), ||M^5||^(1/5)) (1-norms), by which Al-Mohy and Higham (2009,
+    Thm 4.2) bound the remainder of a power series starting at degree 12 or later instead of by
     ||M||. It is far smaller for a manipulator's A dt (0.7 against 13 on 7-DoF Baxter), whose
-    large entries do not compound: half the squarings, each a dense product less in the hold."""
+    large entries do not compound: fewer squarings, each a dense product less in the hold."""
     m = np.asarray(m, dtype=float)
     p4 = np.linalg.matrix_power(m, 4)
     return max(np.linalg.norm(p4, 1) ** 0.25, np.linalg.norm(p4 @ m, 1) ** 0.2)
 
 
 def squarings_for(norm_bound: float) -> int:
-    """Number of squarings that scales a matrix whose ``pade_norm`` is ``norm_bound`` below the
+    """Number of squarings that scales a matrix whose ``alpha_norm`` is ``norm_bound`` below the
     limit."""
     if not (np.isfinite(norm_bound) and norm_bound >= 0):
         raise ValueError(f"norm bound must be finite and non-negative, got {norm_bound}")
@@ -51,24 +56,31 @@ def zoh(a, b, dt: float, squarings: int):
 
     ``b`` may hold extra columns (an affine term w as its last column gives cd).
     ``squarings`` is fixed when the expression is built; choose it with ``squarings_for``
-    from a bound on ||[A B] dt||_1 over the states the controller will see.
+    from a bound on alpha([A B] dt) over the states the controller will see.
     """
     n = a.shape[0]
-    scale = dt / 2.0 ** squarings
-    top = ca.horzcat(a, b) * scale                    # top rows of M / 2^s
-    a_scaled = top[:, :n]
-    power = top
-    numerator = PADE6[1] * power
-    denominator = -PADE6[1] * power
-    for k in range(2, 7):
-        power = a_scaled @ power                      # top rows of (M/2^s)^k
-        numerator = numerator + PADE6[k] * power
-        denominator = denominator + (-1) ** k * PADE6[k] * power
-    eye = ca.DM.eye(n)
-    d11 = eye + denominator[:, :n]
-    # E = D^-1 N for block upper-triangular D and N with identity bottom-right blocks
-    phi = ca.solve(d11, eye + numerator[:, :n])
-    gamma = ca.solve(d11, numerator[:, n:] - denominator[:, n:])
+    coefficient = TAYLOR_COEFFICIENTS
+    top = ca.horzcat(a, b) * (dt / 2.0 ** squarings)          # top rows of X = M / 2^s
+    powers = [ca.horzcat(ca.DM.eye(n), ca.DM.zeros(n, b.shape[1])), top]   # of X^0 .. X^4
+    while len(powers) <= TAYLOR_BLOCK:
+        powers.append(top[:, :n] @ powers[-1])
+
+    def block(j):
+        """Top rows of P_j(X) = sum_i c_(4j+i) X^i, i < 4."""
+        terms = [coefficient[TAYLOR_BLOCK * j + i] * powers[i] for i in range(TAYLOR_BLOCK)
+                 if TAYLOR_BLOCK * j + i <= TAYLOR_DEGREE]
+        return sum(terms[1:], terms[0])
+
+    step = powers[TAYLOR_BLOCK]
+    last = TAYLOR_DEGREE // TAYLOR_BLOCK
+    horner = block(last)
+    for j in reversed(range(last)):
+        # X^4 H for H = [[Hp, Hq], [0, c I]]: its top rows are [P4 Hp, P4 Hq + c Q4]
+        product = step[:, :n] @ horner
+        product = product + ca.horzcat(ca.DM.zeros(n, n),
+                                       coefficient[TAYLOR_BLOCK * (j + 1)] * step[:, n:])
+        horner = block(j) + product
+    phi, gamma = horner[:, :n], horner[:, n:]
     for _ in range(squarings):
         phi, gamma = phi @ phi, phi @ gamma + gamma
     return phi, gamma
@@ -93,7 +105,7 @@ RESPONSE_STEP_NORM = 4.0
 
 
 def response_steps(norm_bound: float) -> tuple[int, int]:
-    """(substeps, degree) for ``zoh_response`` of an A dt whose ``pade_norm`` is at most
+    """(substeps, degree) for ``zoh_response`` of an A dt whose ``alpha_norm`` is at most
     ``norm_bound``: substeps of alpha at most RESPONSE_STEP_NORM, each summed to the degree whose
     next term, alpha^(m+1) / (m+1)!, is below the unit roundoff."""
     if not (np.isfinite(norm_bound) and norm_bound >= 0):

@@ -1,5 +1,6 @@
 """TS, FS and CT linearizations and the zero-order-hold discretization (paper Sec. IV)."""
 import math
+import subprocess
 
 import casadi as ca
 import numpy as np
@@ -7,10 +8,11 @@ import pinocchio as pin
 import pytest
 import scipy.linalg
 
-from linmpc.codegen.build import library_name
-from linmpc.codegen.compiled_kernel import compiled_kernel, kernel_name, kernels_called
-from linmpc.codegen.discretization import (pade_norm, response_steps, squarings_for, zoh, zoh_affine,
-                                           zoh_function, zoh_response)
+from linmpc.codegen.build import BuildError, compiler, library_name
+from linmpc.codegen.compiled_kernel import (CASADI_DENSE_PRODUCT, TILED_MIN_ROWS, compiled_kernel, kernel_folder,
+                                            kernel_name, kernels_called, with_tiled_products)
+from linmpc.codegen.discretization import (SCALED_NORM_LIMIT, alpha_norm, response_steps, squarings_for,
+                                           zoh, zoh_affine, zoh_function, zoh_response)
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.runtime.plant import Plant
@@ -51,8 +53,8 @@ def test_zoh_matches_scipy_on_random_matrices(norm):
     aug = np.block([[a, b], [np.zeros((m, n + m))]])
     dt = norm / np.abs(aug).sum(0).max()
     # the squarings from alpha_4, the bound the generator uses (never above the 1-norm's)
-    assert pade_norm(aug * dt) <= norm * (1 + 1e-12)
-    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(pade_norm(aug * dt)))
+    assert alpha_norm(aug * dt) <= norm * (1 + 1e-12)
+    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(alpha_norm(aug * dt)))
     expected = scipy.linalg.expm(aug * dt)
     scale = max(1.0, np.abs(expected).max())
     assert np.abs(np.array(ad) - expected[:n, :n]).max() / scale < 1e-12
@@ -69,7 +71,7 @@ def test_zoh_matches_scipy_on_stiff_matrices(norm):
     b = rng.normal(size=(n, m))
     aug = np.block([[a, b], [np.zeros((m, n + m))]])
     dt = norm / np.abs(aug).sum(0).max()
-    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(pade_norm(aug * dt)))
+    ad, bd = zoh(ca.DM(a), ca.DM(b), dt, squarings_for(alpha_norm(aug * dt)))
     expected = scipy.linalg.expm(aug * dt)
     assert np.abs(np.array(ad) - expected[:n, :n]).max() < 1e-12
     assert np.abs(np.array(bd) - expected[:n, n:]).max() < 1e-12
@@ -95,13 +97,11 @@ def test_zoh_response_is_the_holds_one_step_prediction(norm):
         g, x0 = rng.normal(size=n), rng.normal(size=n)
         aug = np.block([[a, g[:, None]], [np.zeros((1, n + 1))]])
         dt = norm / np.abs(aug).sum(0).max()
-        substeps, degree = response_steps(SCALED_BOUND * 2.0 ** squarings_for(pade_norm(aug * dt)))
+        substeps, degree = response_steps(SCALED_NORM_LIMIT * 2.0 ** squarings_for(alpha_norm(aug * dt)))
         x1 = np.array(zoh_response(ca.DM(a), ca.DM(g), ca.DM(x0), dt, substeps, degree)).ravel()
         expected = scipy.linalg.expm(aug * dt) @ np.append(x0, 1.0)
         assert np.abs(x1 - expected[:n]).max() / max(1.0, np.abs(expected).max()) < 1e-12
 
-
-SCALED_BOUND = 0.5     # discretization.SCALED_NORM_LIMIT: the bound the squarings keep alpha under
 
 
 def test_response_steps_sum_to_the_unit_roundoff():
@@ -147,6 +147,39 @@ def test_compiled_kernel_is_cached_by_its_code(tmp_path, monkeypatch):
     assert library.stat().st_mtime_ns == stamp
     assert compiled_kernel("linmpc_test", zoh_function(3, 2, 0.02, 1)).name() != first.name()
     assert not list((tmp_path / "linmpc" / "kernels").glob(".*"))      # no half-written folder
+
+
+# (rows, inner, columns): tiles with row and column remainders, a matrix-vector product, one
+# below the tiled size (CasADi's loop) and the 20-joint hold's
+@pytest.mark.parametrize("shape", [(19, 7, 5), (TILED_MIN_ROWS, 3, 1), (TILED_MIN_ROWS - 1, 6, 9),
+                                   (40, 40, 61)])
+def test_tiled_dense_product_gives_casadis_numbers(shape, tmp_path):
+    """A kernel's dense products, in register tiles, add the same terms in the same order as
+    CasADi's loop: the same numbers as CasADi's own evaluation, at -O1 (the user cache) and
+    at -O3 (a generated folder's flags)."""
+    rows, inner, columns = shape
+    x, y, z = (ca.MX.sym(n, *s) for n, s in (("x", (rows, inner)), ("y", (inner, columns)),
+                                                ("z", (rows, columns))))
+    product = ca.Function("product", [x, y, z], [z + x @ y], {"never_inline": True})
+    rng = np.random.default_rng(rows)
+    values = [rng.normal(size=(rows, inner)), rng.normal(size=(inner, columns)),
+              rng.normal(size=(rows, columns))]
+    expected = np.array(product(*values))
+    kernel = compiled_kernel("linmpc_test", product)
+    assert np.array_equal(np.array(kernel(*values)), expected)
+    source = kernel_folder(kernel.name()) / f"{kernel.name()}.c"
+    assert "casadi_mtimes_dense_loop(x, nrow_x" in source.read_text()      # the tiled product ran
+    o3 = tmp_path / f"lib{kernel.name()}.so"
+    subprocess.run([compiler(), "-O3", "-fPIC", "-shared", str(source), "-o", str(o3), "-lm"],
+                   check=True)
+    assert np.array_equal(np.array(ca.external(kernel.name(), str(o3))(*values)), expected)
+    assert np.allclose(expected, values[2] + values[0] @ values[1], rtol=1e-13, atol=1e-13)
+
+
+def test_a_dense_product_other_than_casadis_is_refused():
+    code = CASADI_DENSE_PRODUCT.replace("casadi_int tr", "casadi_int transpose") + "}\n"
+    with pytest.raises(BuildError, match="casadi_mtimes_dense"):
+        with_tiled_products(code + "casadi_mtimes_dense(a, 1, 1, b, 1, c, 0);\n")
 
 
 def test_squarings_rejects_bad_bound():

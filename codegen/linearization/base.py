@@ -18,7 +18,7 @@ import numpy as np
 
 from ..build import library_name
 from ..compiled_kernel import compiled_kernel
-from ..discretization import pade_norm, squarings_for, zoh_affine, zoh_function
+from ..discretization import alpha_norm, squarings_for, zoh_affine, zoh_function
 
 # States sampled to bound ||[A B] dt||_1 when the number of squarings is fixed at build time.
 NORM_SAMPLES = 64
@@ -124,7 +124,7 @@ class Linearization(ABC):
 
     @staticmethod
     def default_squarings(robot) -> int:
-        """Squarings for the largest ``pade_norm`` of the augmented [[A B w], 0] dt seen over
+        """Squarings for the largest ``alpha_norm`` of the augmented [[A B w], 0] dt seen over
         sampled states, plus two for margin.
 
         The fixed-state A(x) bounds TS's Jacobian at the same states up to the Coriolis
@@ -143,5 +143,5 @@ class Linearization(ABC):
             a, b, w = (np.array(v, dtype=float) for v in robot.symbolic.state_space(x))
             top = np.hstack([a, b, w.reshape(-1, 1)]) * robot.dt
             augmented = np.vstack([top, np.zeros((top.shape[1] - top.shape[0], top.shape[1]))])
-            worst = max(worst, pade_norm(augmented))
+            worst = max(worst, alpha_norm(augmented))
         return squarings_for(worst) + 2
