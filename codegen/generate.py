@@ -113,6 +113,10 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),
         "kernels": kernels,
+        # prebuilt libraries beside the library in build/, which a program linking the static
+        # library links too
+        "shared_libraries": list(dict.fromkeys(Path(p).name for s in specs
+                                               for p in s["solver"]["shared_libraries"])),
         "example": {k: example[k] for k in ("goal", "duration", "tolerance")},
         "shape": shape,
         "shape_digest": digest,

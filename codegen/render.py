@@ -120,6 +120,8 @@ def render_library(robot, specs: list[dict], functions: list[str], kernels: list
     """Every template into ``folder``: the header, the C glue per method, the builds, the example
     and the fuzz driver. Returns the example's context (the manifest records its goal)."""
     name = library_name(robot.name)
+    # in the backends' order: a library before the ones it needs (static linking reads them so)
+    shared = list(dict.fromkeys(path for s in specs for path in s["solver"]["shared_libraries"]))
     context = {
         "robot": robot.name, "ROBOT": robot.name.upper(), "description": comment_text(robot.description),
         "linmpc_version": importlib.metadata.version("linmpc"), "dt_repr": c_double(robot.dt),
@@ -128,6 +130,8 @@ def render_library(robot, specs: list[dict], functions: list[str], kernels: list
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
         "solvers": specs, "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
+        "shared_libraries": [{"path": path, "name": Path(path).name} for path in shared],
+        "shared_library_dirs": sorted({Path(path).parent.as_posix() for path in shared}),
         "shape_digest": digest, "example": example(robot), **robot_documentation(robot),
         "cpu_flags": cpu_flags, "method_api": METHOD_API, "n_params": parameters.size,
         "parameters": [{k: q[k] for k in ("name", "unit", "description", "offset", "size")}

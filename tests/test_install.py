@@ -3,6 +3,7 @@ cmake and a compiler, installed (CMake and the Makefile), found by find_package 
 pkg-config from a C and a C++ program that run a closed loop against the library's own model;
 the same argument checks in C as in Python."""
 import ctypes
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -12,7 +13,8 @@ import numpy as np
 import pytest
 
 from linmpc.codegen.generate import generate
-from linmpc.codegen.mpc import build_problems
+from linmpc.codegen.mpc import build_problem, build_problems
+from linmpc.codegen.solvers import solver_override
 from linmpc.codegen.robot import GOAL_TOLERANCE_RAD
 from linmpc.runtime.compiled import CompiledMpc, Status
 from linmpc.runtime.controller import Controller
@@ -97,8 +99,12 @@ def run(command, **kwargs):
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
+    """baxter's CT, and FS on HPIPM: the library then links and installs HPIPM and BLASFEO, which
+    every consumer below must find."""
     rob = robot("baxter")
-    return generate(rob, build_problems(rob, ("ct",)), out_dir=tmp_path_factory.mktemp("gen"))
+    problems = build_problems(rob, ("ct",)) + [dataclasses.replace(
+        build_problem(rob.with_mpc(**solver_override("hpipm")), "fs"), method="fs_hpipm")]
+    return generate(rob, problems, out_dir=tmp_path_factory.mktemp("gen"))
 
 
 @pytest.fixture(scope="module")
@@ -123,6 +129,8 @@ def test_cmake_install_layout(cmake_prefix):
         assert (lib / "cmake" / "linmpc_baxter" / name).is_file()
     soname = run(["readelf", "-d", str(lib / "liblinmpc_baxter.so")]).stdout
     assert "Library soname: [liblinmpc_baxter.so.0]" in soname
+    assert "[libhpipm.so]" in soname and "Library runpath: [$ORIGIN]" in soname
+    assert (lib / "libhpipm.so").is_file() and (lib / "libblasfeo.so.0").is_file()
     assert not list(cmake_prefix.rglob("example_main")) and not list(cmake_prefix.rglob("*casadi*"))
 
 
@@ -158,6 +166,7 @@ def test_makefile_install_with_prefix_and_destdir(folder, tmp_path):
     assert (root / "include" / "linmpc" / "linmpc_baxter.h").is_file()
     assert (root / "lib" / "pkgconfig" / "linmpc_baxter.pc").is_file()
     assert os.path.realpath(root / "lib" / "liblinmpc_baxter.so").endswith("liblinmpc_baxter.so.0.1.0")
+    assert (root / "lib" / "libhpipm.so").is_file() and (root / "lib" / "libblasfeo.so.0").is_file()
 
 
 def test_c_and_python_refuse_the_same_arguments(folder):

@@ -45,13 +45,15 @@ OSQP_DATA_VALIDATION_ERROR = 1
 @pytest.fixture(scope="module")
 def baxter_real(tmp_path_factory):
     """(folder, problems): baxter's TS, FS and CT as the robot file configures them (DAQP), FS in
-    the sparse form on OSQP and TS in the sparse form on the Riccati solver, so the fuzz and the
-    sanitizers cover every solver backend."""
+    the sparse form on OSQP, TS in the sparse form on the Riccati solver and FS on HPIPM, so the
+    fuzz and the sanitizers cover every solver backend."""
     rob = robot("baxter")
     problems = build_problems(rob)
     problems.append(dataclasses.replace(build_problem(rob, "fs", "sparse"), method="fs_osqp"))
     problems.append(dataclasses.replace(build_problem(rob.with_mpc(**solver_override("riccati")), "ts"),
                                         method="ts_riccati"))
+    problems.append(dataclasses.replace(build_problem(rob.with_mpc(**solver_override("hpipm")), "fs"),
+                                        method="fs_hpipm"))
     return generate(rob, problems, out_dir=tmp_path_factory.mktemp("real")), problems
 
 
@@ -90,7 +92,7 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
     assert "0 violations" in result.stdout and "runtime error" not in result.stderr
     counts = fuzz_counts(result.stdout)
-    assert sorted(counts) == ["ct", "fs", "fs_osqp", "ts", "ts_riccati"]
+    assert sorted(counts) == ["ct", "fs", "fs_hpipm", "fs_osqp", "ts", "ts_riccati"]
     # Every status code, both failure paths included, was exercised: each method's ok, invalid,
     # QP data failures and time limits (budgets spent before the solve); solver failures, which
     # DAQP's exact solves make rare on random states, by some method (the fault tests below fail
@@ -103,7 +105,7 @@ def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
     # no time budget: the sanitizers slow OSQP's steps past 0.8 dt
     result = run([sanitized / "example_main", EXAMPLE_DURATION_S, "inf"], **SANITIZER_ENV)
     assert result.returncode == 0, result.stdout + result.stderr[-4000:]
-    assert result.stdout.count("reached the goal") == 5      # every method of baxter_real
+    assert result.stdout.count("reached the goal") == 6      # every method of baxter_real
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
@@ -381,7 +383,7 @@ def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
     result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(folder.parent),
                                       "--methods", "ts,nope"])
     assert result.exit_code == 2
-    assert "unknown method(s) nope; the generated library has ct, fs, fs_osqp, ts" in result.output.replace("\n", " ")
+    assert "unknown method(s) nope; the generated library has ct, fs, fs_hpipm, fs_osqp, ts, ts_riccati" in result.output.replace("\n", " ")
 
 
 def test_longrun_command_writes_json(baxter_real, tmp_path):

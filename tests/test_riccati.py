@@ -1,10 +1,13 @@
-"""The Riccati backend (codegen/solvers/riccati.py) on the sparse form: its steps equal an exact
-active-set solution of the same MPC (DAQP through CasADi's conic interface, on the condensed
-form: the same minimizer, another formulation and another solver), and HPIPM's interior-point
-solution of it, along closed loops on
-7-DoF Baxter, whose effort bounds become active, and on Nightcrawler, whose last five inputs are
-one variable and whose pressures reach their bounds; the QP shapes it cannot solve are refused by
-name; a step past its time budget holds the last input."""
+"""The stage-wise solvers on the sparse form, the Riccati backend (codegen/solvers/riccati.py) and
+HPIPM's interior point (codegen/solvers/hpipm.py): their steps equal an exact active-set solution
+of the same MPC (DAQP through CasADi's conic interface, on the condensed form: the same
+minimizer, another formulation and another solver), and HPIPM's interior-point solution of it,
+along closed loops on 7-DoF Baxter, whose effort bounds become active (as box bounds, or as the
+stage torque bounds' rows in inputs and states), and on Nightcrawler or Baxter with its last
+inputs held (one variable), whose bounds become active too; the QP shapes they cannot solve are
+refused by name; a step past its time budget holds the last input."""
+import subprocess
+
 import numpy as np
 import pytest
 
@@ -22,28 +25,33 @@ from conftest import robot
 # state, so a fixed input follows the state (u = (l - D x) / E).
 CASES = {"baxter7": ("baxter7", {}, "ts", 120, np.deg2rad(40.0), 1e-8),
          "baxter7-torque": ("baxter7", {"input_bounds": "torque"}, "fs", 120, np.deg2rad(40.0), 1e-8),
-         "nightcrawler": ("nightcrawler", {}, "fs", 200, np.deg2rad(30.0), 1e-6)}
+         "nightcrawler": ("nightcrawler", {}, "fs", 200, np.deg2rad(30.0), 1e-6),
+         "baxter7-held": ("baxter7", {"hold_last": 5}, "ts", 120, np.deg2rad(40.0), 1e-8)}
+# The cases per solver: HPIPM's on 7-DoF Baxter only (its steps take milliseconds here), with the
+# last inputs held for the move blocking.
+SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "nightcrawler")]
+                + [("hpipm", case) for case in ("baxter7", "baxter7-torque", "baxter7-held")])
 _libraries = {}
 
 
-def riccati_library(case, tmp_path_factory, **settings):
-    """(robot variant, problem, folder) of a case, with these Riccati settings."""
-    key = (case, tuple(sorted(settings.items())))
+def stage_library(case, tmp_path_factory, solver="riccati", **settings):
+    """(robot variant, problem, folder) of a case on a stage-wise solver, with these settings."""
+    key = (case, solver, tuple(sorted(settings.items())))
     if key not in _libraries:
         name, changes, method = CASES[case][:3]
-        variant = robot(name).with_mpc(**solver_override("riccati"), **changes,
-                                       **({"riccati": settings} if settings else {}))
+        variant = robot(name).with_mpc(**solver_override(solver), **changes,
+                                       **({solver: settings} if settings else {}))
         problem = build_problem(variant, method)
-        folder = generate(variant, [problem], out_dir=tmp_path_factory.mktemp(f"riccati_{name}"))
+        folder = generate(variant, [problem], out_dir=tmp_path_factory.mktemp(f"{solver}_{name}"))
         _libraries[key] = (variant, problem, folder)
     return _libraries[key]
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_steps_equal_an_exact_active_set_solution(case, tmp_path_factory):
-    variant, problem, folder = riccati_library(case, tmp_path_factory)
+@pytest.mark.parametrize("solver, case", SOLVER_CASES)
+def test_steps_equal_an_exact_active_set_solution(solver, case, tmp_path_factory):
+    variant, problem, folder = stage_library(case, tmp_path_factory, solver)
     name, changes, method, steps, offset, tolerance = CASES[case]
-    assert problem.solver == "riccati" and problem.stages[1][0] == problem.horizon
+    assert problem.solver == solver and problem.stages[1][0] == problem.horizon
     controller = CompiledMpc(variant, method, folder)
     condensed = build_problem(robot(name).with_mpc(**changes), method, "condensed")
     reference = CasadiConic(condensed, "daqp")
@@ -81,7 +89,7 @@ def test_steps_equal_an_exact_active_set_solution(case, tmp_path_factory):
         x = plant.step(x, u)
     assert worst < tolerance, worst
     assert worst_interior < tolerance, worst_interior
-    # the active-set path ran: first inputs on a bound, and steps of more than one iteration
+    # the bounds' path ran: first inputs on a bound, and steps of more than one iteration
     assert bounded > 0 and max(iterations) > 1, (bounded, max(iterations))
 
 
@@ -93,9 +101,9 @@ def test_updates_equal_the_recursion_run_again(case, tmp_path_factory):
     take the same active-set iterations. baxter7-torque: bounds that move with the state;
     nightcrawler: the last inputs one variable (move blocking)."""
     name, _, method, steps, offset, tolerance = CASES[case]
-    variant, problem, updating = riccati_library(case, tmp_path_factory)
+    variant, problem, updating = stage_library(case, tmp_path_factory)
     assert problem.solver_settings["max_updates"] > 0
-    recomputing_variant, _, recomputing = riccati_library(case, tmp_path_factory, max_updates=0)
+    recomputing_variant, _, recomputing = stage_library(case, tmp_path_factory, max_updates=0)
     controllers = [CompiledMpc(variant, method, updating),
                    CompiledMpc(recomputing_variant, method, recomputing)]
     plant = Plant(variant)
@@ -130,8 +138,9 @@ def test_shapes_it_cannot_solve_are_refused_by_name():
         build_problem(rob.with_mpc(**solver_override("riccati"), input_bounds="torque", hold_last=3), "ts")
 
 
-def test_a_step_past_its_time_budget_holds_the_last_input(tmp_path_factory):
-    variant, problem, folder = riccati_library("baxter7", tmp_path_factory)
+@pytest.mark.parametrize("solver", ["riccati", "hpipm"])
+def test_a_step_past_its_time_budget_holds_the_last_input(solver, tmp_path_factory):
+    variant, problem, folder = stage_library("baxter7", tmp_path_factory, solver)
     controller = CompiledMpc(variant, "ts", folder)
     x, _ = variant.equilibrium()
     goal = variant.q_start + 0.3
@@ -141,3 +150,27 @@ def test_a_step_past_its_time_budget_holds_the_last_input(tmp_path_factory):
     u_held, status, _ = controller.step(x, goal)
     assert status == Status.TIME_LIMIT and controller.info.failed_block == 0
     np.testing.assert_array_equal(u_held, u_first)
+
+
+def test_hpipm_settings_and_shapes_are_checked_by_name():
+    rob = robot("baxter7")
+    with pytest.raises(ValueError, match="hpipm setting 'mode' must be one of speed, balance, robust"):
+        build_problem(rob.with_mpc(**solver_override("hpipm"), hpipm={"mode": "fast"}), "ts")
+    with pytest.raises(ValueError, match="hpipm setting 'iter_max' must be at least 1"):
+        build_problem(rob.with_mpc(**solver_override("hpipm"), hpipm={"iter_max": 0}), "ts")
+    with pytest.raises(ValueError, match="hpipm.*formulation = \"sparse\""):
+        build_problem(rob.with_mpc(solver="hpipm", formulation="condensed"), "ts")
+
+
+def test_hpipm_folder_carries_its_libraries_and_their_license(tmp_path_factory):
+    """The generated folder holds HPIPM and BLASFEO with their license; the library finds them
+    beside itself (run path $ORIGIN), so the folder runs without the CasADi wheel."""
+    _, _, folder = stage_library("baxter7", tmp_path_factory, "hpipm")
+    license_text = (folder / "hpipm" / "LICENSE").read_text()
+    assert license_text.count("The 2-Clause BSD License") == 2
+    assert "HPIPM" in license_text and "BLASFEO" in license_text
+    for name in ("libhpipm.so", "libblasfeo.so.0"):
+        assert (folder / "hpipm" / "lib" / name).is_file() and (folder / "build" / name).is_file()
+    dynamic = subprocess.run(["readelf", "-d", str(folder / "build" / "liblinmpc_baxter7.so")],
+                             capture_output=True, text=True, check=True).stdout
+    assert "[libhpipm.so]" in dynamic and "[$ORIGIN]" in dynamic

@@ -1,18 +1,21 @@
-"""The QP solver backends a generated controller can run, one module each (daqp, osqp, riccati).
+"""The QP solver backends a generated controller can run, one module each (daqp, osqp, riccati,
+hpipm).
 
 ``BACKENDS`` lists them in order of preference: a method whose robot file names no solver gets
 the first that can solve its QP (DAQP for condensed problems, which `linmpc bench` shows faster
 and exact; OSQP for the rest). The Riccati solver serves the sparse form where a robot file
-chooses it (``solver = "riccati"``). ``backend`` checks a name.
+chooses it (``solver = "riccati"``), as does HPIPM's interior point (``solver = "hpipm"``), which
+is slower here (the wheel's generic BLASFEO). ``backend`` checks a name.
 """
 from __future__ import annotations
 
 from .base import SolverBackend, SolverError, close_match
 from .daqp import DAQP
+from .hpipm import HPIPM
 from .osqp import OSQP
 from .riccati import RICCATI
 
-BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (DAQP, OSQP, RICCATI)}
+BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (DAQP, OSQP, RICCATI, HPIPM)}
 
 
 def backend(name: str) -> SolverBackend:

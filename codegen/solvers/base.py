@@ -4,7 +4,8 @@ A backend says which ``QpProblem`` it can solve (``unsupported``), which setting
 their defaults, how its status codes read, and which template renders its part of the method's C
 (setup, reset, the solve of every block). ``emit`` writes its sources into the generated folder
 and returns what the template and the builds need beyond the common solver spec, among it
-``sources``, ``include_dirs`` and ``defines``: what the method's object is compiled from. Nothing downstream
+``sources``, ``include_dirs``, ``defines`` and ``shared_libraries``: what the method's object is
+compiled from and what the library links. Nothing downstream
 switches on its name.
 """
 from __future__ import annotations
@@ -106,6 +107,7 @@ class SolverBackend:
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         """Write the solver's sources for ``spec['method']`` into ``folder``; returns the extra
         template context (merged into ``spec['solver']``), with ``sources`` (the C files, relative
-        to the folder, compiled into the method's object besides its glue), ``include_dirs`` and
-        ``defines`` (preprocessor macros for those files and the glue)."""
+        to the folder, compiled into the method's object besides its glue), ``include_dirs``,
+        ``defines`` (preprocessor macros for those files and the glue) and ``shared_libraries``
+        (prebuilt libraries in the folder the library links and installs beside itself)."""
         raise NotImplementedError

@@ -142,7 +142,7 @@ class DaqpBackend(SolverBackend):
                 "settings": {k: repr(v) if isinstance(v, float) else int(v)
                              for k, v in settings.items() if k != "warm_start"},
                 "sources": sorted(f"daqp/src/{p.name}" for p in (target / "src").glob("*.c")),
-                "include_dirs": ["daqp/include"],
+                "include_dirs": ["daqp/include"], "shared_libraries": [],
                 # DAQP's time limit, which the step's time budget sets, exists only with its timer
                 "defines": ["PROFILING"]}
 

@@ -167,7 +167,7 @@ class OsqpBackend(SolverBackend):
                                   for p in (osqp_dir / "src").glob("*.c"))
                 + [f"osqp/{spec['method']}/{slot}workspace.c" for slot in prefixes],
                 "include_dirs": [f"osqp/{spec['method']}", "osqp/inc/public", "osqp/inc/private"],
-                "defines": []}
+                "defines": [], "shared_libraries": []}
 
 
 OSQP = OsqpBackend()

@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from ..qp_problem import QpProblem
 
 
-class _Layout:
+class StageLayout:
     """Where the stage matrices sit in the sparse QP's data (one block; every block alike)."""
 
     def __init__(self, problem: QpProblem, data):
@@ -146,7 +146,7 @@ class RiccatiBackend(SolverBackend):
     def unsupported(self, problem: QpProblem, data) -> str | None:
         if len(problem.stages) != 2:
             return "it is not the sparse formulation's stage-wise QP: use formulation = \"sparse\""
-        return _Layout(problem, data).maps()[1]
+        return StageLayout(problem, data).maps()[1]
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
         """solver_state's size: the stages (A, B, c, Q; R, C, E, D), the factorization (S, s, the
@@ -168,7 +168,7 @@ class RiccatiBackend(SolverBackend):
         return min(int(self.effective_settings(problem)["max_updates"]), nd * m)
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
-        maps, _ = _Layout(problem, data).maps()       # the shape was checked (unsupported)
+        maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
         (nd, m), (horizon, n) = problem.stages
         settings = self.effective_settings(problem)
         return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
@@ -178,7 +178,7 @@ class RiccatiBackend(SolverBackend):
                 "max_updates": self._max_updates(problem),
                 "bound_tol": repr(float(settings["bound_tol"])),
                 "multiplier_tol": repr(float(settings["multiplier_tol"])),
-                "sources": [], "include_dirs": [], "defines": []}
+                "sources": [], "include_dirs": [], "defines": [], "shared_libraries": []}
 
 
 RICCATI = RiccatiBackend()

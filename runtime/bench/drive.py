@@ -12,6 +12,7 @@ import numpy as np
 
 from linmpc.codegen.build import built_files, compiler, library_name
 from linmpc.codegen.methods import method_class
+from linmpc.codegen.paths import MANIFEST
 
 from ..compiled import GeneratedCodeError
 from .common import BenchSettings, Recording, bench_cpu
@@ -32,8 +33,11 @@ def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     source.write_text(templates().get_template("bench_main.c.j2").render(**context))
     _, static, _ = built_files(folder, robot.name)
     driver = build / "bench_main"
+    # the prebuilt libraries a solver calls, beside the static library (Makefile.j2)
+    shared = [str(build / name) for name in json.loads((folder / MANIFEST).read_text())["shared_libraries"]]
+    rpath = ["-Wl,-rpath,$ORIGIN"] if shared else []
     result = subprocess.run([compiler(), "-O2", f"-I{folder / 'include'}", f"-I{folder / 'casadi'}",
-                             "-o", str(driver), str(source), str(static), "-lm"],
+                             "-o", str(driver), str(source), str(static), *shared, *rpath, "-lm"],
                             capture_output=True, text=True)
     if result.returncode != 0:
         raise GeneratedCodeError(f"bench driver did not compile:\n{result.stderr[-2000:]}")
