@@ -8,8 +8,9 @@
     src/                       the C glue, rendered from codegen/templates/
     casadi/                    CasADi's C, one file per Function: each method's qp_data, dynamics, extras,
                                and the kernels they call (codegen/compiled_kernel.py: -O3)
-    osqp/, daqp/               the solvers' sources (codegen/solvers/: each method's backend), with
-                               their licenses; OSQP's generated workspace per method
+    osqp/, daqp/, hpipm/       the solvers' sources (codegen/solvers/: each method's backend), with
+                               their licenses; OSQP's generated workspace per method; HPIPM's and
+                               BLASFEO's shared libraries, which build/ holds beside the library
     Makefile, CMakeLists.txt   two equivalent offline builds of build/liblinmpc_<robot>.{a,so},
                                with install (CMake package linmpc::<robot>, pkg-config)
     exports.map, <lib>.pc      the shared library's exported symbols; the pkg-config file

@@ -81,14 +81,16 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
                    "generates: ts, fs, ct, and any opt-in method it has a [mpc.<method>] table for]")
 @click.option("--solver", type=click.Choice(list(BACKENDS)), default=None,
               help="Solve every method's QPs with this solver instead of the robot file's choice, "
-                   "in the form it solves (riccati: sparse; daqp: condensed); the folder then "
+                   "in the form it solves ("
+                   + "; ".join(f"{b.name}: {b.formulations[0]}" for b in BACKENDS.values()
+                               if len(b.formulations) == 1) + "); the folder then "
                    "serves only a robot with that override, as `linmpc bench` uses it.")
 @click.option("--native", is_flag=True,
               help=f"Compile for this machine's CPU ({NATIVE_FLAGS}): faster, but the library "
                    "then runs only on CPUs with the same instruction set.")
 def generate_command(robot, generated_dir, timing, methods, solver, native):
     """Generate and build the robot's controllers as C: CasADi's C, each method's QP solver
-    (DAQP, OSQP or the Riccati solver), a C API, a CMake package and a pkg-config file."""
+    (DAQP, OSQP, the Riccati solver or HPIPM), a C API, a CMake package and a pkg-config file."""
     from linmpc.codegen.build import BuildError, built_files
     from linmpc.codegen.generate import GenerationError
 

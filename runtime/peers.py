@@ -128,8 +128,10 @@ class CvxpyOsqp:
     DPP keeps the canonicalization cached: only the parameters change between steps. It is
     given each step's linear blocks, so it shares linmpc's linearization but not its QP; a
     method's tracked output (``Linearization.tracked_output``: the Cartesian MPC's end effector)
-    is two more parameters, C and y of its ||C x_k - y||^2. It writes the inputs' bounds as a box,
-    so it refuses the stage torque bound.
+    is two more parameters, C and y of its ||C x_k - y||^2. It writes the inputs' bounds as a box
+    (parameters lo, hi: the QP's, each step), or under the stage torque bound the torque rows
+    |Kp u_k - Kp q_k - Kd qd_k| <= effort at every stage, with the problem's default Kp, Kd and
+    effort (``solve``'s bounds then go unused).
     """
 
     name = "cvxpy"
@@ -140,9 +142,7 @@ class CvxpyOsqp:
         import cvxpy as cp
         self.cp, self.problem, self.linearization = cp, problem, linearization
         settings = MpcSettings.from_robot(robot, problem.method)
-        if settings.input_bounds == "torque":
-            raise ValueError("its model bounds the inputs by a box: the stage torque rows are not "
-                             "written in it")
+        values = problem.parameters.split(problem.parameters.defaults)
         n = robot.n_joints
         x, goal = ca.SX.sym("x", robot.n_states), ca.SX.sym("goal", n)
         p = ca.SX.sym("p", linearization.parameters.size)
@@ -160,8 +160,7 @@ class CvxpyOsqp:
         for block in linearization.blocks:
             ns, m = len(block.states), len(block.inputs)
             par = {"A": cp.Parameter((ns, ns)), "B": cp.Parameter((ns, m)), "c": cp.Parameter(ns),
-                   "x0": cp.Parameter(ns), "goal": cp.Parameter(ns), "u_last": cp.Parameter(m),
-                   "lo": cp.Parameter(m), "hi": cp.Parameter(m)}
+                   "x0": cp.Parameter(ns), "goal": cp.Parameter(ns), "u_last": cp.Parameter(m)}
             if self.tracked is not None:
                 rows = output[0].shape[0]
                 par["C"], par["y"] = cp.Parameter((rows, ns)), cp.Parameter(rows)
@@ -186,8 +185,20 @@ class CvxpyOsqp:
                     cost += w["tracking"][0] * cp.sum_squares(par["C"] @ states[:, k + 1] - par["y"])
                 step = u_at[k] - (par["u_last"] if k == 0 else u_at[k - 1])
                 cost += cp.sum(cp.multiply(rate, cp.square(step)))
-            for j in range(distinct):
-                constraints += [inputs[:, j] >= par["lo"], inputs[:, j] <= par["hi"]]
+            if settings.input_bounds == "torque":
+                joints = block.inputs % n
+                kp, kd = values["kp"][joints], values["kd"][joints]
+                # the joint's Kp q + Kd qd as rows on the block's states
+                select = np.array([[kp[i] if s == n + j else kd[i] if s == j else 0.0
+                                    for s in block.states] for i, j in enumerate(joints)])
+                limit = values["effort_limit"][joints]
+                for k in range(horizon):
+                    torque = cp.multiply(kp, u_at[k]) - select @ states[:, k]
+                    constraints += [torque >= -limit, torque <= limit]
+            else:
+                par["lo"], par["hi"] = cp.Parameter(m), cp.Parameter(m)
+                for j in range(distinct):
+                    constraints += [inputs[:, j] >= par["lo"], inputs[:, j] <= par["hi"]]
             self.instances.append((cp.Problem(cp.Minimize(cost), constraints), par, inputs, block))
 
     def solve(self, model_blocks, x, goal, u_prev, bounds):
@@ -204,7 +215,8 @@ class CvxpyOsqp:
             target[angle] = goal[block.states[angle] - n]
             par["goal"].value = target
             par["u_last"].value = u_prev[block.inputs]
-            par["lo"].value, par["hi"].value = lo, hi
+            if "lo" in par:
+                par["lo"].value, par["hi"].value = lo, hi
             if self.tracked is not None:
                 function, p = self.tracked
                 c_mat, y = (np.array(v) for v in function(x, goal, p))

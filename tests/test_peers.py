@@ -1,7 +1,7 @@
 """The CVXPY peer (runtime/peers.py) writes the same MPC as linmpc's QP: its minimizer, solved
 tightly by Clarabel, equals DAQP's exact solution of linmpc's condensed QP data, for a
-joint-space method and for the Cartesian MPC's tracked output; it refuses the bound it does not
-write.
+joint-space method, for the Cartesian MPC's tracked output and under the stage torque bound,
+with bounds active.
 CVXPY is an optional dependency (the bench extra): without it these tests skip."""
 import numpy as np
 import pytest
@@ -15,9 +15,10 @@ from conftest import robot
 cp = pytest.importorskip("cvxpy")
 
 
-@pytest.mark.parametrize("method", ["ts", "cartesian"])
-def test_the_cvxpy_model_has_linmpc_qps_minimizer(method):
-    rob = robot("baxter7")
+@pytest.mark.parametrize("method, changes", [("ts", {}), ("cartesian", {}),
+                                             ("fs", {"input_bounds": "torque"})])
+def test_the_cvxpy_model_has_linmpc_qps_minimizer(method, changes):
+    rob = robot("baxter7").with_mpc(**changes)
     problem = build_problem(rob, method)
     lin = make_linearization(rob, method)
     peer = peers.CvxpyOsqp(problem, rob, lin)
@@ -27,6 +28,10 @@ def test_the_cvxpy_model_has_linmpc_qps_minimizer(method):
                           "tol_feas": 1e-10}
     x, u_prev = rob.equilibrium()
     rng = np.random.default_rng(3)
+    # each input's first row (stage 0): E u_0 within its bounds (E = 1 for a box, Kp for the
+    # torque), the row's one nonzero
+    rows = np.array(problem.A_sparsity.get_triplet()[0])
+    first = [int(np.flatnonzero(rows == i)[0]) for i in range(problem.n_inputs)]
     bounded = 0
     for offset in (0.3, -0.5):
         goal = np.clip(rob.q_start + offset, rob.q_lower, rob.q_upper)
@@ -39,12 +44,7 @@ def test_the_cvxpy_model_has_linmpc_qps_minimizer(method):
         expected, _, solved = exact.solve(condensed.data(state, goal, u_prev))
         assert solved
         np.testing.assert_allclose(u, expected, atol=1e-5)
-        lo, hi = (np.concatenate([b[i] for b in bounds]) for i in (0, 1))
-        inputs = np.concatenate(problem.input_map)
-        bounded += int(np.sum(np.isclose(u[inputs], lo, atol=1e-6) | np.isclose(u[inputs], hi, atol=1e-6)))
-    assert bounded > 0      # the bounds' parameters took part
-
-def test_the_cvxpy_model_refuses_the_stage_torque_bound():
-    rob = robot("baxter7").with_mpc(input_bounds="torque")
-    with pytest.raises(ValueError, match="torque rows are not written"):
-        peers.CvxpyOsqp(build_problem(rob, "fs"), rob, make_linearization(rob, "fs"))
+        row = data[2][first] * u[np.concatenate(problem.input_map)]
+        lo, hi = data[3][:problem.n_inputs], data[4][:problem.n_inputs]
+        bounded += int(np.sum(np.isclose(row, lo, atol=1e-5) | np.isclose(row, hi, atol=1e-5)))
+    assert bounded > 0      # the bounds took part

@@ -167,7 +167,7 @@ class HpipmBackend(SolverBackend):
         doubles = (horizon * (n * na + n + na * na + na) + (horizon + 1) * (n * n + na * na + na)
                    + nd * (4 * m * m + 3 * m * na + 6 * m + m * n))
         return (d["memory_shared"] + problem.n_blocks * (d["memory_per_block"] + struct_bytes())
-                + struct_bytes() + 8 * doubles + 4 * 6 * (horizon + 1) + 4 * m + 256)
+                + struct_bytes() + 8 * doubles + 256)
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         from ..qp_problem import OSQP_INFTY
