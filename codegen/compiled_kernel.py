@@ -27,6 +27,7 @@ that replaces CasADi's in each kernel's C and adds the same terms in the same or
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import re
@@ -72,9 +73,9 @@ def times(x, y):
 # calls it, renamed, for the operands it does not tile.
 CASADI_DENSE_PRODUCT = ("void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,\n"
                         "    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {\n")
-# Tiles of z of 4 columns by 8 rows (16 two-double registers at the baseline x86-64 ISA) beat
-# 2 to 8 columns by 4 to 8 rows on the 40-state hold. Below 17 rows the compiler unrolls CasADi's
-# loop and it is faster (holds of 8-16 states: 1.3-2x); from 18 on the tiles are (2.3-3x).
+# Tiles of z of 4 columns by 8 rows beat 2 to 8 columns by 2 to 14 rows on the 40-state hold
+# (measured). Up to 16 rows the compiler unrolls CasADi's loop and it is faster (holds of 8-16
+# states: 1.3-2x); from 18 rows on the tiles are (2.3-3x), so they start at 17.
 TILE_COLUMNS, TILE_ROWS, TILED_MIN_ROWS = 4, 8, 17
 
 
@@ -82,17 +83,23 @@ def with_tiled_products(code: str) -> str:
     """A kernel's C with its dense products in register tiles (the same numbers)."""
     if "casadi_mtimes_dense(" not in code:
         return code
-    if code.count(CASADI_DENSE_PRODUCT) != 1:
-        raise BuildError(f"CasADi {ca.__version__} defines casadi_mtimes_dense other than as "
-                         "linmpc's tiled product expects (codegen/compiled_kernel.py)")
-    start = code.index(CASADI_DENSE_PRODUCT)
-    end = code.index("\n}\n", start) + 3
+    found = code.count(CASADI_DENSE_PRODUCT)
+    end = code.find("\n}\n", code.find(CASADI_DENSE_PRODUCT))
+    if found != 1 or end < 0:
+        raise BuildError(f"CasADi {ca.__version__}'s code calls casadi_mtimes_dense but holds "
+                         f"{found} definitions of it as linmpc's tiled product expects "
+                         "(codegen/compiled_kernel.py, CASADI_DENSE_PRODUCT)")
+    start, end = code.index(CASADI_DENSE_PRODUCT), end + 3
     loop = "static " + code[start:end].replace("casadi_mtimes_dense(", "casadi_mtimes_dense_loop(", 1)
-    template = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
-                                  undefined=jinja2.StrictUndefined).get_template(
-                                      "kernel_dense_product.c.j2")
-    tiled = template.render(columns=TILE_COLUMNS, rows=TILE_ROWS, min_rows=TILED_MIN_ROWS)
-    return code[:start] + loop + "\n" + tiled + code[end:]
+    return code[:start] + loop + "\n" + _tiled_product() + code[end:]
+
+
+@functools.cache
+def _tiled_product() -> str:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
+                              undefined=jinja2.StrictUndefined).get_template(
+        "kernel_dense_product.c.j2").render(columns=TILE_COLUMNS, rows=TILE_ROWS,
+                                            min_rows=TILED_MIN_ROWS)
 
 
 def _source(function: ca.Function, name: str) -> tuple[str, str]:

@@ -59,7 +59,6 @@ def zoh(a, b, dt: float, squarings: int):
     from a bound on alpha([A B] dt) over the states the controller will see.
     """
     n = a.shape[0]
-    coefficient = TAYLOR_COEFFICIENTS
     top = ca.horzcat(a, b) * (dt / 2.0 ** squarings)          # top rows of X = M / 2^s
     powers = [ca.horzcat(ca.DM.eye(n), ca.DM.zeros(n, b.shape[1])), top]   # of X^0 .. X^4
     while len(powers) <= TAYLOR_BLOCK:
@@ -67,7 +66,7 @@ def zoh(a, b, dt: float, squarings: int):
 
     def block(j):
         """Top rows of P_j(X) = sum_i c_(4j+i) X^i, i < 4."""
-        terms = [coefficient[TAYLOR_BLOCK * j + i] * powers[i] for i in range(TAYLOR_BLOCK)
+        terms = [TAYLOR_COEFFICIENTS[TAYLOR_BLOCK * j + i] * powers[i] for i in range(TAYLOR_BLOCK)
                  if TAYLOR_BLOCK * j + i <= TAYLOR_DEGREE]
         return sum(terms[1:], terms[0])
 
@@ -78,7 +77,7 @@ def zoh(a, b, dt: float, squarings: int):
         # X^4 H for H = [[Hp, Hq], [0, c I]]: its top rows are [P4 Hp, P4 Hq + c Q4]
         product = step[:, :n] @ horner
         product = product + ca.horzcat(ca.DM.zeros(n, n),
-                                       coefficient[TAYLOR_BLOCK * (j + 1)] * step[:, n:])
+                                       TAYLOR_COEFFICIENTS[TAYLOR_BLOCK * (j + 1)] * step[:, n:])
         horner = block(j) + product
     phi, gamma = horner[:, :n], horner[:, n:]
     for _ in range(squarings):

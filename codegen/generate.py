@@ -40,7 +40,7 @@ from .compiled_kernel import copy_kernel, kernels_called
 from .emit import emit_casadi, function_names, state_bytes
 from .paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from .qp_problem import QpProblem, reference_point
-from .render import render_library, solver_spec
+from .render import render_library, shared_libraries, solver_spec
 from .shape import code_shape, shape_digest, sources_digest
 from .staging import remove_abandoned_stagings, staged_folder
 
@@ -114,10 +114,9 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),
         "kernels": kernels,
-        # prebuilt libraries beside the library in build/, which a program linking the static
-        # library links too
-        "shared_libraries": list(dict.fromkeys(Path(p).name for s in specs
-                                               for p in s["solver"]["shared_libraries"])),
+        # prebuilt libraries in build/<library>/, which a program linking the static library
+        # links too
+        "shared_libraries": [Path(path).name for path in shared_libraries(specs)],
         "example": {k: example[k] for k in ("goal", "duration", "tolerance")},
         "shape": shape,
         "shape_digest": digest,

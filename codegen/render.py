@@ -115,13 +115,18 @@ def templates() -> jinja2.Environment:
                               lstrip_blocks=True, keep_trailing_newline=True)
 
 
+def shared_libraries(specs: list[dict]) -> list[str]:
+    """The prebuilt libraries the methods' solvers link (paths in the folder), once each, in the
+    backends' order: a library before the ones it needs, as static linking reads them."""
+    return list(dict.fromkeys(path for s in specs for path in s["solver"]["shared_libraries"]))
+
+
 def render_library(robot, specs: list[dict], functions: list[str], kernels: list[str],
                    parameters: ParameterVector, digest: str, cpu_flags: str, folder: Path) -> dict:
     """Every template into ``folder``: the header, the C glue per method, the builds, the example
     and the fuzz driver. Returns the example's context (the manifest records its goal)."""
     name = library_name(robot.name)
-    # in the backends' order: a library before the ones it needs (static linking reads them so)
-    shared = list(dict.fromkeys(path for s in specs for path in s["solver"]["shared_libraries"]))
+    shared = shared_libraries(specs)
     context = {
         "robot": robot.name, "ROBOT": robot.name.upper(), "description": comment_text(robot.description),
         "linmpc_version": importlib.metadata.version("linmpc"), "dt_repr": c_double(robot.dt),

@@ -48,8 +48,8 @@ def test_bench_rows(bench):
     other_rows = {(r["method"], r["solver"]): r for r in rows
                   if r["impl"] == "linmpc-c" and not r["robot_file_solver"]}
     assert {r["solver"] for r in file_rows.values()} == {"daqp"}
-    # OSQP on the file's form; the Riccati solver on the sparse form it solves
-    assert set(other_rows) == {(m, s) for m in ("ts", "fs", "ct") for s in ("osqp", "riccati")}
+    # OSQP on the file's form; the Riccati solver and HPIPM on the sparse form they solve
+    assert set(other_rows) == {(m, s) for m in ("ts", "fs", "ct") for s in ("osqp", "riccati", "hpipm")}
     assert {r["solver"] for r in rows if r["impl"] == "casadi-daqp"} == {"daqp"}
     # the C step's u0 error is over the steps it solved; the held ones are counted apart
     for row in list(file_rows.values()) + list(other_rows.values()):

@@ -129,8 +129,9 @@ def test_cmake_install_layout(cmake_prefix):
         assert (lib / "cmake" / "linmpc_baxter" / name).is_file()
     soname = run(["readelf", "-d", str(lib / "liblinmpc_baxter.so")]).stdout
     assert "Library soname: [liblinmpc_baxter.so.0]" in soname
-    assert "[libhpipm.so]" in soname and "Library runpath: [$ORIGIN]" in soname
-    assert (lib / "libhpipm.so").is_file() and (lib / "libblasfeo.so.0").is_file()
+    assert "[libhpipm.so]" in soname and "Library runpath: [$ORIGIN/linmpc_baxter]" in soname
+    solvers = lib / "linmpc_baxter"      # HPIPM and BLASFEO in a folder of their own
+    assert (solvers / "libhpipm.so").is_file() and (solvers / "libblasfeo.so.0").is_file()
     assert not list(cmake_prefix.rglob("example_main")) and not list(cmake_prefix.rglob("*casadi*"))
 
 
@@ -166,7 +167,8 @@ def test_makefile_install_with_prefix_and_destdir(folder, tmp_path):
     assert (root / "include" / "linmpc" / "linmpc_baxter.h").is_file()
     assert (root / "lib" / "pkgconfig" / "linmpc_baxter.pc").is_file()
     assert os.path.realpath(root / "lib" / "liblinmpc_baxter.so").endswith("liblinmpc_baxter.so.0.1.0")
-    assert (root / "lib" / "libhpipm.so").is_file() and (root / "lib" / "libblasfeo.so.0").is_file()
+    solvers = root / "lib" / "linmpc_baxter"
+    assert (solvers / "libhpipm.so").is_file() and (solvers / "libblasfeo.so.0").is_file()
 
 
 def test_c_and_python_refuse_the_same_arguments(folder):

@@ -103,7 +103,6 @@ def test_zoh_response_is_the_holds_one_step_prediction(norm):
         assert np.abs(x1 - expected[:n]).max() / max(1.0, np.abs(expected).max()) < 1e-12
 
 
-
 def test_response_steps_sum_to_the_unit_roundoff():
     for bound in (0.0, 0.5, 4.0, 16.0, 100.0):
         substeps, degree = response_steps(bound)

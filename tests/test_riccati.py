@@ -163,14 +163,15 @@ def test_hpipm_settings_and_shapes_are_checked_by_name():
 
 
 def test_hpipm_folder_carries_its_libraries_and_their_license(tmp_path_factory):
-    """The generated folder holds HPIPM and BLASFEO with their license; the library finds them
-    beside itself (run path $ORIGIN), so the folder runs without the CasADi wheel."""
+    """The generated folder holds HPIPM and BLASFEO with their license; the library finds its
+    copies in build/ by its run path."""
     _, _, folder = stage_library("baxter7", tmp_path_factory, "hpipm")
     license_text = (folder / "hpipm" / "LICENSE").read_text()
     assert license_text.count("The 2-Clause BSD License") == 2
     assert "HPIPM" in license_text and "BLASFEO" in license_text
     for name in ("libhpipm.so", "libblasfeo.so.0"):
-        assert (folder / "hpipm" / "lib" / name).is_file() and (folder / "build" / name).is_file()
+        assert (folder / "hpipm" / "lib" / name).is_file()
+        assert (folder / "build" / "linmpc_baxter7" / name).is_file()
     dynamic = subprocess.run(["readelf", "-d", str(folder / "build" / "liblinmpc_baxter7.so")],
                              capture_output=True, text=True, check=True).stdout
-    assert "[libhpipm.so]" in dynamic and "[$ORIGIN]" in dynamic
+    assert "[libhpipm.so]" in dynamic and "[$ORIGIN/linmpc_baxter7]" in dynamic

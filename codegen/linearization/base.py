@@ -20,7 +20,7 @@ from ..build import library_name
 from ..compiled_kernel import compiled_kernel
 from ..discretization import alpha_norm, squarings_for, zoh_affine, zoh_function
 
-# States sampled to bound ||[A B] dt||_1 when the number of squarings is fixed at build time.
+# States sampled to bound alpha_4([A B] dt) when the number of squarings is fixed at build time.
 NORM_SAMPLES = 64
 
 

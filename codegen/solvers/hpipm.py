@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .base import SolverBackend, SolverError
-from .riccati import StageLayout
+from .riccati import StageLayout, stage_doubles
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
@@ -40,12 +40,12 @@ if TYPE_CHECKING:
 # The wheel's files, and their names in the generated folder (the SONAMEs the loader looks for).
 LIBRARIES = ("libhpipm.so", "libblasfeo.so.0")
 HEADER_PATTERNS = ("hpipm_*.h", "blasfeo*.h")
-# HPIPM's modes (enum hpipm_mode): SPEED_ABS leaves u0 errors of 1e-4 on these QPs (NOTES.md).
+# HPIPM's modes (enum hpipm_mode), but SPEED_ABS, which left u0 errors of 1e-4 on these QPs.
 MODES = {"speed": 1, "balance": 2, "robust": 3}
 # HPIPM's ric_alg: the classical Riccati recursion. Its square-root form (the modes' default)
 # factors each stage's Hessian, which over s_k is indefinite here (v_{k-1} enters stage k's cost
 # only through the cross term): its solves are then inexact and the iterations converge linearly
-# (108 iterations a step on 7-DoF Baxter against 13).
+# (108 iterations a step on 7-DoF Baxter against 8).
 CLASSICAL_RICCATI = 0
 # HPIPM's objects (d_ocp_qp<part>): dimensions, QP, solution, solver arguments and workspace.
 STRUCTS = ("_dim", "", "_sol", "_ipm_arg", "_ipm_ws")
@@ -86,8 +86,8 @@ def dimensions(problem: QpProblem, state_bounds: bool) -> dict[str, list[int]]:
 
 def memory_bytes(dims: dict[str, list[int]], mode: int, iter_max: int) -> tuple[int, int]:
     """(bytes shared by the blocks: dimensions and solver arguments; bytes per block: QP,
-    solution, workspace) that HPIPM's create functions ask for, their alignment included (the
-    workspace keeps statistics per iteration: its size grows with ``iter_max``)."""
+    solution, workspace) that HPIPM's create functions ask for, their alignment included (this
+    library's workspace grows with ``iter_max``: 278 kB at 50 on 7-DoF Baxter, 422 kB at 1000)."""
     library = _library()
     horizon = len(dims["nx"]) - 1
     dim = ctypes.create_string_buffer(library.d_ocp_qp_dim_strsize())
@@ -128,8 +128,9 @@ class HpipmBackend(SolverBackend):
     description = "HPIPM (Riccati-based interior point, stage-wise), the CasADi wheel's"
     license = "HPIPM and BLASFEO: BSD-2-Clause (hpipm/LICENSE)"
     template = "solver_hpipm.c.j2"
-    # HPIPM's own defaults for its mode, but for the tolerances (its 1e-8 stationarity and
-    # complementarity leave u0 near 1e-6 of the exact solution on these QPs).
+    # HPIPM's defaults for its mode but the tolerances (1e-8 left u0 3e-7 off the exact solution
+    # on 7-DoF Baxter; 1e-10: 4e-10, in 8 iterations) and the iteration cap (its modes' 15 is
+    # below what these QPs take after a new goal).
     defaults = {"mode": "speed", "iter_max": 50, "tol_stat": 1e-10, "tol_eq": 1e-10,
                 "tol_ineq": 1e-10, "tol_comp": 1e-10}
     minimums = {"iter_max": 1, "tol_stat": 0.0, "tol_eq": 0.0, "tol_ineq": 0.0, "tol_comp": 0.0}
@@ -159,13 +160,13 @@ class HpipmBackend(SolverBackend):
         return StageLayout(problem, data).maps()[1]
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
-        """The structs, HPIPM's memory (as spec["solver"] computed it), one block's stage
-        matrices in HPIPM's layout and the riccati layout they are read into."""
+        """The structs, HPIPM's memory (as spec["solver"] computed it), and one block's stages as
+        read and in HPIPM's layout (A, b, Q, q over s_k; B, S, C, D, the bounds and masks; u0)."""
         d = spec["solver"]
         (nd, m), (horizon, n) = problem.stages
         na = n + m
-        doubles = (horizon * (n * na + n + na * na + na) + (horizon + 1) * (n * n + na * na + na)
-                   + nd * (4 * m * m + 3 * m * na + 6 * m + m * n))
+        doubles = (stage_doubles(problem) + (2 * horizon + 1) * (na * na + na)
+                   + nd * (3 * m * na + m * m + 4 * m) + m)
         return (d["memory_shared"] + problem.n_blocks * (d["memory_per_block"] + struct_bytes())
                 + struct_bytes() + 8 * doubles + 256)
 

@@ -48,6 +48,13 @@ if TYPE_CHECKING:
     from ..qp_problem import QpProblem
 
 
+def stage_doubles(problem: QpProblem) -> int:
+    """The doubles of the stage fields templates/solver_stages.c.j2 declares (AB, c, Q; R, C, E,
+    D), which every stage-wise solver's state holds."""
+    (nd, m), (horizon, n) = problem.stages
+    return horizon * (n * (n + m) + n) + (horizon + 1) * n * n + nd * (2 * m * m + m + m * n)
+
+
 class StageLayout:
     """Where the stage matrices sit in the sparse QP's data (one block; every block alike)."""
 
@@ -155,8 +162,8 @@ class RiccatiBackend(SolverBackend):
         (nd, m), (horizon, n) = problem.stages
         na, inputs = n + m, nd * m
         slots = max(self._max_updates(problem), 1)
-        doubles = (horizon * (n * na + n) + (horizon + 1) * (n * n + na * na + na)
-                   + nd * (4 * m * m + 3 * m * na + 3 * m + m * n)
+        doubles = (stage_doubles(problem) + (horizon + 1) * (na * na + na)
+                   + nd * (2 * m * m + 3 * m * na + 2 * m)
                    + 2 * problem.n_variables + inputs + slots * (problem.n_variables + inputs)
                    + slots * (slots + 1))
         ints = 2 * inputs + 1 + problem.n_blocks * problem.n_variables

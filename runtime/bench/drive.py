@@ -33,9 +33,10 @@ def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     source.write_text(templates().get_template("bench_main.c.j2").render(**context))
     _, static, _ = built_files(folder, robot.name)
     driver = build / "bench_main"
-    # the prebuilt libraries a solver calls, beside the static library (Makefile.j2)
-    shared = [str(build / name) for name in json.loads((folder / MANIFEST).read_text())["shared_libraries"]]
-    rpath = ["-Wl,-rpath,$ORIGIN"] if shared else []
+    # the prebuilt libraries a solver calls, in build/<library>/ (Makefile.j2)
+    shared = [str(build / prefix / name)
+              for name in json.loads((folder / MANIFEST).read_text())["shared_libraries"]]
+    rpath = [f"-Wl,-rpath,$ORIGIN/{prefix}"] if shared else []
     result = subprocess.run([compiler(), "-O2", f"-I{folder / 'include'}", f"-I{folder / 'casadi'}",
                              "-o", str(driver), str(source), str(static), *shared, *rpath, "-lm"],
                             capture_output=True, text=True)
