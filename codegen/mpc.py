@@ -105,6 +105,14 @@ class _BlockCost:
         self.angle_joints = (states % n)[is_angle]
 
 
+def torque_state_rows(states, joints, kp, kd, n: int):
+    """The rows S with S x = Kp q + Kd qd of the given joints, over a block's states (qd_j is
+    state j, q_j state n + j), for any CasADi type of the per-joint kp and kd."""
+    kind = type(kp)
+    return ca.vertcat(*[ca.horzcat(*[kp[j] if r == n + j else kd[j] if r == j else kind(1, 1)
+                                     for r in map(int, states)]) for j in map(int, joints)])
+
+
 def _torque_rows(robot, settings, block, x0, us, z, params, states=None):
     """(G, lower, upper): the stage torques Kp u_k - (Kp q_k + Kd qd_k) of the block's joints,
     k = 0..N-1, as rows G z within the effort limits. Sparse form (``states``: the predicted
@@ -112,13 +120,10 @@ def _torque_rows(robot, settings, block, x0, us, z, params, states=None):
     s_k + sum_{j<k} L_{k-1-j} u_j, so G is block lower-triangular Toeplitz in S L_l, l = 0..N-2
     (S x = Kp q + Kd qd), placed rather than differentiated."""
     n, horizon = robot.n_joints, settings.horizon
-    rows = list(map(int, block.states))
     joints = list(map(int, np.asarray(block.inputs) % n))
     m = len(joints)
     kp_of, kd_of = params["kp"], params["kd"]
-    kind = type(kp_of)
-    select = ca.vertcat(*[ca.horzcat(*[kp_of[j] if r == n + j else kd_of[j] if r == j else kind(1, 1)
-                                       for r in rows]) for j in joints])
+    select = torque_state_rows(block.states, joints, kp_of, kd_of, n)
     kp = ca.diag(kp_of[joints])
     limit = ca.repmat(params["effort_limit"][joints], horizon, 1)
     if states is not None:

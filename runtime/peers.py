@@ -18,6 +18,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from linmpc.codegen.mpc import torque_state_rows
 from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.qp_problem import OSQP_INFTY, QpProblem
 
@@ -187,10 +188,9 @@ class CvxpyOsqp:
                 cost += cp.sum(cp.multiply(rate, cp.square(step)))
             if settings.input_bounds == "torque":
                 joints = block.inputs % n
-                kp, kd = values["kp"][joints], values["kd"][joints]
-                # the joint's Kp q + Kd qd as rows on the block's states
-                select = np.array([[kp[i] if s == n + j else kd[i] if s == j else 0.0
-                                    for s in block.states] for i, j in enumerate(joints)])
+                kp = values["kp"][joints]
+                select = np.array(torque_state_rows(block.states, joints, ca.DM(values["kp"]),
+                                                    ca.DM(values["kd"]), n))
                 limit = values["effort_limit"][joints]
                 for k in range(horizon):
                     torque = cp.multiply(kp, u_at[k]) - select @ states[:, k]

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .base import SolverBackend, SolverError
-from .riccati import StageLayout, stage_doubles
+from .riccati import stage_context, stage_doubles, stage_wise_unsupported
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
@@ -102,7 +102,7 @@ def memory_bytes(dims: dict[str, list[int]], mode: int, iter_max: int) -> tuple[
     library.d_ocp_qp_ipm_arg_set_default(mode, arg)
     library.d_ocp_qp_ipm_arg_set_iter_max(ctypes.byref(ctypes.c_int(iter_max)), arg)
     library.d_ocp_qp_ipm_arg_set_ric_alg(ctypes.byref(ctypes.c_int(CLASSICAL_RICCATI)), arg)
-    shared = library.d_ocp_qp_dim_memsize(horizon) + arg_size
+    shared = len(dim_memory) + arg_size
     per_block = (library.d_ocp_qp_memsize(dim) + library.d_ocp_qp_sol_memsize(dim)
                  + library.d_ocp_qp_ipm_ws_memsize(dim, arg))
     return int(shared), int(per_block)
@@ -151,13 +151,11 @@ class HpipmBackend(SolverBackend):
         return {**merged, "mode": mode}
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
-        if len(problem.stages) != 2:
-            return "it is not the sparse formulation's stage-wise QP: use formulation = \"sparse\""
         try:
             wheel_dir()
         except SolverError as err:
             return str(err)
-        return StageLayout(problem, data).maps()[1]
+        return stage_wise_unsupported(problem, data)
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
         """The structs, HPIPM's memory (as spec["solver"] computed it), and one block's stages as
@@ -172,10 +170,8 @@ class HpipmBackend(SolverBackend):
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         from ..qp_problem import OSQP_INFTY
-        maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
-        (nd, m), (horizon, n) = problem.stages
+        stages = stage_context(problem, data)
         settings = self.effective_settings(problem)
-        state_bounds = bool(maps["d_src"])
         source = wheel_dir()
         target = folder / "hpipm"
         if not target.exists():
@@ -191,11 +187,10 @@ class HpipmBackend(SolverBackend):
                 + license_text(source / "include" / "hpipm_d_ocp_qp.h")
                 + "\n\n\nBLASFEO (libblasfeo.so.0, include/blasfeo*.h), from the CasADi wheel:\n\n"
                 + license_text(source / "include" / "blasfeo_d_blas.h") + "\n")
-        dims = dimensions(problem, state_bounds)
+        dims = dimensions(problem, stages["state_bounds"])
         shared, per_block = memory_bytes(dims, MODES[settings["mode"]], int(settings["iter_max"]))
-        return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
-                "state_bounds": state_bounds, "dims": dims,
-                "mode": ["SPEED_ABS", "SPEED", "BALANCE", "ROBUST"][MODES[settings["mode"]]],
+        return {**stages, "dims": dims,
+                "mode": settings["mode"].upper(),          # the C enum's name
                 "ric_alg": CLASSICAL_RICCATI,
                 "iter_max": int(settings["iter_max"]),
                 **{key: repr(float(settings[key])) for key in ("tol_stat", "tol_eq", "tol_ineq", "tol_comp")},

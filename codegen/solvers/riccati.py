@@ -55,6 +55,22 @@ def stage_doubles(problem: QpProblem) -> int:
     return horizon * (n * (n + m) + n) + (horizon + 1) * n * n + nd * (2 * m * m + m + m * n)
 
 
+def stage_wise_unsupported(problem: QpProblem, data) -> str | None:
+    """Why a stage-wise solver cannot solve ``problem`` (not the sparse form, or not of its
+    shape: ``StageLayout.maps``), or None."""
+    if len(problem.stages) != 2:
+        return "it is not the sparse formulation's stage-wise QP: use formulation = \"sparse\""
+    return StageLayout(problem, data).maps()[1]
+
+
+def stage_context(problem: QpProblem, data) -> dict:
+    """What templates/solver_stages.c.j2 takes: the index maps and the stages' dimensions."""
+    maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
+    (nd, m), (horizon, n) = problem.stages
+    return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
+            "state_bounds": bool(maps["d_src"])}
+
+
 class StageLayout:
     """Where the stage matrices sit in the sparse QP's data (one block; every block alike)."""
 
@@ -151,9 +167,7 @@ class RiccatiBackend(SolverBackend):
     formulations = ("sparse",)
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
-        if len(problem.stages) != 2:
-            return "it is not the sparse formulation's stage-wise QP: use formulation = \"sparse\""
-        return StageLayout(problem, data).maps()[1]
+        return stage_wise_unsupported(problem, data)
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
         """solver_state's size: the stages (A, B, c, Q; R, C, E, D), the factorization (S, s, the
@@ -175,11 +189,8 @@ class RiccatiBackend(SolverBackend):
         return min(int(self.effective_settings(problem)["max_updates"]), nd * m)
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
-        maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
-        (nd, m), (horizon, n) = problem.stages
         settings = self.effective_settings(problem)
-        return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
-                "state_bounds": bool(maps["d_src"]),
+        return {**stage_context(problem, data),
                 "warm_start": settings["warm_start"],
                 "max_iterations": int(settings["max_iterations"]),
                 "max_updates": self._max_updates(problem),
