@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 ROBOT  ?= baxter
 
-.PHONY: install demo test generate bench tune clean
+.PHONY: install demo test test-quick generate bench tune clean
 
 install: $(STAMP)
 
@@ -18,8 +18,17 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/linmpc demo --out results
 
+# Every test, a test file per core (pytest-xdist); the libraries they build are kept in
+# ~/.cache/linmpc/test-cache ($$LINMPC_TEST_CACHE) and reused while their code shape fits.
+# The 20 slowest tests are listed at the end.
+PYTEST := $(PY) -m pytest -q -n auto --dist loadfile
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PYTEST) --durations=20
+
+# The tests that build no C library, in one process (two workers' start-up costs more than they
+# save here): LINMPC_TEST_QUICK=1 fails one that does.
+test-quick: $(STAMP)
+	LINMPC_TEST_QUICK=1 $(PY) -m pytest -q -m "not builds_c and not slow" --durations=10
 
 # results/tune_study.{md,json,png}: is CT easier to tune? Every method of baxter, baxter7 and
 # nightcrawler tuned by Optuna with the same budget, the sensitivity around each best, and baxter's

@@ -4,6 +4,7 @@ C example. No network and no pybind11: the Python side loads the shared library 
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import subprocess
 import time
@@ -43,18 +44,33 @@ def functions_library(folder: Path, robot_name: str) -> Path:
     return Path(folder) / BUILD_DIR / f"lib{library_name(robot_name)}_functions.so"
 
 
-def compiler() -> str:
-    """The C compiler the generated Makefile uses (make's $(CC): the environment's CC or cc)."""
-    return os.environ.get("CC", "cc")
+def compiler() -> list[str]:
+    """The C compiler command the generated Makefile uses (make's $(CC): the environment's CC or
+    cc), split as make's shell splits it, so a launcher works: CC="ccache cc"."""
+    return shlex.split(os.environ.get("CC", "cc")) or ["cc"]
 
 
 def compiler_version() -> str:
+    """The compiler's name and version (a launcher such as ccache left out: it compiles the same)."""
+    command = compiler()
     try:
-        result = subprocess.run([compiler(), "-dumpfullversion", "-dumpversion"],
+        result = subprocess.run([*command, "-dumpfullversion", "-dumpversion"],
                                 capture_output=True, text=True, check=True)
     except (OSError, subprocess.CalledProcessError) as err:
-        raise BuildError(f"no working C compiler '{compiler()}' (set CC): {err}") from None
-    return f"{Path(compiler()).name} {result.stdout.strip()}"
+        raise BuildError(f"no working C compiler '{shlex.join(command)}' (set CC): {err}") from None
+    return f"{Path(command[-1]).name} {result.stdout.strip()}"
+
+
+# The environment variables the generated Makefile reads (make's variables given from outside):
+# what a build was made with, beside the sources.
+BUILD_VARIABLES = ("CC", "LD", "OBJCOPY", "AR", "CFLAGS", "LDFLAGS", "CPU_FLAGS", "OSQP_OPTFLAGS",
+                   "CASADI_OPTFLAGS", "KERNEL_OPTFLAGS")
+
+
+def build_environment() -> dict:
+    """The compiler's version and the build variables set in the environment."""
+    return {"compiler": compiler_version(),
+            **{name: os.environ[name] for name in BUILD_VARIABLES if name in os.environ}}
 
 
 def build(folder: Path, robot_name: str, jobs: int | None = None) -> BuildResult:

@@ -43,7 +43,7 @@ from .build import BuildError, compiler
 from .paths import user_cache_dir
 from .shape import TEMPLATES_DIR
 
-CACHE_FLAGS = ("-O1", "-fPIC", "-shared")
+CACHE_FLAGS = ("-O1", "-fno-thread-jumps", "-fPIC", "-shared")   # -fno-thread-jumps: see Makefile.j2
 _DIGEST = 12
 
 
@@ -137,7 +137,7 @@ def compiled_kernel(prefix: str, function: ca.Function) -> ca.Function:
             code, header = _source(function, name)
             (tmp / f"{name}.c").write_text(code)
             (tmp / f"{name}.h").write_text(header)
-            result = subprocess.run([compiler(), *CACHE_FLAGS, f"{name}.c", "-o", library.name, "-lm"],
+            result = subprocess.run([*compiler(), *CACHE_FLAGS, f"{name}.c", "-o", library.name, "-lm"],
                                     cwd=tmp, capture_output=True, text=True)
             if result.returncode != 0:
                 raise BuildError(f"compiling the kernel {name} failed:\n{result.stderr[-2000:]}")

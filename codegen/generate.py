@@ -2,8 +2,9 @@
 
 ``generate(robot, problems)`` writes ``generated/<robot>/``:
 
-    manifest.json              what shapes the code (codegen/shape.py), the methods' parameter layouts
-                               and ranges, tool versions; written last
+    manifest.json              what shapes the code (codegen/shape.py: the shape digest, and the
+                               digest of the problems it was generated from), the methods'
+                               parameter layouts and ranges, tool versions; written last
     include/linmpc/linmpc_<robot>.h   the C API, documenting the robot (joints, limits, units)
     src/                       the C glue, rendered from codegen/templates/
     casadi/                    CasADi's C, one file per Function: each method's qp_data, dynamics, extras,
@@ -34,15 +35,15 @@ import time
 from pathlib import Path
 
 from . import solvers
-from .build import build, compiler_version, library_name
+from .build import build, build_environment, built_files, compiler_version, library_name
 from .check import GenerationError, check_problem, qp_data_at
 from .compiled_kernel import copy_kernel, kernels_called
 from .emit import emit_casadi, function_names, state_bytes
 from .paths import MANIFEST, MANIFEST_FORMAT, generated_dir
-from .qp_problem import QpProblem, reference_point
+from .qp_problem import QpProblem, problems_digest, reference_point
 from .render import render_library, shared_libraries, solver_spec
 from .shape import code_shape, shape_digest, sources_digest
-from .staging import remove_abandoned_stagings, staged_folder
+from .staging import generation_lock, remove_abandoned_stagings, staged_folder
 
 log = logging.getLogger(__name__)
 
@@ -120,32 +121,67 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "example": {k: example[k] for k in ("goal", "duration", "tolerance")},
         "shape": shape,
         "shape_digest": digest,
+        "problems_digest": problems_digest(robot, problems, extra_functions),
         "sources_digest": sources_digest(folder),
         "cpu_flags": cpu_flags,
+        "build_environment": build_environment(),
         "tools": {**{name: importlib.metadata.version(name) for name in ("casadi", "osqp", "linmpc")},
                   "daqp": solvers.daqp.DAQP_VERSION, "compiler": compiler_version()},
     }
 
 
+def up_to_date(folder: Path, robot, problems: list[QpProblem], extra_functions=(),
+               cpu_flags: str = "") -> str | None:
+    """Why ``folder`` must be generated again for these problems, or None when it holds them as
+    they would be generated now: the same code shape, problems, CPU flags and build environment,
+    its sources as written and its libraries built."""
+    path = Path(folder) / MANIFEST
+    if not path.is_file():
+        return f"{MANIFEST} is missing"
+    manifest = json.loads(path.read_text())
+    expected = {
+        "format": MANIFEST_FORMAT,
+        "shape_digest": shape_digest(code_shape(robot, [p.method for p in problems])),
+        "problems_digest": problems_digest(robot, problems, extra_functions),
+        "cpu_flags": cpu_flags,
+        "build_environment": build_environment()}
+    differing = [key for key, value in expected.items() if manifest.get(key) != value]
+    if differing:
+        return f"its {', '.join(differing)} differ{'s' if len(differing) == 1 else ''}"
+    if sources_digest(folder) != manifest["sources_digest"]:
+        return "its sources were altered"
+    missing = [f.name for f in built_files(folder, robot.name) if not f.is_file()]
+    return f"{', '.join(missing)} not built" if missing else None
+
+
 def generate(robot, problems: list[QpProblem], out_dir: Path | None = None,
-             extra_functions=(), cpu_flags: str = "", folder_name: str | None = None) -> Path:
+             extra_functions=(), cpu_flags: str = "", folder_name: str | None = None,
+             reuse: bool = False) -> Path:
     """Generate and build ``<out_dir>/<folder_name>/`` (default: ``paths.generated_dir()`` and the
     robot's name).
 
     ``problems``: one QpProblem per MPC method; ``extra_functions``: more CasADi Functions to
     emit as ``linmpc_<robot>_<name>`` (``dynamics`` is always emitted); ``cpu_flags``: see
-    ``write_sources`` (the folder then builds code for this CPU only). Returns the folder.
+    ``write_sources`` (the folder then builds code for this CPU only); ``reuse``: keep the
+    folder as it is when it is ``up_to_date`` (said in the log). Returns the folder.
     """
     out_dir = Path(out_dir) if out_dir is not None else generated_dir()
     folder_name = folder_name or robot.name
-    with staged_folder(out_dir, folder_name) as staging:
-        start = time.perf_counter()
-        manifest = write_sources(robot, problems, staging, extra_functions, cpu_flags)
-        generated = time.perf_counter() - start
-        result = build(staging, robot.name)
-        log.info("%s: generated C in %.1f s, compiled in %.1f s", robot.name, generated,
-                 result.seconds)
-        (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    with generation_lock(out_dir, folder_name):
+        if reuse:
+            stale = up_to_date(out_dir / folder_name, robot, problems, extra_functions, cpu_flags)
+            if stale is None:
+                log.info("%s: %s is up to date, not rebuilt", robot.name, out_dir / folder_name)
+                return out_dir / folder_name
+            log.info("%s: generating %s (%s)", robot.name, out_dir / folder_name, stale)
+        with staged_folder(out_dir, folder_name) as staging:
+            start = time.perf_counter()
+            manifest = write_sources(robot, problems, staging, extra_functions, cpu_flags)
+            generated = time.perf_counter() - start
+            result = build(staging, robot.name)
+            log.info("%s: generated C in %.1f s, compiled in %.1f s", robot.name, generated,
+                     result.seconds)
+            (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return out_dir / folder_name
 
 

@@ -14,7 +14,9 @@ linearization produced the data.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import hashlib
+import json
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
@@ -124,3 +126,33 @@ def reference_point(robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     x0, u0 = robot.equilibrium()
     n = robot.n_joints
     return x0, x0[n:2 * n].copy(), u0
+
+
+def _fingerprint(value):
+    """A JSON-able fingerprint of a QpProblem field: CasADi objects by their serialization."""
+    if isinstance(value, (ca.Function, ca.Sparsity)):
+        return hashlib.sha256(value.serialize().encode()).hexdigest()
+    if isinstance(value, ParameterVector):
+        return value.describe()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, dict):
+        return {str(k): _fingerprint(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_fingerprint(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def problems_digest(robot, problems, extra_functions=()) -> str:
+    """The digest of the QpProblems and extra Functions a folder was generated from, every field
+    and the point the solvers are set up at included: two generations with the same digest (and
+    code shape) write the same sources. A runtime checks a folder against the robot file by the
+    shape digest alone (the problems need not be built); ``generate(reuse=True)`` checks this
+    one too, for problems made any way (a variant's, a test's)."""
+    data = {"point": [v.tolist() for v in reference_point(robot)],
+            "problems": [{f.name: _fingerprint(getattr(p, f.name)) for f in fields(p)}
+                         for p in problems],
+            "extra_functions": [_fingerprint(f) for f in extra_functions]}
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()

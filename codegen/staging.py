@@ -1,12 +1,26 @@
 """Staging: a generated folder is written and built in a hidden sibling that replaces the old
-folder only once everything has succeeded, and a killed generation's leftovers are removed."""
+folder only once everything has succeeded, and a killed generation's leftovers are removed;
+processes that generate the same folder take turns."""
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
+
+
+@contextmanager
+def generation_lock(out_dir: Path, folder_name: str):
+    """Held while ``out_dir/folder_name`` is generated: a second process that would generate it
+    waits, then finds it up to date (``generate(reuse=True)``) instead of building it again.
+    The lock is the kernel's (flock), so it is released when its holder dies."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / f".{folder_name}.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
 
 
 @contextmanager

@@ -179,11 +179,13 @@ class CompiledBackend:
 
 
 def generate_folder(robot, folder: Path) -> Path:
-    """Generates and builds every method of the robot file into ``folder``."""
+    """Generates and builds every method of the robot file into ``folder``, unless another process
+    has just done so (it holds the folder's lock while it generates)."""
     from linmpc.codegen.generate import generate
     from linmpc.codegen.mpc import build_problems
     folder = Path(folder)
-    return generate(robot, build_problems(robot), folder.parent, folder_name=folder.name)
+    return generate(robot, build_problems(robot), folder.parent, folder_name=folder.name,
+                    reuse=True)
 
 
 BACKENDS = ("compiled", "python")

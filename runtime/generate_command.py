@@ -51,9 +51,10 @@ NATIVE_FLAGS = "-march=native"
 
 
 def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bool = False,
-                   methods=None, native: bool = False):
+                   methods=None, native: bool = False, reuse: bool = False):
     """Generate and build the robot's library (default problems: ``methods``, default every
-    method the robot generates, as the robot file configures them); returns (folder, problems)."""
+    method the robot generates, as the robot file configures them); returns (folder, problems).
+    ``reuse``: keep a folder that is up to date (``codegen.generate.up_to_date``)."""
     from linmpc.codegen.generate import generate
     from linmpc.codegen.mpc import build_problems
 
@@ -62,7 +63,7 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
     problems = list(problems)
     extras = timing_functions(robot, problems) if timing else ()
     folder = generate(robot, problems, out_dir=out_dir, extra_functions=extras,
-                      cpu_flags=NATIVE_FLAGS if native else "")
+                      cpu_flags=NATIVE_FLAGS if native else "", reuse=reuse)
     return folder, problems
 
 
@@ -88,7 +89,11 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
 @click.option("--native", is_flag=True,
               help=f"Compile for this machine's CPU ({NATIVE_FLAGS}): faster, but the library "
                    "then runs only on CPUs with the same instruction set.")
-def generate_command(robot, generated_dir, timing, methods, solver, native):
+@click.option("--force", is_flag=True,
+              help="Generate and compile even when the folder is up to date (the same code shape, "
+                   "problems, compiler and build variables, its sources and build intact), "
+                   "which it is otherwise kept as it is.")
+def generate_command(robot, generated_dir, timing, methods, solver, native, force):
     """Generate and build the robot's controllers as C: CasADi's C, each method's QP solver
     (DAQP, OSQP, the Riccati solver or HPIPM), a C API, a CMake package and a pkg-config file."""
     from linmpc.codegen.build import BuildError, built_files
@@ -100,7 +105,7 @@ def generate_command(robot, generated_dir, timing, methods, solver, native):
         robot = robot.with_mpc(**solver_override(solver))
     try:
         folder, problems = generate_robot(robot, out_dir=generated_dir, timing=timing,
-                                          methods=methods, native=native)
+                                          methods=methods, native=native, reuse=not force)
     except (BuildError, GenerationError, ValueError) as err:
         raise click.ClickException(str(err)) from None
     shared, static, example = built_files(folder, robot.name)

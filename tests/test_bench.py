@@ -12,13 +12,17 @@ from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledMpc
 from linmpc.codegen.robot import load_robot
 
+from conftest import TEST_CACHE
+
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
+    """The bench's results in a new folder; its libraries in the test cache, where the bench reuses
+    those that fit (as `make bench` reuses build/bench/)."""
     root = tmp_path_factory.mktemp("bench")
     result = CliRunner().invoke(cli, [
         "bench", "--robots", "baxter", "--chain", "", "--out", str(root / "results"),
-        "--work", str(root / "work"), "--repeats", "2", "--peer-steps", "4", "--tests", "1",
+        "--work", str(TEST_CACHE / "bench"), "--repeats", "2", "--peer-steps", "4", "--tests", "1",
         "--duration", "0.03"])
     # every row there is, or a non-zero status that names the missing ones on one line: here only
     # CVXPY and cvxpygen can be missing (optional dependencies, `pip install .[bench]`)
@@ -33,6 +37,7 @@ def bench(tmp_path_factory):
     return root, json.loads((root / "results" / "bench.json").read_text())
 
 
+@pytest.mark.builds_c
 def test_bench_rows(bench):
     root, result = bench
     rows = result["rows"]
@@ -61,13 +66,13 @@ def test_bench_rows(bench):
     assert (root / "results" / "bench.md").read_text().startswith("# linmpc benchmark")
 
 
+@pytest.mark.builds_c
 def test_step_phase_times(bench):
-    root, _ = bench
     robot = load_robot("baxter")
     x, u = robot.equilibrium()
     goal = robot.q_start + 0.2
     for method in ("ts", "fs", "ct"):
-        mpc = CompiledMpc(robot, method, root / "work" / "baxter")
+        mpc = CompiledMpc(robot, method, TEST_CACHE / "bench" / "baxter")
         for _ in range(3):
             mpc.step(x, goal)
             info = mpc.info

@@ -45,6 +45,7 @@ def test_bad_duration():
 
 # --- streams and exit status of the closed-loop study ---------------------------------------
 
+@pytest.mark.builds_c
 def test_steps_prints_results_on_stdout_progress_on_stderr_and_succeeds(tmp_path):
     """The success path: CT reaches every goal of baxter's four tests within 1 s."""
     result = CliRunner().invoke(cli, ["steps", "baxter", "--methods", "ct", "--duration", "1.0",
@@ -63,6 +64,7 @@ def test_steps_prints_results_on_stdout_progress_on_stderr_and_succeeds(tmp_path
     assert data["methods"]["ct"]["reached"] == [True] * 4
 
 
+@pytest.mark.builds_c
 def test_steps_that_miss_a_goal_exit_non_zero_with_the_reason():
     """0.15 s is too short for any test to settle: the table is printed, the status is 1 and
     stderr ends with one line naming what failed."""

@@ -5,6 +5,7 @@ The QpProblems are small stand-ins (tests/codegen_problems.py) so the builds sta
 toolchain only sees the QpProblem contract.
 """
 import ctypes
+import json
 import shutil
 import subprocess
 
@@ -16,7 +17,8 @@ from click.testing import CliRunner
 
 import linmpc.codegen.mpc
 from linmpc.codegen.build import BuildError, built_files
-from linmpc.codegen.generate import GenerationError, generate
+from linmpc.codegen.generate import GenerationError, generate, write_sources
+from linmpc.codegen.paths import MANIFEST
 from linmpc.codegen.qp_problem import reference_point
 from linmpc.codegen.render import METHOD_API
 from linmpc.runtime.compiled import (CompiledLibrary, CompiledMpc, GeneratedCodeError, Status,
@@ -45,14 +47,13 @@ def nightcrawler_problems():
 
 
 @pytest.fixture(scope="module")
-def baxter_folder(tmp_path_factory):
-    return generate(robot("baxter"), baxter_problems(), out_dir=tmp_path_factory.mktemp("gen"))
+def baxter_folder(library):
+    return library(robot("baxter"), baxter_problems())
 
 
 @pytest.fixture(scope="module")
-def nightcrawler_folder(tmp_path_factory):
-    return generate(robot("nightcrawler"), nightcrawler_problems(),
-                    out_dir=tmp_path_factory.mktemp("gen"))
+def nightcrawler_folder(library):
+    return library(robot("nightcrawler"), nightcrawler_problems())
 
 
 def problem_by_method(problems, method):
@@ -211,7 +212,11 @@ def test_invalid_state_and_solver_failure_hold_the_last_input(baxter_folder, nig
 
 
 def test_generating_twice_gives_identical_files(baxter_folder, tmp_path):
-    again = generate(robot("baxter"), baxter_problems(), out_dir=tmp_path)
+    """The sources and the manifest written again from new problems equal the generated folder's,
+    byte for byte (what is built from them is then the same too); generating left no staging."""
+    again = tmp_path / "baxter"
+    manifest = write_sources(robot("baxter"), baxter_problems(), again)
+    (again / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
     def sources(folder):
         return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
@@ -219,7 +224,7 @@ def test_generating_twice_gives_identical_files(baxter_folder, tmp_path):
     first, second = sources(baxter_folder), sources(again)
     assert first.keys() == second.keys()
     assert [name for name in first if first[name] != second[name]] == []
-    assert not [p for p in tmp_path.iterdir() if p.name != "baxter"]   # no staging left
+    assert not [p for p in baxter_folder.parent.iterdir() if p.name.endswith(".partial")]
 
 
 def test_manifest_reuses_a_compatible_folder_and_names_what_differs(baxter_folder, tmp_path):
@@ -250,13 +255,18 @@ def test_manifest_reuses_a_compatible_folder_and_names_what_differs(baxter_folde
         "`make generate ROBOT=baxter` or `linmpc generate baxter`"
 
 
+def left_in(out_dir):
+    """What a generation left in its output folder, but the lock it takes turns on (kept, empty)."""
+    return sorted(p.name for p in out_dir.iterdir() if not p.name.endswith(".lock"))
+
+
 def test_failed_build_leaves_no_loadable_folder(baxter_folder, tmp_path, monkeypatch):
     rob = robot("baxter")
     problems = baxter_problems()[:1]
     monkeypatch.setenv("CFLAGS", "-Werror=this-is-no-gcc-option")
     with pytest.raises(BuildError, match="this-is-no-gcc-option"):
         generate(rob, problems, out_dir=tmp_path / "fresh")
-    assert list((tmp_path / "fresh").iterdir()) == []
+    assert left_in(tmp_path / "fresh") == []
     with pytest.raises(GeneratedCodeError, match="no generated controller"):
         CompiledMpc(rob, "coupled", tmp_path / "fresh" / "baxter")
     # A failed regeneration keeps the previous complete folder as it was.
@@ -264,7 +274,7 @@ def test_failed_build_leaves_no_loadable_folder(baxter_folder, tmp_path, monkeyp
     shutil.copytree(baxter_folder, kept / "baxter", symlinks=True)
     with pytest.raises(BuildError):
         generate(rob, problems, out_dir=kept)
-    assert sorted(p.name for p in kept.iterdir()) == ["baxter"]
+    assert left_in(kept) == ["baxter"]
     assert check_manifest(rob, kept / "baxter")["methods"].keys() == set(BAXTER_METHODS)
 
 
@@ -277,7 +287,7 @@ def test_problem_contract_is_checked(tmp_path):
         broken = type(problem)(**{**problem.__dict__, **change})
         with pytest.raises(GenerationError, match=message):
             generate(rob, [broken], out_dir=tmp_path)
-    assert list(tmp_path.iterdir()) == []
+    assert left_in(tmp_path) == []
 
 
 def test_c_example_reaches_the_goal(baxter_folder):
@@ -289,6 +299,7 @@ def test_c_example_reaches_the_goal(baxter_folder):
     assert all(line.endswith("reached the goal") and "0 steps not solved" in line for line in lines)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_c_example_is_clean_under_valgrind(baxter_folder):
     _, _, example = built_files(baxter_folder, "baxter")
@@ -314,14 +325,28 @@ def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
         check_manifest(robot("baxter"), baxter_folder)["shape_digest"]
 
 
-def test_generate_command_with_some_methods(tmp_path):
-    result = CliRunner().invoke(cli, ["generate", "baxter", "--generated-dir", str(tmp_path), "--methods", "ct"])
+@pytest.mark.builds_c
+def test_generate_command_with_some_methods_builds_once_from_two_processes(tmp_path):
+    """Two `linmpc generate` at once of the same folder: one builds it while the other waits on
+    the folder's lock, then finds it up to date; --force builds again."""
+    import sys
+    command = [sys.executable, "-m", "linmpc.runtime.cli", "generate", "baxter", "--generated-dir",
+               str(tmp_path), "--methods", "ct"]
+    processes = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                 for _ in range(2)]
+    outputs = [p.communicate(timeout=600)[0] for p in processes]
+    assert [p.returncode for p in processes] == [0, 0], outputs
+    assert sorted("compiled in" in out for out in outputs) == [False, True], outputs
+    assert sum("is up to date, not rebuilt" in out for out in outputs) == 1, outputs
+    result = CliRunner().invoke(cli, ["generate", "baxter", "--generated-dir", str(tmp_path),
+                                      "--methods", "ct", "--force"])
     assert result.exit_code == 0, result.output
     manifest = check_manifest(robot("baxter"), tmp_path / "baxter")
     assert manifest["methods"].keys() == {"ct"} and manifest["cpu_flags"] == ""
     assert "CPU_FLAGS       ?= \n" in (tmp_path / "baxter" / "Makefile").read_text()
 
 
+@pytest.mark.builds_c
 def test_native_generation_is_an_opt_in_recorded_everywhere(tmp_path):
     """--native compiles for this CPU: the Makefile's and CMake's defaults, the manifest and the
     header say so, and the library runs here."""
@@ -338,6 +363,7 @@ def test_native_generation_is_an_opt_in_recorded_everywhere(tmp_path):
     assert status == Status.OK
 
 
+@pytest.mark.builds_c
 def test_generate_command(tmp_path, monkeypatch):
     monkeypatch.setattr(linmpc.codegen.mpc, "build_problems", lambda rob, methods: baxter_problems()[:1])
     result = CliRunner().invoke(cli, ["generate", "baxter", "--generated-dir", str(tmp_path)])
@@ -345,3 +371,39 @@ def test_generate_command(tmp_path, monkeypatch):
     assert f"baxter: coupled in {tmp_path / 'baxter'}" in result.stdout
     assert check_manifest(robot("baxter"), tmp_path / "baxter")["methods"].keys() == {"coupled"}
 
+
+
+def test_an_up_to_date_folder_is_reused_and_one_whose_shape_changed_is_rebuilt(tmp_path, caplog,
+                                                                                 library):
+    """generate(reuse=True) keeps a folder whose code shape, problems, build environment, sources
+    and build all fit, and generates it again when one does not, saying which; the test cache's
+    library fixture keys a folder on the same digests."""
+    import logging
+    caplog.set_level(logging.INFO, logger="linmpc.codegen.generate")
+    rob = robot("baxter")
+    problems = [coupled_problem(rob, horizon=3)]
+    folder = generate(rob, problems, out_dir=tmp_path, reuse=True)
+    shared = built_files(folder, "baxter")[0]
+    built = shared.stat().st_mtime_ns
+
+    def again(new_problems, expected):
+        caplog.clear()
+        assert generate(rob, new_problems, out_dir=tmp_path, reuse=True) == folder
+        assert expected in caplog.text, caplog.text
+
+    again(problems, "is up to date, not rebuilt")
+    again([coupled_problem(rob, horizon=3)], "is up to date, not rebuilt")   # built anew, the same
+    assert shared.stat().st_mtime_ns == built
+    again([coupled_problem(rob, horizon=4)], "(its problems_digest differs)")
+    assert check_manifest(rob, folder)["methods"]["coupled"]["horizon"] == 4
+    source = folder / "src" / "linmpc_baxter.c"
+    source.write_text(source.read_text() + "/* edited */\n")
+    again([coupled_problem(rob, horizon=4)], "(its sources were altered)")
+    assert "edited" not in source.read_text()
+    shared.unlink()
+    again([coupled_problem(rob, horizon=4)], "(liblinmpc_baxter.so not built)")
+    assert shared.is_file()
+    # the fixture: the same problems give the same folder, other problems another
+    first = library(rob, problems)
+    assert library(rob, [coupled_problem(rob, horizon=3)]) == first
+    assert library(rob, [coupled_problem(rob, horizon=4)]) != first

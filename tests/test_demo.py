@@ -9,6 +9,8 @@ import pytest
 from linmpc.runtime.demo import run_demo
 from linmpc.runtime.studies.robustness import robustness_table
 
+pytestmark = pytest.mark.builds_c
+
 # The small demo: baxter's accuracy only, no robot generated up front (the controllers generate what they need), the first step
 # test of each robot for 0.6 s, the robustness sweep at three scales and Kd x3.
 SMALL = dict(accuracy_robots=("baxter",), generated_robots=(), tests=1, duration=0.6,

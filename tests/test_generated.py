@@ -1,15 +1,15 @@
-"""The real MPC methods through the generated C (issue 5): the emitted QP data against CasADi,
-the generated solver against OSQP's Python interface and a high-accuracy solution, and closed
-loops through the generated path against the Python path.
+"""The real MPC methods through the generated C: the emitted QP data against CasADi, the
+generated solver against OSQP's Python interface and a high-accuracy solution, and closed loops
+through the generated path against the Python path.
 
-Generating baxter and nightcrawler (all three methods each) is part of this file's cost. Every
-real method runs DAQP (the condensed default); baxter's library also holds FS in the sparse form
-on OSQP (method "fs_osqp"), so both solvers run from one library and one process.
+baxter's library runs every solver backend (conftest's baxter_every_backend: TS, FS and CT on
+DAQP, the condensed default, and FS on OSQP as "fs_osqp", TS on the Riccati solver, FS on
+HPIPM), nightcrawler's is the one its file configures (the Riccati solver on the sparse form):
+several solvers from one library and one process.
 """
-import dataclasses
-
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem, build_problems
@@ -23,21 +23,14 @@ from conftest import random_states, robot
 
 ROBOTS = ("baxter", "nightcrawler")
 METHODS = ("ts", "fs", "ct")
-_generated = {}
 
 
 @pytest.fixture(scope="module")
-def generated(tmp_path_factory):
+def generated(library, baxter_every_backend):
     """Per robot: (folder, problems by method)."""
-    out = tmp_path_factory.mktemp("generated")
-    for name in ROBOTS:
-        problems = build_problems(robot(name))
-        if name == "baxter":
-            sparse = build_problem(robot(name), "fs", "sparse")
-            problems.append(dataclasses.replace(sparse, method="fs_osqp"))
-        folder = generate(robot(name), problems, out_dir=out)
-        _generated[name] = (folder, {p.method: p for p in problems})
-    return _generated
+    nightcrawler = robot("nightcrawler")
+    return {"baxter": baxter_every_backend,
+            "nightcrawler": (library(nightcrawler), {p.method: p for p in build_problems(nightcrawler)})}
 
 
 def near_goal_states(rob, count, seed):
@@ -51,25 +44,55 @@ def near_goal_states(rob, count, seed):
     return xs, goals, u_rest + 0.05 * (us - u_rest)
 
 
+@st.composite
+def qp_arguments(draw, rob):
+    """(x, goal, u_prev) anywhere a user may give them: velocities up to 3 rad/s, angles and goals
+    within the limits, pressures over 0-400 kPa, the previous input anywhere in a wide band around
+    the equilibrium (2 rad or 2 kPa)."""
+    n, z_size = rob.n_joints, rob.n_states - 2 * rob.n_joints
+
+    def within(lo, hi):
+        return np.array([draw(st.floats(lo[j], hi[j])) for j in range(len(lo))])
+
+    qd = within(np.full(n, -3.0), np.full(n, 3.0))
+    q = within(rob.q_lower, rob.q_upper)
+    z = within(np.zeros(z_size), np.full(z_size, 400.0))
+    goal = within(rob.q_lower, rob.q_upper)
+    u_prev = rob.equilibrium()[1] + within(np.full(rob.n_inputs, -2.0), np.full(rob.n_inputs, 2.0))
+    return np.concatenate([qd, q, z]), goal, u_prev
+
+
 @pytest.mark.parametrize("name", ROBOTS)
 @pytest.mark.parametrize("method", METHODS)
 def test_generated_qp_data_equal_casadi(generated, name, method):
+    """The emitted QP data equal the CasADi Function to 1e-12 relative: near the goal with every
+    run-time parameter moved within its range (structural zeros stay 0), and at the defaults over
+    hypothesis-drawn arguments anywhere in the state space."""
     folder, problems = generated[name]
     rob = robot(name)
     emitted = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
     reference = problems[method].qp_data
     layout = problems[method].parameters
-    xs, goals, us = near_goal_states(rob, 20, seed=3)
-    rng = np.random.default_rng(5)
-    for k, (x, goal, u) in enumerate(zip(xs, goals, us)):
-        # the defaults, then every parameter moved within its range (structural zeros stay 0)
-        p = layout.defaults if k == 0 else np.clip(
-            layout.defaults * rng.uniform(0.5, 2.0, layout.size) + (layout.upper > 0) * rng.uniform(0, 0.1, layout.size),
-            layout.lower, layout.upper)
+
+    def check(x, goal, u, p):
         for c_out, ref_out in zip(emitted(x, goal, u, p), reference(x, goal, u, p)):
             ref_out = np.array(ref_out, dtype=float).ravel()
             c_out = np.asarray(c_out, dtype=float).ravel()
             assert np.max(np.abs(c_out - ref_out)) <= 1e-12 * max(1.0, np.max(np.abs(ref_out)))
+
+    xs, goals, us = near_goal_states(rob, 20, seed=3)
+    rng = np.random.default_rng(5)
+    for k, (x, goal, u) in enumerate(zip(xs, goals, us)):
+        check(x, goal, u, layout.defaults if k == 0 else np.clip(
+            layout.defaults * rng.uniform(0.5, 2.0, layout.size) + (layout.upper > 0) * rng.uniform(0, 0.1, layout.size),
+            layout.lower, layout.upper))
+
+    @settings(max_examples=40, deadline=None, derandomize=True)
+    @given(qp_arguments(rob))
+    def anywhere(arguments):
+        check(*arguments, layout.defaults)
+
+    anywhere()
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -113,12 +136,13 @@ def test_closed_loop_through_generated_code_matches_python_path(generated, name,
 
 def test_each_library_holds_every_method_on_its_solver(generated):
     """The library has exactly the methods asked for, each step on the solver its problem chose
-    (baxter: DAQP for the condensed methods, OSQP for the sparse fs_osqp)."""
+    (baxter: DAQP for the condensed methods, OSQP, the Riccati solver and HPIPM for fs_osqp,
+    ts_riccati and fs_hpipm)."""
     for name, (folder, problems) in generated.items():
         assert set(CompiledLibrary(robot(name), folder).manifest["methods"]) == set(problems)
         for method, problem in problems.items():
             assert CompiledMpc(robot(name), method, folder).solver == problem.solver, (name, method)
-    assert {p.solver for p in generated["baxter"][1].values()} == {"daqp", "osqp"}
+    assert {p.solver for p in generated["baxter"][1].values()} == {"daqp", "osqp", "riccati", "hpipm"}
 
 
 def test_another_code_shape_is_refused_and_run_time_parameters_are_set(generated):
@@ -149,7 +173,7 @@ def test_another_code_shape_is_refused_and_run_time_parameters_are_set(generated
             x = plant.step(x, step.u)
 
 
-def test_parameters_set_at_run_time_equal_a_library_generated_with_them(generated, tmp_path):
+def test_parameters_set_at_run_time_equal_a_library_generated_with_them(generated, library):
     """The nominal library with set_params, and a library generated from the changed robot (its
     values as the defaults; the hold with the nominal one's squarings, which the generator would
     otherwise choose for the new values), give the same QP data and inputs to 1e-12."""
@@ -159,8 +183,8 @@ def test_parameters_set_at_run_time_equal_a_library_generated_with_them(generate
                    payload_com=[0.05, 0.0, 0.1], kd=[2.0, 1.5, 1.0], kp=[40.0, 25.0, 20.0])
     changed = base.with_changes(**changes)
     squarings = make_linearization(base, "ts").squarings
-    other = generate(changed, [build_problem(changed, "ts", linearization=make_linearization(
-        changed, "ts", squarings=squarings))], out_dir=tmp_path)
+    other = library(changed, [build_problem(changed, "ts", linearization=make_linearization(
+        changed, "ts", squarings=squarings))])
     set_at_run_time = CompiledMpc(base, "ts", folder)
     set_at_run_time.set_params(**changes)
     generated_with = CompiledMpc(changed, "ts", other)
@@ -180,14 +204,15 @@ def test_parameters_set_at_run_time_equal_a_library_generated_with_them(generate
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 
-def test_effort_bounded_variant_runs_its_own_library_and_equals_the_oracle(tmp_path, monkeypatch):
+@pytest.mark.builds_c
+def test_effort_bounded_variant_runs_its_own_library_and_equals_the_oracle():
     """A copy of another code shape (Robot.with_mpc) generates into a folder of its own beside the
-    file's, and its closed loop solves the oracle's QPs."""
-    monkeypatch.setenv("LINMPC_GENERATED_DIR", str(tmp_path))
+    file's (the session's generated folder), and its closed loop solves the oracle's QPs."""
+    from linmpc.codegen.paths import generated_dir
     bounded = robot("baxter").with_mpc(input_bounds="effort")
     controller = Controller(bounded, "ct")
     folder = controller.backend.mpc.library.folder
-    assert folder.parent == tmp_path and folder.name.startswith("baxter.")
+    assert folder.parent == generated_dir() and folder.name.startswith("baxter.")
     oracle = build_problem(bounded, "ct")
     x, u_prev = bounded.equilibrium()
     goal = np.clip(bounded.q_start + np.deg2rad(20.0), bounded.q_lower, bounded.q_upper)
@@ -246,24 +271,26 @@ def test_a_step_that_spends_its_time_budget_holds_the_last_input(generated, meth
     assert mpc.step(x, goal)[1] == Status.OK
 
 
+@pytest.mark.builds_c
 def test_a_folder_of_another_shape_is_rebuilt_with_a_message(tmp_path, monkeypatch, capsys):
     """The controller regenerates a folder whose code shape differs (here: the horizon), saying
-    which field on stderr; a folder whose sources were altered is refused."""
-    import shutil
-    from linmpc.codegen.robot import ROBOTS_DIR, load_robot
+    which field on stderr; a folder whose sources were altered is refused. (A one-joint chain:
+    the check is the robot's file against its folder, whatever the robot.)"""
+    from linmpc.codegen.robot import load_robot
     from linmpc.runtime.compiled import GeneratedCodeError, check_manifest
+    from linmpc.runtime.synthetic_chain import write_chain
     monkeypatch.setenv("LINMPC_GENERATED_DIR", str(tmp_path / "generated"))
-    shutil.copytree(ROBOTS_DIR / "baxter", tmp_path / "baxter")
-    path = tmp_path / "baxter" / "robot.toml"
-    first = load_robot(path)
+    path = write_chain(tmp_path, 1) / "robot.toml"
+    first = load_robot(path.parent)
     generate(first, [build_problem(first, "ct")], out_dir=tmp_path / "generated")
     path.write_text(path.read_text().replace("horizon = 20", "horizon = 12"))
-    shorter = load_robot(path)
+    shorter = load_robot(path.parent)
     controller = Controller(shorter, "ct")
     assert "another code shape: methods.ct.horizon" in capsys.readouterr().err
     folder = controller.backend.mpc.library.folder
+    assert folder == tmp_path / "generated" / shorter.name
     assert check_manifest(shorter, folder)["methods"]["ct"]["horizon"] == 12
-    header = folder / "include" / "linmpc" / "linmpc_baxter.h"
+    header = folder / "include" / "linmpc" / f"linmpc_{shorter.name}.h"
     header.write_text(header.read_text() + "/* edited */\n")
     with pytest.raises(GeneratedCodeError, match="sources were altered since they were generated"):
         check_manifest(shorter, folder)
@@ -383,12 +410,10 @@ def test_generated_and_python_solvers_take_the_same_iterations(generated):
 
 
 @pytest.fixture(scope="module")
-def torque_bounded(tmp_path_factory):
+def torque_bounded(library):
     """baxter with input_bounds = "torque": (robot, folder, problems)."""
     rob = robot("baxter").with_mpc(input_bounds="torque")
-    problems = build_problems(rob)
-    return rob, generate(rob, problems, out_dir=tmp_path_factory.mktemp("torque")), \
-        {p.method: p for p in problems}
+    return rob, library(rob), {p.method: p for p in build_problems(rob)}
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -12,7 +12,6 @@ import sys
 import numpy as np
 import pytest
 
-from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.codegen.solvers import solver_override
 from linmpc.codegen.robot import GOAL_TOLERANCE_RAD
@@ -98,13 +97,13 @@ def run(command, **kwargs):
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory):
+def folder(library):
     """baxter's CT, and FS on HPIPM: the library then links and installs HPIPM and BLASFEO, which
     every consumer below must find."""
     rob = robot("baxter")
     problems = build_problems(rob, ("ct",)) + [dataclasses.replace(
         build_problem(rob.with_mpc(**solver_override("hpipm")), "fs"), method="fs_hpipm")]
-    return generate(rob, problems, out_dir=tmp_path_factory.mktemp("gen"))
+    return library(rob, problems)
 
 
 @pytest.fixture(scope="module")

@@ -169,7 +169,7 @@ def test_tiled_dense_product_gives_casadis_numbers(shape, tmp_path):
     source = kernel_folder(kernel.name()) / f"{kernel.name()}.c"
     assert "casadi_mtimes_dense_loop(x, nrow_x" in source.read_text()      # the tiled product ran
     o3 = tmp_path / f"lib{kernel.name()}.so"
-    subprocess.run([compiler(), "-O3", "-fPIC", "-shared", str(source), "-o", str(o3), "-lm"],
+    subprocess.run([*compiler(), "-O3", "-fPIC", "-shared", str(source), "-o", str(o3), "-lm"],
                    check=True)
     assert np.array_equal(np.array(ca.external(kernel.name(), str(o3))(*values)), expected)
     assert np.allclose(expected, values[2] + values[0] @ values[1], rtol=1e-13, atol=1e-13)

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from linmpc.codegen import methods
-from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem
 from linmpc.runtime.controller import Controller
 from linmpc.runtime.plant import Plant
@@ -23,11 +22,11 @@ def toy(monkeypatch):
     return EulerFixedState.name
 
 
-def test_a_registered_method_runs_everywhere(toy, tmp_path):
+def test_a_registered_method_runs_everywhere(toy, library):
     rob = robot("baxter")
     assert toy in methods.method_names()
     assert (METHOD_LABELS[toy], METHOD_COLORS[toy]) == ("Euler-MPC", "tab:purple")
-    folder = generate(rob, [build_problem(rob, toy)], out_dir=tmp_path)
+    folder = library(rob, [build_problem(rob, toy)])
     controller = Controller(rob, toy, folder=folder, generate=False)
     assert controller.implementation == {"backend": "compiled", "solver": "daqp"}
     plant, (x, _) = Plant(rob), rob.equilibrium()

@@ -308,20 +308,6 @@ def test_bad_solver_settings_are_named(edit, message):
         build_problem(edited("baxter", edit), "fs")
 
 
-def test_controller_rejects_bad_input():
-    rob = robot("baxter")
-    controller = Controller(rob, "ct")
-    x, _ = rob.equilibrium()
-    with pytest.raises(ValueError, match=r"state x must have shape \(6,\)"):
-        controller.step(np.zeros(4), rob.q_start)
-    with pytest.raises(ValueError, match=r"state x\[2\] \(qd of right_e0\) is nan"):
-        controller.step(np.where(np.arange(6) == 2, np.nan, x), rob.q_start)
-    with pytest.raises(ValueError, match=r"q_goal\[0\] \(right_s0\) = 3 rad is above its upper limit"):
-        controller.step(x, rob.q_start + np.array([3.0, 0, 0]))
-    with pytest.raises(ValueError, match=r"q_goal must have shape \(3,\)"):
-        controller.step(x, np.zeros(2))
-
-
 @pytest.mark.parametrize("hold_last", [0, 5])
 @pytest.mark.parametrize("method", ["ts", "ct"])
 def test_torque_bound_condensed_and_sparse_agree_where_it_binds(method, hold_last):

@@ -14,7 +14,8 @@ import pytest
 from linmpc.codegen.paths import CHECKOUT
 from linmpc.codegen.solvers.daqp import source_dir
 
-pytestmark = pytest.mark.skipif(CHECKOUT is None, reason="runs from a checkout")
+pytestmark = [pytest.mark.skipif(CHECKOUT is None, reason="runs from a checkout"),
+              pytest.mark.slow, pytest.mark.builds_c]
 
 SOURCES = ("pyproject.toml", "README.md", "linmpc", "codegen", "runtime", "robots")
 

@@ -1,4 +1,5 @@
 """The payload pick-up study (the paper's future work) through the compiled C controllers."""
+import pytest
 from click.testing import CliRunner
 
 from linmpc.runtime.cli import cli
@@ -7,6 +8,7 @@ from linmpc.runtime.studies.payload import run_payload_study
 from conftest import robot
 
 
+@pytest.mark.builds_c
 def test_a_told_or_estimated_payload_holds_nightcrawler_on_its_goal():
     """Nightcrawler carries the payload's weight: with the nominal model CT settles degrees off
     the goal; told the payload, or estimating it, it reaches the goal, and the estimate comes
@@ -20,6 +22,7 @@ def test_a_told_or_estimated_payload_holds_nightcrawler_on_its_goal():
     assert all(r["backend"] == "compiled" and r["solver_failures"] == 0 for r in result["runs"])
 
 
+@pytest.mark.builds_c
 def test_payload_command_prints_the_table(tmp_path):
     result = CliRunner().invoke(cli, ["payload", "baxter", "--methods", "ts",
                                       "--json", str(tmp_path / "p.json")])

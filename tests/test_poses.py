@@ -72,6 +72,7 @@ def test_time_within_is_when_the_distance_stays_below():
     assert np.isnan(poses.time_within(t, [0.05, 0.0, 0.0, 0.0, 0.0, 0.02], 0.01))
 
 
+@pytest.mark.builds_c
 def test_poses_command_writes_json_and_figure(tmp_path):
     result = CliRunner().invoke(cli, ["poses", "baxter7", "--methods", "ct", "--duration", "0.3",
                                       "--json", str(tmp_path / "p.json"), "--plot", str(tmp_path / "p.png")])

@@ -1,9 +1,9 @@
 """Reliability: the generated C under AddressSanitizer + UBSan and valgrind, bad input wherever a
-user gives it, injected solver faults, a short long run, and generated-versus-reference equality
-of the QP data over hypothesis-drawn arguments.
+user gives it, injected solver faults and a short long run.
 
-The memory, long-run and property tests use baxter's real TS, FS and CT problems (one generation,
-about 5 s); the fault and injection tests use the small stand-ins of tests/codegen_problems.py.
+The memory and long-run tests use baxter's real problems on every solver backend (conftest's
+baxter_every_backend, shared with test_generated.py); the fault and injection tests use the small
+stand-ins of tests/codegen_problems.py.
 """
 import dataclasses
 import os
@@ -17,17 +17,14 @@ import casadi as ca
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from hypothesis import given, settings, strategies as st
 
 import linmpc
 from linmpc.codegen.generate import generate
-from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.codegen.render import EXAMPLE_DURATION_S
-from linmpc.codegen.solvers import solver_override
 from linmpc.codegen.solvers.daqp import DAQP
 from linmpc.runtime.cli import cli
-from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
-from linmpc.runtime.controller import Controller
+from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError, Status
+from linmpc.runtime.controller import Controller, checked_step_arguments
 from linmpc.runtime.longrun import run_longrun
 from linmpc.codegen.robot import REPO_ROOT, RobotFileError
 
@@ -43,18 +40,9 @@ OSQP_DATA_VALIDATION_ERROR = 1
 
 
 @pytest.fixture(scope="module")
-def baxter_real(tmp_path_factory):
-    """(folder, problems): baxter's TS, FS and CT as the robot file configures them (DAQP), FS in
-    the sparse form on OSQP, TS in the sparse form on the Riccati solver and FS on HPIPM, so the
-    fuzz and the sanitizers cover every solver backend."""
-    rob = robot("baxter")
-    problems = build_problems(rob)
-    problems.append(dataclasses.replace(build_problem(rob, "fs", "sparse"), method="fs_osqp"))
-    problems.append(dataclasses.replace(build_problem(rob.with_mpc(**solver_override("riccati")), "ts"),
-                                        method="ts_riccati"))
-    problems.append(dataclasses.replace(build_problem(rob.with_mpc(**solver_override("hpipm")), "fs"),
-                                        method="fs_hpipm"))
-    return generate(rob, problems, out_dir=tmp_path_factory.mktemp("real")), problems
+def baxter_real(baxter_every_backend):
+    """baxter's library with every solver backend, so the fuzz and the sanitizers cover each."""
+    return baxter_every_backend[0]
 
 
 def make(folder, target):
@@ -82,11 +70,11 @@ def fuzz_counts(stdout):
 
 @pytest.fixture(scope="module")
 def sanitized(baxter_real):
-    folder, _ = baxter_real
-    make(folder, "sanitize")
-    return folder / "build" / "sanitize"
+    make(baxter_real, "sanitize")
+    return baxter_real / "build" / "sanitize"
 
 
+@pytest.mark.slow
 def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     result = run([sanitized / "fuzz_main", FUZZ_STEPS_ASAN, 3], **SANITIZER_ENV)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
@@ -101,6 +89,7 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     assert sum(c[3] for c in counts.values()) > 0, counts
 
 
+@pytest.mark.slow
 def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
     # no time budget: the sanitizers slow OSQP's steps past 0.8 dt
     result = run([sanitized / "example_main", EXAMPLE_DURATION_S, "inf"], **SANITIZER_ENV)
@@ -108,9 +97,10 @@ def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
     assert result.stdout.count("reached the goal") == 6      # every method of baxter_real
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_fuzz_driver_is_clean_under_valgrind(baxter_real):
-    folder, _ = baxter_real
+    folder = baxter_real
     make(folder, "fuzz")
     result = run(["valgrind", "--error-exitcode=1", "--leak-check=full",
                   folder / "build" / "fuzz_main", FUZZ_STEPS_VALGRIND, 5])
@@ -143,7 +133,7 @@ def on_daqp(problem):
 
 
 @pytest.fixture(scope="module")
-def faults_folder(tmp_path_factory):
+def faults_folder(library):
     rob = robot("baxter")
     coupled, fixed = coupled_problem(rob), coupled_problem(rob, matrices_change=False)
     problems = [with_faults(coupled, "faulty"), coupled_problem(rob, "twin"),
@@ -153,7 +143,7 @@ def faults_folder(tmp_path_factory):
                 with_faults(on_daqp(per_joint_problem(rob)), "faulty_daqp", block=1),
                 on_daqp(per_joint_problem(rob, "twin_daqp")),
                 coupled_problem(rob, "capped", settings={"max_iter": 1})]
-    return generate(rob, problems, out_dir=tmp_path_factory.mktemp("faults"))
+    return library(rob, problems)
 
 
 def good_states(rob, count):
@@ -325,6 +315,7 @@ def code_outside_comments_and_strings(text: str) -> str:
     return token.sub(" ", text)
 
 
+@pytest.mark.builds_c
 def test_names_from_user_files_cannot_inject_c(tmp_path):
     """URDF joint names and the robot's description with comment ends, quotes and C code in
     them: the library builds, and no byte of them reaches the compiler outside a comment."""
@@ -376,7 +367,7 @@ def test_bad_command_line_arguments_are_usage_errors(arguments, message):
 
 
 def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
-    folder, _ = baxter_real
+    folder = baxter_real
     result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(tmp_path)])
     assert result.exit_code == 1
     assert "no generated controller for baxter" in result.output and "linmpc generate" in result.output
@@ -387,7 +378,7 @@ def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
 
 
 def test_longrun_command_writes_json(baxter_real, tmp_path):
-    folder, _ = baxter_real
+    folder = baxter_real
     result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(folder.parent), "--steps",
                                       "20", "--methods", "ct", "--json", str(tmp_path / "r.json")])
     assert result.exit_code == 0, result.output
@@ -407,26 +398,34 @@ def test_longrun_command_fails_when_the_solver_fails(faults_folder):
 
 # --- bad input: the Python step APIs ----------------------------------------------------------
 
-def test_controller_step_names_bad_input():
+def test_step_arguments_are_checked_by_name():
+    """checked_step_arguments, what every Controller.step calls first (both backends): each bad
+    argument is named, with the joint and the limit; a goal a hair past a limit is clamped onto it."""
     rob = robot("baxter")
-    controller = Controller(rob, "ct")
     x, _ = rob.equilibrium()
     goal = rob.q_start
     for bad_x, bad_goal, message in (
             (x[:-1], goal, r"state x must have shape \(6,\), got \(5,\)"),
+            (np.zeros(4), goal, r"state x must have shape \(6,\), got \(4,\)"),
             (x[None, :], goal, r"state x must have shape \(6,\), got \(1, 6\)"),
             (x, goal[:2], r"q_goal must have shape \(3,\)"),
             (np.where(np.arange(6) == 4, np.nan, x), goal, r"state x\[4\] \(q of right_s1\) is nan"),
+            (np.where(np.arange(6) == 2, np.nan, x), goal, r"state x\[2\] \(qd of right_e0\) is nan"),
             (np.where(np.arange(6) == 0, -np.inf, x), goal, r"state x\[0\] \(qd of right_s0\) is -inf"),
             (x, np.array([np.nan, 0, 0]), r"q_goal\[0\] \(right_s0\) is nan"),
+            (x, goal + [3.0, 0, 0], r"q_goal\[0\] \(right_s0\) = 3 rad is above its upper limit"),
             (x, goal + [0, 0, 10], r"q_goal\[2\] \(right_e0\) = 10.8727 rad is above its upper limit "
                                    r"3.05\d* rad \(goals within 1e-05 rad of a limit are taken as on it\)")):
         with pytest.raises(ValueError, match=message):
-            controller.step(bad_x, bad_goal)
+            checked_step_arguments(rob, bad_x, bad_goal)
     # a goal a few micro-radians past a limit (a limit rounded elsewhere) is on the limit
     near = rob.q_start.copy()
     near[2] = rob.q_upper[2] + 5e-6
-    assert controller.step(x, near).ok
+    checked_x, checked_goal = checked_step_arguments(rob, list(x), near)
+    assert checked_goal[2] == rob.q_upper[2] and np.array_equal(checked_x, x)
+    # the Controller calls it before its backend sees the arguments
+    with pytest.raises(ValueError, match=r"q_goal must have shape \(3,\)"):
+        Controller(rob, "ct", backend="python").step(x, goal[:2])
 
 
 def test_compiled_step_names_bad_input(faults_folder):
@@ -448,6 +447,10 @@ def test_compiled_step_names_bad_input(faults_folder):
     np.testing.assert_array_equal(u, u0)
     with pytest.raises(GeneratedCodeError, match="has no method 'ts'; it has capped, faulty, faulty_daqp"):
         CompiledMpc(rob, "ts", faults_folder)
+    # a goal a few micro-radians past a limit, clamped by the Controller, is a goal the C solves
+    near = rob.q_start.copy()
+    near[2] = rob.q_upper[2] + 5e-6
+    assert Controller(rob, "twin", folder=faults_folder, generate=False).step(x, near).ok
 
 
 # --- long runs --------------------------------------------------------------------------------
@@ -457,8 +460,9 @@ SHORT_RUN_STEPS = 2000
 RSS_GROWTH_BOUND_KIB = 1024
 
 
+@pytest.mark.slow
 def test_short_long_run(baxter_real):
-    folder, _ = baxter_real
+    folder = baxter_real
     result = run_longrun(robot("baxter"), ["ts", "fs", "ct"], SHORT_RUN_STEPS, seed=1, folder=folder)
     for method, r in result["methods"].items():
         assert r["nonfinite_inputs"] == r["nonfinite_states"] == 0, method
@@ -470,41 +474,3 @@ def test_short_long_run(baxter_real):
         assert r["goals"] == 5
         assert r["goals_reached"] == (3 if method == "ct" else 4), (method, r)
         assert r["rss_growth_kib"] < RSS_GROWTH_BOUND_KIB, (method, r["rss_kib"])
-
-
-# --- generated versus reference, over random arguments ----------------------------------------
-
-@st.composite
-def qp_arguments(draw):
-    """(x, goal, u_prev) for baxter: velocities up to 3 rad/s, angles and goals within the limits,
-    the previous input anywhere in a wide band around the equilibrium."""
-    rob = robot("baxter")
-    n = rob.n_joints
-
-    def within(lo, hi):
-        return np.array([draw(st.floats(lo[j], hi[j])) for j in range(n)])
-
-    qd = within(np.full(n, -3.0), np.full(n, 3.0))
-    q = within(rob.q_lower, rob.q_upper)
-    goal = within(rob.q_lower, rob.q_upper)
-    u_prev = rob.equilibrium()[1] + within(np.full(n, -2.0), np.full(n, 2.0))
-    return np.concatenate([qd, q]), goal, u_prev
-
-
-@pytest.mark.parametrize("method", ["ts", "fs", "ct"])
-def test_generated_qp_data_equals_casadi(baxter_real, method):
-    folder, problems = baxter_real
-    problem = next(p for p in problems if p.method == method)
-    reference = problem.qp_data
-    compiled = CompiledLibrary(robot("baxter"), folder).function(f"{method}_qp_data")
-
-    @settings(max_examples=40, deadline=None, derandomize=True)
-    @given(qp_arguments())
-    def check(arguments):
-        arguments = (*arguments, problem.parameters.defaults)
-        for c_out, ref in zip(compiled(*arguments), reference.call(list(arguments))):
-            ref = np.array(ref)
-            np.testing.assert_allclose(c_out, ref, rtol=1e-12,
-                                       atol=1e-12 * max(1.0, np.abs(ref).max()))
-
-    check()

@@ -6,12 +6,12 @@ along closed loops on 7-DoF Baxter, whose effort bounds become active (as box bo
 stage torque bounds' rows in inputs and states), and on Nightcrawler or Baxter with its last
 inputs held (one variable), whose bounds become active too; the QP shapes they cannot solve are
 refused by name; a step past its time budget holds the last input."""
+import dataclasses
 import subprocess
 
 import numpy as np
 import pytest
 
-from linmpc.codegen.generate import generate
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.solvers import solver_override
 from linmpc.runtime.compiled import CompiledMpc, Status
@@ -31,28 +31,50 @@ CASES = {"baxter7": ("baxter7", {}, "ts", 120, np.deg2rad(40.0), 1e-8),
 # last inputs held for the move blocking.
 SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "nightcrawler")]
                 + [("hpipm", case) for case in ("baxter7", "baxter7-torque", "baxter7-held")])
-_libraries = {}
+# Every variant the tests step: (solver, case, settings), the recursion run again at every
+# active-set change (max_updates 0) beside the updates.
+VARIANTS = [(solver, case, {}) for solver, case in SOLVER_CASES] + [
+    ("riccati", case, {"max_updates": 0}) for case in ("baxter7-torque", "nightcrawler")]
 
 
-def stage_library(case, tmp_path_factory, solver="riccati", **settings):
-    """(robot variant, problem, folder) of a case on a stage-wise solver, with these settings."""
-    key = (case, solver, tuple(sorted(settings.items())))
-    if key not in _libraries:
+def variant_method(case, solver, settings):
+    """The name of a variant's method in its robot's library: ts_riccati, fs_torque_riccati_recompute."""
+    method, changes = CASES[case][2], CASES[case][1]
+    tags = {"input_bounds": "torque", "hold_last": "held"}
+    return "_".join([method, *(tags[key] for key in changes), solver,
+                     *(["recompute"] if settings else [])])
+
+
+@pytest.fixture(scope="module")
+def stage_libraries(library):
+    """(case, solver, settings) -> (robot variant, problem, method, folder): the variants of a robot
+    as methods of one library of the file's robot (whose run-time parameters they share)."""
+    entries, by_robot = {}, {}
+    for solver, case, settings in VARIANTS:
         name, changes, method = CASES[case][:3]
         variant = robot(name).with_mpc(**solver_override(solver), **changes,
                                        **({solver: settings} if settings else {}))
         problem = build_problem(variant, method)
-        folder = generate(variant, [problem], out_dir=tmp_path_factory.mktemp(f"{solver}_{name}"))
-        _libraries[key] = (variant, problem, folder)
-    return _libraries[key]
+        renamed = dataclasses.replace(problem, method=variant_method(case, solver, settings))
+        entries[(case, solver, tuple(settings.items()))] = (variant, problem, renamed.method, name)
+        by_robot.setdefault(name, []).append(renamed)
+    folders = {name: library(robot(name), problems) for name, problems in by_robot.items()}
+    return {key: (variant, problem, method, folders[name])
+            for key, (variant, problem, method, name) in entries.items()}
+
+
+def stage_library(stage_libraries, case, solver="riccati", **settings):
+    """(robot variant, problem, controller, folder) of a case on a stage-wise solver."""
+    variant, problem, method, folder = stage_libraries[(case, solver, tuple(settings.items()))]
+    return variant, problem, CompiledMpc(robot(CASES[case][0]), method, folder), folder
 
 
 @pytest.mark.parametrize("solver, case", SOLVER_CASES)
-def test_steps_equal_an_exact_active_set_solution(solver, case, tmp_path_factory):
-    variant, problem, folder = stage_library(case, tmp_path_factory, solver)
+def test_steps_equal_an_exact_active_set_solution(solver, case, stage_libraries):
+    variant, problem, controller, _ = stage_library(stage_libraries, case, solver)
     name, changes, method, steps, offset, tolerance = CASES[case]
     assert problem.solver == solver and problem.stages[1][0] == problem.horizon
-    controller = CompiledMpc(variant, method, folder)
+    assert controller.solver == solver
     condensed = build_problem(robot(name).with_mpc(**changes), method, "condensed")
     reference = CasadiConic(condensed, "daqp")
     # a second engine, an interior point: HPIPM's dense IPM (CasADi gives it the condensed QP as
@@ -94,18 +116,18 @@ def test_steps_equal_an_exact_active_set_solution(solver, case, tmp_path_factory
 
 
 @pytest.mark.parametrize("case", ["baxter7-torque", "nightcrawler"])
-def test_updates_equal_the_recursion_run_again(case, tmp_path_factory):
+def test_updates_equal_the_recursion_run_again(case, stage_libraries):
     """An iteration whose inputs changed status updates the last factorization's solution by the
     changed inputs' responses (max_updates of them); with max_updates = 0 it runs the recursion
     again. Both are the same minimizer: along the same closed loop they give the same inputs and
     take the same active-set iterations. baxter7-torque: bounds that move with the state;
     nightcrawler: the last inputs one variable (move blocking)."""
     name, _, method, steps, offset, tolerance = CASES[case]
-    variant, problem, updating = stage_library(case, tmp_path_factory)
+    variant, problem, updating, _ = stage_library(stage_libraries, case)
     assert problem.solver_settings["max_updates"] > 0
-    recomputing_variant, _, recomputing = stage_library(case, tmp_path_factory, max_updates=0)
-    controllers = [CompiledMpc(variant, method, updating),
-                   CompiledMpc(recomputing_variant, method, recomputing)]
+    _, recomputing_problem, recomputing, _ = stage_library(stage_libraries, case, max_updates=0)
+    assert recomputing_problem.solver_settings["max_updates"] == 0
+    controllers = [updating, recomputing]
     plant = Plant(variant)
     x, _ = variant.equilibrium()
     goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
@@ -139,9 +161,8 @@ def test_shapes_it_cannot_solve_are_refused_by_name():
 
 
 @pytest.mark.parametrize("solver", ["riccati", "hpipm"])
-def test_a_step_past_its_time_budget_holds_the_last_input(solver, tmp_path_factory):
-    variant, problem, folder = stage_library("baxter7", tmp_path_factory, solver)
-    controller = CompiledMpc(variant, "ts", folder)
+def test_a_step_past_its_time_budget_holds_the_last_input(solver, stage_libraries):
+    variant, problem, controller, _ = stage_library(stage_libraries, "baxter7", solver)
     x, _ = variant.equilibrium()
     goal = variant.q_start + 0.3
     u_first, status, _ = controller.step(x, goal)
@@ -162,10 +183,10 @@ def test_hpipm_settings_and_shapes_are_checked_by_name():
         build_problem(rob.with_mpc(solver="hpipm", formulation="condensed"), "ts")
 
 
-def test_hpipm_folder_carries_its_libraries_and_their_license(tmp_path_factory):
+def test_hpipm_folder_carries_its_libraries_and_their_license(stage_libraries):
     """The generated folder holds HPIPM and BLASFEO with their license; the library finds its
     copies in build/ by its run path."""
-    _, _, folder = stage_library("baxter7", tmp_path_factory, "hpipm")
+    _, _, _, folder = stage_library(stage_libraries, "baxter7", "hpipm")
     license_text = (folder / "hpipm" / "LICENSE").read_text()
     assert license_text.count("The 2-Clause BSD License") == 2
     assert "HPIPM" in license_text and "BLASFEO" in license_text

@@ -12,6 +12,7 @@ import pytest
 from scipy.optimize import brentq
 
 import linmpc
+
 from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.codegen.mpc import _blocked_inputs
 from linmpc.codegen.mpc_settings import MpcSettings
@@ -22,32 +23,32 @@ from linmpc.runtime.studies.metrics import actuator_work, max_error_over_last, s
 from linmpc.runtime.studies.steps import (actuator_torque, failures, run_method, spring_torque, step_tests,
                                          steps_result, summarize)
 
+from conftest import robot
+
 # Simulated time that every method needs to come within 1 deg on the robot's first step test
 # (Fig. 4 for the Baxters, Fig. 8 for Nightcrawler).
 REACH_DURATION_S = {"baxter": 1.0, "baxter7": 1.5, "nightcrawler": 2.5}
-_controllers: dict = {}
-_robots: dict = {}
 
 
-def robot(name):
-    if name not in _robots:
-        _robots[name] = linmpc.load_robot(name)
-    return _robots[name]
+@pytest.fixture(scope="module")
+def python_controller():
+    """(robot name, method) -> the Python oracle's Controller, built once per module: building the
+    QP Functions is the slow part."""
+    built = {}
 
-
-def controller(name, method):
-    """Built once per module: building the QP Functions is the slow part."""
-    if (name, method) not in _controllers:
-        _controllers[(name, method)] = Controller(robot(name), method, backend="python")
-    return _controllers[(name, method)]
+    def get(name, method):
+        if (name, method) not in built:
+            built[(name, method)] = Controller(robot(name), method, backend="python")
+        return built[(name, method)]
+    return get
 
 
 @pytest.mark.parametrize("name", list(REACH_DURATION_S))
 @pytest.mark.parametrize("method", METHODS)
-def test_each_method_reaches_the_step_goal_within_one_degree(name, method):
+def test_each_method_reaches_the_step_goal_within_one_degree(name, method, python_controller):
     r = robot(name)
     test = step_tests(r)[0]
-    run = run_closed_loop(controller(name, method), Plant(r), test.start, test.goal,
+    run = run_closed_loop(python_controller(name, method), Plant(r), test.start, test.goal,
                           REACH_DURATION_S[name])
     assert not run.diverged
     assert run.failures() == 0, sorted(set(run.status))
@@ -62,9 +63,9 @@ def test_each_method_reaches_the_step_goal_within_one_degree(name, method):
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_nightcrawler_pressures_within_bounds_and_last_five_held_in_every_solution(method):
+def test_nightcrawler_pressures_within_bounds_and_last_five_held_in_every_solution(method, python_controller):
     r = robot("nightcrawler")
-    c = controller("nightcrawler", method)
+    c = python_controller("nightcrawler", method)
     settings = MpcSettings.from_robot(r, method)
     assert settings.hold_last == 5
     p_min, p_max = r.actuation.values["p_min"], r.actuation.values["p_max"]
@@ -112,10 +113,10 @@ PINNED_TABLE_I = {
 PINNED_ATOL = {"rise_s": 1e-3, "settle_s": 1e-3, "overshoot_pct": 0.5, "sse_deg": 0.01}
 
 
-def test_baxter_table_i_reproduces_the_pinned_metrics():
+def test_baxter_table_i_reproduces_the_pinned_metrics(python_controller):
     r = robot("baxter")
     tests = step_tests(r)
-    runs = {m: run_method(controller("baxter", m), Plant(r), tests, 1.0) for m in METHODS}
+    runs = {m: run_method(python_controller("baxter", m), Plant(r), tests, 1.0) for m in METHODS}
     result = steps_result(r, runs, tests)
     assert failures(result) == []
     for method, pinned in PINNED_TABLE_I.items():
@@ -275,18 +276,18 @@ def test_a_failure_mid_run_holds_the_input_of_the_last_good_step():
         x = plant.step(x, step.u)
 
 
-def test_actuator_work_is_the_spring_and_damper_power_integrated():
+def test_actuator_work_is_the_spring_and_damper_power_integrated(python_controller):
     """Baxter's impedance work over a step test equals the integral of |(Kp (qdes - q) - Kd qd) qd|
     computed here from the run's arrays; and a held arm does no work."""
     r = robot("baxter")
     test = step_tests(r)[0]
-    run = run_closed_loop(controller("baxter", "ts"), Plant(r), test.start, test.goal, 0.5)
+    run = run_closed_loop(python_controller("baxter", "ts"), Plant(r), test.start, test.goal, 0.5)
     torque = r.kp * (run.u - run.q[:-1]) - r.kd * run.qd[:-1]
     expected = r.dt * np.abs(torque * run.qd[:-1]).sum(axis=0)
     np.testing.assert_allclose(actuator_work(r.dt, run.qd[:-1], actuator_torque(r, run)), expected,
                                rtol=1e-12)
     assert np.all(expected > 0.01)        # a 20 deg step moves every link with some joules
-    still = run_closed_loop(controller("baxter", "ts"), Plant(r), test.start, test.start, 0.2)
+    still = run_closed_loop(python_controller("baxter", "ts"), Plant(r), test.start, test.start, 0.2)
     assert np.max(actuator_work(r.dt, still.qd[:-1], actuator_torque(r, still))) < 1e-9
 
 

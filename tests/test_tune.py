@@ -121,6 +121,8 @@ def _tune(args, tmp_path, name="t"):
     return result, json.loads((tmp_path / f"{name}.json").read_text())
 
 
+@pytest.mark.builds_c
+@pytest.mark.slow
 def test_tune_improves_on_the_file_or_says_so_and_resumes_from_its_storage(tmp_path):
     first, data = _tune(["baxter", "--method", "ct", "--trials", "6"], tmp_path, "first")
     assert data["trials"] == 6 and len(data["trial_score_s"]) == 6
@@ -142,6 +144,8 @@ def test_tune_improves_on_the_file_or_says_so_and_resumes_from_its_storage(tmp_p
     assert resumed["best_score_s"] <= data["best_score_s"]
 
 
+@pytest.mark.builds_c
+@pytest.mark.slow
 def test_the_best_weights_score_again_what_the_study_recorded(tmp_path):
     """A trial is a pure function of its weights: re-running the best weights (as rounded for the
     robot file) scores what the study stored, to the rounding."""
@@ -153,6 +157,8 @@ def test_the_best_weights_score_again_what_the_study_recorded(tmp_path):
     assert again == pytest.approx(tuning.study.best_value, rel=1e-4)
 
 
+@pytest.mark.builds_c
+@pytest.mark.slow
 def test_apply_writes_a_robot_file_that_loads_with_the_tuned_weights(tmp_path):
     path = _copy_baxter(tmp_path)
     before = linmpc.load_robot(path)
@@ -207,6 +213,8 @@ def cluster():
         yield local
 
 
+@pytest.mark.builds_c
+@pytest.mark.slow
 def test_a_sweep_gives_identical_numbers_here_and_on_a_dask_cluster(cluster):
     baxter = robot("baxter")
     tests = step_tests(baxter)[:2]
@@ -225,6 +233,8 @@ def test_a_sweep_gives_identical_numbers_here_and_on_a_dask_cluster(cluster):
     assert len({json.dumps(o, sort_keys=True) for o in local}) == len(tasks)
 
 
+@pytest.mark.builds_c
+@pytest.mark.slow
 def test_tune_runs_its_trials_on_a_dask_cluster(cluster, tmp_path):
     result, data = _tune(["baxter", "--method", "ct", "--trials", "2", "--dask", cluster.scheduler_address],
                          tmp_path)
@@ -242,6 +252,8 @@ def test_bad_tune_arguments_are_usage_errors(args, message):
     assert result.exit_code == 2 and message in result.output
 
 
+@pytest.mark.builds_c
+@pytest.mark.slow
 def test_monte_carlo_sweep_in_local_processes_matches_this_process(tmp_path):
     runs = {}
     for jobs in ("1", "2"):
@@ -259,6 +271,8 @@ def test_monte_carlo_sweep_in_local_processes_matches_this_process(tmp_path):
     assert all(1 / 3 - 1e-12 <= f <= 3 + 1e-12 for f in model["kd_scale"])
 
 
+@pytest.mark.builds_c
+@pytest.mark.slow
 def test_tune_study_writes_its_report_json_and_figure(tmp_path):
     result = CliRunner().invoke(cli, ["tune-study", "--robots", "baxter", "--trials", "2",
                                       "--sensitivity-samples", "1", "--fit-trials", "0", "--out", str(tmp_path)])

@@ -37,7 +37,7 @@ def build_driver(robot, folder: Path, methods: list[str]) -> Path:
     shared = [str(build / prefix / name)
               for name in json.loads((folder / MANIFEST).read_text())["shared_libraries"]]
     rpath = [f"-Wl,-rpath,$ORIGIN/{prefix}"] if shared else []
-    result = subprocess.run([compiler(), "-O2", f"-I{folder / 'include'}", f"-I{folder / 'casadi'}",
+    result = subprocess.run([*compiler(), "-O2", f"-I{folder / 'include'}", f"-I{folder / 'casadi'}",
                              "-o", str(driver), str(source), str(static), *shared, *rpath, "-lm"],
                             capture_output=True, text=True)
     if result.returncode != 0:
