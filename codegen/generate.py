@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 
 from . import solvers
-from .build import build, build_environment, built_files, compiler_version, library_name
+from .build import build, build_environment, built_files, library_name
 from .check import GenerationError, check_problem, qp_data_at
 from .compiled_kernel import copy_kernel, kernels_called
 from .emit import emit_casadi, function_names, state_bytes
@@ -124,9 +124,9 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "problems_digest": problems_digest(robot, problems, extra_functions),
         "sources_digest": sources_digest(folder),
         "cpu_flags": cpu_flags,
-        "build_environment": build_environment(),
+        "build_environment": build_environment(),      # the compiler's version among them
         "tools": {**{name: importlib.metadata.version(name) for name in ("casadi", "osqp", "linmpc")},
-                  "daqp": solvers.daqp.DAQP_VERSION, "compiler": compiler_version()},
+                  "daqp": solvers.daqp.DAQP_VERSION},
     }
 
 
@@ -143,14 +143,21 @@ def up_to_date(folder: Path, robot, problems: list[QpProblem], extra_functions=(
         "format": MANIFEST_FORMAT,
         "shape_digest": shape_digest(code_shape(robot, [p.method for p in problems])),
         "problems_digest": problems_digest(robot, problems, extra_functions),
-        "cpu_flags": cpu_flags,
-        "build_environment": build_environment()}
+        "cpu_flags": cpu_flags}
     differing = [key for key, value in expected.items() if manifest.get(key) != value]
     if differing:
         return f"its {', '.join(differing)} differ{'s' if len(differing) == 1 else ''}"
-    if sources_digest(folder) != manifest["sources_digest"]:
+    return build_stale(folder, robot.name, manifest)
+
+
+def build_stale(folder: Path, robot_name: str, manifest: dict) -> str | None:
+    """Why the folder's build is not what building its sources now would give, or None: the same
+    build environment, its sources as written, its libraries built."""
+    if manifest.get("build_environment") != build_environment():
+        return "its build_environment differs"
+    if sources_digest(folder) != manifest.get("sources_digest"):
         return "its sources were altered"
-    missing = [f.name for f in built_files(folder, robot.name) if not f.is_file()]
+    missing = [f.name for f in built_files(folder, robot_name) if not f.is_file()]
     return f"{', '.join(missing)} not built" if missing else None
 
 

@@ -15,8 +15,8 @@ marks its users), ``slow`` the sanitizer and valgrind runs, the wheel's install,
 tuning. `make test` runs every test; `make test-quick` (``LINMPC_TEST_QUICK=1``) runs those with
 neither mark, and fails any of them that still builds a library, so the marks stay true.
 """
+import dataclasses
 import hashlib
-import json
 import os
 import shutil
 import time
@@ -28,10 +28,10 @@ from hypothesis.configuration import set_hypothesis_home_dir
 
 import linmpc
 from linmpc.codegen import generate as generate_module
-from linmpc.codegen.build import build_environment, built_files
-from linmpc.codegen.generate import generate
-from linmpc.codegen.mpc import build_problems
-from linmpc.codegen.paths import MANIFEST, user_cache_dir
+from linmpc.codegen.generate import build_stale, generate
+from linmpc.codegen.mpc import build_problem, build_problems
+from linmpc.codegen.solvers import solver_override
+from linmpc.codegen.paths import user_cache_dir
 from linmpc.codegen.qp_problem import problems_digest
 from linmpc.codegen.shape import code_shape, shape_digest
 from linmpc.runtime.compiled import CompiledLibrary, GeneratedCodeError, check_manifest, default_folder
@@ -129,40 +129,34 @@ def _digest(*parts: str) -> str:
 
 
 def _file_folder_fits(rob, folder: Path) -> bool:
-    """The folder of the robot file's own methods fits: the runtime's own check, a complete build
-    and the same build environment."""
+    """The folder of the robot file's own methods fits: the runtime's own check, and its build is
+    what building it now would give."""
     try:
-        check_manifest(rob, folder)
+        manifest = check_manifest(rob, folder)
     except GeneratedCodeError:
         return False
-    manifest = json.loads((folder / MANIFEST).read_text())
-    return (manifest.get("build_environment") == build_environment()
-            and all(f.is_file() for f in built_files(folder, rob.name)))
+    return build_stale(folder, rob.name, manifest) is None
 
 
 @pytest.fixture(scope="session")
 def library():
-    """``library(robot, problems=None, methods=None, extra_functions=())`` -> a built folder.
+    """``library(robot, problems=None)`` -> a built folder.
 
-    Without ``problems`` or ``methods``: the robot's own folder (``default_folder``, the one its
-    ``Controller`` uses), every method its file generates. With ``methods``: those of the robot
-    file's methods, keyed by their code shape; their problems are built only when the folder must
-    be generated. With ``problems`` (QpProblems made in a test, any names): keyed by the code
-    shape and the problems' digest."""
-    def get(rob, problems=None, methods=None, extra_functions=()) -> Path:
-        if problems is None and methods is None and not extra_functions:
+    Without ``problems``: the robot's own folder (``default_folder``, the one its ``Controller``
+    uses, checked as the runtime checks it), every method its file generates; their problems are
+    built only when the folder must be generated. With ``problems`` (QpProblems made in a test,
+    any names): keyed by the code shape and the problems' digest."""
+    def get(rob, problems=None) -> Path:
+        if problems is None:
             folder = default_folder(rob)
+            if not _file_folder_fits(rob, folder):
+                generate(rob, build_problems(rob), out_dir=folder.parent, folder_name=folder.name,
+                         reuse=True)
         else:
-            names = [p.method for p in problems] if problems is not None else list(methods)
-            key = _digest(shape_digest(code_shape(rob, names)),
-                          "robot file" if problems is None else
-                          problems_digest(rob, problems, extra_functions))
-            folder = TEST_CACHE / "libraries" / f"{rob.name}-{key[:16]}" / rob.name
-        if problems is not None or not _file_folder_fits(rob, folder):
-            if problems is None:
-                problems = build_problems(rob, methods)
-            generate(rob, problems, out_dir=folder.parent, folder_name=folder.name,
-                     extra_functions=extra_functions, reuse=True)
+            key = _digest(shape_digest(code_shape(rob, [p.method for p in problems])),
+                          problems_digest(rob, problems))
+            folder = generate(rob, problems, out_dir=TEST_CACHE / "libraries" / f"{rob.name}-{key[:16]}",
+                              reuse=True)
         _used_stamp(folder).touch()
         return folder
 
@@ -174,9 +168,6 @@ def baxter_every_backend(library):
     """(folder, problems by method): one library of baxter that runs every solver backend: TS, FS
     and CT as its file configures them (DAQP on the condensed form), FS in the sparse form on
     OSQP (fs_osqp), TS on the Riccati solver (ts_riccati) and FS on HPIPM (fs_hpipm)."""
-    import dataclasses
-    from linmpc.codegen.mpc import build_problem
-    from linmpc.codegen.solvers import solver_override
     rob = robot("baxter")
     problems = build_problems(rob) + [
         dataclasses.replace(build_problem(rob, "fs", "sparse"), method="fs_osqp"),
