@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import re
+from collections import Counter
 from pathlib import Path
 
 import jinja2
@@ -121,19 +122,40 @@ def shared_libraries(specs: list[dict]) -> list[str]:
     return list(dict.fromkeys(path for s in specs for path in s["solver"]["shared_libraries"]))
 
 
+def solver_builds(specs: list[dict]) -> list[dict]:
+    """The solvers' sources as compiled: one build per (solver, sources, include dirs, defines),
+    so methods whose solver compiles the same files the same way share one compile of them (DAQP
+    for baxter's three methods: 31 -> 10 CPU-s), linked into each method's object. Each build:
+    its ``build`` name, those four, and the ``methods`` that link it."""
+    groups: dict[tuple, list[dict]] = {}
+    for s in specs:
+        solver = s["solver"]
+        if solver["sources"]:
+            key = (solver["name"], tuple(solver["sources"]), tuple(solver["include_dirs"]),
+                   tuple(solver["defines"]))
+            groups.setdefault(key, []).append(s)
+    per_solver = Counter(key[0] for key in groups)
+    return [{"build": f"{name}_solver" if per_solver[name] == 1 else f"{name}_solver_{methods[0]['method']}",
+             "name": name, "sources": list(sources), "include_dirs": list(include_dirs),
+             "defines": list(defines), "methods": [s["method"] for s in methods]}
+            for (name, sources, include_dirs, defines), methods in groups.items()]
+
+
 def render_library(robot, specs: list[dict], functions: list[str], kernels: list[str],
                    parameters: ParameterVector, digest: str, cpu_flags: str, folder: Path) -> dict:
     """Every template into ``folder``: the header, the C glue per method, the builds, the example
     and the fuzz driver. Returns the example's context (the manifest records its goal)."""
     name = library_name(robot.name)
     shared = shared_libraries(specs)
+    builds = solver_builds(specs)
     context = {
         "robot": robot.name, "ROBOT": robot.name.upper(), "description": comment_text(robot.description),
         "linmpc_version": importlib.metadata.version("linmpc"), "dt_repr": c_double(robot.dt),
         "goal_tolerance": c_double(GOAL_TOLERANCE_RAD),
         "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
-        "solvers": specs, "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
+        "solvers": specs, "solver_builds": builds,
+        "solver_build_of": {m: b["build"] for b in builds for m in b["methods"]}, "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
         "shared_libraries": [{"path": path, "name": Path(path).name} for path in shared],
         "shared_library_dirs": sorted({Path(path).parent.as_posix() for path in shared}),
