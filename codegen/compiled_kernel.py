@@ -41,7 +41,7 @@ import jinja2
 
 from .build import BuildError, compiler
 from .paths import user_cache_dir
-from .shape import TEMPLATES_DIR
+from .paths import TEMPLATES_DIR
 
 CACHE_FLAGS = ("-O1", "-fno-thread-jumps", "-fPIC", "-shared")   # -fno-thread-jumps: see Makefile.j2
 _DIGEST = 12

@@ -1,7 +1,8 @@
 """The registry of linearization methods, by name, read without building (or importing) them.
 
 A method is one module of codegen/linearization/ with one ``Linearization`` class that carries
-everything downstream needs (label, plot style, default formulation, what the benchmark times).
+everything downstream needs (label, default formulation, what the benchmark times; how figures
+draw it is runtime/studies/style.py's).
 The built-in ones are named here; ``register`` adds another (a user's, or a test's toy method)
 for this process.
 """
@@ -9,6 +10,8 @@ from __future__ import annotations
 
 import importlib
 import re
+
+from .solvers.base import close_match
 
 # Names a generated C function carries (linmpc_<robot>_<method>_step): C identifiers, short.
 METHOD_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
@@ -44,7 +47,6 @@ def method_class(name: str) -> type:
         return _registered[name]
     builtin = {**BUILTIN, **BUILTIN_OPT_IN}
     if name not in builtin:
-        from .solvers.base import close_match
         raise ValueError(f"unknown linearization method {name!r}{close_match(name, method_names())}; "
                          f"known: {', '.join(method_names())}")
     module, cls = builtin[name].split(":")

@@ -1,19 +1,78 @@
-"""The MPC settings of one method, read from the robot file's [mpc] tables and checked (values;
-codegen/robot.py checks the keys). No CasADi here: loading a robot checks them for every method."""
+"""The MPC settings of one method, read from the robot file's [mpc] tables and checked: the only
+reader of [mpc] (its keys, its values; each solver backend checks its own table's). No CasADi
+here: loading a robot checks them for every method (``check_mpc``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from .robot import RobotFileError, mpc_tables, mpc_weights
+from .methods import method_names
+from .robot_file import RobotFileError, unknown_keys
 from .solvers import BACKENDS, SolverError, backend
 
+# [mpc] and its method tables: these settings, the weights table and a table per solver backend.
+MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "python_formulation", "solver",
+                "instances", "max_step_s", "end_effector")
+WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 FORMULATIONS = ("condensed", "sparse")
 INPUT_BOUNDS = ("effort", "torque", "pressure", "none")
 # The step's time budget when the robot file names none, as a fraction of the control period:
 # what is left is the robot driver's (sensing, sending the command).
 MAX_STEP_FRACTION = 0.8
+
+
+def check_mpc_keys(path: Path, mpc: dict) -> None:
+    """Every key of [mpc], its method tables, weights and solver tables is one linmpc reads."""
+    if not isinstance(mpc, dict):
+        raise RobotFileError(f"{path}: 'mpc' must be a table ([mpc]), not {type(mpc).__name__}")
+    methods, solvers = method_names(), list(BACKENDS)
+
+    def check(section: str, table: dict, method_tables: bool):
+        tables = ["weights", *solvers, *(methods if method_tables else [])]
+        unknown_keys(path, section, table, [*MPC_SETTINGS, *tables])
+        for key in tables:
+            if key in table and not isinstance(table[key], dict):
+                raise RobotFileError(f"{path}: [{section}] '{key}' must be a table ([{section}.{key}])")
+        unknown_keys(path, f"{section}.weights", table.get("weights", {}), WEIGHT_NAMES)
+        for method in methods if method_tables else ():
+            if method in table:
+                check(f"{section}.{method}", table[method], False)
+
+    check("mpc", mpc, True)
+
+
+def mpc_tables(path: Path, table: dict, method: str) -> tuple[dict, dict, dict]:
+    """``[mpc]`` as one method sees it: (settings, weights, solver tables), ``[mpc.<method>]``
+    overriding the common keys, and the weights and each solver's table key by key."""
+    mpc = table.get("mpc")
+    if not isinstance(mpc, dict):
+        raise RobotFileError(f"{path}: has no [mpc] section (horizon, weights, ...)")
+    override = mpc.get(method, {})
+    settings = {k: v for k, v in mpc.items() if k in MPC_SETTINGS}
+    settings.update({k: v for k, v in override.items() if k in MPC_SETTINGS})
+    weights = {**mpc.get("weights", {}), **override.get("weights", {})}
+    solver_tables = {name: {**mpc.get(name, {}), **override.get(name, {})} for name in BACKENDS}
+    return settings, weights, solver_tables
+
+
+def mpc_weights(robot, method: str) -> dict[str, np.ndarray]:
+    """The method's MPC weights per joint (a number in the file applies to every joint)."""
+    where = f"{robot.path}: [mpc]"
+    _, table, _ = mpc_tables(robot.path, robot.table, method)
+    weights = {}
+    for name in WEIGHT_NAMES:
+        value = table.get(name, 0.0)
+        array = np.broadcast_to(np.asarray(value, dtype=float), (robot.n_joints,)).copy() \
+            if np.ndim(value) == 0 else np.asarray(value, dtype=float)
+        if array.shape != (robot.n_joints,) or not np.all(np.isfinite(array)) or np.any(array < 0):
+            raise RobotFileError(f"{where} weights.{name} must be a non-negative number or "
+                                 f"{robot.n_joints} of them, got {value!r}")
+        weights[name] = array
+    if not np.any(weights["tracking"] > 0):
+        raise RobotFileError(f"{where} weights.tracking must be positive for some joint")
+    return weights
 
 
 @dataclass(frozen=True)
@@ -85,3 +144,11 @@ class MpcSettings:
             raise RobotFileError(str(err)) from None
         return cls(horizon, hold_last, weights, bounds, formulation, solver_settings["osqp"],
                    solver, solver_settings, instances, float(max_step_s), python_formulation)
+
+
+def check_mpc(robot) -> None:
+    """The robot file's [mpc]: its keys, and every method's settings read from it."""
+    if "mpc" in robot.table:
+        check_mpc_keys(robot.path, robot.table["mpc"])
+        for method in method_names():
+            MpcSettings.from_robot(robot, method)

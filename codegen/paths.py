@@ -8,6 +8,8 @@ import os
 from pathlib import Path
 
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+CODEGEN_DIR = Path(__file__).resolve().parent
+TEMPLATES_DIR = CODEGEN_DIR / "templates"      # the generated folder's jinja2 templates
 # A checkout has the project file beside the codegen/ folder; an installed package does not.
 CHECKOUT = PACKAGE_ROOT if (PACKAGE_ROOT / "pyproject.toml").is_file() else None
 

@@ -14,7 +14,7 @@ from .build import library_name
 from .parameters import ParameterVector
 from .qp_problem import QpProblem, reference_point
 from .robot import GOAL_TOLERANCE_RAD
-from .shape import TEMPLATES_DIR
+from .paths import TEMPLATES_DIR
 
 # Each method's functions in the C API (linmpc_<robot>_<method>_<function>), all exported.
 METHOD_API = ("init", "release", "step", "reset", "set_last_input", "set_params", "get_params",

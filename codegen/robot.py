@@ -1,5 +1,5 @@
-"""Robots, the pipeline's first stage: a robot folder's parameter file, read and checked, and the
-reduced Pinocchio model.
+"""Robots, the pipeline's first stage: a robot folder's parameter file (read by robot_file.py,
+its [mpc] checked by mpc_settings.py) and the reduced Pinocchio model.
 
 A robot folder ``robots/<name>/`` holds ``robot.toml`` (every parameter with its unit and source)
 and, optionally, its own URDF. Adding a robot is adding a folder. See robots/README.md for the
@@ -8,11 +8,9 @@ file format.
 from __future__ import annotations
 
 import copy
-import importlib.metadata
 import math
 import os
 import re
-import sys
 from functools import cached_property
 from pathlib import Path
 
@@ -20,15 +18,11 @@ import numpy as np
 import pinocchio as pin
 
 from .actuation import MODELS, ActuationModel
+from .kinematic_tree import RigidBodyTree, UnsupportedModelError
+from .mpc_settings import check_mpc, check_mpc_keys
+from .robot_file import (FileReader, RobotFileError, example_robot_data_dir, read_robot_file,
+                         resolve_robot_file)
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-REPO_ROOT = Path(__file__).resolve().parent.parent
-ROBOTS_DIR = Path(os.environ.get("LINMPC_ROBOTS", REPO_ROOT / "robots"))
-ROBOT_FILE = "robot.toml"
 MAX_DT = 1.0   # s
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 # A goal this close outside a joint limit is taken as on it (Python and the generated C alike):
@@ -36,206 +30,6 @@ NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 GOAL_TOLERANCE_RAD = 1e-5
 # RK4 is stable for h*|lambda| < 2.78; staying at 0.5 keeps its error far below any MPC effect.
 RK4_STABILITY_MARGIN = 0.5
-
-
-class RobotFileError(ValueError):
-    """A robot folder or parameter file that cannot be used; the message names the problem."""
-
-
-def available_robots() -> list[str]:
-    return sorted(p.name for p in ROBOTS_DIR.iterdir() if (p / ROBOT_FILE).is_file())
-
-
-def resolve_robot_file(name_or_path: str | os.PathLike) -> Path:
-    path = Path(name_or_path)
-    if path.is_dir():
-        path = path / ROBOT_FILE
-    if path.suffix == ".toml":
-        if not path.is_file():
-            raise RobotFileError(f"robot file not found: {path}")
-        return path
-    candidate = ROBOTS_DIR / str(name_or_path) / ROBOT_FILE
-    if not candidate.is_file():
-        raise RobotFileError(
-            f"unknown robot '{name_or_path}': no {ROBOT_FILE} in {ROBOTS_DIR / str(name_or_path)}; "
-            f"available: {', '.join(available_robots())}")
-    return candidate
-
-
-def example_robot_data_dir() -> Path:
-    """Where the example-robot-data distribution put its robots (found from its file list)."""
-    dist = importlib.metadata.distribution("example-robot-data")
-    for f in dist.files or []:
-        parts = Path(str(f)).parts
-        if "robots" in parts and parts[-1].endswith(".urdf"):
-            index = parts.index("robots")
-            return Path(dist.locate_file(Path(*parts[: index + 1])))
-    raise RobotFileError("example-robot-data is installed but ships no robots folder")
-
-
-# The keys a robot file may hold, by table ("": the top level); a table's own keys are checked
-# where it is read ([parameters]: by the actuation model; [mpc]: below and in codegen/mpc.py).
-FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters", "start", "mpc",
-                 "tune"),
-             "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
-# [mpc] and its method tables: these settings, the weights table and a table per solver backend.
-MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "python_formulation", "solver",
-                "instances", "max_step_s", "end_effector")
-WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
-
-
-def _unknown_keys(path: Path, section: str, table: dict, known) -> None:
-    """One line naming the file, the section and a key it does not take, with the close match."""
-    from .solvers.base import close_match
-    for key in table:
-        if key not in known:
-            where = f"[{section}]" if section else "the top level"
-            raise RobotFileError(f"{path}: {where} has no key {key!r}{close_match(key, known)}; "
-                                 f"it takes {', '.join(known)}")
-
-
-def check_mpc_keys(path: Path, mpc: dict) -> None:
-    """Every key of [mpc], its method tables, weights and solver tables is one linmpc reads."""
-    from .methods import method_names
-    from .solvers import BACKENDS
-    if not isinstance(mpc, dict):
-        raise RobotFileError(f"{path}: 'mpc' must be a table ([mpc]), not {type(mpc).__name__}")
-    methods, solvers = method_names(), list(BACKENDS)
-
-    def check(section: str, table: dict, method_tables: bool):
-        tables = ["weights", *solvers, *(methods if method_tables else [])]
-        _unknown_keys(path, section, table, [*MPC_SETTINGS, *tables])
-        for key in tables:
-            if key in table and not isinstance(table[key], dict):
-                raise RobotFileError(f"{path}: [{section}] '{key}' must be a table ([{section}.{key}])")
-        _unknown_keys(path, f"{section}.weights", table.get("weights", {}), WEIGHT_NAMES)
-        for method in methods if method_tables else ():
-            if method in table:
-                check(f"{section}.{method}", table[method], False)
-
-    check("mpc", mpc, True)
-
-
-def check_tune_table(path: Path, tune: dict) -> None:
-    """[tune] (``linmpc tune``'s search ranges): a weights table and one per method, each weight a
-    log-uniform range [low, high] with 0 < low <= high (low = high: that weight is held there).
-    Nothing in it enters the generated code."""
-    from .methods import method_names
-    if not isinstance(tune, dict):
-        raise RobotFileError(f"{path}: 'tune' must be a table ([tune]), not {type(tune).__name__}")
-    methods = method_names()
-    _unknown_keys(path, "tune", tune, ["weights", *methods])
-    for section, table in [("tune", tune), *((f"tune.{m}", tune[m]) for m in methods if m in tune)]:
-        if section != "tune":
-            if not isinstance(table, dict):
-                raise RobotFileError(f"{path}: [tune] '{section[5:]}' must be a table ([{section}])")
-            _unknown_keys(path, section, table, ["weights"])
-        weights = table.get("weights", {})
-        if not isinstance(weights, dict):
-            raise RobotFileError(f"{path}: [{section}] 'weights' must be a table ([{section}.weights])")
-        _unknown_keys(path, f"{section}.weights", weights, WEIGHT_NAMES)
-        for name, bounds in weights.items():
-            numbers = bounds if isinstance(bounds, list) else []
-            if not (len(numbers) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                               and math.isfinite(v) for v in numbers)
-                    and 0 < numbers[0] <= numbers[1]):
-                raise RobotFileError(f"{path}: [{section}.weights] {name} must be a range [low, high] "
-                                     f"with 0 < low <= high, got {bounds!r}")
-
-
-def tune_ranges(robot, method: str) -> dict[str, tuple[float, float]]:
-    """The method's weight ranges the file's [tune] states (``[tune.<method>.weights]`` over
-    ``[tune.weights]``, key by key); weights it does not name are absent."""
-    tune = robot.table.get("tune", {})
-    ranges = {**tune.get("weights", {}), **tune.get(method, {}).get("weights", {})}
-    return {name: (float(low), float(high)) for name, (low, high) in ranges.items()}
-
-
-def mpc_tables(path: Path, table: dict, method: str) -> tuple[dict, dict, dict]:
-    """``[mpc]`` as one method sees it: (settings, weights, solver tables), ``[mpc.<method>]``
-    overriding the common keys, and the weights and each solver's table key by key."""
-    from .solvers import BACKENDS
-    mpc = table.get("mpc")
-    if not isinstance(mpc, dict):
-        raise RobotFileError(f"{path}: has no [mpc] section (horizon, weights, ...)")
-    override = mpc.get(method, {})
-    settings = {k: v for k, v in mpc.items() if k in MPC_SETTINGS}
-    settings.update({k: v for k, v in override.items() if k in MPC_SETTINGS})
-    weights = {**mpc.get("weights", {}), **override.get("weights", {})}
-    solver_tables = {name: {**mpc.get(name, {}), **override.get(name, {})} for name in BACKENDS}
-    return settings, weights, solver_tables
-
-
-def mpc_weights(robot, method: str) -> dict[str, np.ndarray]:
-    """The method's MPC weights per joint (a number in the file applies to every joint)."""
-    where = f"{robot.path}: [mpc]"
-    _, table, _ = mpc_tables(robot.path, robot.table, method)
-    weights = {}
-    for name in WEIGHT_NAMES:
-        value = table.get(name, 0.0)
-        array = np.broadcast_to(np.asarray(value, dtype=float), (robot.n_joints,)).copy() \
-            if np.ndim(value) == 0 else np.asarray(value, dtype=float)
-        if array.shape != (robot.n_joints,) or not np.all(np.isfinite(array)) or np.any(array < 0):
-            raise RobotFileError(f"{where} weights.{name} must be a non-negative number or "
-                                 f"{robot.n_joints} of them, got {value!r}")
-        weights[name] = array
-    if not np.any(weights["tracking"] > 0):
-        raise RobotFileError(f"{where} weights.tracking must be positive for some joint")
-    return weights
-
-
-class _Reader:
-    """Typed access to the parsed TOML with errors that say which file and key is wrong."""
-
-    def __init__(self, path: Path, table: dict):
-        self.path, self.table = path, table
-
-    def fail(self, key: str, problem: str):
-        raise RobotFileError(f"{self.path}: '{key}' {problem}")
-
-    def get(self, key: str, kind, default=None, required=True):
-        node = self.table
-        for part in key.split("."):
-            if not isinstance(node, dict) or part not in node:
-                if required:
-                    self.fail(key, "is missing")
-                return default
-            node = node[part]
-        if kind is float and isinstance(node, int) and not isinstance(node, bool):
-            node = float(node)
-        if not isinstance(node, kind):
-            self.fail(key, f"must be {getattr(kind, '__name__', kind)}, not {type(node).__name__}")
-        return node
-
-    def quantity(self, key: str, unit: str, shape: int | None, allow_zero: bool,
-                 allow_negative: bool = False) -> np.ndarray:
-        """A {value, unit, source} entry, checked for unit, shape, finiteness and sign."""
-        entry = self.get(key, dict)
-        for field in ("value", "unit", "source"):
-            if field not in entry:
-                self.fail(key, f"has no '{field}' (every parameter gives value, unit and source)")
-        if entry["unit"] != unit:
-            self.fail(key, f"is in '{entry['unit']}', expected '{unit}'")
-        raw = entry["value"]
-        values = raw if isinstance(raw, list) else [raw]
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            self.fail(key, f"value must be a number or a list of numbers, got {raw!r}")
-        array = np.array(values, dtype=float)
-        if shape is None and array.size != 1:
-            self.fail(key, f"must be a single number, got {raw!r}")
-        if shape is not None:
-            if not isinstance(raw, list) and array.size == 1:
-                array = np.full(shape, array[0])
-            if array.shape != (shape,):
-                self.fail(key, f"needs {shape} values (one per joint), got {array.size}")
-        if not np.all(np.isfinite(array)):
-            self.fail(key, f"must be finite, got {raw!r}")
-        if not allow_negative:
-            if allow_zero and np.any(array < 0):
-                self.fail(key, f"must be non-negative, got {raw!r}")
-            if not allow_zero and np.any(array <= 0):
-                self.fail(key, f"must be positive, got {raw!r}")
-        return array
 
 
 class Robot:
@@ -248,19 +42,8 @@ class Robot:
     def __init__(self, path: Path):
         self.path = Path(path)
         self.folder = self.path.parent
-        try:
-            table = tomllib.loads(self.path.read_text())
-        except tomllib.TOMLDecodeError as err:
-            raise RobotFileError(f"{self.path}: not valid TOML: {err}") from None
-        r = _Reader(self.path, table)
-        _unknown_keys(self.path, "", table, FILE_KEYS[""])
-        for section, known in FILE_KEYS.items():
-            if section and isinstance(table.get(section), dict):
-                _unknown_keys(self.path, section, table[section], known)
-        if "mpc" in table:
-            check_mpc_keys(self.path, table["mpc"])
-        if "tune" in table:
-            check_tune_table(self.path, table["tune"])
+        table = read_robot_file(self.path)
+        r = FileReader(self.path, table)
         self.name = r.get("name", str)
         if not NAME_PATTERN.match(self.name):
             r.fail("name", f"'{self.name}' must match {NAME_PATTERN.pattern} (it names generated C)")
@@ -318,15 +101,11 @@ class Robot:
                                 "payload_mass": np.zeros(1), "payload_com": np.zeros(3)}
         self._set_numeric_models()
         self.shape_variant = False   # True for a copy whose generated code differs from the file's
-        if "mpc" in table:            # every method's MPC settings, checked once, here
-            from .methods import method_names
-            from .mpc_settings import MpcSettings
-            for method in method_names():
-                MpcSettings.from_robot(self, method)
+        check_mpc(self)               # every method's MPC settings, checked once, here
 
     # --- loading ---------------------------------------------------------------------------
 
-    def _urdf_path(self, r: _Reader) -> Path:
+    def _urdf_path(self, r: FileReader) -> Path:
         package = r.get("urdf.package", str, default=None, required=False)
         rel = r.get("urdf.path", str)
         base = example_robot_data_dir() if package == "example-robot-data" else self.folder
@@ -338,7 +117,7 @@ class Robot:
             r.fail("urdf.path", f"names a file that does not exist: {path}")
         return path
 
-    def _reduced_model(self, r: _Reader, locked: dict) -> pin.Model:
+    def _reduced_model(self, r: FileReader, locked: dict) -> pin.Model:
         try:
             full = pin.buildModelFromUrdf(str(self.urdf_path))
         except Exception as err:  # Pinocchio raises plain RuntimeError/ValueError on bad XML
@@ -372,7 +151,6 @@ class Robot:
         for i in range(1, reduced.njoints):
             if reduced.parents[i] != i - 1:
                 r.fail("joints.free", "must form a serial chain (each joint the child of the previous)")
-        from .kinematic_tree import RigidBodyTree, UnsupportedModelError
         try:
             RigidBodyTree.from_pinocchio(reduced)
         except UnsupportedModelError as err:

@@ -12,6 +12,7 @@ generated code, a mismatch lists the fields that differ.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import importlib.metadata
 import json
@@ -19,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .mpc_settings import mpc_tables, mpc_weights
+from .paths import CODEGEN_DIR, MANIFEST, TEMPLATES_DIR
+from .solvers import BACKENDS
 from .solvers.daqp import DAQP_VERSION
 
-CODEGEN_DIR = Path(__file__).resolve().parent
-TEMPLATES_DIR = CODEGEN_DIR / "templates"
 # Templates of programs beside the library (example, fuzz driver, benchmark): a change to them
 # does not change the controller.
 PROGRAM_TEMPLATES = ("example_main.c.j2", "fuzz_main.c.j2", "bench_main.c.j2")
@@ -34,6 +36,14 @@ def _digest(data) -> str:
 
 def _code_without_comments(path: Path) -> str:
     """A Python file's syntax tree without docstrings: what it does, not what it says."""
+    stat = path.stat()
+    return _parsed_without_comments(path, stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=None)
+def _parsed_without_comments(path: Path, mtime_ns: int, size: int) -> str:
+    """``_code_without_comments`` once per version of the file (parsing codegen takes 0.6 s, and
+    every folder checked or generated needs it)."""
     tree = ast.parse(path.read_text())
     for node in ast.walk(tree):
         body = getattr(node, "body", None)
@@ -71,8 +81,6 @@ def _bodies(robot) -> str:
 
 def code_shape(robot, methods) -> dict:
     """The fields that decide the generated code of these methods on this robot."""
-    from .robot import mpc_tables, mpc_weights
-    from .solvers import BACKENDS
     act = robot.actuation
     method_fields = {}
     for method in methods if "mpc" in robot.table else ():   # problems made by hand need none
@@ -104,7 +112,6 @@ def code_shape(robot, methods) -> dict:
 def sources_digest(folder: Path) -> str:
     """The digest of a generated folder's own files (everything but build/ and the manifest): the
     emitted C as it was written, so a folder altered since is told apart."""
-    from .paths import MANIFEST
     folder = Path(folder)
     h = hashlib.sha256()
     for path in sorted(folder.rglob("*")):

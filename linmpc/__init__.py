@@ -3,7 +3,8 @@
 Subpackages: ``linmpc.codegen`` (symbolic models and, from them, C) and ``linmpc.runtime``
 (robots, simulation, controllers, studies, the ``linmpc`` command).
 """
-from linmpc.codegen.robot import Robot, RobotFileError, available_robots, load_robot
+from linmpc.codegen.robot import Robot, load_robot
+from linmpc.codegen.robot_file import RobotFileError, available_robots
 from linmpc.runtime.plant import Plant
 
 __version__ = "0.1.0"

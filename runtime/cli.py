@@ -10,7 +10,8 @@ import click
 import numpy as np
 
 from .cli_types import FINITE, POSITIVE, ROBOT, progress
-from linmpc.codegen.robot import available_robots, load_robot
+from linmpc.codegen.robot import load_robot
+from linmpc.codegen.robot_file import available_robots
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

@@ -22,7 +22,8 @@ from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError, ParameterVector
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest, sources_digest
 
-from linmpc.codegen.robot import ROBOTS_DIR, mpc_weights
+from linmpc.codegen.mpc_settings import mpc_weights
+from linmpc.codegen.robot_file import ROBOTS_DIR
 
 _int = ctypes.c_int
 _casadi_int = ctypes.c_longlong      # CasADi's default casadi_int

@@ -26,7 +26,7 @@ from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.controller import Controller, checked_step_arguments
 from linmpc.runtime.longrun import run_longrun
-from linmpc.codegen.robot import REPO_ROOT, RobotFileError
+from linmpc.codegen.robot_file import REPO_ROOT, RobotFileError
 
 from codegen_problems import coupled_problem, per_joint_problem
 from conftest import robot

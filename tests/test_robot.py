@@ -9,7 +9,7 @@ import pytest
 import linmpc
 from linmpc.runtime.controller import Controller
 from linmpc.runtime.plant import Plant
-from linmpc.codegen.robot import ROBOTS_DIR, RobotFileError
+from linmpc.codegen.robot_file import ROBOTS_DIR, RobotFileError
 
 from conftest import random_states, robot
 
@@ -192,7 +192,16 @@ def test_joint_not_in_urdf(tmp_path):
     ("[start]", "[start]\nqq = 1", r"\[start\] has no key 'qq' \(did you mean 'q'\?\)"),
     ("horizon = 20", "horizon = 20\npython_formulation = 'dense'",
      r"\[mpc\] python_formulation must be one of condensed, sparse, got 'dense'"),
-    # [tune]: linmpc tune's weight ranges
+])
+def test_bad_parameter_file(tmp_path, old, new, message):
+    path = _copy_robot(tmp_path)
+    _edit(path, old, new)
+    with pytest.raises(ValueError, match=message):    # RobotFileError; a solver table's SolverError
+        Controller(linmpc.load_robot(path), "ts", backend="python")
+
+
+# [tune] (linmpc tune's weight ranges) is the tuning study's: the robot loads, the study refuses it.
+@pytest.mark.parametrize("old,new,message", [
     ("[start]", "[tune.weights]\ntrackng = [1.0, 2.0]\n[start]",
      r"\[tune.weights\] has no key 'trackng' \(did you mean 'tracking'\?\)"),
     ("[start]", "[tune.ct_.weights]\ntracking = [1.0, 2.0]\n[start]",
@@ -205,11 +214,13 @@ def test_joint_not_in_urdf(tmp_path):
     ("[start]", "[tune.weights]\nvelocity = [0.0, 5.0]\n[start]", r"velocity must be a range"),
     ("[start]", "[tune]\nweights = 3\n[start]", r"\[tune\] 'weights' must be a table \(\[tune.weights\]\)"),
 ])
-def test_bad_parameter_file(tmp_path, old, new, message):
+def test_bad_tune_table_is_refused_by_the_tuning_study(tmp_path, old, new, message):
+    from linmpc.runtime.studies.tune import tune_ranges
     path = _copy_robot(tmp_path)
     _edit(path, old, new)
-    with pytest.raises(ValueError, match=message):    # RobotFileError; a solver table's SolverError
-        Controller(linmpc.load_robot(path), "ts", backend="python")
+    rob = linmpc.load_robot(path)
+    with pytest.raises(RobotFileError, match=message):
+        tune_ranges(rob, "ts")
 
 
 def test_start_outside_limits(tmp_path):
@@ -256,3 +267,32 @@ def test_a_plant_with_the_real_limits_clamps_the_torque_and_adds_the_urdf_dampin
     qdd = np.linalg.solve(rob.mass_matrix(x[3:6]), tau - rob.coriolis_matrix(x[3:6], x[:3]) @ x[:3])
     np.testing.assert_allclose(limited.dynamics(x, far)[:3], qdd, rtol=1e-9)
     assert not np.allclose(Plant(rob).dynamics(x, far)[:3], qdd)
+
+
+def test_the_code_shape_covers_what_shapes_the_c_and_nothing_else(tmp_path, monkeypatch):
+    """A [tune] range, a weight's value or a plot style leave the shape digest as it is (the
+    folder stays valid); a weight's zero pattern (a structurally zero QP entry) or a template
+    changes it (the folder is refused)."""
+    from linmpc.codegen import shape
+    from linmpc.codegen.methods import methods_for
+    from linmpc.runtime.studies import style
+
+    def digest(path):
+        rob = linmpc.load_robot(path)
+        return shape.shape_digest(shape.code_shape(rob, methods_for(rob)))
+
+    path = _copy_robot(tmp_path)
+    original = digest(path)
+    _edit(path, "[start]", "[tune.weights]\nvelocity = [0.1, 30.0]\n[start]")
+    _edit(path, "velocity = 1.5", "velocity = 2.5")
+    monkeypatch.setitem(style.PLOT_STYLES, "ts", ("tab:pink", ":"))
+    assert digest(path) == original
+    _edit(path, "velocity = 2.5", "velocity = 0.0")
+    assert digest(path) != original
+
+    templates = tmp_path / "templates"
+    shutil.copytree(shape.TEMPLATES_DIR, templates)
+    monkeypatch.setattr(shape, "TEMPLATES_DIR", templates)
+    before = shape.generator_digest()
+    (templates / "linmpc.h.j2").write_text((templates / "linmpc.h.j2").read_text() + "\n")
+    assert shape.generator_digest() != before

@@ -16,7 +16,8 @@ else:  # pragma: no cover
 
 import linmpc
 from linmpc.codegen.methods import method_names
-from linmpc.codegen.robot import ROBOTS_DIR, mpc_weights
+from linmpc.codegen.mpc_settings import mpc_weights
+from linmpc.codegen.robot_file import ROBOTS_DIR
 from linmpc.codegen.shape import code_shape, shape_digest
 from linmpc.runtime.cli import cli
 from linmpc.runtime.parallel import Executor

@@ -56,8 +56,6 @@ class Linearization(ABC):
     description: str = ""
     # What the rest of linmpc reads of a method (nothing downstream switches on its name):
     label: str = ""                       # in tables and legends ("TS"); its controller "TS-MPC"
-    color: str = "tab:gray"               # matplotlib colour, the same in every figure
-    linestyle: str = "-"                  # on top of the colour, for grey print
     default_formulation: str = "condensed"
     timing_name: str = "state_space"      # the benchmark's name for its continuous model's Function
     hold_name: str = "zoh"                # ... and for its hold's (timed_hold), <timing_name>_<hold_name>

@@ -21,14 +21,15 @@ import numpy as np
 
 from ..kinematic_tree import RigidBodyTree
 from ..rigid_body import point_position
-from ..robot import RobotFileError, mpc_tables
+from ..mpc_settings import mpc_tables
+from ..robot_file import RobotFileError
 from .fixed_state import FixedState
 
 
 class CartesianPosition(FixedState):
     name = "cartesian"
     description = "fixed state, the cost on the end effector's position only (the paper's ref. [2])"
-    label, color, linestyle = "Cartesian", "tab:red", (0, (3, 1, 1, 1))
+    label = "Cartesian"
     opt_in = True
     prediction_model_of = "fs"
 

@@ -22,7 +22,7 @@ class CouplingTorque(Linearization):
     name = "ct"
     coupled = False
     description = "coupling torque: per-joint models, other links' torque a constant disturbance"
-    label, color, linestyle = "CT", "tab:green", "-."
+    label = "CT"
 
     def joint_indices(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """The state and input indices of joint i (Eq. 24-25, 31-32)."""

@@ -33,7 +33,7 @@ from .coupling_torque import CouplingTorque
 class CouplingTorqueJointHold(CouplingTorque):
     name = "ctj"
     description = "coupling torque, each joint's own continuous model discretized alone"
-    label, color, linestyle = "CT-J", "tab:olive", ":"
+    label = "CT-J"
     opt_in = True
     hold_name = "joint_zoh"
 

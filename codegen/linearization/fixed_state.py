@@ -14,7 +14,7 @@ class FixedState(Linearization):
     name = "fs"
     coupled = True
     description = "fixed state: A(x0), B(x0) of the state-space form held over the horizon"
-    label, color, linestyle = "FS", "tab:orange", "--"
+    label = "FS"
 
     def build_blocks(self, model, x0, u0):
         a, b, w = model.state_space(x0)

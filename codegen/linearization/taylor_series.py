@@ -45,7 +45,7 @@ class TaylorSeries(Linearization):
     name = "ts"
     coupled = True
     description = "Taylor series about the current state and input, affine term kept"
-    label, color, linestyle = "TS", "tab:blue", "-"
+    label = "TS"
     timing_name = "jacobians"
 
     def __init__(self, robot, squarings: int | None = None, jacobian: str = "exact"):

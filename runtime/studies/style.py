@@ -1,6 +1,8 @@
-"""How every figure and table names and draws a method: what its Linearization class says
-(label, colour, line style), or a run-time baseline's class (runtime/nmpc.py ``BASELINES``),
-read through these mappings by method name."""
+"""How every figure and table names and draws a method: its label from its Linearization class
+(or a run-time baseline's class, runtime/nmpc.py ``BASELINES``), its colour and line style from
+``PLOT_STYLES`` here (a method it does not name: its class's own ``color`` and ``linestyle``, else
+grey), read through these mappings by method name. Plot styles live here, not in codegen, so that
+restyling a figure leaves every generated library valid."""
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -31,8 +33,17 @@ class _ByMethod(Mapping):
         return len(method_names()) + len(BASELINES)
 
 
-METHOD_COLORS = _ByMethod(lambda cls: cls.color)           # the same in every figure
-METHOD_LINESTYLES = _ByMethod(lambda cls: cls.linestyle)
+# method -> (matplotlib colour, line style on top of it for grey print), the same in every figure
+PLOT_STYLES = {"ts": ("tab:blue", "-"), "fs": ("tab:orange", "--"), "ct": ("tab:green", "-."),
+               "ctj": ("tab:olive", ":"), "cartesian": ("tab:red", (0, (3, 1, 1, 1)))}
+
+
+def _plot_style(cls) -> tuple:
+    return PLOT_STYLES.get(cls.name) or (getattr(cls, "color", "tab:gray"), getattr(cls, "linestyle", "-"))
+
+
+METHOD_COLORS = _ByMethod(lambda cls: _plot_style(cls)[0])
+METHOD_LINESTYLES = _ByMethod(lambda cls: _plot_style(cls)[1])
 METHOD_NAMES = _ByMethod(lambda cls: cls.label)             # the linearization (accuracy)
 # the controller (closed loop); a baseline that is no linearization names itself
 METHOD_LABELS = _ByMethod(lambda cls: getattr(cls, "controller_label", f"{cls.label}-MPC"))

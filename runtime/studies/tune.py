@@ -42,7 +42,9 @@ import click
 import numpy as np
 
 from linmpc.codegen.methods import method_names
-from linmpc.codegen.robot import WEIGHT_NAMES, Robot, mpc_weights, tune_ranges
+from linmpc.codegen.mpc_settings import WEIGHT_NAMES, mpc_weights
+from linmpc.codegen.robot import Robot
+from linmpc.codegen.robot_file import RobotFileError, unknown_keys
 
 from ..cli_types import POSITIVE, ROBOT, progress
 from ..parallel import Executor, executor_options, require_tune_extra
@@ -64,6 +66,42 @@ TABLE_I_MISSING = 10.0
 NEAR_BEST_FRACTION = 0.10
 PERTURBATION = 0.20
 SIGNIFICANT_DIGITS = 6
+
+
+
+def check_tune_table(path: Path, tune: dict) -> None:
+    """[tune] (``linmpc tune``'s search ranges): a weights table and one per method, each weight a
+    log-uniform range [low, high] with 0 < low <= high (low = high: that weight is held there).
+    Nothing in it enters the generated code."""
+    if not isinstance(tune, dict):
+        raise RobotFileError(f"{path}: 'tune' must be a table ([tune]), not {type(tune).__name__}")
+    methods = method_names()
+    unknown_keys(path, "tune", tune, ["weights", *methods])
+    for section, table in [("tune", tune), *((f"tune.{m}", tune[m]) for m in methods if m in tune)]:
+        if section != "tune":
+            if not isinstance(table, dict):
+                raise RobotFileError(f"{path}: [tune] '{section[5:]}' must be a table ([{section}])")
+            unknown_keys(path, section, table, ["weights"])
+        weights = table.get("weights", {})
+        if not isinstance(weights, dict):
+            raise RobotFileError(f"{path}: [{section}] 'weights' must be a table ([{section}.weights])")
+        unknown_keys(path, f"{section}.weights", weights, WEIGHT_NAMES)
+        for name, bounds in weights.items():
+            numbers = bounds if isinstance(bounds, list) else []
+            if not (len(numbers) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                               and math.isfinite(v) for v in numbers)
+                    and 0 < numbers[0] <= numbers[1]):
+                raise RobotFileError(f"{path}: [{section}.weights] {name} must be a range [low, high] "
+                                     f"with 0 < low <= high, got {bounds!r}")
+
+
+def tune_ranges(robot, method: str) -> dict[str, tuple[float, float]]:
+    """The method's weight ranges the file's [tune] states (``[tune.<method>.weights]`` over
+    ``[tune.weights]``, key by key); weights it does not name are absent."""
+    tune = robot.table.get("tune", {})
+    check_tune_table(robot.path, tune)
+    ranges = {**tune.get("weights", {}), **tune.get(method, {}).get("weights", {})}
+    return {name: (float(low), float(high)) for name, (low, high) in ranges.items()}
 
 
 @dataclass(frozen=True)
