@@ -69,8 +69,10 @@ def generate_robot(robot, out_dir: Path | None = None, problems=None, timing: bo
 
 @click.command("generate")
 @click.argument("robot", type=ROBOT)
-@click.option("--generated-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Folder to write the generated <robot>/ folder into  [default: "
+@click.option("--generated-dir", "--out", "generated_dir",
+              type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder to write the generated <robot>/ folder into (--out: its former name, "
+                   "kept)  [default: "
                    "$LINMPC_GENERATED_DIR, else generated/ in a checkout, else "
                    "~/.cache/linmpc/generated]")
 @click.option("--timing", is_flag=True,

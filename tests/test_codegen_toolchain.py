@@ -370,6 +370,13 @@ def test_generate_command(tmp_path, monkeypatch):
     assert result.exit_code == 0, result.output
     assert f"baxter: coupled in {tmp_path / 'baxter'}" in result.stdout
     assert check_manifest(robot("baxter"), tmp_path / "baxter")["methods"].keys() == {"coupled"}
+    # --out, the option's former name, names the same folder: found up to date, not rebuilt
+    library_file = built_files(tmp_path / "baxter", "baxter")[0]
+    built = library_file.stat().st_mtime_ns
+    again = CliRunner().invoke(cli, ["generate", "baxter", "--out", str(tmp_path)])
+    assert again.exit_code == 0, again.output
+    assert f"baxter: coupled in {tmp_path / 'baxter'}" in again.stdout
+    assert library_file.stat().st_mtime_ns == built
 
 
 
