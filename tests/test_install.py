@@ -74,6 +74,9 @@ int main(void)
     if (linmpc_baxter_ct_set_params(c, p) != LINMPC_INVALID_ARGUMENT) return 17;
     p[LINMPC_BAXTER_P_MASS_SCALE] = 1.2;   /* the model a little heavier than the arm */
     if (linmpc_baxter_ct_set_params(c, p) != LINMPC_OK) return 18;
+    /* a simulation, not a real-time loop: no time budget (a loaded machine can stall a step past
+     * 0.8 dt of wall time, which a real driver would rightly see as LINMPC_TIME_LIMIT) */
+    if (linmpc_baxter_ct_set_max_step_s(c, INFINITY) != LINMPC_OK) return 19;
     for (int k = 0; k < 600; ++k) {
         int status = linmpc_baxter_ct_step(c, x, goal, u, &info);
         if (status != LINMPC_OK) {
