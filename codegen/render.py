@@ -135,7 +135,7 @@ def solver_builds(specs: list[dict]) -> list[dict]:
                    tuple(solver["defines"]))
             groups.setdefault(key, []).append(s)
     per_solver = Counter(key[0] for key in groups)
-    return [{"build": f"{name}_solver" if per_solver[name] == 1 else f"{name}_solver_{methods[0]['method']}",
+    return [{"build": f"{name}_solver" + ("" if per_solver[name] == 1 else f"_{methods[0]['method']}"),
              "name": name, "sources": list(sources), "include_dirs": list(include_dirs),
              "defines": list(defines), "methods": [s["method"] for s in methods]}
             for (name, sources, include_dirs, defines), methods in groups.items()]
@@ -155,7 +155,8 @@ def render_library(robot, specs: list[dict], functions: list[str], kernels: list
         "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
         "solvers": specs, "solver_builds": builds,
-        "solver_build_of": {m: b["build"] for b in builds for m in b["methods"]}, "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
+        "solver_build_of": {m: b["build"] for b in builds for m in b["methods"]},
+        "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
         "shared_libraries": [{"path": path, "name": Path(path).name} for path in shared],
         "shared_library_dirs": sorted({Path(path).parent.as_posix() for path in shared}),

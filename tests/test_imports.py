@@ -1,29 +1,21 @@
 """linmpc's modules import one way: no import cycle, counting imports inside functions too (a
 function-level import that closes a cycle only hides it until the function runs)."""
 import ast
+import importlib
+import importlib.util
+import pkgutil
 from pathlib import Path
-
-import linmpc
-
-PACKAGE = "linmpc"
 
 
 def modules() -> dict[str, Path]:
-    """Every module of the linmpc package, by dotted name (subpackages may live outside its folder,
-    as codegen/ and runtime/ do in a checkout)."""
+    """Every module of the linmpc package, by dotted name, with its file (codegen/ and runtime/
+    live outside linmpc/'s folder in a checkout, so each package is walked from its own path)."""
     found = {}
-
-    def walk(name: str, folders):
-        for folder in map(Path, folders):
-            for path in sorted(folder.glob("*.py")):
-                found[name if path.stem == "__init__" else f"{name}.{path.stem}"] = path
-            for sub in sorted(p for p in folder.iterdir() if (p / "__init__.py").is_file()):
-                walk(f"{name}.{sub.name}", [sub])
-
-    walk(PACKAGE, linmpc.__path__)
-    for sub in ("codegen", "runtime"):
-        package = __import__(f"{PACKAGE}.{sub}", fromlist=["_"])
-        walk(f"{PACKAGE}.{sub}", package.__path__)
+    for package in ("linmpc", "linmpc.codegen", "linmpc.runtime"):
+        path = importlib.import_module(package).__path__
+        names = [package] + [m.name for m in pkgutil.walk_packages(path, f"{package}.")]
+        for name in names:
+            found[name] = Path(importlib.util.find_spec(name).origin)
     return found
 
 
@@ -36,12 +28,8 @@ def imported(name: str, path: Path, known: set[str]) -> set[str]:
         if isinstance(node, ast.Import):
             out.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[:len(base) - node.level + 1]
-                source = ".".join(base + ([node.module] if node.module else []))
-            else:
-                source = node.module or ""
+            source = importlib.util.resolve_name("." * node.level + (node.module or ""), package) \
+                if node.level else node.module
             subs = {f"{source}.{alias.name}" for alias in node.names} & known
             out.update(subs if subs else {source})
     # a module's own package's __init__ is imported before it: not an edge of a cycle

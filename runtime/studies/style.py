@@ -39,7 +39,8 @@ PLOT_STYLES = {"ts": ("tab:blue", "-"), "fs": ("tab:orange", "--"), "ct": ("tab:
 
 
 def _plot_style(cls) -> tuple:
-    return PLOT_STYLES.get(cls.name) or (getattr(cls, "color", "tab:gray"), getattr(cls, "linestyle", "-"))
+    return PLOT_STYLES.get(cls.name) or (getattr(cls, "color", "tab:gray"),
+                                         getattr(cls, "linestyle", "-"))
 
 
 METHOD_COLORS = _ByMethod(lambda cls: _plot_style(cls)[0])

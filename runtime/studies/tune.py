@@ -68,7 +68,6 @@ PERTURBATION = 0.20
 SIGNIFICANT_DIGITS = 6
 
 
-
 def check_tune_table(path: Path, tune: dict) -> None:
     """[tune] (``linmpc tune``'s search ranges): a weights table and one per method, each weight a
     log-uniform range [low, high] with 0 < low <= high (low = high: that weight is held there).
