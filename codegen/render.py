@@ -125,7 +125,7 @@ def shared_libraries(specs: list[dict]) -> list[str]:
 def solver_builds(specs: list[dict]) -> list[dict]:
     """The solvers' sources as compiled: one build per (solver, sources, include dirs, defines),
     so methods whose solver compiles the same files the same way share one compile of them (DAQP
-    for baxter's three methods: 31 -> 10 CPU-s), linked into each method's object. Each build:
+    for the 3-DoF Baxter's three methods: 31 -> 10 CPU-s), linked into each method's object. Each build:
     its ``build`` name, those four, and the ``methods`` that link it."""
     groups: dict[tuple, list[dict]] = {}
     for s in specs:

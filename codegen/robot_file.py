@@ -1,7 +1,8 @@
 """The robot file's schema, the bottom of the pipeline: where robot folders are, reading a
 robot.toml and checking its top-level keys, typed access to its entries. No model here: each
 later stage checks the tables it reads ([parameters]: the actuation model, [mpc]:
-codegen/mpc_settings.py, a solver's table: its backend, [tune]: the tuning study).
+codegen/mpc_settings.py, a solver's table: its backend, [tune]: the tuning study, [studies]:
+runtime/studies/study_settings.py).
 """
 from __future__ import annotations
 
@@ -61,9 +62,9 @@ def example_robot_data_dir() -> Path:
 
 # The keys a robot file may hold, by table ("": the top level); a table's own keys are checked
 # where it is read ([parameters]: by the actuation model; [mpc]: by codegen/mpc_settings.py; [tune]: by
-# the tuning study).
+# the tuning study; [studies]: by the studies).
 FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters", "start", "mpc",
-                 "tune"),
+                 "tune", "studies"),
              "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
 
 def unknown_keys(path: Path, section: str, table: dict, known) -> None:

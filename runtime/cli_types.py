@@ -54,7 +54,7 @@ def parse_methods(text: str, allowed, offered: str = "choose from") -> list[str]
 
 def progress(line: str) -> None:
     """Progress, logs and "wrote FILE" go to stderr: stdout carries only results (tables), so
-    `linmpc steps baxter > table.md` keeps the table alone."""
+    `linmpc steps ROBOT > table.md` keeps the table alone."""
     click.echo(line, err=True)
 
 

@@ -1,16 +1,18 @@
 """`make demo`: the paper's study, written to a results folder as a Markdown report, PNGs and JSON.
 
-Sections: model accuracy (Sec. V, Fig. 3) on the three paper robots, Baxter step tests (Sec. VI,
-Table I, Fig. 4), the nonlinear MPC baseline beside them, robustness (Sec. VII, Fig. 5),
-Nightcrawler (Sec. VIII-B, Fig. 8), the 7-DoF Baxter (Sec. VIII-A) and its pose-to-pose moves
-(Figs. 6-7), the payload pick-up, the compute time and a short tuning study (the paper's claim
-that CT is easier to tune; `make tune` runs the full one). Every comparison with the paper in the
-report is computed from the
-measured data against the paper's published numbers (PAPER_TABLE_I) and statements.
+One function per section of the report, in SECTIONS' order: model accuracy (Sec. V, Fig. 3), the
+step tests of each robot (Table I, Fig. 4 and its effort-bounded and real-limits variants;
+Nightcrawler's Fig. 8; the 7-DoF arm), the nonlinear MPC baseline, robustness (Sec. VII, Fig. 5),
+pose to pose (Figs. 6-7), the payload pick-up, a short tuning study (the paper's claim that CT is
+easier to tune; `make tune` runs the full one) and the compute time. Which robots a section takes
+is their robot files' word ([studies] default); what the paper published that a section compares
+with (Table I, its statements) is in the files too ([studies.steps]). Every number in the
+report's prose is read from the robot or the run.
 """
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -26,15 +28,13 @@ from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
 from .studies.steps import (METRIC_HEADERS, metrics_table, plot_planned_pressures, plot_responses,
-                            PAPER_TABLE_I, run_steps, spring_torque, step_tests, steps_result,
-                            timing_table, with_input_bounds)
+                            run_steps, spring_torque, step_tests, steps_result, timing_table,
+                            with_input_bounds)
+from .studies.study_settings import STUDIES, robots_for, step_settings
 from .studies.style import METHOD_LABELS
 
-ACCURACY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
-PAYLOAD_ROBOTS = ("baxter7", "nightcrawler")
 # The demo's tuning study: a short budget (`make tune` runs 100 trials), in two local processes,
 # that keeps `make demo` within 10 minutes on 2 cores.
-TUNE_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 TUNE_TRIALS = 6
 TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
@@ -42,33 +42,72 @@ METHODS = ("ts", "fs", "ct")
 # The nonlinear MPC baseline's run, s: Fig. 4's step settles in under 0.2 s, and each of its
 # steps costs about 0.5 s of IPOPT (so 150 steps, not Table I's four tests of 300)
 NMPC_DURATION_S = 0.5
-# The robots whose generated C library is built up front when it does not fit (timed in the report);
-# a controller generates any other folder it needs itself.
-GENERATED_ROBOTS = ("baxter", "baxter7", "nightcrawler")
+
+
+@dataclass
+class DemoRun:
+    """One demo's settings and what its sections share: the step results (the compute-time
+    table and the robots compared with each other read them)."""
+    out: Path
+    progress: Callable[[str], None]
+    robots: dict[str, tuple[str, ...]]      # study -> the robots it runs on
+    tests: int | None                       # the first `tests` step tests per robot (None: all)
+    duration: float | None                  # s per step test (None: the robot file's)
+    inertia_scales: tuple
+    tune_trials: int
+    tune_sensitivity_samples: int
+    tune_jobs: int
+    nmpc_duration: float | None
+    poses_duration: float | None
+    started: float = field(default_factory=time.perf_counter)
+    step_results: dict[str, dict] = field(default_factory=dict)     # label -> steps_result
+
+    def stamp(self, message: str) -> None:
+        self.progress(f"[demo {time.perf_counter() - self.started:5.0f} s] {message}")
 
 
 def _mean(values) -> float:
     return float(np.mean(np.asarray(values, dtype=float)))
 
 
-def _table_i_comparison(result: dict) -> list[str]:
-    lines = ["| method | metric | paper (links 1-3) | measured (links 1-3) |", "|---|---|---|---|"]
-    for method, paper in PAPER_TABLE_I.items():
-        if method not in result["methods"]:
-            continue
+def _values(array, unit: str) -> str:
+    """A per-joint quantity in prose: one value if every joint has it, else the list."""
+    distinct = np.unique(np.asarray(array, dtype=float))
+    return (f"{distinct[0]:g} {unit}" if distinct.size == 1
+            else ", ".join(f"{v:g}" for v in np.asarray(array, dtype=float)) + f" {unit}")
+
+
+def _links(robot) -> str:
+    return f"links 1-{robot.n_joints}"
+
+
+def _table(result: dict, robot) -> str:
+    return metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()], robot.joint_names)
+
+
+def _reached(result: dict) -> str:
+    return ", ".join(f"{METHOD_LABELS[m]} {sum(s['reached'])}/{len(s['reached'])}"
+                     for m, s in result["methods"].items())
+
+
+def _table_i_comparison(result: dict, paper: dict, robot) -> list[str]:
+    """The measured step metrics against the paper's Table I (the robot file's) and its verdicts."""
+    links = _links(robot)
+    lines = [f"| method | metric | paper ({links}) | measured ({links}) |", "|---|---|---|---|"]
+    methods = [m for m in paper if m in result["methods"]]
+    for method in methods:
         ours = result["methods"][method]
-        for metric, values in paper.items():
+        for metric, values in paper[method].items():
             fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
             measured = ", ".join("—" if not np.isfinite(v) else fmt.format(v) for v in ours[metric])
             lines.append(f"| {METHOD_LABELS[method]} | {METRIC_HEADERS[metric]} | {', '.join(f'{v:g}' for v in values)} "
                          f"| {measured} |")
-    methods = [m for m in PAPER_TABLE_I if m in result["methods"]]
     ours_os = {m: _mean(result["methods"][m]["overshoot_pct"]) for m in methods}
-    paper_os = {m: _mean(PAPER_TABLE_I[m]["overshoot_pct"]) for m in methods}
+    paper_os = {m: _mean(paper[m]["overshoot_pct"]) for m in methods}
     ours_rise = {m: _mean(result["methods"][m]["rise_s"]) for m in methods}
     most, paper_most = max(ours_os, key=ours_os.get), max(paper_os, key=paper_os.get)
     fastest = min(ours_rise, key=ours_rise.get)
-    paper_rise = ", ".join(f"{METHOD_LABELS[m]} {_mean(PAPER_TABLE_I[m]['rise_s']):.3f} s" for m in methods)
+    paper_rise = ", ".join(f"{METHOD_LABELS[m]} {_mean(paper[m]['rise_s']):.3f} s" for m in methods)
     lines += ["", f"- Largest mean overshoot: {METHOD_LABELS[most]} ({ours_os[most]:.1f} %); in the paper "
               f"{METHOD_LABELS[paper_most]} ({paper_os[paper_most]:.1f} %)"
               + (" — agrees." if most == paper_most else " — **disagrees**."),
@@ -78,12 +117,60 @@ def _table_i_comparison(result: dict) -> list[str]:
     lines.append("- Overshoot, measured vs paper (mean over links): "
                  + "; ".join(f"{METHOD_LABELS[m]} {ours_os[m]:.1f} % vs {paper_os[m]:.1f} %" for m in methods)
                  + f". The largest gap is {METHOD_LABELS[max(gap, key=gap.get)]}'s.")
-    ts, fs = result["methods"].get("ts"), result["methods"].get("fs")
-    if ts and fs:
+    if {"ts", "fs"} <= set(methods):
+        ts, fs = result["methods"]["ts"], result["methods"]["fs"]
         diff = max(float(np.max(np.abs(np.asarray(ts[k]) - np.asarray(fs[k])) / np.maximum(1e-9, np.abs(ts[k]))))
                    for k in ("rise_s", "settle_s"))
         lines.append(f"- TS and FS differ by at most {100 * diff:.0f} % in rise and settling time here; "
-                     "the paper's FS overshot far more than its TS (62 % vs 0.6 % on link 1).")
+                     f"the paper's FS overshot far more than its TS ({paper['fs']['overshoot_pct'][0]:g} % "
+                     f"vs {paper['ts']['overshoot_pct'][0]:g} % on link 1).")
+    return lines
+
+
+def _claim_findings(result: dict, claims: dict) -> list[str]:
+    """The paper's statements about a method on this robot (the file's [studies.steps.claims]),
+    each checked against the run."""
+    lines = []
+    for method, claim in claims.items():
+        s = result["methods"].get(method)
+        if s is None:
+            continue
+        sse = max(float(np.max(e)) for e in s["final_error_deg"])
+        stated, measured, holds = [], [], []
+        if "final_error_deg_at_least" in claim:
+            stated.append(f"kept over {claim['final_error_deg_at_least']:g} deg of steady-state error")
+            measured.append(f"ends within {sse:.2f} deg")
+            holds.append(sse >= claim["final_error_deg_at_least"])
+        if "control_rate_hz_at_most" in claim:
+            stated.append(f"ran at most at {claim['control_rate_hz_at_most']:g} Hz")
+            measured.append(f"runs at {s['control_rate_hz']:.0f} Hz")
+            holds.append(s["control_rate_hz"] <= claim["control_rate_hz_at_most"])
+        lines.append(f"- The paper's {METHOD_LABELS[method]} {' and '.join(stated)}; here it "
+                     f"{' and '.join(measured)}" + (" — agrees." if all(holds) else " — **disagrees**."))
+    return lines
+
+
+def _method_findings(result: dict, other: tuple[str, dict] | None) -> list[str]:
+    """Per method: goals reached, worst final error, overshoot, the rate it sustains; with
+    ``other`` (a robot's name and step result), the step time against that robot's."""
+    lines = []
+    for m, s in result["methods"].items():
+        small = other[1]["methods"].get(m) if other else None
+        ratio = (f", {s['step_time_ms']['median'] / small['step_time_ms']['median']:.1f}x its step on "
+                 f"{other[0]}" if small else "")
+        lines.append(f"- {METHOD_LABELS[m]}: reached {sum(s['reached'])}/{len(s['reached'])} goals (within "
+                     f"{REACHED_DEG:g} deg over the last {WINDOW_S:g} s), "
+                     f"worst final error {max(float(np.max(e)) for e in s['final_error_deg']):.2f} deg, "
+                     f"mean rise {_mean(s['rise_s']):.3f} s, mean overshoot {_mean(s['overshoot_pct']):.1f} %, "
+                     f"{s['control_rate_hz']:.0f} Hz sustained (median step {s['step_time_ms']['median']:.2f} ms"
+                     f"{ratio}; the robot runs at {result['control_rate_robot_hz']:.0f} Hz).")
+    if other and {"ts", "ct"} <= set(result["methods"]):
+        ts, ct = (result["methods"][m]["step_time_ms"]["median"] for m in ("ts", "ct"))
+        backends = {result["methods"][m]["backend"] for m in ("ts", "ct")}
+        lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's here ({' and '.join(sorted(backends))} "
+                     f"backend), with {len(result['joint_names'])} joints against {other[0]}'s "
+                     f"{len(other[1]['joint_names'])}. The paper ran only CT on the 7-DoF arm because "
+                     "TS and FS did not scale.")
     return lines
 
 
@@ -96,8 +183,8 @@ def _robustness_findings(result: dict) -> list[str]:
         unstable = [variants[k]["label"] for k in inertia if not variants[k]["methods"][m]["stable"]]
         lines.append(f"- {METHOD_LABELS[m]} with the mass/inertia sweep: "
                      + (f"unstable with {', '.join(unstable)}." if unstable else "stable at every scale."))
-    ts_unstable = any(not variants[k]["methods"]["ts"]["stable"] for k in inertia) if "ts" in methods else None
-    if ts_unstable is not None:
+    if "ts" in methods:
+        ts_unstable = any(not variants[k]["methods"]["ts"]["stable"] for k in inertia)
         lines.append("- The paper found TS-MPC unstable under the +-100 % perturbation and FS/CT almost "
                      "unaffected: " + ("agrees for TS." if ts_unstable else "**disagrees** — TS stayed stable here."))
     nominal = variants.get("inertia_x1")
@@ -109,45 +196,8 @@ def _robustness_findings(result: dict) -> list[str]:
             rows.append(f"{METHOD_LABELS[m]}: rise {_mean(a['rise_s']):.3f} -> {_mean(b['rise_s']):.3f} s, "
                         f"settle {_mean(a['settle_s']):.3f} -> {_mean(b['settle_s']):.3f} s, "
                         f"overshoot {_mean(a['overshoot_pct']):.1f} -> {_mean(b['overshoot_pct']):.1f} %")
-        lines.append("- Kd x3 vs nominal (means over links): " + "; ".join(rows) + ". The paper: overshoot "
-                     "and settling got worse for every method, rise time barely changed, TS did best.")
-    return lines
-
-
-def _nightcrawler_findings(result: dict) -> list[str]:
-    lines = []
-    for m, s in result["methods"].items():
-        lines.append(f"- {METHOD_LABELS[m]}: reached {sum(s['reached'])}/{len(s['reached'])} goals (within "
-                     f"{REACHED_DEG:g} deg over the last {WINDOW_S:g} s), "
-                     f"worst final error {max(float(np.max(e)) for e in s['final_error_deg']):.2f} deg, "
-                     f"mean overshoot {_mean(s['overshoot_pct']):.1f} %, "
-                     f"{s['control_rate_hz']:.0f} Hz sustained (median step {s['step_time_ms']['median']:.2f} ms; "
-                     f"the robot runs at {result['control_rate_robot_hz']:.0f} Hz).")
-    if "fs" in result["methods"]:
-        fs = result["methods"]["fs"]
-        sse = max(float(np.max(e)) for e in fs["final_error_deg"])
-        lines.append(f"- The paper's FS-MPC kept over 30 deg of steady-state error and ran at most at 20 Hz; "
-                     f"here FS ends within {sse:.2f} deg at {fs['control_rate_hz']:.0f} Hz"
-                     + (" — **disagrees** (our model is a stand-in for the real robot, "
-                        "with no unmodelled nonlinearities)." if sse < 30 else " — agrees."))
-    return lines
-
-
-def _seven_dof_findings(result: dict, three_dof: dict) -> list[str]:
-    lines = []
-    for m, s in result["methods"].items():
-        small = three_dof["methods"].get(m)
-        ratio = (f", {s['step_time_ms']['median'] / small['step_time_ms']['median']:.1f}x its 3-DoF step"
-                 if small else "")
-        lines.append(f"- {METHOD_LABELS[m]}: median step {s['step_time_ms']['median']:.2f} ms{ratio}; "
-                     f"reached {sum(s['reached'])}/{len(s['reached'])} goals (within {REACHED_DEG:g} deg "
-                     f"over the last {WINDOW_S:g} s); "
-                     f"mean rise {_mean(s['rise_s']):.3f} s, mean overshoot {_mean(s['overshoot_pct']):.1f} %.")
-    if {"ts", "ct"} <= set(result["methods"]):
-        ts, ct = (result["methods"][m]["step_time_ms"]["median"] for m in ("ts", "ct"))
-        backends = {result["methods"][m]["backend"] for m in ("ts", "ct")}
-        lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's at 7 DoF ({' and '.join(sorted(backends))} "
-                     "backend). The paper ran only CT on the 7-DoF arm because TS and FS did not scale.")
+        lines.append(f"- {kd['label']} vs nominal (means over links): " + "; ".join(rows) + ". The paper: "
+                     "overshoot and settling got worse for every method, rise time barely changed, TS did best.")
     return lines
 
 
@@ -159,263 +209,301 @@ def _peak_effort_ratio(robot, runs: dict) -> dict[str, float]:
             for m, method_runs in runs.items()}
 
 
-def step_study(robot, out: Path, name: str, title: str | None = None, progress=None, tests=None,
-               duration=None, inputs: bool = False, real_limits: bool = False) -> tuple[dict, dict]:
-    """Every method on the robot's step tests (the first ``tests`` of them, all if None):
-    ``<name>.json`` and, with a title, ``<name>.png`` (with ``inputs``, the inputs against their
-    bounds beside the angles). Returns (JSON result, runs per method)."""
-    chosen = step_tests(robot)[:tests]
-    runs = run_steps(robot, METHODS, chosen, duration, progress=progress, real_limits=real_limits)
+def step_study(run: DemoRun, robot, name: str, title: str | None = None, inputs: bool = False,
+               real_limits: bool = False) -> tuple[dict, dict]:
+    """Every method on the robot's step tests (the run's first ``tests``): ``<name>.json`` and,
+    with a title, ``<name>.png`` (with ``inputs``, the inputs against their bounds beside the
+    angles). Returns (JSON result, runs per method)."""
+    chosen = step_tests(robot)[:run.tests]
+    runs = run_steps(robot, METHODS, chosen, run.duration, progress=run.progress, real_limits=real_limits)
     result = steps_result(robot, runs, chosen)
     result["plant_real_limits"] = real_limits
-    write_json(out / f"{name}.json", result)
+    write_json(run.out / f"{name}.json", result)
     if title:
-        plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png", title,
-                       inputs=inputs)
+        plot_responses(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{name}.png",
+                       f"{robot.name}: {title}", inputs=inputs)
     return result, runs
 
 
-def _table(result: dict, robot) -> str:
-    return metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()], robot.joint_names)
+def _figure(name: str, alt: str) -> list[str]:
+    return [f"![{alt}]({name}.png)", ""]
 
 
-def nmpc_section(robot, out: Path, progress=None, duration: float = NMPC_DURATION_S) -> list[str]:
-    """The nonlinear MPC baseline beside the linearized MPCs on the robot's first step test,
-    ``duration`` s (the baseline's solves take most of the demo's time otherwise):
+def generation_section(run: DemoRun) -> list[str]:
+    """Every robot's C library generated and compiled up front where its folder does not fit."""
+    built = []
+    for name in sorted({n for names in run.robots.values() for n in names}):
+        robot = load_robot(name)
+        if folder_fits(robot):
+            run.stamp(f"{name}: the C controllers in {default_folder(robot)} fit, not rebuilt")
+            continue
+        run.stamp(f"generating and compiling the C controllers of {name}")
+        start = time.perf_counter()
+        generate_robot(robot, reuse=True)
+        built.append(f"{name} {time.perf_counter() - start:.0f} s")
+    return ["# linmpc: reproduction of Terry, Rupert, Killpack 2017", "",
+            "Generated by `make demo` (`linmpc demo --out results`). Every closed loop runs the "
+            "generated C controllers of `generated/<robot>/`"
+            + (f" (generated and compiled this run: {', '.join(built)})" if built else "")
+            + "; the robustness sweep's perturbed models run the same library with their masses, "
+            "inertias and Kd as run-time parameters, an input-bounded variant a library of its "
+            "own (its bounds shape the code). The compute-time table names the backend and "
+            "solver that ran each. All times are wall-clock on the machine that ran this. "
+            "The robots and what the paper published for each are the robot files' "
+            "(`robots/<robot>/robot.toml`, [studies]).", "",
+            "Actuator work (the paper's future work, energy) in the step tables: the integral over "
+            "a test of the sum over joints of |tau qd|, tau the actuation model's joint torque, "
+            "Kp (qdes - q) - Kd qd for the impedance arms; for a pneumatic arm the chambers' torque "
+            "less the joint's stiffness and damping (the paper gives no chamber volume model, so "
+            "this is the mechanical work at the joint, not the pneumatic energy).", ""]
+
+
+def accuracy_section(run: DemoRun) -> list[str]:
+    lines = ["## Model accuracy (Sec. V, Fig. 3)", ""]
+    for name in run.robots["accuracy"]:
+        run.stamp(f"accuracy: {name}")
+        robot = load_robot(name)
+        study = accuracy.run_accuracy_study(robot, progress=run.progress)
+        result = study.to_json()
+        write_json(run.out / f"accuracy_{name}.json", result)
+        accuracy.plot_predictions(study, run.out / f"accuracy_{name}.png")
+        sweep = accuracy.horizon_plot_path(run.out / f"accuracy_{name}.png")
+        accuracy.plot_horizon_sweep(result, sweep)
+        lines += [f"### {name}", "", accuracy.format_table(result), "",
+                  f"![{name} accuracy](accuracy_{name}.png)", "",
+                  f"![{name} error against horizon length]({sweep.name})", ""]
+    return lines
+
+
+def _effort_bounds_lines(run: DemoRun, robot, runs: dict) -> list[str]:
+    run.stamp(f"step tests: {robot.name} with the URDF effort limit")
+    peak = _peak_effort_ratio(robot, runs)
+    name = f"steps_{robot.name}_effort_bounded"
+    result, _ = step_study(run, with_input_bounds(robot, "effort"), name,
+                           "|Kp (qdes - q)| within the URDF effort limit", inputs=True)
+    run.step_results[f"{robot.name}, effort-bounded"] = result
+    return ["### Within the URDF effort limit", "",
+            "Unbounded, the largest spring torque |Kp (qdes - q)| the MPC asks for is "
+            + ", ".join(f"{METHOD_LABELS[m]} {r:.0f}x" for m, r in peak.items())
+            + f" the URDF's effort limit ({_values(robot.effort_limit, 'N*m')}). With qdes bounded so "
+            "Kp (qdes - q) stays within it (`--input-bounds effort`):", "",
+            _table(result, robot), "", *_figure(name, f"{robot.name} effort-bounded")]
+
+
+def _real_limits_lines(run: DemoRun, robot) -> list[str]:
+    run.stamp(f"step tests: {robot.name} against a plant with the arm's real limits")
+    unbounded, _ = step_study(run, robot, f"steps_{robot.name}_real_limits", real_limits=True)
+    bounded, _ = step_study(run, with_input_bounds(robot, "torque"),
+                            f"steps_{robot.name}_real_limits_torque_bounded", real_limits=True)
+    bounds = MpcSettings.from_robot(robot, "ts").input_bounds
+    return ["### Against a plant with the arm's real limits", "",
+            f"The plant clamps the actuator torque at the URDF effort limits ({_values(robot.effort_limit, 'N*m')}) "
+            f"and adds the URDF's joint damping ({_values(robot.pinocchio_model.damping, 'N*m*s/rad')}), "
+            f"which the model has neither of. The MPC as its file sets it (`input_bounds = \"{bounds}\"`; "
+            f"goals reached: {_reached(unbounded)}):", "",
+            _table(unbounded, robot), "",
+            "The MPC with the stage-wise torque bound |Kp (qdes_k - q_k) - Kd qd_k| <= the effort "
+            f"limit (`input_bounds = \"torque\"`; goals reached: {_reached(bounded)}):", "",
+            _table(bounded, robot), ""]
+
+
+def steps_section(run: DemoRun) -> list[str]:
+    """Per robot: its step tests, what the paper published about them, and the variants its
+    file asks for (effort-bounded, real limits)."""
+    lines = []
+    for name in run.robots["steps"]:
+        robot = load_robot(name)
+        settings = step_settings(robot)
+        run.stamp(f"step tests: {name}" + (f" ({settings.paper})" if settings.paper else ""))
+        figure = f"steps_{name}"
+        result, runs = step_study(run, robot, figure, settings.title or "step tests",
+                                  inputs=settings.plot_inputs)
+        run.step_results[name] = result
+        tests = step_tests(robot)[:run.tests]
+        bounds = MpcSettings.from_robot(robot, "ts").input_bounds
+        other = (settings.compare_with, run.step_results[settings.compare_with]) \
+            if settings.compare_with in run.step_results else None
+        lines += [f"## Step tests: {name}" + (f" ({settings.paper})" if settings.paper else ""), "",
+                  f"{robot.description} (`robots/{name}/robot.toml`). Mean over {len(tests)} step "
+                  "tests: " + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})" for t in tests)
+                  + f", {result['duration_s']:g} s each; inputs bounded as `input_bounds = \"{bounds}\"`.",
+                  "", _table(result, robot), ""]
+        if settings.table_i:
+            lines += ["Against the paper's Table I:", "",
+                      *_table_i_comparison(result, settings.table_i, robot), ""]
+        lines += [*_method_findings(result, other), *_claim_findings(result, settings.claims), "",
+                  *_figure(figure, f"{name} steps")]
+        if "p_min" in robot.actuation.values:
+            plot_planned_pressures(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{figure}_plan.png")
+            lines += ["Each method's plan where an applied pressure is at its bound: the pressures "
+                      "stay within p_min and p_max over the whole horizon and the last "
+                      f"{MpcSettings.from_robot(robot, 'ts').hold_last} inputs repeat the one before "
+                      "(Eq. 40):", "", *_figure(f"{figure}_plan", f"{name} plan")]
+        if name in run.robots["effort-bounds"]:
+            lines += _effort_bounds_lines(run, robot, runs)
+        if name in run.robots["real-limits"]:
+            lines += _real_limits_lines(run, robot)
+    return lines
+
+
+def nmpc_section(run: DemoRun) -> list[str]:
+    """The nonlinear MPC baseline beside the linearized MPCs on each robot's first step test,
+    ``nmpc_duration`` s (the baseline's solves take most of the demo's time otherwise):
     ``steps_<robot>_nmpc.{json,png}`` and the report's lines."""
-    test = step_tests(robot)[0]
-    runs = run_steps(robot, [*METHODS, "nmpc"], [test], duration, progress=progress)
-    result = steps_result(robot, runs, [test])
-    name = f"steps_{robot.name}_nmpc"
-    write_json(out / f"{name}.json", result)
-    plot_responses(robot, {m: r[0] for m, r in runs.items()}, out / f"{name}.png",
-                   f"{robot.name}: the linearized MPCs and the nonlinear MPC ({test.note})")
-    s = result["methods"]["nmpc"]
-    gaps = []
-    for m in METHODS:
-        other = result["methods"][m]
-        gaps.append(f"{METHOD_LABELS[m]} {_mean(other['rise_s']) - _mean(s['rise_s']):+.3f} s rise, "
-                    f"{_mean(other['overshoot_pct']) - _mean(s['overshoot_pct']):+.1f} % overshoot, "
-                    f"{float(np.sum(other['work_j']) - np.sum(s['work_j'])):+.2f} J")
-    return [f"## Nonlinear MPC baseline ({robot.name})", "",
-            f"TS's problem (cost, horizon of {MpcSettings.from_robot(robot, 'ts').horizon} steps, hold, "
-            "input bounds) on the nonlinear model itself: multiple shooting with the plant's "
-            "zero-order-hold RK4, solved by IPOPT through CasADi's nlpsol in Python (backend "
-            f"`{s['backend']}`), warm-started from the shifted last solution; beside it the "
-            f"linearized MPCs on the same test ({test.note}, {duration:g} s). The baseline is the "
-            "upper bound on control quality, not a real-time controller: its median step took "
-            f"{s['step_time_ms']['median']:.0f} ms against the robot's {1e3 * robot.dt:.2f} ms period.", "",
-            _table(result, robot), "",
-            "Each linearization against the baseline (mean over links of rise and overshoot, "
-            "summed actuator work): " + "; ".join(gaps) + ".", "",
-            timing_table([(robot.name, result)]), "",
-            f"![{robot.name} nonlinear MPC]({name}.png)", ""]
+    lines = []
+    for name in run.robots["nmpc"] if run.nmpc_duration else ():
+        run.stamp(f"nonlinear MPC baseline: {name}, first step test")
+        robot = load_robot(name)
+        test = step_tests(robot)[0]
+        runs = run_steps(robot, [*METHODS, "nmpc"], [test], run.nmpc_duration, progress=run.progress)
+        result = steps_result(robot, runs, [test])
+        figure = f"steps_{name}_nmpc"
+        write_json(run.out / f"{figure}.json", result)
+        plot_responses(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{figure}.png",
+                       f"{name}: the linearized MPCs and the nonlinear MPC ({test.note})")
+        s = result["methods"]["nmpc"]
+        gaps = [f"{METHOD_LABELS[m]} {_mean(o['rise_s']) - _mean(s['rise_s']):+.3f} s rise, "
+                f"{_mean(o['overshoot_pct']) - _mean(s['overshoot_pct']):+.1f} % overshoot, "
+                f"{float(np.sum(o['work_j']) - np.sum(s['work_j'])):+.2f} J"
+                for m, o in ((m, result["methods"][m]) for m in METHODS)]
+        lines += [f"## Nonlinear MPC baseline: {name}", "",
+                  f"TS's problem (cost, horizon of {MpcSettings.from_robot(robot, 'ts').horizon} steps, hold, "
+                  "input bounds) on the nonlinear model itself: multiple shooting with the plant's "
+                  "zero-order-hold RK4, solved by IPOPT through CasADi's nlpsol in Python (backend "
+                  f"`{s['backend']}`), warm-started from the shifted last solution; beside it the "
+                  f"linearized MPCs on the same test ({test.note}, {run.nmpc_duration:g} s). The baseline is the "
+                  "upper bound on control quality, not a real-time controller: its median step took "
+                  f"{s['step_time_ms']['median']:.0f} ms against the robot's {1e3 * robot.dt:.2f} ms period.", "",
+                  _table(result, robot), "",
+                  "Each linearization against the baseline (mean over links of rise and overshoot, "
+                  "summed actuator work): " + "; ".join(gaps) + ".", "",
+                  timing_table([(name, result)]), "", *_figure(figure, f"{name} nonlinear MPC")]
+    return lines
 
 
-def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None,
-             accuracy_robots=ACCURACY_ROBOTS, generated_robots=GENERATED_ROBOTS, tests=None,
-             duration=None, inertia_scales=INERTIA_SCALES, payload_robots=PAYLOAD_ROBOTS,
-             tune_robots=TUNE_ROBOTS, tune_trials=TUNE_TRIALS,
+def robustness_section(run: DemoRun) -> list[str]:
+    lines = []
+    for name in run.robots["robustness"]:
+        run.stamp(f"robustness: {name} (Sec. VII, Fig. 5)")
+        robot = load_robot(name)
+        result, runs = run_robustness(robot, METHODS, progress=run.progress, scales=run.inertia_scales,
+                                      tests=step_tests(robot)[:run.tests], duration=run.duration)
+        write_json(run.out / f"robustness_{name}.json", result)
+        metrics_figure = plot_robustness(robot, result, runs, run.out / f"robustness_{name}.png")
+        lines += [f"## Robustness: {name} (Sec. VII, Fig. 5)", "",
+                  f"Inputs bounded as `input_bounds = \"{MpcSettings.from_robot(robot, 'ts').input_bounds}\"`. "
+                  "Controller model's masses and inertias scaled (the paper's +-100 % read as "
+                  f"x{min(run.inertia_scales):g} .. x{max(run.inertia_scales):g}: -100 % would be "
+                  "massless) and, separately, its Kd scaled; the plant stays nominal.", "",
+                  robustness_table(result), "", *_robustness_findings(result), "",
+                  f"![metrics against the perturbation]({metrics_figure.name})", "",
+                  *_figure(f"robustness_{name}", "Kd scaled")]
+    return lines
+
+
+def poses_section(run: DemoRun) -> list[str]:
+    lines = []
+    for name in run.robots["poses"] if run.poses_duration else ():
+        run.stamp(f"pose to pose: {name} (Sec. VIII-A, Figs. 6-7)")
+        robot = load_robot(name)
+        result, series = poses.run_poses(robot, methods_for(robot), run.poses_duration, run.progress)
+        write_json(run.out / f"poses_{name}.json", result)
+        poses.plot_poses(result, series, run.out / f"poses_{name}.png")
+        lines += [f"## Pose to pose: {name} (Sec. VIII-A, Figs. 6-7)", "",
+                  f"The {result['frame']} frame from rest at each pose to the next, joint goals by "
+                  "inverse kinematics of the poses (position and orientation; damped least squares "
+                  "from the start pose), against the nonlinear plant, "
+                  f"{run.poses_duration:g} s a move. The paper's Fig. 6 shows its poses only as "
+                  f"photographs; these are the robot file's ([studies.poses] says how they were chosen). "
+                  + poses.poses_description(result), "",
+                  poses.poses_table(result), ""]
+        if "cartesian" in methods_for(robot):
+            lines += ["Cartesian-MPC is the Cartesian-position MPC of the paper's reference [2], "
+                      "which its Fig. 7 compares with CT-MPC: FS's model, its cost on the end "
+                      "effector's position only (linearized by the position Jacobian at the measured "
+                      "state), the arm's other freedoms left to the velocity and input-rate weights. "
+                      "It brings the position to the goal and leaves the orientation where the move "
+                      "takes it; the joint-space MPCs (TS, FS, CT) drive both to zero, since the "
+                      "joint goal fixes the whole pose, which is the paper's point that CT \"has the "
+                      "potential\" to control orientation.", ""]
+        lines += _figure(f"poses_{name}", f"{name} pose to pose")
+    return lines
+
+
+def payload_section(run: DemoRun) -> list[str]:
+    if not run.robots["payload"]:
+        return []
+    lines = ["## Payload pick-up (future work)", "",
+             "The arm steps to a goal, picks up a payload there and steps on; the controller's "
+             "model ignores the payload (nominal), is told it at the pick-up (told), or "
+             "estimates its mass from the one-step prediction error by recursive least squares "
+             f"(estimated; forgetting factor {payload.FORGETTING}). All through the compiled C, "
+             "the payload a run-time parameter. Reached: within "
+             f"{REACHED_DEG:g} deg over the last {WINDOW_S:g} s.", ""]
+    for name in run.robots["payload"]:
+        run.stamp(f"payload pick-up: {name}")
+        robot = load_robot(name)
+        result, runs = payload.run_payload_study(robot, progress=run.progress)
+        write_json(run.out / f"payload_{name}.json", result)
+        payload.plot_payload(robot, runs, run.out / f"payload_{name}.png")
+        lines += [f"### {name}: {result['payload_kg']:g} kg at {result['payload_com_m']} m in the "
+                  "last joint's frame", "", payload.payload_table(result), "",
+                  *_figure(f"payload_{name}", f"payload {name}")]
+    return lines
+
+
+def tuning_section(run: DemoRun) -> list[str]:
+    if not run.robots["tune-study"]:
+        return []
+    run.stamp("tuning study")
+    from .parallel import Executor
+    from .studies.tune import plot_tuning_study, run_tuning_study, tuning_study_report
+    with Executor(run.tune_jobs) as executor:
+        study = run_tuning_study(executor, run.tune_trials, run.tune_sensitivity_samples, run.tune_trials,
+                                 robots=run.robots["tune-study"], progress=run.progress)
+    write_json(run.out / "tune_study.json", study)
+    plot_tuning_study(study, run.out / "tune_study.png")
+    return ["## Tuning study (is CT easier to tune?)", "",
+            f"The paper's claim that CT is easier to tune than TS and FS, measured on a short "
+            f"budget of {run.tune_trials} trials per method (`make tune` runs 100; `linmpc tune "
+            "ROBOT --method ct` tunes one method and writes its weights into the robot file).", "",
+            *tuning_study_report(study, "tune_study.png"), ""]
+
+
+def compute_time_section(run: DemoRun) -> list[str]:
+    return ["## Compute time per control step", "",
+            "The generated C step's own time (the library's CLOCK_MONOTONIC, `info.step_s`: QP "
+            "data, solver update and solve, checks and copies), over every step of the closed "
+            "loops above.", "",
+            timing_table(list(run.step_results.items())), "",
+            f"The whole demo took {time.perf_counter() - run.started:.0f} s.", ""]
+
+
+SECTIONS = (generation_section, accuracy_section, steps_section, nmpc_section, robustness_section,
+            poses_section, payload_section, tuning_section, compute_time_section)
+
+
+def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None, robots: dict | None = None,
+             tests=None, duration=None, inertia_scales=INERTIA_SCALES, tune_trials=TUNE_TRIALS,
              tune_sensitivity_samples=TUNE_SENSITIVITY_SAMPLES, tune_jobs=TUNE_JOBS,
              nmpc_duration: float | None = NMPC_DURATION_S,
              poses_duration: float | None = poses.DURATION_S) -> Path:
-    """Every study into ``out``; returns the report's path. The defaults are `make demo`'s; the
-    others make a smaller demo: ``accuracy_robots``, ``generated_robots`` (generated and compiled
-    up front if their folder does not fit; any other controller generates its own on first use), the first ``tests`` step tests per
-    robot, ``duration`` s per test (None: the robot's own), the robustness sweep's scales, the
-    tuning study's robots, trials per method (also baxter's Table I fit), sensitivity samples and
-    processes (its step tests are always the robots' own four), the nonlinear MPC baseline's run
-    beside baxter's first step test (``nmpc_duration`` s; None: none) and the pose-to-pose moves
-    (``poses_duration`` s each; None: none)."""
+    """Every section into ``out``; returns the report's path. The defaults are `make demo`'s; the
+    others make a smaller demo: ``robots`` (study -> robot names, over the robot files' choice
+    for the studies it names), the first ``tests`` step tests per robot, ``duration`` s per test
+    (None: the robot file's), the robustness sweep's scales, the tuning study's trials per method
+    (also its Table I fit), sensitivity samples and processes (its step tests are always the
+    robots' own), the nonlinear MPC baseline's run (``nmpc_duration`` s; None: none) and the
+    pose-to-pose moves (``poses_duration`` s each; None: none)."""
+    unknown = set(robots or {}) - set(STUDIES)
+    if unknown:
+        raise ValueError(f"no study {', '.join(sorted(unknown))}; the studies are {', '.join(STUDIES)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
-
-    def stamp(message):
-        progress(f"[demo {time.perf_counter() - started:5.0f} s] {message}")
-
-    generation = []
-    for name in generated_robots:
-        robot = load_robot(name)
-        if folder_fits(robot):
-            stamp(f"{name}: the C controllers in {default_folder(robot)} fit, not rebuilt")
-        else:
-            stamp(f"generating and compiling the C controllers of {name}")
-            start = time.perf_counter()
-            generate_robot(robot, reuse=True)
-            generation.append(f"{name} {time.perf_counter() - start:.0f} s")
-    report = ["# linmpc: reproduction of Terry, Rupert, Killpack 2017", "",
-              "Generated by `make demo` (`linmpc demo --out results`). Every closed loop runs the "
-              "generated C controllers of `generated/<robot>/`"
-              + (f" (generated and compiled this run: {', '.join(generation)})" if generation else "")
-              + "; the robustness sweep's perturbed models run the same library with their masses, "
-              "inertias and Kd as run-time parameters, the effort-bounded Baxter a library of its "
-              "own (its bounds shape the code). The compute-time table names the backend and "
-              "solver that ran each. All times are wall-clock on the machine that ran this.", ""]
-
-    report += ["## Model accuracy (Sec. V, Fig. 3)", ""]
-    for name in accuracy_robots:
-        stamp(f"accuracy: {name}")
-        robot = load_robot(name)
-        study = accuracy.run_accuracy_study(robot, progress=progress)
-        result = study.to_json()
-        write_json(out / f"accuracy_{name}.json", result)
-        accuracy.plot_predictions(study, out / f"accuracy_{name}.png")
-        sweep = accuracy.horizon_plot_path(out / f"accuracy_{name}.png")
-        accuracy.plot_horizon_sweep(result, sweep)
-        report += [f"### {name}", "", accuracy.format_table(result), "",
-                   f"![{name} accuracy](accuracy_{name}.png)", "",
-                   f"![{name} error against horizon length]({sweep.name})", ""]
-
-    stamp("step tests: baxter (Table I, Fig. 4)")
-    baxter = load_robot("baxter")      # unbounded qdes, as in the paper (its robot file says why)
-    tests_run = step_tests(baxter)[:tests]
-    baxter_result, baxter_runs = step_study(baxter, out, "steps_baxter",
-                                            "baxter: MPC on three links (Fig. 4 step)", progress,
-                                            tests, duration)
-    peak = _peak_effort_ratio(baxter, baxter_runs)
-    stamp("step tests: baxter with the URDF effort limit")
-    bounded = with_input_bounds(baxter, "effort")
-    bounded_result, _ = step_study(bounded, out, "steps_baxter_effort_bounded",
-                                   "baxter, |Kp (qdes - q)| within the URDF effort limit",
-                                   progress, tests, duration, inputs=True)
-    stamp("step tests: baxter against a plant with the arm's real limits")
-    limited_result, _ = step_study(baxter, out, "steps_baxter_real_limits", None, progress, tests,
-                                   duration, real_limits=True)
-    torque_bounded = with_input_bounds(baxter, "torque")
-    limited_bounded_result, _ = step_study(torque_bounded, out, "steps_baxter_real_limits_torque_bounded",
-                                           None, progress, tests, duration, real_limits=True)
-
-    def reached(result):
-        return ", ".join(f"{METHOD_LABELS[m]} {sum(s['reached'])}/{len(s['reached'])}"
-                         for m, s in result["methods"].items())
-
-    report += ["## Baxter step tests (Sec. VI, Table I, Fig. 4)", "",
-               f"Mean over {len(tests_run)} step tests: "
-               + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})" for t in tests_run) + ".",
-               "No torque limit on qdes, as in the paper's simulation (the robot file's default). "
-               "Actuator work (the paper's future work, energy): the integral over a test of the sum "
-               "over joints of |tau qd|, tau the actuation model's joint torque, Kp (qdes - q) - Kd qd "
-               "for the impedance arms; for Nightcrawler the chambers' torque less the joint's "
-               "stiffness and damping (the paper gives no chamber volume model, so this is the "
-               "mechanical work at the joint, not the pneumatic energy):", "",
-               _table(baxter_result, baxter), "",
-               "Against the paper's Table I:", "", *_table_i_comparison(baxter_result), "",
-               "![baxter steps](steps_baxter.png)", "",
-               "Unbounded, the largest spring torque |Kp (qdes - q)| the MPC asks for is "
-               + ", ".join(f"{METHOD_LABELS[m]} {r:.0f}x" for m, r in peak.items())
-               + " the URDF's effort limit (50 N*m). With qdes bounded so Kp (qdes - q) stays within "
-               "it (`--input-bounds effort`):", "",
-               _table(bounded_result, baxter), "",
-               "![baxter effort-bounded](steps_baxter_effort_bounded.png)", "",
-               "### Against a plant with the arm's real limits", "",
-               "The plant clamps the actuator torque at the URDF effort limits (50 N*m) and adds "
-               "the URDF's joint damping (0.7 N*m*s/rad), which the model has neither of. The "
-               f"unbounded MPC of Table I (goals reached: {reached(limited_result)}):", "",
-               _table(limited_result, baxter), "",
-               "The MPC with the stage-wise torque bound |Kp (qdes_k - q_k) - Kd qd_k| <= the effort "
-               f"limit (`input_bounds = \"torque\"`; goals reached: {reached(limited_bounded_result)}):", "",
-               _table(limited_bounded_result, baxter), ""]
-
-    if nmpc_duration:
-        stamp("nonlinear MPC baseline: baxter, first step test")
-        report += nmpc_section(baxter, out, progress, nmpc_duration)
-
-    stamp("robustness: baxter (Sec. VII, Fig. 5)")
-    robust, robust_runs = run_robustness(baxter, METHODS, progress=progress, scales=inertia_scales,
-                                         tests=tests_run, duration=duration)
-    write_json(out / "robustness_baxter.json", robust)
-    metrics_figure = plot_robustness(baxter, robust, robust_runs, out / "robustness_baxter.png")
-    report += ["## Robustness (Sec. VII, Fig. 5)", "",
-               "Unbounded qdes as in Table I. Controller model's masses and inertias scaled (the "
-               "paper's +-100 % read as x0.25 .. x2: -100 % would be massless) and, separately, "
-               "its Kd tripled; the plant stays nominal.", "",
-               robustness_table(robust), "", *_robustness_findings(robust), "",
-               f"![metrics against the perturbation]({metrics_figure.name})", "",
-               "![Kd x3](robustness_baxter.png)", ""]
-
-    stamp("Nightcrawler (Sec. VIII-B, Fig. 8)")
-    nc = load_robot("nightcrawler")
-    nc_result, nc_runs = step_study(nc, out, "nightcrawler",
-                                    "nightcrawler: steps of 30, 20, 30 deg (Fig. 8)", progress,
-                                    tests, duration, inputs=True)
-    plot_planned_pressures(nc, {m: r[0] for m, r in nc_runs.items()}, out / "nightcrawler_plan.png")
-    report += ["## Nightcrawler (Sec. VIII-B, Fig. 8)", "",
-               f"Stand-in parameters (robots/nightcrawler/robot.toml); mean over {len(nc_result['tests'])} "
-               "step tests, the first Fig. 8's 30/20/30 deg.", "", _table(nc_result, nc),
-               "", *_nightcrawler_findings(nc_result), "", "![nightcrawler](nightcrawler.png)", "",
-               "Each method's plan where an applied pressure is at its bound: the pressures stay "
-               "within p_min and p_max over the whole horizon and the last 5 inputs repeat the one "
-               "before (Eq. 40):", "", "![nightcrawler plan](nightcrawler_plan.png)", ""]
-
-    stamp("7 DoF: baxter7 (Sec. VIII-A)")
-    b7 = load_robot("baxter7")
-    b7_result, _ = step_study(b7, out, "steps_baxter7", "baxter7: all seven joints stepping 20 deg",
-                              progress, tests, duration)
-    report += ["## 7-DoF Baxter (Sec. VIII-A)", "", _table(b7_result, b7),
-               "", *_seven_dof_findings(b7_result, baxter_result), "", "![baxter7](steps_baxter7.png)", ""]
-
-    if poses_duration:
-        stamp("pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)")
-        result, series = poses.run_poses(b7, methods_for(b7), poses_duration, progress)
-        write_json(out / "poses_baxter7.json", result)
-        poses.plot_poses(result, series, out / "poses_baxter7.png")
-        report += ["## Pose to pose (Sec. VIII-A, Figs. 6-7)", "",
-                   "Baxter's right gripper from rest at pose 1 to pose 2 and back, joint goals by "
-                   "inverse kinematics of the poses (position and orientation; damped least squares "
-                   "from the start pose), against the nonlinear plant, "
-                   f"{poses_duration:g} s a move. The paper's Fig. 6 shows its poses only as photographs; "
-                   "these are the gripper's poses at two configurations around the start pose, "
-                   "rounded (runtime/studies/poses.py says why). "
-                   + poses.poses_description(result), "",
-                   poses.poses_table(result), "",
-                   "Cartesian-MPC is the Cartesian-position MPC of the paper's reference [2], "
-                   "which its Fig. 7 compares with CT-MPC: FS's model, its cost on the gripper's "
-                   "position only (linearized by the position Jacobian at the measured state), the "
-                   "arm's other freedoms left to the velocity and input-rate weights. It brings the "
-                   "position to the goal and leaves the orientation where the move takes it; the "
-                   "joint-space MPCs (TS, FS, CT) drive both to zero, since the joint goal fixes "
-                   "the whole pose, which is the paper's point that CT \"has the potential\" to "
-                   "control orientation.", "",
-                   "![baxter7 pose to pose](poses_baxter7.png)", ""]
-
-    if payload_robots:
-        report += ["## Payload pick-up (future work)", "",
-                   "The arm steps to a goal, picks up a payload there and steps on; the controller's "
-                   "model ignores the payload (nominal), is told it at the pick-up (told), or "
-                   "estimates its mass from the one-step prediction error by recursive least squares "
-                   f"(estimated; forgetting factor {payload.FORGETTING}). All through the compiled C, "
-                   "the payload a run-time parameter. Reached: within "
-                   f"{REACHED_DEG:g} deg over the last {WINDOW_S:g} s.", ""]
-        for name in payload_robots:
-            rob = load_robot(name)
-            result, runs = payload.run_payload_study(rob, progress=progress)
-            write_json(out / f"payload_{name}.json", result)
-            payload.plot_payload(rob, runs, out / f"payload_{name}.png")
-            report += [f"### {name}: {result['payload_kg']:g} kg at {result['payload_com_m']} m in the "
-                       "last joint's frame", "", payload.payload_table(result), "",
-                       f"![payload {name}](payload_{name}.png)", ""]
-    if tune_robots:
-        stamp("tuning study")
-        from .parallel import Executor
-        from .studies.tune import plot_tuning_study, run_tuning_study, tuning_study_report
-        with Executor(tune_jobs) as executor:
-            study = run_tuning_study(executor, tune_trials, tune_sensitivity_samples, tune_trials,
-                                     robots=tune_robots, progress=progress)
-        write_json(out / "tune_study.json", study)
-        plot_tuning_study(study, out / "tune_study.png")
-        report += ["## Tuning study (is CT easier to tune?)", "",
-                   "The paper's claim that CT is easier to tune than TS and FS, measured on a short "
-                   "budget (`make tune` runs 100 trials per method; `linmpc tune ROBOT --method ct` "
-                   "tunes one method and writes its weights into the robot file).", "",
-                   *tuning_study_report(study, "tune_study.png"), ""]
-    report += ["## Compute time per control step", "",
-               "The generated C step's own time (the library's CLOCK_MONOTONIC, `info.step_s`: QP "
-               "data, solver update and solve, checks and copies; calling it from Python adds "
-               "about 2 us), over every step of the closed loops above.", "",
-               timing_table([("baxter", baxter_result), ("baxter, effort-bounded", bounded_result),
-                             ("nightcrawler", nc_result), ("baxter7", b7_result)]),
-               "", f"The whole demo took {time.perf_counter() - started:.0f} s.", ""]
+    run = DemoRun(out, progress, {study: tuple((robots or {}).get(study, robots_for(study))) for study in STUDIES},
+                  tests, duration, tuple(inertia_scales), tune_trials, tune_sensitivity_samples, tune_jobs,
+                  nmpc_duration, poses_duration)
+    report = [line for section in SECTIONS for line in section(run)]
     path = out / "report.md"
     path.write_text("\n".join(report))
     return path

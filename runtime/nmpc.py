@@ -1,7 +1,7 @@
 """The nonlinear MPC baseline: TS's problem (cost, horizon, hold, input bounds) on the nonlinear
 model itself, solved by IPOPT through CasADi's nlpsol. The upper bound on control quality that
 the linearizations are measured against, not a real-time controller: a step takes hundreds of
-milliseconds (baxter: 0.3-1 s), and it runs in Python, not in the generated C.
+milliseconds (the 3-DoF Baxter: 0.3-1 s), and it runs in Python, not in the generated C.
 
 The prediction is multiple shooting: x_{k+1} = F(x_k, u_k), F the same zero-order-hold RK4 as the
 plant (``Plant``: the input held over the control period, ``Robot.rk4_substeps`` steps), on the

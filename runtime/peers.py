@@ -238,7 +238,7 @@ class Cvxpygen(CvxpyOsqp):
     would: one generated solver per block, compiled into ``folder`` when the peer is made (every
     bench run; a Python extension of its C code), the parameters handed over per step. Like the CVXPY peer it gets the robot file's
     tolerances and iteration cap, OSQP's defaults otherwise (the file's rho and scaling are tuned
-    to linmpc's form of the QP, not CVXPY's; with baxter7's CT settings, scaling = 0 and rho
+    to linmpc's form of the QP, not CVXPY's; with the 7-DoF Baxter's CT settings, scaling = 0 and rho
     adapted every 10 iterations, cvxpygen's generated solver crashed in its first solve). Its time
     is its own clock around its C solve (parameter update and OSQP; ``own_clock``), not the Python
     wrapper's."""

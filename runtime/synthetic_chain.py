@@ -3,7 +3,7 @@
 ``write_chain(parent, n)`` writes the robot folder ``parent/chain<n>/`` (a URDF and robot.toml, as
 any robot: adding a robot is adding a folder). The arm: n revolute joints about alternating z and y
 axes, light links 0.15 m long along x, lighter towards the tip, under Baxter-like impedance gains
-(kp from 30 down to 4 N*m/rad, kd from 1 down to 0.1 N*m*s/rad) and baxter7's MPC settings; it
+(kp from 30 down to 4 N*m/rad, kd from 1 down to 0.1 N*m*s/rad) and the 7-DoF Baxter's MPC settings; it
 also generates CT-J, CT decoupled before the hold, with CT's weights.
 """
 from __future__ import annotations
@@ -15,16 +15,16 @@ import numpy as np
 LINK_LENGTH_M = 0.15
 LINK_RADIUS_M = 0.03
 MASS_KG = (2.0, 0.3)            # first and last link, geometric in between
-KP = (30.0, 4.0)                # N*m/rad, first and last joint (baxter7: 30 ... 4)
-KD = (1.0, 0.1)                 # N*m*s/rad (baxter7: 1 ... 0.1)
+KP = (30.0, 4.0)                # N*m/rad, first and last joint (the 7-DoF Baxter: 30 ... 4)
+KD = (1.0, 0.1)                 # N*m*s/rad (the 7-DoF Baxter: 1 ... 0.1)
 EFFORT_NM = 40.0
 LIMIT_RAD = 2.5
-DT_S = 0.005                    # 200 Hz, as baxter7
+DT_S = 0.005                    # 200 Hz, as the 7-DoF Baxter
 
-# baxter7's [mpc] weights (TS/FS and CT's own), so every chain runs the same controller
+# The 7-DoF Baxter's [mpc] weights (TS/FS and CT's own), so every chain runs the same controller
 # configuration; the Riccati solver for every method, the fastest at 10-20 joints (`linmpc bench`:
 # CT-J at 20 joints 254 us a step against DAQP's 470). The CT methods' Python oracle (OSQP's
-# Python interface, its default settings) solves the condensed form, as baxter7's does.
+# Python interface, its default settings) solves the condensed form, as the 7-DoF Baxter's does.
 MPC_TOML = """
 [mpc]
 horizon = 20
@@ -91,9 +91,9 @@ path = "chain{n}.urdf"
 free = [{", ".join(f'"j{i + 1}"' for i in range(n))}]
 
 [parameters]
-dt = {{ value = {DT_S}, unit = "s", source = "chosen: 200 Hz, as baxter7" }}
-kp = {{ value = {values(_spread(KP, n))}, unit = "N*m/rad", source = "chosen: baxter7's range" }}
-kd = {{ value = {values(_spread(KD, n))}, unit = "N*m*s/rad", source = "chosen: baxter7's range" }}
+dt = {{ value = {DT_S}, unit = "s", source = "chosen: 200 Hz, as the 7-DoF Baxter" }}
+kp = {{ value = {values(_spread(KP, n))}, unit = "N*m/rad", source = "chosen: the 7-DoF Baxter's range" }}
+kd = {{ value = {values(_spread(KD, n))}, unit = "N*m*s/rad", source = "chosen: the 7-DoF Baxter's range" }}
 
 [start]
 q = {{ value = {values(start)}, unit = "rad", source = "chosen: alternating 0.3 rad" }}

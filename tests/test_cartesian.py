@@ -91,7 +91,7 @@ def test_it_brings_the_position_to_the_goal_and_leaves_the_orientation():
     rob = robot("baxter7")
     frame, goals = poses.joint_goals(rob)
     q1, q2 = (np.array(g["q_goal_rad"]) for g in goals)
-    goal = poses.POSES["baxter7"][2].placement
+    goal = poses.placement(poses.pose_settings(rob)[1][1])
     controller = Controller(rob, "cartesian", backend="python")
     plant, (x, _) = Plant(rob), rob.equilibrium(q1)
     for _ in range(int(round(1.5 / rob.dt))):

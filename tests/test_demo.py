@@ -11,16 +11,16 @@ from linmpc.runtime.studies.robustness import robustness_table
 
 pytestmark = pytest.mark.builds_c
 
-# The small demo: baxter's accuracy only, no robot generated up front (the controllers generate what they need), the first step
-# test of each robot for 0.6 s, the robustness sweep at three scales and Kd x3.
-SMALL = dict(accuracy_robots=("baxter",), generated_robots=(), tests=1, duration=0.6,
-             inertia_scales=(0.25, 1.0, 2.0), payload_robots=("baxter",), tune_robots=("baxter",),
-             tune_trials=3, tune_sensitivity_samples=2, tune_jobs=1, nmpc_duration=0.1,
-             poses_duration=0.3)
-SECTIONS = ["## Model accuracy (Sec. V, Fig. 3)", "## Baxter step tests (Sec. VI, Table I, Fig. 4)",
-            "## Nonlinear MPC baseline (baxter)",
-            "## Robustness (Sec. VII, Fig. 5)", "## Nightcrawler (Sec. VIII-B, Fig. 8)",
-            "## 7-DoF Baxter (Sec. VIII-A)", "## Pose to pose (Sec. VIII-A, Figs. 6-7)",
+# The small demo: baxter's accuracy only, the payload and tuning studies on baxter, the first step
+# test of each robot for 0.6 s, the robustness sweep at three scales and Kd x3; every other study
+# takes the robots whose file names it.
+SMALL = dict(robots={"accuracy": ("baxter",), "payload": ("baxter",), "tune-study": ("baxter",)},
+             tests=1, duration=0.6, inertia_scales=(0.25, 1.0, 2.0), tune_trials=3,
+             tune_sensitivity_samples=2, tune_jobs=1, nmpc_duration=0.1, poses_duration=0.3)
+SECTIONS = ["## Model accuracy (Sec. V, Fig. 3)", "## Step tests: baxter (Sec. VI, Table I, Fig. 4)",
+            "## Step tests: baxter7 (Sec. VIII-A)", "## Step tests: nightcrawler (Sec. VIII-B, Fig. 8)",
+            "## Nonlinear MPC baseline: baxter", "## Robustness: baxter (Sec. VII, Fig. 5)",
+            "## Pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)",
             "## Payload pick-up (future work)", "## Tuning study (is CT easier to tune?)",
             "## Compute time per control step"]
 # Keys that once named a quantity without its unit (or the joints two ways)
@@ -68,7 +68,7 @@ def test_report_links_every_figure_it_wrote(demo):
     assert sorted(linked) == written
     assert {"accuracy_baxter.png", "accuracy_baxter_horizons.png", "steps_baxter.png",
             "steps_baxter_effort_bounded.png", "robustness_baxter.png",
-            "robustness_baxter_metrics.png", "nightcrawler.png", "nightcrawler_plan.png",
+            "robustness_baxter_metrics.png", "steps_nightcrawler.png", "steps_nightcrawler_plan.png",
             "steps_baxter7.png", "payload_baxter.png", "tune_study.png", "steps_baxter_nmpc.png",
             "poses_baxter7.png"} == set(written)
     for name in written:

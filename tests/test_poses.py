@@ -27,7 +27,7 @@ def test_joint_goals_put_the_gripper_at_each_pose():
     rob = robot("baxter7")
     frame, goals = poses.joint_goals(rob)
     assert frame == "right_gripper" and [g["name"] for g in goals] == ["pose 1", "pose 2"]
-    for goal, pose in zip(goals, poses.POSES["baxter7"][1:]):
+    for goal, pose in zip(goals, poses.pose_settings(rob)[1]):
         q = np.array(goal["q_goal_rad"])
         reached = gripper(rob, q)
         assert np.linalg.norm(reached.translation - np.array(pose.position_m)) < 1e-6
@@ -35,7 +35,7 @@ def test_joint_goals_put_the_gripper_at_each_pose():
         assert np.linalg.norm(pin.log3(reached.rotation.T @ wanted)) < 1e-6
         assert np.all(q > rob.q_lower + 0.5) and np.all(q < rob.q_upper - 0.5)
         assert goal["ik_position_residual_m"] < 1e-6
-    positions = [np.array(p.position_m) for p in poses.POSES["baxter7"][1:]]
+    positions = [np.array(p.position_m) for p in poses.pose_settings(rob)[1]]
     assert np.linalg.norm(positions[0] - positions[1]) > 0.5      # well apart
     q1, q2 = (np.array(g["q_goal_rad"]) for g in goals)
     assert np.max(np.abs(q1 - q2)) > 0.5                           # a real move of the arm
@@ -59,7 +59,7 @@ def test_unreachable_pose_and_unknown_robot_are_named_errors():
     far = pin.SE3(np.eye(3), np.array([3.0, 0.0, 0.0]))       # 3 m away: beyond the arm's reach
     with pytest.raises(poses.InverseKinematicsError, match="did not converge"):
         poses.inverse_kinematics(rob, "right_gripper", far, rob.q_start)
-    with pytest.raises(click.UsageError, match="no poses defined for baxter; poses are defined for baxter7"):
+    with pytest.raises(click.UsageError, match=r"baxter's robot file defines no poses \(\[studies.poses\]\); robots with poses: baxter7"):
         poses.joint_goals(robot("baxter"))
     with pytest.raises(ValueError, match="no frame 'nosuch'"):
         poses.frame_placement(rob, "nosuch", rob.q_start)

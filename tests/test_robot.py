@@ -270,9 +270,9 @@ def test_a_plant_with_the_real_limits_clamps_the_torque_and_adds_the_urdf_dampin
 
 
 def test_the_code_shape_covers_what_shapes_the_c_and_nothing_else(tmp_path, monkeypatch):
-    """A [tune] range, a weight's value or a plot style leave the shape digest as it is (the
-    folder stays valid); a weight's zero pattern (a structurally zero QP entry) or a template
-    changes it (the folder is refused)."""
+    """A [tune] range, a [studies] setting, a weight's value or a plot style leave the shape
+    digest as it is (the folder stays valid); a weight's zero pattern (a structurally zero QP
+    entry) or a template changes it (the folder is refused)."""
     from linmpc.codegen import shape
     from linmpc.codegen.methods import methods_for
     from linmpc.runtime.studies import style
@@ -284,6 +284,7 @@ def test_the_code_shape_covers_what_shapes_the_c_and_nothing_else(tmp_path, monk
     path = _copy_robot(tmp_path)
     original = digest(path)
     _edit(path, "[start]", "[tune.weights]\nvelocity = [0.1, 30.0]\n[start]")
+    _edit(path, "duration_s = 1.0", "duration_s = 2.0")       # a study's setting
     _edit(path, "velocity = 1.5", "velocity = 2.5")
     monkeypatch.setitem(style.PLOT_STYLES, "ts", ("tab:pink", ":"))
     assert digest(path) == original

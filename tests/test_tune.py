@@ -66,13 +66,14 @@ def test_score_prices_overshoot_unreached_goals_failures_and_divergence():
 
 
 def test_table_i_distance_is_zero_at_the_paper_and_grows_with_the_gap():
-    from linmpc.runtime.studies.steps import PAPER_TABLE_I
-    paper = PAPER_TABLE_I["fs"]
-    assert table_i_distance(paper, "fs") == 0.0
+    from linmpc.runtime.studies.study_settings import step_settings
+    paper = step_settings(linmpc.load_robot("baxter")).table_i["fs"]     # the robot file's Table I
+    assert paper["overshoot_pct"] == (62.2, 5.0, 22.4)
+    assert table_i_distance(paper, paper) == 0.0
     off = {**paper, "overshoot_pct": [v + 10.0 for v in paper["overshoot_pct"]]}
-    assert table_i_distance(off, "fs") == pytest.approx(1.0 / 3.0)   # 1 unit on 3 of 9 terms
+    assert table_i_distance(off, paper) == pytest.approx(1.0 / 3.0)   # 1 unit on 3 of 9 terms
     missing = {**paper, "settle_s": [float("nan"), 0.23, 0.19]}
-    assert table_i_distance(missing, "fs") == pytest.approx(10.0 / 9.0)
+    assert table_i_distance(missing, paper) == pytest.approx(10.0 / 9.0)
 
 
 # --- the search space -------------------------------------------------------------------------
@@ -195,12 +196,13 @@ def test_replacing_a_method_table_keeps_what_follows_it():
     assert tomllib.loads(appended)["mpc"]["fs"]["weights"]["tracking"] == [1.0, 2.0]
 
 
-def test_table_i_objective_is_baxters_only():
+def test_table_i_objective_takes_only_robots_whose_file_gives_table_i():
     result = CliRunner().invoke(cli, ["tune", "nightcrawler", "--objective", "table-i", "--trials", "1",
                                       "--storage", "sqlite:///:memory:"])
     assert result.exit_code == 2
-    assert ("the table-i objective fits the paper's Table I, which is baxter's; nightcrawler is "
-            "another robot") in result.output
+    assert "the table-i objective fits the paper's Table I, which " in result.output
+    assert ("does not give for ct ([studies.steps.table_i.ct]); robots that give it: baxter"
+            in " ".join(result.output.split()))
 
 
 # --- the same numbers wherever the tasks run --------------------------------------------------

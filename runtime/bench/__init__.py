@@ -33,7 +33,8 @@ from linmpc.codegen.mpc_settings import MpcSettings
 
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress
-from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_ROBOTS, bench_cpu,
+from ..studies.study_settings import robots_for
+from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, bench_cpu,
                      is_file_solver_row, p99, quantiles, referenced, solved_u0_error, u0_errors)
 from .drive import build_driver, run_driver
 from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
@@ -46,7 +47,7 @@ from linmpc.codegen.robot import load_robot
 def reference_inputs(robot, problem, qps) -> tuple[np.ndarray, str]:
     """u0 of each recorded QP by OSQP at 1e-10 (NaN where it did not solve), in the form the
     file's Python oracle solves (``python_formulation``: the same MPC, where OSQP converges;
-    nightcrawler's sparse form takes it hundreds of iterations), and that form's name."""
+    Nightcrawler's sparse form takes it hundreds of iterations), and that form's name."""
     from ..peers import high_accuracy_inputs
     form = MpcSettings.from_robot(robot, problem.method).python_formulation or problem.formulation
     if form == problem.formulation:
@@ -221,7 +222,8 @@ def _ints(ctx, param, value):
 
 
 @click.command("bench")
-@click.option("--robots", default=",".join(DEFAULT_ROBOTS), show_default=True,
+@click.option("--robots", default=lambda: ",".join(robots_for("bench")),
+              show_default="the robots whose file names the bench",
               help="Comma-separated robots (names under robots/ or folders); '' for none.")
 @click.option("--chain", "chain_sizes", default=",".join(map(str, DEFAULT_CHAIN)), show_default=True,
               callback=_ints, help="Joint counts of the synthetic chain for the scaling fit; '' for none.")

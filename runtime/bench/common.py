@@ -15,7 +15,6 @@ BENCH_DIR = work_dir("bench")
 IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
          "casadi-daqp", "casadi-hpipm", "cvxpy", "cvxpygen")
 ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
-DEFAULT_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)
 # TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
 # as n^3 and compiles in minutes beyond this many joints (14 joints, FS alone: 525 s, 8 min of it

@@ -22,7 +22,7 @@ model does not hold.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from pathlib import Path
 
 import click
@@ -36,16 +36,11 @@ from ..controller import Controller
 from ..plant import Plant
 from .metrics import REACHED_DEG, WINDOW_S, max_error_over_last
 from .output import write_json
+from .study_settings import payload_settings
 
 MODELS = ("nominal", "told", "estimated")
-# Per robot: (payload kg, its position m in the last joint's frame, goal A and B offsets deg from
-# the start, s before the pick-up, s after it). Baxter7: a 2 kg object in the gripper (its rated
-# payload is 2.2 kg). Nightcrawler: the paper's "heavy load" is not quantified; 0.5 kg at the
-# tip, which at the arm's stand-in pressures is a heavy load.
-SETTINGS = {"baxter7": (2.0, (0.0, 0.0, 0.1), 15.0, -15.0, 1.0, 2.0),
-            "baxter": (2.0, (0.0, 0.0, 0.1), 15.0, -15.0, 0.8, 1.5),
-            "nightcrawler": (0.5, (0.0, 0.0, 0.1), 15.0, -10.0, 3.0, 4.0)}
-DEFAULT_SETTINGS = (1.0, (0.0, 0.0, 0.05), 15.0, -15.0, 1.0, 2.0)
+# The payload, its position, the goals and the times: the robot file's [studies.payload]
+# (study_settings.py), else a 1 kg object 5 cm along the last joint's z axis.
 FORGETTING = 0.995
 FD_STEP_KG = 1e-3
 SETTLED_FRACTION = 0.1
@@ -69,7 +64,7 @@ def _plant_model(robot: Robot, mass: float, com) -> Plant:
 
 
 def run_payload(robot: Robot, method: str, model: str, progress=None) -> PayloadRun:
-    mass, com, a_deg, b_deg, before_s, after_s = SETTINGS.get(robot.name, DEFAULT_SETTINGS)
+    mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
     com = np.asarray(com, dtype=float)
@@ -124,7 +119,7 @@ def run_payload(robot: Robot, method: str, model: str, progress=None) -> Payload
 
 def summarize(robot: Robot, run: PayloadRun) -> dict:
     """Tracking before and after the pick-up, and how the estimate settled."""
-    mass = SETTINGS.get(robot.name, DEFAULT_SETTINGS)[0]
+    mass = payload_settings(robot).mass_kg
     error = np.rad2deg(np.abs(run.q[1:] - run.q_goal))          # after each step's input
     before, after = slice(0, run.pick_step), slice(run.pick_step, None)
     off = np.abs(run.mass_estimate[after] - mass) > SETTLED_FRACTION * mass
@@ -143,7 +138,7 @@ def summarize(robot: Robot, run: PayloadRun) -> dict:
 
 def run_payload_study(robot: Robot, methods=("ts", "fs", "ct"), progress=None) -> tuple[dict, dict]:
     """(JSON result, runs by (method, model)) over every method and model."""
-    mass, com, a_deg, b_deg, before_s, after_s = SETTINGS.get(robot.name, DEFAULT_SETTINGS)
+    mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     runs = {(m, model): run_payload(robot, m, model, progress) for m in methods for model in MODELS}
     return ({"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt, "payload_kg": mass,
              "payload_com_m": list(com), "goal_a_offset_deg": a_deg, "goal_b_offset_deg": b_deg,
@@ -183,7 +178,7 @@ def plot_payload(robot: Robot, runs: dict, path) -> None:
     first = next(iter(runs.values()))
     for ax in (ax_err, ax_mass):
         ax.axvline(first.t[first.pick_step], color="k", lw=0.8)
-    ax_mass.axhline(SETTINGS.get(robot.name, DEFAULT_SETTINGS)[0], color="k", ls=":", lw=0.8)
+    ax_mass.axhline(payload_settings(robot).mass_kg, color="k", ls=":", lw=0.8)
     ax_err.set_ylabel("max |q - goal| (deg)")
     ax_mass.set_ylabel("payload estimate (kg)")
     ax_mass.set_xlabel("t (s); pick-up at the vertical line")

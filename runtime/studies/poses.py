@@ -8,18 +8,15 @@ from rest at pose 1 to pose 2 and back, against the nonlinear plant; the joint g
 inverse kinematics of the poses (position and orientation, damped least squares from the
 robot's start configuration, Pinocchio's frame Jacobian), checked by forward kinematics.
 
-The poses (baxter7, frame ``right_gripper``, base frame; rpy in degrees, Pinocchio's roll-pitch-
-yaw): the gripper's pose at two configurations around the start pose (s0 swung 0.56 rad out and
-0.30 rad in, the other joints moved up to 0.4 rad), rounded to 1 cm and 1 deg. So both are
-reachable, at least 1 rad inside every joint limit, 0.88 m apart, and the move between them turns
-every joint (up to 0.86 rad), as a reach across the workspace in front of the robot does.
+The poses are the robot file's ([studies.poses]: an end-effector frame, poses in the base frame,
+rpy in degrees, Pinocchio's roll-pitch-yaw; the file says how they were chosen). The arm moves
+from each pose to the next and from the last back to the first.
 
 Reported per method and move: the final position and orientation error of the gripper, the time
 until it stays within 1 cm of the goal position, and the controller's step time.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import click
@@ -32,26 +29,15 @@ from linmpc.codegen.robot import Robot
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from ..nmpc import BASELINES
 from .output import write_json
-from .steps import StepTest, check_methods_available, run_steps
+from .steps import check_methods_available, run_steps
+from .study_settings import Pose, StepTest, pose_settings, robots_with_poses
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 
 
-@dataclass(frozen=True)
-class Pose:
-    name: str
-    position_m: tuple[float, float, float]
-    rpy_deg: tuple[float, float, float]
-
-    @property
-    def placement(self) -> pin.SE3:
-        return pin.SE3(pin.rpy.rpyToMatrix(*np.deg2rad(self.rpy_deg)), np.array(self.position_m))
+def placement(pose: Pose) -> pin.SE3:
+    return pin.SE3(pin.rpy.rpyToMatrix(*np.deg2rad(pose.rpy_deg)), np.array(pose.position_m))
 
 
-# robot -> (end-effector frame, pose 1, pose 2); see the module's docstring for why these
-POSES = {
-    "baxter7": ("right_gripper", Pose("pose 1", (0.81, -0.87, 0.27), (134.0, 34.0, 107.0)),
-                Pose("pose 2", (0.91, 0.00, 0.34), (148.0, 47.0, 174.0))),
-}
 IK_TOLERANCE = 1e-12        # ||log6(pose error)||: position error in m, orientation in rad
 IK_DAMPING = 1e-3
 IK_MAX_ITERATIONS = 500
@@ -112,14 +98,15 @@ def inverse_kinematics(robot: Robot, frame: str, goal: pin.SE3, q_start) -> tupl
 
 def joint_goals(robot: Robot) -> tuple[str, list[dict]]:
     """(frame, per pose: the pose, its joint goal, and the IK's FK residuals), checked."""
-    if robot.name not in POSES:
-        raise click.UsageError(f"no poses defined for {robot.name}; poses are defined for "
-                               f"{', '.join(POSES)}")
-    frame, *poses = POSES[robot.name]
+    settings = pose_settings(robot)
+    if settings is None:
+        raise click.UsageError(f"{robot.name}'s robot file defines no poses ([studies.poses]); "
+                               f"robots with poses: {', '.join(robots_with_poses()) or 'none'}")
+    frame, poses = settings
     out = []
     for pose in poses:
-        q, iterations = inverse_kinematics(robot, frame, pose.placement, robot.q_start)
-        position, orientation = pose_errors(frame_placement(robot, frame, q), pose.placement)
+        q, iterations = inverse_kinematics(robot, frame, placement(pose), robot.q_start)
+        position, orientation = pose_errors(frame_placement(robot, frame, q), placement(pose))
         if position > FK_TOLERANCE_M or robot.goal_problems(q):
             raise InverseKinematicsError(f"{robot.name}: {pose.name}'s IK solution is {position:.3g} m "
                                          f"off or outside the joint limits")
@@ -149,7 +136,7 @@ def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None
     """Every method pose 1 -> 2 and 2 -> 1: (JSON result, the error series per move and method)."""
     frame, poses = joint_goals(robot)
     goals = [np.array(p["q_goal_rad"]) for p in poses]
-    moves = [(0, 1), (1, 0)]
+    moves = [(a, (a + 1) % len(poses)) for a in range(len(poses))]   # around the cycle and back
     tests = [StepTest(tuple(np.rad2deg(goals[a])), tuple(np.rad2deg(goals[b])),
                       f"{poses[a]['name']} -> {poses[b]['name']}") for a, b in moves]
     runs = run_steps(robot, methods, tests, duration, progress=progress)
@@ -158,7 +145,7 @@ def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None
               "within_m": WITHIN_M, "poses": poses, "moves": []}
     series = {}
     for index, (a, b) in enumerate(moves):
-        goal = POSES[robot.name][1 + b].placement
+        goal = placement(pose_settings(robot)[1][b])
         move = {"from": poses[a]["name"], "to": poses[b]["name"], "methods": {}}
         for method in methods:
             run = runs[method][index]

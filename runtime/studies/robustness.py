@@ -32,6 +32,7 @@ from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
 from .output import write_json
+from .study_settings import payload_settings
 from .steps import (check_methods_available, closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
                     steps_result, with_input_bounds)
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
@@ -159,8 +160,8 @@ def plot_robustness(robot: Robot, result: dict, all_runs: dict, path: Path) -> P
 
 def monte_carlo_models(robot: Robot, samples: int, seed: int = 0) -> list[dict]:
     """The controller model's run-time parameters of each Monte Carlo sample (see the module)."""
-    from .payload import DEFAULT_SETTINGS, SETTINGS
-    payload_kg, payload_com = SETTINGS.get(robot.name, DEFAULT_SETTINGS)[:2]
+    settings = payload_settings(robot)
+    payload_kg, payload_com = settings.mass_kg, settings.com_m
     rng = np.random.default_rng(seed)
     n = robot.n_joints
 

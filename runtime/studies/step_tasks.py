@@ -22,7 +22,7 @@ from ..controller import Controller
 from ..plant import Plant
 from .closed_loop import run_closed_loop
 from .metrics import step_score
-from .steps import StepTest
+from .study_settings import StepTest
 
 
 @dataclass(frozen=True)

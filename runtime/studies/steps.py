@@ -2,23 +2,16 @@
 
 `linmpc steps ROBOT` runs each method's controller against the nonlinear plant on the robot's
 four step tests and reports Table I's metrics averaged over them, the compute time per control
-step and the control rate it sustains. The same command is the Nightcrawler study (its first
-test is Fig. 8's 30/20/30 deg step) and the 7-DoF study (baxter7).
+step and the control rate it sustains. On the paper's robots' files the same command is its
+Nightcrawler study (the first test Fig. 8's 30/20/30 deg step) and its 7-DoF study.
 
-The step tests, per robot (degrees; every joint steps in every test):
-
-- baxter: Fig. 4's step (link 1 0 -> 20, link 2 -50 -> -30, link 3 50 -> 70), the same step
-  back, a step with the joints moving in mixed directions, and a larger 30/30/40 deg step.
-- baxter7: Fig. 4's step with the other four joints each stepping 20 deg from their locked
-  angles in baxter (the 7-DoF version of Fig. 4), the step back, mixed directions, a larger step.
-- nightcrawler: Fig. 8's step (30, 20, 30 from the stretched-out pose), the step back, the
-  mirrored step, and a step across zero.
-- any other robot: 20 deg steps around its start pose (out, back, mixed, wider).
+The step tests and the simulated time per test are the robot file's ([studies.steps], read by
+study_settings.py); a robot without them gets 20 deg steps around its start pose (out, back,
+mixed, wider), 1.5 s each.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -33,6 +26,7 @@ from ..plant import Plant
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
 from linmpc.codegen.robot import Robot
 from .output import write_json
+from .study_settings import StepTest, step_settings
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, METHOD_NAMES
 from .closed_loop import ClosedLoopRun, run_closed_loop
 from .metrics import MAX_HELD_FRACTION, METRIC_NAMES, REACHED_DEG, WINDOW_S, actuator_work
@@ -42,61 +36,6 @@ ENERGY = "work_j"
 METRIC_HEADERS = {"rise_s": "90% rise (s)", "settle_s": "±5% settle (s)",
                   "overshoot_pct": "overshoot (%)", "sse_deg": "ss error (deg)",
                   ENERGY: "actuator work (J)"}
-
-
-@dataclass(frozen=True)
-class StepTest:
-    start_deg: tuple[float, ...]
-    goal_deg: tuple[float, ...]
-    note: str
-
-    @property
-    def start(self) -> np.ndarray:
-        return np.deg2rad(self.start_deg)
-
-    @property
-    def goal(self) -> np.ndarray:
-        return np.deg2rad(self.goal_deg)
-
-
-FIG4_START = (0.0, -50.0, 50.0)
-FIG4_GOAL = (20.0, -30.0, 70.0)
-BAXTER7_LOCKED = (57.29577951308232, 0.0, 28.64788976, 0.0)   # baxter's e1, w0, w1, w2 (1, 0, 0.5, 0 rad)
-STEP_TESTS = {
-    "baxter": [
-        StepTest(FIG4_START, FIG4_GOAL, "paper Fig. 4"),
-        StepTest(FIG4_GOAL, FIG4_START, "Fig. 4's step back"),
-        StepTest(FIG4_START, (-20.0, -30.0, 30.0), "mixed directions"),
-        StepTest((-10.0, -40.0, 30.0), (20.0, -10.0, 70.0), "larger: 30, 30, 40 deg"),
-    ],
-    "baxter7": [
-        StepTest(FIG4_START + BAXTER7_LOCKED, FIG4_GOAL + tuple(a + 20 for a in BAXTER7_LOCKED),
-                 "Fig. 4, all seven joints +20 deg"),
-        StepTest(FIG4_GOAL + tuple(a + 20 for a in BAXTER7_LOCKED), FIG4_START + BAXTER7_LOCKED,
-                 "the step back"),
-        StepTest(FIG4_START + BAXTER7_LOCKED, (-20.0, -30.0, 30.0, 77.3, -20.0, 48.6, -20.0),
-                 "mixed directions"),
-        StepTest((-10.0, -40.0, 30.0, 40.0, -15.0, 10.0, -15.0), (20.0, -10.0, 70.0, 80.0, 15.0, 50.0, 15.0),
-                 "larger: 30 to 40 deg"),
-    ],
-    "nightcrawler": [
-        StepTest((0.0, 0.0, 0.0), (30.0, 20.0, 30.0), "paper Fig. 8: 30, 20, 30 deg"),
-        StepTest((30.0, 20.0, 30.0), (0.0, 0.0, 0.0), "Fig. 8's step back"),
-        StepTest((0.0, 0.0, 0.0), (-30.0, -20.0, -30.0), "mirrored"),
-        StepTest((-15.0, 10.0, -15.0), (15.0, -10.0, 15.0), "across zero, mixed directions"),
-    ],
-}
-# Table I of the paper: baxter, the mean over four step tests (rise s, settle s, overshoot %, per
-# link); it gives no steady-state error.
-PAPER_TABLE_I = {
-    "ts": {"rise_s": [0.11, 0.08, 0.07], "settle_s": [0.12, 0.12, 0.09], "overshoot_pct": [0.6, 8.6, 0.0]},
-    "fs": {"rise_s": [0.10, 0.10, 0.06], "settle_s": [0.28, 0.23, 0.19], "overshoot_pct": [62.2, 5.0, 22.4]},
-    "ct": {"rise_s": [0.11, 0.14, 0.11], "settle_s": [0.16, 0.23, 0.23], "overshoot_pct": [11.7, 7.8, 7.6]},
-}
-# Simulated time per test: enough for the slowest method to settle (Nightcrawler's pressure
-# time constants are about 0.3 s and its links swing slowly).
-DURATION_S = {"baxter": 1.0, "baxter7": 1.5, "nightcrawler": 4.0}
-DEFAULT_DURATION_S = 1.5
 
 
 def generic_tests(robot: Robot) -> list[StepTest]:
@@ -118,11 +57,8 @@ def generic_tests(robot: Robot) -> list[StepTest]:
 
 
 def step_tests(robot: Robot) -> list[StepTest]:
-    tests = STEP_TESTS.get(robot.name) or generic_tests(robot)
-    for test in tests:
-        if len(test.start_deg) != robot.n_joints or len(test.goal_deg) != robot.n_joints:
-            raise ValueError(f"{robot.name}: step test '{test.note}' has the wrong number of joints")
-    return tests
+    """The robot file's [studies.steps] tests, else the generic ones."""
+    return list(step_settings(robot).tests) or generic_tests(robot)
 
 
 def with_input_bounds(robot: Robot, bounds: str | None) -> Robot:
@@ -131,7 +67,7 @@ def with_input_bounds(robot: Robot, bounds: str | None) -> Robot:
 
 
 def duration_for(robot: Robot) -> float:
-    return DURATION_S.get(robot.name, DEFAULT_DURATION_S)
+    return step_settings(robot).duration_s
 
 
 def run_method(controller, plant: Plant, tests: list[StepTest], duration: float,
@@ -424,8 +360,8 @@ def closed_loop_arguments(command):
     """ROBOT, --methods and --input-bounds: what every closed-loop study command takes."""
     command = click.option(
         "--input-bounds", type=click.Choice(INPUT_BOUNDS), default=None,
-        help="Override the robot file's MPC input bounds (baxter's file says 'none', the paper's "
-             "torque-unlimited simulation; 'effort' keeps Kp (qdes - q) in the URDF limit at the "
+        help="Override the robot file's MPC input bounds ('none': the paper's "
+             "torque-unlimited simulation, as the 3-DoF Baxter's file says; 'effort' keeps Kp (qdes - q) in the URDF limit at the "
              "measured state; 'torque' keeps Kp (qdes - q) - Kd qd in it at every stage of the "
              "horizon).")(command)
     command = click.option(
@@ -439,7 +375,8 @@ def closed_loop_arguments(command):
 @click.command("steps")
 @closed_loop_arguments
 @click.option("--duration", type=POSITIVE, default=None,
-              help="Simulated time per test, s (default per robot: baxter 1, baxter7 1.5, nightcrawler 4).")
+              help="Simulated time per test, s (default: the robot file's [studies.steps] duration_s, "
+                   "else 1.5).")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Write metrics per method and link, per test, and step times here.")
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),

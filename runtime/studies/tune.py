@@ -17,7 +17,7 @@ better:
   tests: the integral of the tracking error as a fraction of the step, plus the settling time,
   plus a price on overshoot, unreached goals and failed solves;
 - ``table-i``: how far the step tests' Table I metrics (per link, the mean over the tests) are
-  from the paper's Table I (baxter only): the mean over links and metrics of |measured - paper|
+  from the paper's Table I (for the robots whose file gives it, [studies.steps.table_i]): the mean over links and metrics of |measured - paper|
   relative to the paper's value for rise and settling time, and in units of
   TABLE_I_OVERSHOOT_SCALE_PCT for overshoot (the paper has a 0.0 %).
 
@@ -43,15 +43,16 @@ import numpy as np
 
 from linmpc.codegen.methods import method_names
 from linmpc.codegen.mpc_settings import WEIGHT_NAMES, mpc_weights
-from linmpc.codegen.robot import Robot
-from linmpc.codegen.robot_file import RobotFileError, unknown_keys
+from linmpc.codegen.robot import Robot, load_robot
+from linmpc.codegen.robot_file import RobotFileError, available_robots, unknown_keys
 
 from ..cli_types import POSITIVE, ROBOT, progress
 from ..parallel import Executor, executor_options, require_tune_extra
 from .metrics import METRIC_NAMES
 from .output import write_json
 from .step_tasks import StepTask, ensure_generated, run_step_task, step_tasks
-from .steps import PAPER_TABLE_I, duration_for, step_tests
+from .steps import duration_for, step_tests
+from .study_settings import robots_for, step_settings
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
 
 DEFAULT_RANGE_FACTOR = 30.0
@@ -174,9 +175,9 @@ def summarize_tests(outcomes: list[dict]) -> dict:
     return summary
 
 
-def table_i_distance(summary: dict, method: str) -> float:
-    """The ``table-i`` objective (see the module's docstring)."""
-    paper = PAPER_TABLE_I[method]
+def table_i_distance(summary: dict, paper: dict) -> float:
+    """The ``table-i`` objective (see the module's docstring): ``paper`` is the robot file's
+    Table I of the method, per metric and joint."""
     terms = []
     for metric, values in paper.items():
         for measured, target in zip(summary[metric], values):
@@ -189,16 +190,25 @@ def table_i_distance(summary: dict, method: str) -> float:
     return float(np.mean(terms))
 
 
-def objective_value(summary: dict, method: str, objective: str) -> float:
-    return summary["score_s"] if objective == "score" else table_i_distance(summary, method)
+def objective_value(summary: dict, robot: Robot, method: str, objective: str) -> float:
+    if objective == "score":
+        return summary["score_s"]
+    return table_i_distance(summary, step_settings(robot).table_i[method])
 
 
-def check_objective(robot: Robot, objective: str) -> None:
+def check_objective(robot: Robot, method: str, objective: str) -> None:
     if objective not in OBJECTIVES:
         raise click.BadParameter(f"unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}")
-    if objective == "table-i" and robot.name != "baxter":
-        raise click.UsageError(f"the table-i objective fits the paper's Table I, which is baxter's; "
-                               f"{robot.name} is another robot")
+    if objective == "table-i" and method not in step_settings(robot).table_i:
+        raise click.UsageError(f"the table-i objective fits the paper's Table I, which {robot.path} "
+                               f"does not give for {method} ([studies.steps.table_i.{method}]); "
+                               f"robots that give it: {', '.join(robots_with_table_i()) or 'none'}")
+
+
+def robots_with_table_i(names=None) -> list[str]:
+    """Of ``names`` (default: every robot folder), those whose file gives the paper's Table I."""
+    names = available_robots() if names is None else names
+    return [name for name in names if step_settings(load_robot(name)).table_i]
 
 
 def default_storage(robot: Robot) -> str:
@@ -222,7 +232,7 @@ class Tuning:
                  study_name: str | None = None, seed: int = 0, tests=None, duration_s: float | None = None):
         require_tune_extra("optuna")
         import optuna
-        check_objective(robot, objective)
+        check_objective(robot, method, objective)
         self.robot, self.method, self.objective, self.seed = robot, method, objective, seed
         self.space = WeightSpace(robot, method)
         self.tests = tests if tests is not None else step_tests(robot)
@@ -277,7 +287,7 @@ class Tuning:
                 summaries = self.evaluate([self.space.weights(t.params) for t in batch], executor)
                 for trial, summary in zip(batch, summaries):
                     trial.set_user_attr("summary", summary)
-                    self.study.tell(trial, objective_value(summary, self.method, self.objective),
+                    self.study.tell(trial, objective_value(summary, self.robot, self.method, self.objective),
                                     state=TrialState.COMPLETE)
                 done += len(batch)
                 progress_bar.update(len(batch))
@@ -340,7 +350,7 @@ def sensitivity(tuning: Tuning, executor: Executor, samples: int, seed: int = 0)
         values = {key: value * rng.uniform(1 - PERTURBATION, 1 + PERTURBATION)
                   for key, value in best.params.items()}
         weight_sets.append(tuning.space.weights(values))
-    values = np.array([objective_value(s, tuning.method, tuning.objective)
+    values = np.array([objective_value(s, tuning.robot, tuning.method, tuning.objective)
                        for s in tuning.evaluate(weight_sets, executor)])
     change = 100.0 * (values / best.value - 1.0)
     return {"samples": samples, "perturbation_pct": 100 * PERTURBATION,
@@ -470,14 +480,14 @@ def plot_best_so_far(curves: list[tuple[str, str, list[float]]], path: Path, yla
               help="Trials to run now (added to the study's earlier ones).")
 @click.option("--objective", type=click.Choice(list(OBJECTIVES)), default="score", show_default=True,
               help="score: the tuning score of the step tests; table-i: closeness to the paper's "
-                   "Table I (baxter).")
+                   "Table I (robots whose file gives it, [studies.steps.table_i]).")
 @click.option("--storage", default=None,
               help="Optuna RDB storage URL  [default: sqlite:///results/tune_<robot>.db]")
 @click.option("--study-name", default=None, help="[default: <robot>-<method>-<objective>]")
 @click.option("--seed", type=int, default=0, show_default=True, help="The TPE sampler's seed.")
 @executor_options
 @click.option("--duration", type=POSITIVE, default=None,
-              help="Simulated time per step test, s (default per robot, as `linmpc steps`).")
+              help="Simulated time per step test, s (default: the robot file's, as `linmpc steps`).")
 @click.option("--apply", "apply_", is_flag=True,
               help="Write the best weights into the robot file ([mpc.<method>.weights], with a note).")
 @click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
@@ -527,17 +537,17 @@ def tune_command(robot, method, trials, objective, storage, study_name, seed, jo
 
 # --- the tuning study: is CT easier to tune? ------------------------------------------------------
 
-STUDY_ROBOTS = ("baxter", "baxter7", "nightcrawler")
 STUDY_METHODS = ("ts", "fs", "ct")
 
 
 def run_tuning_study(executor: Executor, trials: int, sensitivity_samples: int, fit_trials: int,
-                     robots=STUDY_ROBOTS, methods=STUDY_METHODS, seed: int = 0,
+                     robots=None, methods=STUDY_METHODS, seed: int = 0,
                      progress=None) -> dict:
-    """Every method of every robot tuned with the same trial budget (a fresh study in memory each,
-    the same seed), and the sensitivity around each best; then, on baxter, each method's weights
-    fitted to the paper's Table I (``fit_trials`` each, none if 0)."""
-    from linmpc.codegen.robot import load_robot
+    """Every method of every robot (default: those whose file names the tune-study) tuned with
+    the same trial budget (a fresh study in memory each, the same seed), and the sensitivity
+    around each best; then, on each of those robots whose file gives the paper's Table I, each
+    method's weights fitted to it (``fit_trials`` each, none if 0)."""
+    robots = robots_for("tune-study") if robots is None else robots
     result = {"trials": trials, "seed": seed, "sensitivity_samples": sensitivity_samples,
               "perturbation_pct": 100 * PERTURBATION, "near_best_pct": 100 * NEAR_BEST_FRACTION,
               "where": executor.where, "robots": {}, "table_i_fit": {}}
@@ -554,14 +564,17 @@ def run_tuning_study(executor: Executor, trials: int, sensitivity_samples: int, 
             entry["sensitivity"] = sensitivity(tuning, executor, sensitivity_samples, seed)
             entry["wall_time_s"] = time.perf_counter() - started
             result["robots"][name]["methods"][method] = entry
-    if fit_trials:
-        baxter = load_robot("baxter")
-        for method in methods:
+    for name in robots_with_table_i(robots) if fit_trials else []:
+        robot = load_robot(name)
+        fitted = [m for m in methods if m in step_settings(robot).table_i]
+        result["table_i_fit"][name] = {"paper": {m: step_settings(robot).table_i[m] for m in fitted},
+                                       "methods": {}}
+        for method in fitted:
             if progress:
-                progress(f"[tune study] baxter {method}: fitting Table I, {fit_trials} trials")
-            tuning = Tuning(baxter, method, objective="table-i", seed=seed)
+                progress(f"[tune study] {name} {method}: fitting Table I, {fit_trials} trials")
+            tuning = Tuning(robot, method, objective="table-i", seed=seed)
             tuning.run(fit_trials, executor)
-            result["table_i_fit"][method] = tuning.result()
+            result["table_i_fit"][name]["methods"][method] = tuning.result()
     return result
 
 
@@ -609,36 +622,42 @@ def tuning_study_report(result: dict, figure: str) -> list[str]:
                      + ("the least" if flatter else "not the least") + " of the methods"
                      + (f"; no trial improved on the file's weights for {', '.join(kept)}" if kept else "")
                      + ".")
-    fit = result.get("table_i_fit") or {}
-    if fit:
-        lines += ["", "### Fitting the paper's Table I (baxter)", "",
-                  f"Weights searched ({next(iter(fit.values()))['trials']} trials per method) for the "
-                  "step tests' Table I metrics (mean over the four tests) closest to the paper's: the "
-                  "distance is the mean over links and metrics of the relative error of rise and "
-                  f"settling time and the overshoot error in units of {TABLE_I_OVERSHOOT_SCALE_PCT:g} "
-                  "percentage points (0 = Table I exactly; the file's weights give the first trial's).", "",
-                  "| method | distance: file's weights | best | metric | paper (links 1-3) | best fit (links 1-3) |",
-                  "|---|---:|---:|---|---|---|"]
-        for method, e in fit.items():
-            for k, metric in enumerate(("rise_s", "settle_s", "overshoot_pct")):
-                fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
-                paper = ", ".join(f"{v:g}" for v in PAPER_TABLE_I[method][metric])
-                ours = ", ".join("—" if not math.isfinite(v) else fmt.format(v)
-                                 for v in e["best_summary"][metric])
-                head = (f"| {METHOD_LABELS[method]} | {objective_of(e, 'file'):.3f} | {objective_of(e, 'best'):.3f} |" if k == 0
-                        else "| | | |")
-                lines.append(f"{head} {_METRIC_LABELS[metric]} | {paper} | {ours} |")
-        if {"ts", "fs"} <= set(fit):
-            fs_os, ts_os = (fit[m]["best_summary"]["overshoot_pct"][0] for m in ("fs", "ts"))
-            paper_fs, paper_ts = (PAPER_TABLE_I[m]["overshoot_pct"][0] for m in ("fs", "ts"))
-            both = (abs(fs_os - paper_fs) <= TABLE_I_OVERSHOOT_SCALE_PCT
-                    and abs(ts_os - paper_ts) <= TABLE_I_OVERSHOOT_SCALE_PCT)
-            lines += ["", f"- Link 1 overshoot at the best fits: FS {fs_os:.1f} % (the paper {paper_fs:g} %), "
-                      f"TS {ts_os:.1f} % (the paper {paper_ts:g} %): "
-                      + (f"both within {TABLE_I_OVERSHOOT_SCALE_PCT:g} points of the paper, so weights of "
-                         "their own reproduce FS's large overshoot beside TS's small one." if both else
-                         f"not both within {TABLE_I_OVERSHOOT_SCALE_PCT:g} points of the paper: these "
-                         "searches found no weights reproducing FS's overshoot with TS's.")]
+    for name, fit in (result.get("table_i_fit") or {}).items():
+        lines += _table_i_fit_report(name, fit["paper"], fit["methods"])
+    return lines
+
+
+def _table_i_fit_report(name: str, paper: dict, fit: dict) -> list[str]:
+    """The Table I fit of one robot against the paper's values (its file's)."""
+    links = f"links 1-{len(next(iter(paper.values()))['rise_s'])}"
+    lines = ["", f"### Fitting the paper's Table I ({name})", "",
+              f"Weights searched ({next(iter(fit.values()))['trials']} trials per method) for the "
+              "step tests' Table I metrics (mean over the tests) closest to the paper's: the "
+              "distance is the mean over links and metrics of the relative error of rise and "
+              f"settling time and the overshoot error in units of {TABLE_I_OVERSHOOT_SCALE_PCT:g} "
+              "percentage points (0 = Table I exactly; the file's weights give the first trial's).", "",
+              f"| method | distance: file's weights | best | metric | paper ({links}) | best fit ({links}) |",
+              "|---|---:|---:|---|---|---|"]
+    for method, e in fit.items():
+        for k, metric in enumerate(("rise_s", "settle_s", "overshoot_pct")):
+            fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
+            published = ", ".join(f"{v:g}" for v in paper[method][metric])
+            ours = ", ".join("—" if not math.isfinite(v) else fmt.format(v)
+                             for v in e["best_summary"][metric])
+            head = (f"| {METHOD_LABELS[method]} | {objective_of(e, 'file'):.3f} | {objective_of(e, 'best'):.3f} |" if k == 0
+                    else "| | | |")
+            lines.append(f"{head} {_METRIC_LABELS[metric]} | {published} | {ours} |")
+    if {"ts", "fs"} <= set(fit):
+        fs_os, ts_os = (fit[m]["best_summary"]["overshoot_pct"][0] for m in ("fs", "ts"))
+        paper_fs, paper_ts = (paper[m]["overshoot_pct"][0] for m in ("fs", "ts"))
+        both = (abs(fs_os - paper_fs) <= TABLE_I_OVERSHOOT_SCALE_PCT
+                and abs(ts_os - paper_ts) <= TABLE_I_OVERSHOOT_SCALE_PCT)
+        lines += ["", f"- Link 1 overshoot at the best fits: FS {fs_os:.1f} % (the paper {paper_fs:g} %), "
+                  f"TS {ts_os:.1f} % (the paper {paper_ts:g} %): "
+                  + (f"both within {TABLE_I_OVERSHOOT_SCALE_PCT:g} points of the paper, so weights of "
+                     "their own reproduce FS's large overshoot beside TS's small one." if both else
+                     f"not both within {TABLE_I_OVERSHOOT_SCALE_PCT:g} points of the paper: these "
+                     "searches found no weights reproducing FS's overshoot with TS's.")]
     return lines
 
 
@@ -652,8 +671,8 @@ def plot_tuning_study(result: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     panels = [(name, "tuning score (s)", robot["methods"]) for name, robot in result["robots"].items()]
-    if result.get("table_i_fit"):
-        panels.append(("baxter: fit to Table I", "distance to Table I", result["table_i_fit"]))
+    panels += [(f"{name}: fit to Table I", "distance to Table I", fit["methods"])
+               for name, fit in (result.get("table_i_fit") or {}).items()]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
     for ax, (title, ylabel, entries) in zip(axes[0], panels):
         for method, e in entries.items():
@@ -678,10 +697,12 @@ def plot_tuning_study(result: dict, path: Path) -> None:
 @click.option("--trials", type=click.IntRange(min=1), default=100, show_default=True,
               help="Trials per robot and method.")
 @click.option("--fit-trials", type=click.IntRange(min=0), default=None,
-              help="Trials per method fitting baxter to the paper's Table I (0: none)  [default: --trials]")
+              help="Trials per method fitting the paper's Table I, on the robots whose file gives it "
+              "(0: none)  [default: --trials]")
 @click.option("--sensitivity-samples", type=click.IntRange(min=1), default=16, show_default=True,
               help="Perturbed weight sets around each best.")
-@click.option("--robots", default=",".join(STUDY_ROBOTS), show_default=True, help="Comma-separated robots.")
+@click.option("--robots", default=lambda: ",".join(robots_for("tune-study")),
+              show_default="the robots whose file names the tune-study", help="Comma-separated robots.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @executor_options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
