@@ -7,11 +7,18 @@ import os
 import shlex
 import shutil
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import object_cache
+from .paths import user_cache_dir
+
 BUILD_DIR = "build"
+# Where build() keeps compiled objects for reuse (object_cache.py); set it empty to compile every
+# object afresh.
+OBJECT_CACHE_VARIABLE = "LINMPC_OBJECT_CACHE"
 
 
 class BuildError(RuntimeError):
@@ -73,15 +80,31 @@ def build_environment() -> dict:
             **{name: os.environ[name] for name in BUILD_VARIABLES if name in os.environ}}
 
 
+def object_cache_dir() -> Path | None:
+    """The compile cache's folder: $LINMPC_OBJECT_CACHE, else the user cache's objects/; None
+    when the variable is set empty."""
+    value = os.environ.get(OBJECT_CACHE_VARIABLE)
+    if value is None:
+        return user_cache_dir() / "objects"
+    return Path(value) if value else None
+
+
 def build(folder: Path, robot_name: str, jobs: int | None = None) -> BuildResult:
-    """Run the folder's Makefile; raise BuildError with the end of the compiler's output on failure."""
+    """Run the folder's Makefile, its compiles through the compile cache (object_cache.py) unless
+    that is off; raise BuildError with the end of the compiler's output on failure."""
     make = shutil.which("make")
     if make is None:
         raise BuildError("GNU make is not installed; it builds the generated C")
     jobs = jobs or os.cpu_count() or 1
+    command, environment = [make, "-C", str(folder), f"-j{jobs}"], dict(os.environ)
+    cache = object_cache_dir()
+    if cache is not None:
+        launcher = shlex.join([sys.executable, object_cache.__file__])
+        command.append(f"CC={launcher}")
+        environment.update({object_cache.REAL_COMPILER: shlex.join(compiler()),
+                            object_cache.CACHE_FOLDER: str(cache)})
     start = time.perf_counter()
-    result = subprocess.run([make, "-C", str(folder), f"-j{jobs}", "all"],
-                            capture_output=True, text=True)
+    result = subprocess.run([*command, "all"], capture_output=True, text=True, env=environment)
     seconds = time.perf_counter() - start
     if result.returncode != 0:
         tail = "\n".join((result.stdout + result.stderr).strip().splitlines()[-30:])

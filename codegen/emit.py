@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
 import casadi as ca
@@ -48,21 +47,16 @@ def function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
     return functions
 
 
-def work_sizes(name: str, casadi_dir: Path) -> dict[str, int]:
-    """CasADi's work array sizes of an emitted function (the _SZ_ macros of its header)."""
-    text = (casadi_dir / f"{name}.h").read_text()
-    return {key: int(re.search(rf"#define {name}_SZ_{key} (\d+)", text).group(1))
-            for key in ("ARG", "RES", "IW", "W")}
-
-
-def state_bytes(problem: QpProblem, spec: dict, casadi_dir: Path) -> int:
+def state_bytes(problem: QpProblem, spec: dict) -> int:
     """An upper bound on the size of one controller's state (method.c.j2's state_t, which a
     static assertion checks against it): every array at 8 bytes an entry, plus the solver's part
-    and slack for the structs' own fields, rounded up to 64 bytes."""
-    sizes = work_sizes(spec["qp_data"], casadi_dir)
+    and slack for the structs' own fields, rounded up to 64 bytes. The QP data's work arrays at
+    the Function's sizes (sz_w() and the rest), which bound its emitted C's _SZ_ macros (CasADi's
+    code generation can need less)."""
+    f = problem.qp_data
     nb, nv, nc = problem.n_blocks, problem.n_variables, problem.n_constraints
     entries = (problem.parameters.size + 2 * problem.n_inputs
                + nb * (spec["P_nnz"] + nv + spec["A_nnz"] + 2 * nc)
-               + sizes["ARG"] + sizes["RES"] + sizes["IW"] + sizes["W"] + 4)
+               + f.sz_arg() + f.sz_res() + f.sz_iw() + f.sz_w() + 4)
     total = 8 * entries + solvers.backend(problem.solver).state_bytes(problem, spec) + 256
     return -(-total // 64) * 64

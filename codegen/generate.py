@@ -89,7 +89,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
             spec["solver"].update(chosen.emit(problem, spec, data[problem.method], folder, scratch))
         except solvers.SolverError as err:
             raise GenerationError(str(err)) from None
-        spec["state_bytes"] = state_bytes(problem, spec, casadi_dir)
+        spec["state_bytes"] = state_bytes(problem, spec)
     shutil.rmtree(scratch, ignore_errors=True)
 
     shape = code_shape(robot, methods)

@@ -11,6 +11,7 @@ import numpy as np
 
 from . import solvers
 from .build import library_name
+from .c_api import INFO_FIELDS, STEP_STATUSES, status_enumerator
 from .parameters import ParameterVector
 from .qp_problem import QpProblem, reference_point
 from .robot import GOAL_TOLERANCE_RAD
@@ -76,8 +77,34 @@ def solver_spec(robot, problem: QpProblem) -> dict:
             ("upper", problem.parameters.upper))},
         "solver": {"name": chosen.name, "description": chosen.description,
                    "license": chosen.license, "template": chosen.template,
-                   "statuses": chosen.statuses, "usable_statuses": list(chosen.usable_statuses)},
+                   "statuses": chosen.statuses, "usable_statuses": list(chosen.usable_statuses),
+                   **solver_status_context(robot, chosen)},
     }
+
+
+def status_codes(prefix: str, table) -> list[dict]:
+    """A status table as the templates write it: code, C enumerator, message (C-escaped), usable."""
+    return [{"code": s.code, "enumerator": status_enumerator(prefix, s), "message": c_string(s.message),
+             "comment": comment_text(s.message), "usable": s.usable} for s in table]
+
+
+def solver_status_context(robot, backend) -> dict:
+    """A backend's status enum (``linmpc_<robot>_<solver>_status``) and what the header says of it."""
+    prefix = f"{library_name(robot.name)}_{backend.name}".upper() + "_"
+    return {"status_enum": f"{library_name(robot.name)}_{backend.name}_status",
+            "status_codes": status_codes(prefix, backend.status_table),
+            "enumerator": {s.name: status_enumerator(prefix, s) for s in backend.status_table},
+            "status_source": comment_text(backend.status_source),
+            "update_doc": comment_text(backend.update_doc),
+            "time_budget_doc": comment_text(backend.time_budget_doc)}
+
+
+def backends_used(specs: list[dict]) -> list[dict]:
+    """Each solver backend the methods use, once, with the ``methods`` it solves."""
+    used: dict[str, dict] = {}
+    for s in specs:
+        used.setdefault(s["solver"]["name"], {**s["solver"], "methods": []})["methods"].append(s["method"])
+    return list(used.values())
 
 
 def example(robot) -> dict:
@@ -154,7 +181,9 @@ def render_library(robot, specs: list[dict], functions: list[str], kernels: list
         "goal_tolerance": c_double(GOAL_TOLERANCE_RAD),
         "n_states": robot.n_states, "n_goal": robot.n_joints, "n_inputs": robot.n_inputs,
         "n_joints": robot.n_joints, "has_actuator_states": robot.n_states > 2 * robot.n_joints,
-        "solvers": specs, "solver_builds": builds,
+        "solvers": specs, "solver_builds": builds, "backends": backends_used(specs),
+        "step_statuses": status_codes("LINMPC_", STEP_STATUSES),
+        "info_fields": [{"name": f.name, "c_type": f.c_type, "doc": comment_text(f.doc)} for f in INFO_FIELDS],
         "solver_build_of": {m: b["build"] for b in builds for m in b["methods"]},
         "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),

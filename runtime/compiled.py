@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from linmpc.codegen.build import built_files, functions_library, library_name
+from linmpc.codegen.c_api import INFO_FIELDS, STEP_STATUSES
 from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError, ParameterVector
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest, sources_digest
@@ -34,26 +35,19 @@ class GeneratedCodeError(RuntimeError):
     """Generated code that is missing, stale or does not fit; the message says how to regenerate."""
 
 
-class Status(enum.IntEnum):
-    """A step's outcome (enum linmpc_status in the generated header)."""
+# A step's outcome: enum linmpc_status of the generated header, from the same table
+# (codegen/c_api.py STEP_STATUSES, where each code's meaning is).
+Status = enum.IntEnum("Status", [(s.name, s.code) for s in STEP_STATUSES])
+Status.__doc__ = "A step's outcome (enum linmpc_status in the generated header)."
 
-    OK = 0                 # every QP block solved: the input is new
-    INVALID_ARGUMENT = 1   # a NULL pointer, a non-finite state or goal, a goal outside the joint
-                           # limits: the last input is repeated
-    QP_DATA_FAILED = 2     # the QP data did not evaluate or is not finite: last input repeated
-    SOLVER_FAILED = 3      # the solver did not solve a block: last input repeated
-    NOT_INITIALIZED = 4    # a step before init (CompiledMpc initializes on construction)
-    NO_INSTANCE = 5        # init: every workspace of an OSQP method's pool is taken
-    TIME_LIMIT = 6         # the step spent its time budget (max_step_s) first: last input repeated
+_C_TYPES = {"int": _int, "double": ctypes.c_double}
 
 
 class StepInfo(ctypes.Structure):
-    """linmpc_<robot>_info: what the last step did (see the generated header)."""
+    """linmpc_<robot>_info: what the last step did (its fields: codegen/c_api.py INFO_FIELDS, as
+    the header's struct is rendered; CompiledLibrary checks the size the library reports)."""
 
-    _fields_ = [("status", _int), ("solver_status", _int), ("solver_error", _int),
-                ("iterations", _int), ("failed_block", _int), ("qp_data_s", ctypes.c_double),
-                ("update_s", ctypes.c_double), ("solve_s", ctypes.c_double),
-                ("step_s", ctypes.c_double)]
+    _fields_ = [(field.name, _C_TYPES[field.c_type]) for field in INFO_FIELDS]
 
 
 def default_folder(robot) -> Path:
@@ -212,6 +206,18 @@ class CompiledLibrary:
                 "records: either this process already loaded an older build from the same path (the "
                 f"dynamic loader keeps the first; restart the process) or the folder was altered "
                 f"(regenerate it with {command})")
+        info_size = self.cdll[f"{self.prefix}_info_size"]
+        info_size.restype = ctypes.c_size_t
+        if info_size() != ctypes.sizeof(StepInfo):
+            raise GeneratedCodeError(f"{shared.name}'s {self.prefix}_info is {info_size()} bytes, the "
+                                     f"Python runtime's {ctypes.sizeof(StepInfo)}: the library was "
+                                     f"built by another linmpc; regenerate it with {command}")
+
+    def status_string(self, solver: str, code: int) -> str:
+        """A solver status as the library's text of it (``linmpc_<robot>_<solver>_status_string``)."""
+        function = self.cdll[f"{self.prefix}_{solver}_status_string"]
+        function.argtypes, function.restype = [_int], ctypes.c_char_p
+        return function(code).decode()
 
     def function(self, name: str) -> CompiledFunction:
         """An emitted CasADi function by its name without the prefix: 'dynamics', '<method>_qp_data'
@@ -256,7 +262,7 @@ class CompiledMpc:
             function.argtypes, function.restype = [ctypes.c_void_p] * n_pointers, restype
             return function
 
-        self._init, self._release, self._reset = c("init", _int, 1), c("release", None, 1), c("reset", None, 1)
+        self._init, self._release, self._reset = c("init", _int, 1), c("release", _int, 1), c("reset", _int, 1)
         self._step = c("step", _int, 5)
         self._set_last_input, self._set_params = c("set_last_input", _int, 2), c("set_params", _int, 2)
         self._get_params = c("get_params", _int, 2)
@@ -315,8 +321,7 @@ class CompiledMpc:
     def solver_status_text(self) -> str:
         """The last step's solver status as text, with the solver's name and code."""
         code = self.info.solver_status
-        text = self.spec["solver_statuses"].get(str(code), "no status")
-        return f"{self.solver} status {code}: {text}"
+        return f"{self.solver} status {code}: {self.library.status_string(self.solver, code)}"
 
     def set_last_input(self, u) -> None:
         """Make u the last input, where the next step's input-rate term starts."""
@@ -328,7 +333,9 @@ class CompiledMpc:
 
     def reset(self) -> None:
         """Forget the warm start; the equilibrium input becomes the last input again."""
-        self._reset(self._state)
+        status = self._reset(self._state)
+        if status != Status.OK:
+            raise GeneratedCodeError(f"the C library's reset returned {Status(status).name}")
 
     def step(self, x, goal) -> tuple[np.ndarray, Status, int]:
         """The input to apply now (always finite), the step's status and its solver iterations.

@@ -174,17 +174,21 @@ def test_methods_and_robots_do_not_collide(baxter_folder, nightcrawler_folder):
             reference, _ = python_solution(problem_by_method(problems, method), x, goal, u0)
             assert status == Status.OK
             np.testing.assert_allclose(u, reference, rtol=0, atol=1e-9)
-    # Only the documented API leaves each shared library (the solvers' and CasADi's names are local).
+    # Only the documented API leaves each shared library (the solvers' and CasADi's names are
+    # local): the functions the header declares, among them every method's and each solver's.
     for name, folder in (("baxter", baxter_folder), ("nightcrawler", nightcrawler_folder)):
         shared, _, _ = built_files(folder, name)
         symbols = subprocess.run(["nm", "-D", "--defined-only", str(shared)], capture_output=True,
                                  text=True, check=True).stdout.split("\n")
         names = {line.split()[-1] for line in symbols if line.strip()}
         methods = check_manifest(robot(name), folder)["methods"]
-        documented = {"linmpc_status_string"} | {f"linmpc_{name}_{f}" for f in (
-            "generation_id", "model_xdot")} | {f"linmpc_{name}_{m}_{f}" for m in methods
-                                               for f in METHOD_API}
-        assert names == documented
+        header = (folder / "include" / "linmpc" / f"linmpc_{name}.h").read_text()
+        declared = set(re.findall(r"^[A-Za-z][\w ]*\**\s*\b(linmpc_\w+)\(", header, re.M))
+        assert names == declared
+        assert {"linmpc_status_string", f"linmpc_{name}_generation_id", f"linmpc_{name}_model_xdot",
+                f"linmpc_{name}_info_size"} | {f"linmpc_{name}_{spec['solver']}_status_string"
+                                               for spec in methods.values()} \
+            | {f"linmpc_{name}_{m}_{f}" for m in methods for f in METHOD_API} <= declared
 
 
 def test_invalid_state_and_solver_failure_hold_the_last_input(baxter_folder, nightcrawler_folder):

@@ -59,7 +59,14 @@ int main(void)
         goal[j] = linmpc_baxter_q_start[j] + 10.0 * 3.14159265358979 / 180.0;
     }
     if (linmpc_baxter_ct_step(c, x, goal, u, &info) != LINMPC_NOT_INITIALIZED) return 10;
+    if (linmpc_baxter_ct_reset(c) != LINMPC_NOT_INITIALIZED) return 20;
+    if (linmpc_baxter_ct_release(c) != LINMPC_NOT_INITIALIZED) return 21;
+    if (linmpc_baxter_ct_reset(NULL) != LINMPC_INVALID_ARGUMENT) return 22;
     if (linmpc_baxter_ct_init(c) != LINMPC_OK) return 11;
+    if (linmpc_baxter_ct_reset(c) != LINMPC_OK) return 23;
+    if (linmpc_baxter_info_size() != sizeof info) return 24;
+    /* the solver's status text (CT on baxter: DAQP) */
+    if (strcmp(linmpc_baxter_daqp_status_string(LINMPC_BAXTER_DAQP_OPTIMAL), "optimal") != 0) return 25;
     double outside[NJ];
     memcpy(outside, goal, sizeof goal);
     outside[0] = linmpc_baxter_q_upper[0] + 0.01;
@@ -85,6 +92,7 @@ int main(void)
         }
         for (int s = 0; s < 4; ++s) rk4(x, u, LINMPC_BAXTER_DT / 4);
     }
+    if (linmpc_baxter_ct_release(c) != LINMPC_OK || linmpc_baxter_ct_release(c) != LINMPC_NOT_INITIALIZED) return 26;
     double worst = 0.0;
     for (int j = 0; j < NJ; ++j) worst = fmax(worst, fabs(x[LINMPC_BAXTER_X_Q(j)] - goal[j]));
     printf("%s: 600 steps ok, final error %.2e rad\n", linmpc_baxter_joint_names[0], worst);

@@ -1,7 +1,8 @@
 """What a QP solver backend of the generated controllers is: one small declarative class each.
 
 A backend says which ``QpProblem`` it can solve (``unsupported``), which settings it takes and
-their defaults, how its status codes read, and which template renders its part of the method's C
+their defaults, its status table (emitted as the header's enum of it), what the header says
+about its time and budget, and which template renders its part of the method's C
 (setup, reset, the solve of every block). ``emit`` writes its sources into the generated folder
 and returns what the template and the builds need beyond the common solver spec, among it
 ``sources``, ``include_dirs``, ``defines`` and ``shared_libraries``: what the method's object is
@@ -16,6 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from typing import TYPE_CHECKING
+
+from ..c_api import StatusCode
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
@@ -64,9 +67,23 @@ class SolverBackend:
     template: str = ""                 # the C partial the method template includes
     defaults: dict = {}                # every setting it takes, with its default
     minimums: dict = {}                # the least value a numeric setting may take
-    statuses: dict[int, str] = {}      # its status codes as text
-    usable_statuses: tuple[int, ...] = ()   # codes whose solution a step applies
+    # Its status codes (info->solver_status), emitted as the header's enum
+    # linmpc_<robot>_<name>_status and linmpc_<robot>_<name>_status_string
+    status_table: tuple[StatusCode, ...] = ()
+    status_source: str = ""            # whose codes they are, for the header
+    update_doc: str = ""               # what info->update_s measures for it, for the header
+    time_budget_doc: str = ""          # where it checks the step's clock, for the header
     formulations: tuple[str, ...] = ("condensed", "sparse")   # the QP forms it can solve
+
+    @property
+    def statuses(self) -> dict[int, str]:
+        """Its status codes as text."""
+        return {status.code: status.message for status in self.status_table}
+
+    @property
+    def usable_statuses(self) -> tuple[int, ...]:
+        """The codes whose solution a step applies."""
+        return tuple(status.code for status in self.status_table if status.usable)
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         """Why this backend cannot solve ``problem`` (data: qp_data at the reference point), or None."""

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
+from ..c_api import StatusCode
 from .base import SolverBackend, SolverError, identity_rows
 
 log = logging.getLogger(__name__)
@@ -97,11 +98,23 @@ class DaqpBackend(SolverBackend):
     defaults = {"primal_tol": 1e-6, "dual_tol": 1e-12, "zero_tol": 1e-11, "pivot_tol": 1e-8,
                 "progress_tol": 1e-14, "cycle_tol": 10, "iter_limit": 10000, "sing_tol": 3.7e-11,
                 "refactor_tol": 1e-9, "warm_start": True}
-    statuses = {1: "optimal", 2: "soft optimal", 3: "constrained point", 4: "optimal inexact",
-                5: "feasible", -1: "infeasible", -2: "cycling", -3: "unbounded",
-                -4: "iteration limit", -5: "non-convex", -6: "overdetermined initial working set",
-                -7: "time limit", -8: "unsupported"}
-    usable_statuses = (1, 4)
+    status_table = (StatusCode(1, "OPTIMAL", "optimal", usable=True),
+                    StatusCode(2, "SOFT_OPTIMAL", "soft optimal"),
+                    StatusCode(3, "CONSTRAINED_POINT", "constrained point"),
+                    StatusCode(4, "OPTIMAL_INEXACT", "optimal inexact", usable=True),
+                    StatusCode(5, "FEASIBLE", "feasible"),
+                    StatusCode(-1, "INFEASIBLE", "infeasible"),
+                    StatusCode(-2, "CYCLE", "cycling"),
+                    StatusCode(-3, "UNBOUNDED", "unbounded"),
+                    StatusCode(-4, "ITERLIMIT", "iteration limit"),
+                    StatusCode(-5, "NONCONVEX", "non-convex"),
+                    StatusCode(-6, "OVERDETERMINED_INITIAL", "overdetermined initial working set"),
+                    StatusCode(-7, "TIMELIMIT", "time limit"),
+                    StatusCode(-8, "UNSUPPORTED", "unsupported"))
+    status_source = "DAQP's exitflag (DAQP_EXIT_<name> in daqp/include/constants.h)"
+    update_doc = "the Cholesky factorization of the Hessian and the check of the unconstrained optimum"
+    time_budget_doc = ("DAQP, built with its profiling, reads the clock every 32 iterations, so a step "
+                       "can overrun its budget by that many")
     formulations = ("condensed",)
 
     def unsupported(self, problem: QpProblem, data) -> str | None:

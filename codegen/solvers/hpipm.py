@@ -31,6 +31,7 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..c_api import StatusCode
 from .base import SolverBackend, SolverError
 from .riccati import stage_context, stage_doubles, stage_wise_unsupported
 
@@ -134,10 +135,19 @@ class HpipmBackend(SolverBackend):
     defaults = {"mode": "speed", "iter_max": 50, "tol_stat": 1e-10, "tol_eq": 1e-10,
                 "tol_ineq": 1e-10, "tol_comp": 1e-10}
     minimums = {"iter_max": 1, "tol_stat": 0.0, "tol_eq": 0.0, "tol_ineq": 0.0, "tol_comp": 0.0}
-    statuses = {0: "solved", 1: "iteration limit", 2: "minimum step length",
-                3: "NaN in the solution", 4: "inconsistent equality constraints", 5: "time limit",
-                6: "a bound row's input coefficient is not positive"}
-    usable_statuses = (0,)
+    # 0-4: HPIPM's hpipm_status (hpipm_common.h); 5 and 6 are linmpc's, set before a solve
+    status_table = (StatusCode(0, "SUCCESS", "solved", usable=True),
+                    StatusCode(1, "MAX_ITER", "iteration limit"),
+                    StatusCode(2, "MIN_STEP", "minimum step length"),
+                    StatusCode(3, "NAN_SOL", "NaN in the solution"),
+                    StatusCode(4, "INCONS_EQ", "inconsistent equality constraints"),
+                    StatusCode(5, "TIME_LIMIT", "time limit: the budget was spent before this block"),
+                    StatusCode(6, "BAD_BOUND_ROW", "a bound row's input coefficient is not positive"))
+    status_source = ("HPIPM's hpipm_status (0-4, as in hpipm/include/hpipm_common.h); 5 and 6 are "
+                     "linmpc's, set before a block's solve")
+    update_doc = "reading the stage matrices out of the QP data and setting HPIPM's OCP QP"
+    time_budget_doc = ("HPIPM's solve cannot be interrupted: the clock is read before each block, so a "
+                       "step can overrun its budget by one block's solve")
     formulations = ("sparse",)
 
     def settings(self, table: dict, where: str) -> dict:

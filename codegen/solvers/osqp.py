@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..c_api import StatusCode
 from .base import SolverBackend, SolverError, close_match
 
 if TYPE_CHECKING:
@@ -59,11 +60,22 @@ class OsqpBackend(SolverBackend):
     license = "OSQP: Apache-2.0 (osqp/LICENSE)"
     template = "solver_osqp.c.j2"
     defaults = LINMPC_DEFAULTS
-    statuses = {1: "solved", 2: "solved inaccurate", 3: "primal infeasible",
-                4: "primal infeasible inaccurate", 5: "dual infeasible",
-                6: "dual infeasible inaccurate", 7: "maximum iterations reached",
-                8: "time limit reached", 9: "non-convex", 10: "interrupted", 11: "unsolved"}
-    usable_statuses = (1, 2)
+    status_table = (StatusCode(1, "SOLVED", "solved", usable=True),
+                    StatusCode(2, "SOLVED_INACCURATE", "solved inaccurate", usable=True),
+                    StatusCode(3, "PRIMAL_INFEASIBLE", "primal infeasible"),
+                    StatusCode(4, "PRIMAL_INFEASIBLE_INACCURATE", "primal infeasible inaccurate"),
+                    StatusCode(5, "DUAL_INFEASIBLE", "dual infeasible"),
+                    StatusCode(6, "DUAL_INFEASIBLE_INACCURATE", "dual infeasible inaccurate"),
+                    StatusCode(7, "MAX_ITER_REACHED", "maximum iterations reached"),
+                    StatusCode(8, "TIME_LIMIT_REACHED", "time limit reached"),
+                    StatusCode(9, "NON_CVX", "non-convex"),
+                    StatusCode(10, "SIGINT", "interrupted"),
+                    StatusCode(11, "UNSOLVED", "unsolved"))
+    status_source = "OSQP's status_val (OSQP_<name> in osqp/inc/public/osqp_api_constants.h)"
+    update_doc = ("the vector and matrix updates, which rescale and refactorize the KKT system, and "
+                  "the warm start")
+    time_budget_doc = (f"the clock is read between chunks of OSQP's iterations (at least "
+                       f"{CHUNK_ITERATIONS}), so a step can overrun its budget by one chunk")
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         return None

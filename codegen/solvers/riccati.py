@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..c_api import StatusCode
 from .base import SolverBackend, constant_nonzeros
 
 if TYPE_CHECKING:
@@ -161,9 +162,15 @@ class RiccatiBackend(SolverBackend):
     defaults = {"max_iterations": 30, "max_updates": 12, "bound_tol": 1e-9, "multiplier_tol": 1e-9,
                 "warm_start": True}
     minimums = {"max_iterations": 1, "max_updates": 0, "bound_tol": 0.0, "multiplier_tol": 0.0}
-    statuses = {1: "solved", 2: "iteration limit", 3: "not positive definite", 4: "time limit",
-                5: "a bound row's input coefficient is not positive"}
-    usable_statuses = (1,)
+    status_table = (StatusCode(1, "SOLVED", "solved", usable=True),
+                    StatusCode(2, "ITERATION_LIMIT", "iteration limit"),
+                    StatusCode(3, "NOT_POSITIVE_DEFINITE", "not positive definite"),
+                    StatusCode(4, "TIME_LIMIT", "time limit"),
+                    StatusCode(5, "BAD_BOUND_ROW", "a bound row's input coefficient is not positive"))
+    status_source = "linmpc's Riccati active-set solver (solver_riccati.c.j2)"
+    update_doc = "reading the stage matrices out of the QP data"
+    time_budget_doc = ("the clock is read before every active-set iteration, so a step can overrun its "
+                       "budget by one iteration")
     formulations = ("sparse",)
 
     def unsupported(self, problem: QpProblem, data) -> str | None:

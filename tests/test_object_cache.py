@@ -1,0 +1,74 @@
+"""The compile cache (codegen/object_cache.py) that make runs as $(CC) for build.py: a compile
+whose preprocessed source, flags and compiler match an earlier one's reuses its object; any change
+in an included header or a flag compiles again; a failed compile is reported and not kept; links
+pass through."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from linmpc.codegen import object_cache
+from linmpc.codegen.build import object_cache_dir
+
+pytestmark = pytest.mark.builds_c
+
+LAUNCHER = [sys.executable, object_cache.__file__]
+
+
+def compile_in(folder: Path, cache: Path, *args, cc="cc"):
+    env = {**os.environ, object_cache.REAL_COMPILER: cc, object_cache.CACHE_FOLDER: str(cache)}
+    return subprocess.run([*LAUNCHER, *args], cwd=folder, env=env, capture_output=True, text=True)
+
+
+def source_folder(root: Path, name: str, value: int) -> Path:
+    folder = root / name
+    folder.mkdir()
+    (folder / "value.h").write_text(f"#define VALUE {value}\n")
+    (folder / "f.c").write_text('#include "value.h"\nint f(void) { return VALUE; }\n')
+    return folder
+
+
+def cached_objects(cache: Path) -> list[Path]:
+    return sorted(cache.rglob("*.o"))
+
+
+def test_an_equal_compile_reuses_the_object_and_a_changed_header_or_flag_compiles_again(tmp_path):
+    cache = tmp_path / "cache"
+    a, b = source_folder(tmp_path, "a", 1), source_folder(tmp_path, "b", 1)
+    assert compile_in(a, cache, "-O1", "-c", "f.c", "-o", "f.o").returncode == 0
+    assert len(cached_objects(cache)) == 1
+    # the same source and flags in another folder: the cached object, byte for byte
+    assert compile_in(b, cache, "-O1", "-c", "f.c", "-o", "f.o").returncode == 0
+    assert len(cached_objects(cache)) == 1
+    assert (b / "f.o").read_bytes() == (a / "f.o").read_bytes() == cached_objects(cache)[0].read_bytes()
+    # a header the source includes, then a flag: each a new object
+    (b / "value.h").write_text("#define VALUE 2\n")
+    assert compile_in(b, cache, "-O1", "-c", "f.c", "-o", "f.o").returncode == 0
+    assert len(cached_objects(cache)) == 2 and (b / "f.o").read_bytes() != (a / "f.o").read_bytes()
+    assert compile_in(b, cache, "-O2", "-c", "f.c", "-o", "f.o").returncode == 0
+    assert len(cached_objects(cache)) == 3
+
+
+def test_a_failed_compile_is_reported_and_not_kept_and_a_link_passes_through(tmp_path):
+    cache = tmp_path / "cache"
+    folder = source_folder(tmp_path, "a", 1)
+    (folder / "bad.c").write_text("int g(void) { return missing; }\n")
+    result = compile_in(folder, cache, "-c", "bad.c", "-o", "bad.o")
+    assert result.returncode != 0 and "missing" in result.stderr
+    assert not cached_objects(cache) and not (folder / "bad.o").exists()
+    assert compile_in(folder, cache, "-c", "f.c", "-o", "f.o").returncode == 0
+    link = compile_in(folder, cache, "-shared", "f.o", "-o", "libf.so")
+    assert link.returncode == 0 and (folder / "libf.so").is_file()
+    assert len(cached_objects(cache)) == 1                # the link is not cached
+
+
+def test_the_cache_folder_is_the_users_unless_the_variable_moves_or_empties_it(monkeypatch, tmp_path):
+    monkeypatch.delenv("LINMPC_OBJECT_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert object_cache_dir() == tmp_path / "linmpc" / "objects"
+    monkeypatch.setenv("LINMPC_OBJECT_CACHE", str(tmp_path / "elsewhere"))
+    assert object_cache_dir() == tmp_path / "elsewhere"
+    monkeypatch.setenv("LINMPC_OBJECT_CACHE", "")
+    assert object_cache_dir() is None
