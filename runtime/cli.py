@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .cli_types import FINITE, POSITIVE, ROBOT, progress
+from .cli_types import FINITE, POSITIVE, ROBOT, progress, json_option, plot_option, write_outputs
 from linmpc.codegen.robot import load_robot
 from linmpc.codegen.robot_file import available_robots
 
@@ -55,24 +55,17 @@ def info_command(robot):
               help="Step added to every joint's desired angle (impedance) or held equilibrium input.")
 @click.option("--duration", type=POSITIVE, default=2.0,
               show_default=True, help="Simulated time, s.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="PNG of each joint's angle against time, with the pose the input holds.")
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the sampled response (times, joint angles and velocities, the held "
-                   "input, the target pose) here.")
+@plot_option("PNG of each joint's angle against time, with the pose the input holds.")
+@json_option("Write the sampled response (times, joint angles and velocities, the held input, the "
+             "target pose) here.")
 def simulate_command(robot, step_deg, duration, plot_file, json_file):
     """Open-loop step response of the nonlinear plant under a constant input."""
     from .open_loop import plot_step_response, step_response, step_response_json
-    from .studies.output import write_json
     result = step_response(robot, step_deg, duration)
     final = np.rad2deg(result["q"][-1])
     click.echo(f"{robot.name}: final joint angles (deg) {np.array2string(final, precision=2)}")
-    if json_file:
-        write_json(json_file, step_response_json(robot, result))
-        progress(f"wrote {json_file}")
-    if plot_file:
-        plot_step_response(robot, result, plot_file)
-        progress(f"wrote {plot_file}")
+    write_outputs(step_response_json(robot, result), json_file, plot_file,
+                  lambda path: plot_step_response(robot, result, path))
 
 
 @cli.command("demo")

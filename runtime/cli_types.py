@@ -3,10 +3,15 @@ from cli.py so that a command module can be imported on its own)."""
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
+from typing import Callable
 
 import click
 
 from linmpc.codegen.robot import RobotFileError, load_robot
+
+from .studies.output import write_json
 
 
 class RobotType(click.ParamType):
@@ -56,6 +61,62 @@ def progress(line: str) -> None:
     """Progress, logs and "wrote FILE" go to stderr: stdout carries only results (tables), so
     `linmpc steps ROBOT > table.md` keeps the table alone."""
     click.echo(line, err=True)
+
+
+class ProgressBar:
+    """A count of done items on stderr: tqdm's bar on a terminal; in a log (stderr not a
+    terminal), one line per update, so the file holds no redraws. ``enabled`` False: silent."""
+
+    def __init__(self, total: int, description: str, unit: str, enabled: bool = True, leave: bool = True):
+        self.total, self.description, self.unit, self.done = total, description, unit, 0
+        self.enabled = enabled
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=description, unit=unit, leave=leave)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+
+    def update(self, count: int = 1, **postfix) -> None:
+        self.done += count
+        if self.bar is not None:
+            self.bar.update(count)
+            if postfix:
+                self.bar.set_postfix(**postfix)
+        elif self.enabled:
+            extra = "".join(f", {key} {value}" for key, value in postfix.items())
+            progress(f"[{self.description}] {self.done}/{self.total} {self.unit}s{extra}")
+
+
+OUTPUT_FILE = click.Path(dir_okay=False, path_type=Path)
+
+
+def json_option(help: str):
+    """``--json FILE`` (``json_file``): where a command writes its results as JSON."""
+    return click.option("--json", "json_file", type=OUTPUT_FILE, help=help)
+
+
+def plot_option(help: str):
+    """``--plot FILE`` (``plot_file``): where a command draws its figure (PNG)."""
+    return click.option("--plot", "plot_file", type=OUTPUT_FILE, help=help)
+
+
+def write_outputs(result: dict, json_file: Path | None = None, plot_file: Path | None = None,
+                  draw: Callable[[Path], object] | None = None) -> None:
+    """The JSON and the figure a command was asked for, each file it wrote said on stderr.
+    ``draw(path)`` draws the figure at path; a figure with a second one beside it returns that
+    one's path."""
+    if json_file:
+        write_json(json_file, result)
+        progress(f"wrote {json_file}")
+    if plot_file:
+        beside = draw(plot_file)
+        progress(f"wrote {plot_file}" + (f" and {beside}" if beside else ""))
 
 
 ROBOT = RobotType()

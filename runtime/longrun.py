@@ -16,11 +16,10 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .cli_types import ROBOT, parse_methods, progress
+from .cli_types import ROBOT, parse_methods, progress, json_option, write_outputs
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from .plant import Plant
 from .studies.metrics import MAX_HELD_FRACTION, WINDOW_S
-from .studies.output import write_json
 
 GOAL_PERIOD_S = (1.0, 2.0)
 GOAL_MARGIN = 0.1         # of each joint's range, on each side
@@ -163,8 +162,7 @@ def summary_lines(result: dict) -> list[str]:
 @click.option("--generated-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder holding the generated <robot>/ folder (as `linmpc generate "
                    "--generated-dir` wrote it)  [default: as `linmpc generate`'s]")
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the status counts, memory readings and step times per method here.")
+@json_option("Write the status counts, memory readings and step times per method here.")
 def longrun_command(robot, steps, methods, seed, generated_dir, json_file):
     """Long closed loop of the generated C controllers against the plant: holds, NaN, memory, slowdown.
 
@@ -180,9 +178,7 @@ def longrun_command(robot, steps, methods, seed, generated_dir, json_file):
     result = run_longrun(robot, chosen, steps, seed, folder, progress=progress)
     for line in summary_lines(result):
         click.echo(line)
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
+    write_outputs(result, json_file)
     reasons = failures(result)
     if reasons:
         raise click.ClickException(f"{robot.name}: " + "; ".join(reasons))

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from .plant import Plant
+from .studies.style import pyplot, save_figure
 from linmpc.codegen.robot import Robot
 
 
@@ -35,9 +36,7 @@ def step_response_json(robot: Robot, result: dict) -> dict:
 
 
 def plot_step_response(robot: Robot, result: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     n = robot.n_joints
     fig, axes = plt.subplots(n, 1, figsize=(7, 1.9 * n), sharex=True, squeeze=False)
     for i, ax in enumerate(axes[:, 0]):
@@ -47,7 +46,4 @@ def plot_step_response(robot: Robot, result: dict, path: Path) -> None:
     axes[0, 0].legend(loc="best", fontsize=8)
     axes[0, 0].set_title(f"{robot.name}: open-loop step response, input held constant")
     axes[-1, 0].set_xlabel("time (s)")
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -17,6 +17,8 @@ from typing import Callable, Iterable
 
 import click
 
+from .cli_types import ProgressBar
+
 # What tuning and the parallel studies need beyond linmpc's own dependencies: the 'tune' extra.
 TUNE_EXTRA = ("optuna", "joblib", "distributed", "tqdm")
 
@@ -96,14 +98,15 @@ class Executor:
                 yield
 
     def map(self, function: Callable, tasks: Iterable, bar: str | None = None) -> list:
-        """[function(task) for task in tasks], in order, run on the backend; with ``bar``, a tqdm
-        progress bar of that name on stderr."""
+        """[function(task) for task in tasks], in order, run on the backend; with ``bar``, its
+        progress of that name on stderr (a bar on a terminal, a line per task in a log)."""
         import joblib
-        from tqdm import tqdm
         tasks = list(tasks)
-        with self._backend():
-            results = joblib.Parallel(return_as="generator")(joblib.delayed(function)(t) for t in tasks)
-            if bar is not None:
-                results = tqdm(results, total=len(tasks), desc=bar, unit="task", leave=False)
-            return list(results)
+        results = []
+        with self._backend(), ProgressBar(len(tasks), bar or "", "task", enabled=bar is not None,
+                                          leave=False) as progress_bar:
+            for result in joblib.Parallel(return_as="generator")(joblib.delayed(function)(t) for t in tasks):
+                results.append(result)
+                progress_bar.update()
+        return results
 

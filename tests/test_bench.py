@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from linmpc.runtime.bench.common import IMPLS, ROW_KEYS
+from linmpc.runtime.bench.common import IMPLS, PEER_MODULES, PEERS, ROW_KEYS
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledMpc
 from linmpc.codegen.robot import load_robot
@@ -20,19 +20,22 @@ def bench(tmp_path_factory):
     """The bench's results in a new folder; its libraries in the test cache, where the bench reuses
     those that fit (as `make bench` reuses build/bench/)."""
     root = tmp_path_factory.mktemp("bench")
-    result = CliRunner().invoke(cli, [
-        "bench", "--robots", "baxter", "--chain", "", "--out", str(root / "results"),
-        "--work", str(TEST_CACHE / "bench"), "--repeats", "2", "--peer-steps", "4", "--tests", "1",
-        "--duration", "0.03"])
-    # every row there is, or a non-zero status that names the missing ones on one line: here only
-    # CVXPY and cvxpygen can be missing (optional dependencies, `pip install .[bench]`)
+    arguments = ["bench", "--robots", "baxter", "--chain", "", "--out", str(root / "results"),
+                 "--work", str(TEST_CACHE / "bench"), "--repeats", "2", "--peer-steps", "4",
+                 "--tests", "1", "--duration", "0.03"]
+    # CVXPY and cvxpygen are optional (the bench extra): without them the bench refuses before it
+    # starts, in one line that says how to install them or run without them, and writes nothing
     missing = [name for name in ("cvxpy", "cvxpygen") if importlib.util.find_spec(name) is None]
     if missing:
-        assert result.exit_code == 1, result.output
-        assert result.stderr.strip().splitlines()[-1] == "Error: incomplete benchmark: " + "; ".join(
-            f"no {name} rows for baxter ts, fs, ct" for name in missing)
-    else:
-        assert result.exit_code == 0, result.output
+        refused = CliRunner().invoke(cli, arguments)
+        assert refused.exit_code == 2 and not (root / "results").exists(), refused.output
+        line = refused.stderr.strip().splitlines()[-1]
+        assert line.startswith(f"Error: {' and '.join(missing)} ") and "make bench" in line, line
+        assert "pip install 'linmpc[bench]'" in line and "--peers 'osqp-python,casadi-osqp," in line
+        available = [p for p in PEERS if not set(PEER_MODULES[p]) & set(missing)]
+        arguments += ["--peers", ",".join(available)]
+    result = CliRunner().invoke(cli, arguments)
+    assert result.exit_code == 0, result.output
     assert "rows for" not in result.stdout and "C driver" in result.stderr
     return root, json.loads((root / "results" / "bench.json").read_text())
 

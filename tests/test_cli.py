@@ -75,3 +75,27 @@ def test_steps_that_miss_a_goal_exit_non_zero_with_the_reason():
     assert last == ("Error: baxter: CT-MPC did not reach 4 of 4 goals within 1 deg over the last "
                     "0.2 s (paper Fig. 4, Fig. 4's step back, mixed directions, larger: 30, 30, "
                     "40 deg)")
+
+
+def test_progress_in_a_log_is_one_line_per_update_and_silent_when_off(capsys):
+    from linmpc.runtime.cli_types import ProgressBar
+    with ProgressBar(3, "tune baxter ct", "trial") as bar:       # pytest's stderr is no terminal
+        bar.update()
+        bar.update(2, best="0.25")
+    with ProgressBar(2, "quiet", "task", enabled=False) as bar:
+        bar.update(2)
+    err = capsys.readouterr().err
+    assert err.splitlines() == ["[tune baxter ct] 1/3 trials", "[tune baxter ct] 3/3 trials, best 0.25"]
+    assert "\r" not in err
+
+
+def test_every_command_that_writes_a_file_declares_it_with_the_shared_options():
+    """--json and --plot: one declaration (cli_types), the same type everywhere: a file path."""
+    from linmpc.runtime.cli_types import OUTPUT_FILE
+    found = {}
+    for name, command in cli.commands.items():
+        for param in command.params:
+            if param.name in ("json_file", "plot_file"):
+                assert param.type is OUTPUT_FILE, (name, param.name)
+                found.setdefault(param.name, []).append(name)
+    assert len(found["json_file"]) >= 10 and len(found["plot_file"]) >= 7, found

@@ -6,6 +6,7 @@ toolchain only sees the QpProblem contract.
 """
 import ctypes
 import json
+import re
 import shutil
 import subprocess
 

@@ -20,6 +20,8 @@ C step's timing used for the ratios against the peers, come from those same step
 """
 from __future__ import annotations
 
+import importlib.util
+
 import time
 from pathlib import Path
 from typing import Callable
@@ -32,9 +34,9 @@ from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.mpc_settings import MpcSettings
 
 from ..compiled import GeneratedCodeError
-from ..cli_types import POSITIVE, progress as stderr_progress
+from ..cli_types import POSITIVE, progress as stderr_progress, json_option
 from ..studies.study_settings import robots_for
-from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, bench_cpu,
+from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, PEER_MODULES, PEERS, bench_cpu,
                      is_file_solver_row, p99, quantiles, referenced, solved_u0_error, u0_errors)
 from .drive import build_driver, run_driver
 from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
@@ -109,7 +111,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         rows.append({**base, "impl": "linmpc-python-casadi", "solver": "osqp", **quantiles(times),
                      **accuracy, "iters_median": s["iters_median"],
                      "ratio": float(np.median(times)) / c_same_steps})
-        for peer in make_peers(robot, problem, progress, parent / "cvxpygen"):
+        for peer in make_peers(robot, problem, progress, parent / "cvxpygen", settings.peers):
             times, u0, iterations, failures = time_peer(peer, problem, qps, robot, cpu)
             known = referenced(reference)
             err = u0_errors(u0[known], reference[known])
@@ -214,6 +216,14 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
     return result
 
 
+def _peer_names(ctx, param, value):
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    unknown = [n for n in names if n not in PEERS]
+    if unknown:
+        raise click.BadParameter(f"unknown peer(s) {', '.join(unknown)}; the peers are {', '.join(PEERS)}")
+    return names
+
+
 def _ints(ctx, param, value):
     try:
         return [int(v) for v in value.split(",") if v.strip()] if value else []
@@ -227,8 +237,7 @@ def _ints(ctx, param, value):
               help="Comma-separated robots (names under robots/ or folders); '' for none.")
 @click.option("--chain", "chain_sizes", default=",".join(map(str, DEFAULT_CHAIN)), show_default=True,
               callback=_ints, help="Joint counts of the synthetic chain for the scaling fit; '' for none.")
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write every row, the scaling fit and the settings here  [default: OUT/bench.json]")
+@json_option("Write every row, the scaling fit and the settings here  [default: OUT/bench.json]")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
               show_default=True, help="Folder for bench.json, bench.md, bench_scaling.png.")
 @click.option("--repeats", type=click.IntRange(min=1), default=BenchSettings.repeats, show_default=True,
@@ -241,13 +250,24 @@ def _ints(ctx, param, value):
               help="Simulated time per step test, s [default: the robot's step-test duration].")
 @click.option("--work", type=click.Path(file_okay=False, path_type=Path), default=BENCH_DIR,
               show_default=True, help="Generated libraries and chain robots, kept between runs.")
-def bench_command(robots, chain_sizes, json_file, out, repeats, peer_steps, tests, duration, work):
+@click.option("--peers", "peer_names", default=",".join(PEERS), show_default=True,
+              callback=_peer_names, help="Comma-separated peers to time beside linmpc; '' for none.")
+def bench_command(robots, chain_sizes, json_file, out, repeats, peer_steps, tests, duration, work,
+                  peer_names):
     """Time every method's step (generated C, Python, peers) on recorded closed-loop data.
 
-    Exits with status 1, what is missing on one line, if a robot was skipped or a peer could not
-    run (the progress lines on stderr say why); the results it has are written first.
+    Checks first that every peer it is to run can run (cvxpy and cvxpygen come with the bench
+    extra). Exits with status 1, what is missing on one line, if a robot was skipped or a peer
+    could not run (the progress lines on stderr say why); the results it has are written first.
     """
-    settings = BenchSettings(repeats=repeats, peer_steps=peer_steps, tests=tests, duration=duration)
+    absent = sorted({m for peer in peer_names for m in PEER_MODULES[peer] if importlib.util.find_spec(m) is None})
+    if absent:
+        without = ",".join(p for p in peer_names if not set(PEER_MODULES[p]) & set(absent))
+        raise click.UsageError(f"{' and '.join(absent)} {'is' if len(absent) == 1 else 'are'} not installed, "
+                               "which the chosen peers need: install the bench extra (`make bench`, or "
+                               f"pip install 'linmpc[bench]'), or leave them out (--peers '{without}')")
+    settings = BenchSettings(repeats=repeats, peer_steps=peer_steps, tests=tests, duration=duration,
+                             peers=tuple(peer_names))
     result = run_bench([r for r in robots.split(",") if r.strip()], chain_sizes, settings, out,
                        json_file, work=work)
     reasons = missing(result)

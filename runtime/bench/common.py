@@ -12,8 +12,13 @@ from ..compiled import Status
 
 
 BENCH_DIR = work_dir("bench")
-IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi", "osqp-python", "casadi-osqp",
-         "casadi-daqp", "casadi-hpipm", "cvxpy", "cvxpygen")
+# The tools people would otherwise use, timed on the same QPs, with the modules each needs beyond
+# linmpc's own dependencies (the bench extra: `make bench` or pip install 'linmpc[bench]')
+PEER_MODULES = {"osqp-python": (), "casadi-osqp": (), "casadi-daqp": (), "casadi-hpipm": (),
+                "cvxpy": ("cvxpy",), "cvxpygen": ("cvxpy", "cvxpygen")}
+PEERS = tuple(PEER_MODULES)
+LINMPC_IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi")
+IMPLS = (*LINMPC_IMPLS, *PEERS)
 ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)
 # TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
@@ -31,6 +36,7 @@ class BenchSettings:
     duration: float | None = None   # s per test (default: the step tests' own)
     cpu: int | None = None      # the core everything is timed on (default: the last one allowed)
     coupled_max_joints: int = COUPLED_MAX_JOINTS
+    peers: tuple[str, ...] = PEERS  # the peers timed beside linmpc
 
 
 @dataclass

@@ -11,7 +11,7 @@ from linmpc.codegen.mpc import build_problem
 
 from ..compiled import CompiledLibrary, CompiledMpc
 from ..controller import PythonQpSolver
-from .common import Recording, pinned
+from .common import PEERS, Recording, pinned
 
 
 def python_step_times(robot, folder: Path, method: str, data: Recording, cpu: int):
@@ -45,21 +45,23 @@ def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, 
     return out
 
 
-def make_peers(robot, problem, progress, work: Path):
-    """The peers of one method (``work``: where cvxpygen's generated solvers go)."""
+def make_peers(robot, problem, progress, work: Path, chosen=PEERS):
+    """The ``chosen`` peers of one method (``work``: where cvxpygen's generated solvers go)."""
     from .. import peers
-    made = [peers.OsqpPython(problem), peers.CasadiConic(problem, "osqp")]
     has_states = len(problem.stages) > 1          # the sparse form: predicted states in z
-    for factory, label in ((lambda: peers.CasadiConic(problem, "daqp"), "casadi-daqp"),
-                           (lambda: peers.CasadiConic(problem, "hpipm", build_problem(
-                                robot, problem.method, "condensed") if has_states else None),
-                            "casadi-hpipm"),
-                           (lambda: peers.CvxpyOsqp(problem, robot, make_linearization(robot, problem.method)),
-                            "cvxpy"),
-                           (lambda: peers.Cvxpygen(problem, robot, make_linearization(robot, problem.method),
-                                                   work / robot.name, progress), "cvxpygen")):
+    factories = {
+        "osqp-python": lambda: peers.OsqpPython(problem),
+        "casadi-osqp": lambda: peers.CasadiConic(problem, "osqp"),
+        "casadi-daqp": lambda: peers.CasadiConic(problem, "daqp"),
+        "casadi-hpipm": lambda: peers.CasadiConic(problem, "hpipm", build_problem(
+            robot, problem.method, "condensed") if has_states else None),
+        "cvxpy": lambda: peers.CvxpyOsqp(problem, robot, make_linearization(robot, problem.method)),
+        "cvxpygen": lambda: peers.Cvxpygen(problem, robot, make_linearization(robot, problem.method),
+                                           work / robot.name, progress)}
+    made = []
+    for label in chosen:
         try:
-            made.append(factory())
+            made.append(factories[label]())
         except Exception as err:   # a peer that cannot express the problem is reported, not fatal
             progress(f"  {problem.method}: {label} unavailable ({type(err).__name__}: {err})")
     return made

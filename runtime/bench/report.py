@@ -5,7 +5,7 @@ import math
 
 
 from ..studies.style import METHOD_NAMES
-from .common import BenchSettings, IMPLS, is_file_solver_row
+from .common import BenchSettings, LINMPC_IMPLS, PEERS, is_file_solver_row
 
 
 def _fmt(value, digits=0):
@@ -63,7 +63,8 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
 
 def missing(result: dict) -> list[str]:
     """What the benchmark left out, one phrase each: the robots it skipped and, where the peers
-    ran, every implementation without a row (a peer that could not run)."""
+    ran, every implementation without a row (a chosen peer that could not run)."""
+    expected = (*LINMPC_IMPLS, *result["settings"].get("peers", PEERS))
     reasons = [f"{name} skipped ({why})" for name, why in result["skipped"].items()]
     present: dict[tuple[str, str], set] = {}
     for row in result["rows"]:
@@ -71,7 +72,7 @@ def missing(result: dict) -> list[str]:
     absent: dict[tuple[str, str], list[str]] = {}
     for (robot, method), impls in present.items():
         if "linmpc-python-casadi" in impls:          # the peers were run for this robot
-            for impl in IMPLS:
+            for impl in expected:
                 if impl not in impls:
                     absent.setdefault((robot, impl), []).append(method)
     reasons += [f"no {impl} rows for {robot} {', '.join(methods)}"

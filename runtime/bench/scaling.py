@@ -8,7 +8,7 @@ import numpy as np
 
 from linmpc.codegen.methods import method_class, method_names
 
-from ..studies.style import METHOD_COLORS
+from ..studies.style import METHOD_COLORS, pyplot, save_figure
 from .common import is_file_solver_row
 from linmpc.codegen.robot import load_robot
 
@@ -37,9 +37,7 @@ def fit_scaling(rows: list[dict]) -> dict:
 
 
 def plot_scaling(rows: list[dict], fits: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for method, fit in fits.items():
         n = np.array(fit["joints"], dtype=float)
@@ -56,7 +54,4 @@ def plot_scaling(rows: list[dict], fits: dict, path: Path) -> None:
     ax.set_ylabel("control step, median (us)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -21,7 +21,7 @@ from linmpc.codegen.methods import method_class, methods_for
 from ..plant import Plant
 from linmpc.codegen.robot import Robot
 from .output import input_key
-from .style import METHOD_COLORS, METHOD_NAMES
+from .style import METHOD_COLORS, METHOD_NAMES, pyplot, save_figure
 
 PAPER_DT = 0.005          # s per prediction step (Fig. 3)
 PAPER_HORIZON = 30        # steps per prediction horizon (Fig. 3)
@@ -196,9 +196,7 @@ def format_table(result: dict) -> str:
 
 
 def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     return plt
 
 
@@ -269,7 +267,4 @@ def horizon_plot_path(plot_path: Path) -> Path:
 
 
 def _save(fig, path: Path, plt) -> None:
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -1,21 +1,17 @@
 """The accuracy and jacobians studies' click commands, registered in runtime/cli.py."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import click
 
-from ..cli_types import POSITIVE, ROBOT, progress
+from ..cli_types import POSITIVE, ROBOT, progress, json_option, plot_option, write_outputs
 from . import accuracy, jacobians
-from .output import write_json
 
 
 @click.command("accuracy")
 @click.argument("robot", type=ROBOT)
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the errors (per method and joint, per horizon, horizon sweep) here.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Fig. 3-style PNG; the horizon-growth plot goes beside it as *_horizons.png.")
+@json_option("Write the errors (per method and joint, per horizon, horizon sweep) here.")
+@plot_option("Fig. 3-style PNG; the horizon-growth plot goes beside it as *_horizons.png.")
 @click.option("--horizon", type=click.IntRange(min=1), default=accuracy.PAPER_HORIZON,
               show_default=True, help="Prediction steps between restarts from the true state.")
 @click.option("--dt", type=POSITIVE, default=accuracy.PAPER_DT,
@@ -32,26 +28,22 @@ def accuracy_command(robot, json_file, plot_file, horizon, dt, duration):
         raise click.UsageError(str(err)) from None
     result = study.to_json()
     click.echo(accuracy.format_table(result))
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
-    if plot_file:
-        accuracy.plot_predictions(study, plot_file)
-        sweep_file = accuracy.horizon_plot_path(plot_file)
+
+    def draw(path):
+        accuracy.plot_predictions(study, path)
+        sweep_file = accuracy.horizon_plot_path(path)
         accuracy.plot_horizon_sweep(result, sweep_file)
-        progress(f"wrote {plot_file} and {sweep_file}")
+        return sweep_file
+    write_outputs(result, json_file, plot_file, draw)
 
 
 @click.command("jacobians")
 @click.argument("robot", type=ROBOT)
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the errors, operation counts and evaluation times per Jacobian here.")
+@json_option("Write the errors, operation counts and evaluation times per Jacobian here.")
 @click.option("--samples", type=click.IntRange(min=1), default=jacobians.DEFAULT_SAMPLES,
               show_default=True, help="Random states to compare the Jacobians at.")
 def jacobians_command(robot, json_file, samples):
     """Forward and central differences against the exact TS Jacobian: error and cost."""
     result = jacobians.run_jacobian_study(robot, samples=samples, progress=progress)
     click.echo(jacobians.format_table(result))
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
+    write_outputs(result, json_file)

@@ -23,7 +23,6 @@ model does not hold.
 from __future__ import annotations
 
 from dataclasses import astuple, dataclass
-from pathlib import Path
 
 import click
 import numpy as np
@@ -31,12 +30,12 @@ import numpy as np
 from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import Robot
 
-from ..cli_types import ROBOT, parse_methods, progress
+from ..cli_types import ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..controller import Controller
 from ..plant import Plant
 from .metrics import REACHED_DEG, WINDOW_S, max_error_over_last
-from .output import write_json
 from .study_settings import payload_settings
+from .style import METHOD_COLORS, METHOD_LABELS, pyplot, save_figure
 
 MODELS = ("nominal", "told", "estimated")
 # The payload, its position, the goals and the times: the robot file's [studies.payload]
@@ -149,7 +148,6 @@ def run_payload_study(robot: Robot, methods=("ts", "fs", "ct"), progress=None) -
 
 
 def payload_table(result: dict) -> str:
-    from .style import METHOD_LABELS
     lines = ["| method | controller's model | RMS error before (deg) | RMS error after (deg) | "
              "end error (deg) | reached | mass estimate (kg) | estimate within 10 % after (s) |",
              "|---|---|---:|---:|---:|---|---:|---:|"]
@@ -162,10 +160,7 @@ def payload_table(result: dict) -> str:
 
 
 def plot_payload(robot: Robot, runs: dict, path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from .style import METHOD_COLORS, METHOD_LABELS
+    plt = pyplot()
     styles = {"nominal": ":", "told": "-", "estimated": "--"}
     fig, (ax_err, ax_mass) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
     for (method, model), run in runs.items():
@@ -185,27 +180,19 @@ def plot_payload(robot: Robot, runs: dict, path) -> None:
     ax_err.legend(fontsize=6, ncol=3)
     ax_mass.legend(fontsize=7)
     ax_err.set_title(f"{robot.name}: payload pick-up")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 @click.command("payload")
 @click.argument("robot", type=ROBOT)
 @click.option("--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
               callback=lambda ctx, param, value: parse_methods(value, method_names()))
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write each run's tracking errors and mass estimate here.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="PNG: the tracking error of every run and the estimates against time.")
+@json_option("Write each run's tracking errors and mass estimate here.")
+@plot_option("PNG: the tracking error of every run and the estimates against time.")
 def payload_command(robot, methods, json_file, plot_file):
     """A payload picked up mid-run: each method with the nominal model, told the payload, and
     estimating its mass on line (the paper's future work)."""
     result, runs = run_payload_study(robot, methods, progress=progress)
     click.echo(payload_table(result))
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
-    if plot_file:
-        plot_payload(robot, runs, plot_file)
-        progress(f"wrote {plot_file}")
+    write_outputs(result, json_file, plot_file,
+                  lambda path: plot_payload(robot, runs, path))

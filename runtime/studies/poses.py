@@ -26,12 +26,11 @@ import pinocchio as pin
 from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import Robot
 
-from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
+from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..nmpc import BASELINES
-from .output import write_json
 from .steps import check_methods_available, run_steps
 from .study_settings import Pose, StepTest, pose_settings, robots_with_poses
-from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
 
 
 def placement(pose: Pose) -> pin.SE3:
@@ -199,9 +198,7 @@ def poses_description(result: dict) -> str:
 def plot_poses(result: dict, series: dict, path: Path) -> None:
     """Fig. 7: the gripper's distance from its goal position against time, pose 1 -> 2 above and
     2 -> 1 below, every method; beside it the orientation error."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     moves = result["moves"]
     fig, axes = plt.subplots(len(moves), 2, figsize=(11, 3.2 * len(moves)), sharex=True, squeeze=False)
     for row, move in enumerate(moves):
@@ -221,10 +218,7 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
     axes[0, 1].set_title("orientation: angle of the rotation to the goal", fontsize=9)
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 @click.command("poses", short_help="Pose to pose: the gripper between two poses, joint goals by IK.")
@@ -236,11 +230,9 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
               callback=lambda ctx, param, value: parse_methods(value, method_names() + list(BASELINES)))
 @click.option("--duration", type=POSITIVE, default=DURATION_S, show_default=True,
               help="Simulated time per move, s.")
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the poses, joint goals, IK residuals and per-method errors here.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Fig. 7-style PNG: distance from the goal position (and orientation error) "
-                   "against time, pose 1 -> 2 and 2 -> 1.")
+@json_option("Write the poses, joint goals, IK residuals and per-method errors here.")
+@plot_option("Fig. 7-style PNG: distance from the goal position (and orientation error) against "
+             "time, pose 1 -> 2 and 2 -> 1.")
 def poses_command(robot, methods, duration, json_file, plot_file):
     """Pose to pose (Sec. VIII-A, Figs. 6-7): the gripper between two poses, joint goals by IK."""
     check_methods_available(robot, methods)
@@ -248,9 +240,5 @@ def poses_command(robot, methods, duration, json_file, plot_file):
     click.echo(poses_description(result))
     click.echo("")
     click.echo(poses_table(result))
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
-    if plot_file:
-        plot_poses(result, series, plot_file)
-        progress(f"wrote {plot_file}")
+    write_outputs(result, json_file, plot_file,
+                  lambda path: plot_poses(result, series, path))

@@ -26,16 +26,15 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..cli_types import progress
+from ..cli_types import progress, json_option, plot_option, write_outputs
 from ..parallel import Executor, executor_options
 from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
-from .output import write_json
 from .study_settings import payload_settings
 from .steps import (check_methods_available, closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
                     steps_result, with_input_bounds)
-from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
 
 INERTIA_SCALES = (0.25, 0.5, 1.0, 1.5, 2.0)
 KD_FACTOR = 3.0
@@ -107,9 +106,7 @@ def robustness_table(result: dict) -> str:
 def plot_metrics(result: dict, path: Path) -> None:
     """Table I's metrics (mean over links) and the end error against the controller model's
     mass & inertia scale, one line per method; the Kd variant as its own point at the right."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     variants_ = result["variants"]
     keys = list(variants_)
     positions = np.arange(len(keys))
@@ -139,10 +136,7 @@ def plot_metrics(result: dict, path: Path) -> None:
     axes[0, 0].set_xlabel("controller model: mass & inertia scale, Kd", fontsize=8)
     fig.suptitle(f"{result['robot']}: controller model perturbed, plant nominal (o stable, "
                  f"x unstable; dashed: the {result['stable_deg']:g} deg stability limit)", fontsize=9)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_robustness(robot: Robot, result: dict, all_runs: dict, path: Path) -> Path:
@@ -240,11 +234,9 @@ def monte_carlo_table(result: dict) -> str:
 
 @click.command("robustness")
 @closed_loop_arguments
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write stability and metrics per variant, method and link here.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Fig. 5-style PNG (Kd x3); the metrics against the perturbation go beside it "
-                   "as *_metrics.png.")
+@json_option("Write stability and metrics per variant, method and link here.")
+@plot_option("Fig. 5-style PNG (Kd x3); the metrics against the perturbation go beside it as "
+             "*_metrics.png.")
 @click.option("--monte-carlo", "samples", type=click.IntRange(min=1), default=None, metavar="SAMPLES",
               help="Instead: this many random controller models (mass, inertia, Kd, payload).")
 @click.option("--seed", type=int, default=0, show_default=True, help="The Monte Carlo draws' seed.")
@@ -267,15 +259,8 @@ def robustness_command(robot, methods, input_bounds, json_file, plot_file, sampl
             progress(f"[robustness] {robot.name}: {samples} random controller models on {executor.where}")
             result = run_monte_carlo(robot, methods, samples, executor, seed)
         click.echo(monte_carlo_table(result))
-        if json_file:
-            write_json(json_file, result)
-            progress(f"wrote {json_file}")
+        write_outputs(result, json_file)
         return
     result, all_runs = run_robustness(robot, methods, progress=progress)
     click.echo(robustness_table(result))
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
-    if plot_file:
-        metrics = plot_robustness(robot, result, all_runs, plot_file)
-        progress(f"wrote {plot_file} and {metrics}")
+    write_outputs(result, json_file, plot_file, lambda path: plot_robustness(robot, result, all_runs, path))

@@ -23,11 +23,10 @@ from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 
 from ..nmpc import BASELINES, controller_for
 from ..plant import Plant
-from ..cli_types import POSITIVE, ROBOT, parse_methods, progress
+from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from linmpc.codegen.robot import Robot
-from .output import write_json
 from .study_settings import StepTest, step_settings
-from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, METHOD_NAMES
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, METHOD_NAMES, pyplot, save_figure
 from .closed_loop import ClosedLoopRun, run_closed_loop
 from .metrics import MAX_HELD_FRACTION, METRIC_NAMES, REACHED_DEG, WINDOW_S, actuator_work
 
@@ -239,9 +238,7 @@ def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, tit
                    inputs: bool = False) -> None:
     """Fig. 4 / 5 / 8 style: one panel per link, the goal and each method's joint angle; with
     ``inputs``, beside each a panel of the inputs against their bounds (``input_panel``)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     n = robot.n_joints
     columns = 2 if inputs else 1
     fig, axes = plt.subplots(n, columns, figsize=(6.5 * columns, 1.7 * n + 0.6), sharex=True,
@@ -278,10 +275,7 @@ def plot_responses(robot: Robot, runs: dict[str, ClosedLoopRun], path: Path, tit
     axes[0, 0].legend(loc="best", fontsize=8, ncol=4)
     axes[0, 0].set_title(title, fontsize=10)
     axes[-1, 0].set_xlabel("time (s)")
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def planned_inputs(problem, solutions) -> np.ndarray:
@@ -300,9 +294,7 @@ def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: P
     """Each method's plan at the step of its run where an applied pressure is nearest a bound:
     p+des and p-des per joint over the horizon (the QP solved to 1e-10 at that state) against
     p_min and p_max, with the tail of repeated inputs (``hold_last``, Eq. 40) shaded."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from linmpc.codegen.mpc import build_problem
     from ..peers import high_accuracy_solutions
 
@@ -337,10 +329,7 @@ def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: P
                          f"the last {problem.horizon - distinct} repeat the one before", fontsize=8)
     axes[-1, 0].set_xlabel(f"prediction step ({robot.dt:g} s); solid p+des, dotted p-des, "
                            "dashed p_min and p_max")
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 # --- command -----------------------------------------------------------------------------------
@@ -377,11 +366,9 @@ def closed_loop_arguments(command):
 @click.option("--duration", type=POSITIVE, default=None,
               help="Simulated time per test, s (default: the robot file's [studies.steps] duration_s, "
                    "else 1.5).")
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write metrics per method and link, per test, and step times here.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Fig. 4-style PNG of the first step test, with each joint's inputs against "
-                   "their bounds beside it.")
+@json_option("Write metrics per method and link, per test, and step times here.")
+@plot_option("Fig. 4-style PNG of the first step test, with each joint's inputs against their "
+             "bounds beside it.")
 @click.option("--real-limits", is_flag=True,
               help="A plant with the arm's real limits: the actuator torque clamped at the URDF "
                    "effort limits, and the URDF joint damping (the model has neither).")
@@ -416,13 +403,9 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
     for method in methods:
         if method in BASELINES:
             click.echo(f"\n{baseline_note(result['methods'][method])}")
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
-    if plot_file:
-        plot_responses(robot, {m: r[0] for m, r in runs.items()}, plot_file,
-                       f"{robot.name}: closed-loop step ({tests[0].note})", inputs=True)
-        progress(f"wrote {plot_file}")
+    write_outputs(result, json_file, plot_file, lambda path: plot_responses(
+        robot, {m: r[0] for m, r in runs.items()}, path,
+        f"{robot.name}: closed-loop step ({tests[0].note})", inputs=True))
     reasons = failures(result)
     if reasons:
         raise click.ClickException(f"{robot.name}: " + "; ".join(reasons))

@@ -6,6 +6,7 @@ restyling a figure leaves every generated library valid."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 
 from linmpc.codegen.methods import method_class, method_names
 
@@ -48,3 +49,19 @@ METHOD_LINESTYLES = _ByMethod(lambda cls: _plot_style(cls)[1])
 METHOD_NAMES = _ByMethod(lambda cls: cls.label)             # the linearization (accuracy)
 # the controller (closed loop); a baseline that is no linearization names itself
 METHOD_LABELS = _ByMethod(lambda cls: getattr(cls, "controller_label", f"{cls.label}-MPC"))
+
+
+def pyplot():
+    """matplotlib's pyplot on the Agg backend: figures go to files, no display is needed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def save_figure(fig, path) -> None:
+    """The figure laid out, written as a PNG at ``path`` (its folder made) and closed."""
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    pyplot().close(fig)

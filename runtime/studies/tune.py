@@ -46,14 +46,14 @@ from linmpc.codegen.mpc_settings import WEIGHT_NAMES, mpc_weights
 from linmpc.codegen.robot import Robot, load_robot
 from linmpc.codegen.robot_file import RobotFileError, available_robots, unknown_keys
 
-from ..cli_types import POSITIVE, ROBOT, progress
+from ..cli_types import POSITIVE, ROBOT, ProgressBar, json_option, plot_option, progress, write_outputs
 from ..parallel import Executor, executor_options, require_tune_extra
 from .metrics import METRIC_NAMES
 from .output import write_json
 from .step_tasks import StepTask, ensure_generated, run_step_task, step_tasks
 from .steps import duration_for, step_tests
 from .study_settings import robots_for, step_settings
-from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES
+from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
 
 DEFAULT_RANGE_FACTOR = 30.0
 OBJECTIVES = {"score": "tuning score", "table-i": "distance to the paper's Table I"}
@@ -276,12 +276,10 @@ class Tuning:
     def run(self, trials: int, executor: Executor, bar: bool = True) -> None:
         """``trials`` more trials, in batches as wide as the executor."""
         from optuna.trial import TrialState
-        from tqdm import tqdm
         ensure_generated(self.robot)
         distributions = self.space.distributions()
         done = 0
-        with tqdm(total=trials, desc=f"tune {self.robot.name} {self.method}", unit="trial",
-                  disable=not bar) as progress_bar:
+        with ProgressBar(trials, f"tune {self.robot.name} {self.method}", "trial", enabled=bar) as progress_bar:
             while done < trials:
                 batch = [self.study.ask(distributions) for _ in range(min(executor.width, trials - done))]
                 summaries = self.evaluate([self.space.weights(t.params) for t in batch], executor)
@@ -290,8 +288,7 @@ class Tuning:
                     self.study.tell(trial, objective_value(summary, self.robot, self.method, self.objective),
                                     state=TrialState.COMPLETE)
                 done += len(batch)
-                progress_bar.update(len(batch))
-                progress_bar.set_postfix(best=f"{self.study.best_value:.4g}")
+                progress_bar.update(len(batch), best=f"{self.study.best_value:.4g}")
 
     # --- what the study found ------------------------------------------------------------
 
@@ -453,9 +450,7 @@ def result_lines(result: dict) -> list[str]:
 def plot_best_so_far(curves: list[tuple[str, str, list[float]]], path: Path, ylabel: str,
                      title: str) -> None:
     """Best-so-far against trials, one line per (label, method, best_so_far)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 3.6))
     for label, method, best in curves:
         ax.plot(np.arange(1, len(best) + 1), best, color=METHOD_COLORS.get(method),
@@ -466,10 +461,7 @@ def plot_best_so_far(curves: list[tuple[str, str, list[float]]], path: Path, yla
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 @click.command("tune")
@@ -490,10 +482,8 @@ def plot_best_so_far(curves: list[tuple[str, str, list[float]]], path: Path, yla
               help="Simulated time per step test, s (default: the robot file's, as `linmpc steps`).")
 @click.option("--apply", "apply_", is_flag=True,
               help="Write the best weights into the robot file ([mpc.<method>.weights], with a note).")
-@click.option("--json", "json_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write the study's trials, best weights and metrics here.")
-@click.option("--plot", "plot_file", type=click.Path(dir_okay=False, path_type=Path),
-              help="PNG of the best value so far against trials.")
+@json_option("Write the study's trials, best weights and metrics here.")
+@plot_option("PNG of the best value so far against trials.")
 def tune_command(robot, method, trials, objective, storage, study_name, seed, jobs, dask_address,
                  duration, apply_, json_file, plot_file):
     """Tune a method's MPC weights per joint with Optuna (TPE) on the step tests.
@@ -523,13 +513,9 @@ def tune_command(robot, method, trials, objective, storage, study_name, seed, jo
     else:
         click.echo(f"No trial improved on the file's weights ({objective_of(result, 'file'):.4g}); "
                    "nothing to apply.")
-    if json_file:
-        write_json(json_file, result)
-        progress(f"wrote {json_file}")
-    if plot_file:
-        plot_best_so_far([(METHOD_LABELS.get(method, method), method, objective_of(result, "best_so_far"))], plot_file,
-                         OBJECTIVES[objective], f"{robot.name}: Optuna TPE, study '{tuning.study_name}'")
-        progress(f"wrote {plot_file}")
+    curve = [(METHOD_LABELS.get(method, method), method, objective_of(result, "best_so_far"))]
+    write_outputs(result, json_file, plot_file, lambda path: plot_best_so_far(
+        curve, path, OBJECTIVES[objective], f"{robot.name}: Optuna TPE, study '{tuning.study_name}'"))
     if apply_ and result["improved"]:
         path = apply_weights(robot, method, result["best_weights"], note)
         progress(f"wrote the best {method} weights into {path}")
@@ -667,9 +653,7 @@ _METRIC_LABELS = {"rise_s": "90% rise (s)", "settle_s": "±5% settle (s)", "over
 def plot_tuning_study(result: dict, path: Path) -> None:
     """Best score so far against trials: a panel per robot, a line per method; the Table I fit's
     distance in a last panel."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     panels = [(name, "tuning score (s)", robot["methods"]) for name, robot in result["robots"].items()]
     panels += [(f"{name}: fit to Table I", "distance to Table I", fit["methods"])
                for name, fit in (result.get("table_i_fit") or {}).items()]
@@ -687,10 +671,7 @@ def plot_tuning_study(result: dict, path: Path) -> None:
         ax.legend(fontsize=7)
     fig.suptitle(f"Optuna TPE, seed {result['seed']}: best value so far (trial 1: the robot file's weights)",
                  fontsize=9)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 @click.command("tune-study")
