@@ -9,7 +9,8 @@ from typing import Callable
 
 import click
 
-from linmpc.codegen.robot import RobotFileError, load_robot
+from linmpc.codegen.robot import load_robot
+from linmpc.codegen.robot_file import RobotFileError
 
 from .studies.output import write_json
 

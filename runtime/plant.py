@@ -18,6 +18,7 @@ class Plant:
 
     def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False):
         self.robot = robot
+        self.data = robot.create_data()      # the plant's own workspace
         self.real_limits = real_limits
         self._limits = {"torque_limit": robot.effort_limit,
                         "joint_damping": np.array(robot.pinocchio_model.damping)} if real_limits else {}
@@ -30,7 +31,7 @@ class Plant:
 
     def dynamics(self, x, u) -> np.ndarray:
         """xdot of the plant: the robot's dynamics, with the real limits if the plant has them."""
-        return self.robot.dynamics(x, u, **self._limits)
+        return self.robot.dynamics(x, u, **self._limits, data=self.data)
 
     def step(self, x, u) -> np.ndarray:
         """State after one control period with input u held."""

@@ -14,7 +14,7 @@ from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.methods import methods_for
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.rigid_body import point_position
-from linmpc.codegen.robot import RobotFileError
+from linmpc.codegen.robot_file import RobotFileError
 from linmpc.runtime.controller import Controller
 from linmpc.runtime.peers import high_accuracy_inputs
 from linmpc.runtime.plant import Plant

@@ -213,10 +213,10 @@ def test_which_matrices_change():
 
 def test_method_tables_override_weights_and_osqp_settings_key_by_key():
     import copy
-    rob = copy.copy(robot("baxter"))
-    rob.table = copy.deepcopy(rob.table)
-    rob.table["mpc"]["osqp"] = {"eps_abs": 1e-7, "alpha": 1.3}
-    rob.table["mpc"]["ct"] = {"osqp": {"alpha": 1.2}, "weights": {"velocity": 2.0}}
+    table = copy.deepcopy(robot("baxter").table)
+    table["mpc"]["osqp"] = {"eps_abs": 1e-7, "alpha": 1.3}
+    table["mpc"]["ct"] = {"osqp": {"alpha": 1.2}, "weights": {"velocity": 2.0}}
+    rob = robot("baxter").with_file_table(table)
     ct, fs = MpcSettings.from_robot(rob, "ct"), MpcSettings.from_robot(rob, "fs")
     assert (ct.osqp_settings["eps_abs"], ct.osqp_settings["alpha"]) == (1e-7, 1.2)
     assert (fs.osqp_settings["eps_abs"], fs.osqp_settings["alpha"]) == (1e-7, 1.3)
@@ -238,19 +238,17 @@ def test_method_tables_override_weights_and_osqp_settings_key_by_key():
 ])
 def test_bad_mpc_settings_are_named(edit, message):
     import copy
-    rob = copy.copy(robot("baxter"))
-    rob.table = copy.deepcopy(rob.table)
-    edit(rob.table)
+    table = copy.deepcopy(robot("baxter").table)
+    edit(table)
     with pytest.raises(ValueError, match=message):
-        MpcSettings.from_robot(rob, "fs")
+        MpcSettings.from_robot(robot("baxter").with_file_table(table), "fs")
 
 
 def edited(name, edit):
     import copy
-    rob = copy.copy(robot(name))
-    rob.table = copy.deepcopy(rob.table)
-    edit(rob.table)
-    return rob
+    table = copy.deepcopy(robot(name).table)
+    edit(table)
+    return robot(name).with_file_table(table)
 
 
 def test_time_budget_defaults_to_most_of_the_period():

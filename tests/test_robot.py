@@ -297,3 +297,24 @@ def test_the_code_shape_covers_what_shapes_the_c_and_nothing_else(tmp_path, monk
     before = shape.generator_digest()
     (templates / "linmpc.h.j2").write_text((templates / "linmpc.h.j2").read_text() + "\n")
     assert shape.generator_digest() != before
+
+
+def test_a_robot_is_constant_and_its_variants_are_new_robots():
+    rob = robot("baxter")
+    with pytest.raises(AttributeError, match="a Robot is constant .*with_changes, with_mpc or with_file_table"):
+        rob.dt = 0.01
+    with pytest.raises(ValueError, match="read-only"):
+        rob.q_start[0] = 1.0
+    heavier = rob.with_changes(mass_scale=2.0, inertia_scale=2.0)   # every spatial inertia x2
+    bounded = rob.with_mpc(input_bounds="effort")
+    assert rob.body_parameters["mass_scale"].tolist() == [1.0, 1.0, 1.0]
+    assert heavier.body_parameters["mass_scale"].tolist() == [2.0, 2.0, 2.0]
+    assert "input_bounds" not in rob.table["mpc"] or rob.table["mpc"]["input_bounds"] == "none"
+    assert bounded.table["mpc"]["input_bounds"] == "effort" and bounded.table is not rob.table
+    # the model apart from the workspace: a caller's RobotData gives what a fresh one gives, and
+    # the heavier copy's dynamics are its own
+    x, u = rob.equilibrium()
+    x = x + 0.1
+    data = rob.create_data()
+    np.testing.assert_array_equal(rob.dynamics(x, u, data=data), rob.dynamics(x, u))
+    np.testing.assert_allclose(heavier.mass_matrix(x[3:6]), 2.0 * rob.mass_matrix(x[3:6]), rtol=1e-12)

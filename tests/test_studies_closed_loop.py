@@ -217,10 +217,9 @@ def test_an_arm_oscillating_about_the_goal_has_not_reached_it():
 # --- solver failures --------------------------------------------------------------------------
 
 def with_osqp_settings(r, **settings):
-    other = copy.copy(r)
-    other.table = copy.deepcopy(r.table)
-    other.table["mpc"].setdefault("osqp", {}).update(settings)
-    return other
+    table = copy.deepcopy(r.table)
+    table["mpc"].setdefault("osqp", {}).update(settings)
+    return r.with_file_table(table)
 
 
 @pytest.mark.parametrize("method", ["ts", "ct"])

@@ -1,4 +1,4 @@
-"""`linmpc tune` (runtime/studies/tune.py), the step tests as tasks (step_tasks.py) and where they
+"""`linmpc tune` (runtime/studies/tune/), the step tests as tasks (step_tasks.py) and where they
 run (runtime/parallel.py): the score on known responses, a short study that improves on the
 robot file or says it did not, resuming from storage, --apply, and a sweep giving the same numbers
 in this process and on a dask LocalCluster."""

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import linmpc
-from linmpc.codegen.robot import RobotFileError
+from linmpc.codegen.robot_file import RobotFileError
 
 ROBOT_TOML = """name = "arm"
 model = "impedance"
