@@ -44,7 +44,8 @@ generate: $(STAMP)
 	$(VENV)/bin/linmpc generate $(ROBOT) $(if $(METHODS),--methods $(METHODS)) $(if $(NATIVE),--native)
 
 # results/bench.{json,md}, results/bench_scaling.png: every method's step in generated C, from Python
-# and by the peers (OSQP Python, CasADi conic, CVXPY) on recorded closed-loop data (~15 min, 2 cores)
+# and by the peers (OSQP Python, CasADi conic, CVXPY, cvxpygen) on recorded closed-loop data; the
+# report becomes docs/benchmarks.md
 BENCH_STAMP := $(VENV)/.bench-installed
 $(BENCH_STAMP): $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,tune,bench]'
@@ -52,6 +53,7 @@ $(BENCH_STAMP): $(STAMP)
 
 bench: $(BENCH_STAMP)
 	$(VENV)/bin/linmpc bench --out results
+	cp results/bench.md docs/benchmarks.md
 
 # results/longrun_baxter7.json: 100,000 closed-loop steps per method of baxter7's generated C
 # controllers against the plant: holds, NaN, memory, slowdown (~15 min; `make test` runs 2,000 on baxter)

@@ -70,7 +70,7 @@ def compiler_version() -> str:
 
 # The environment variables the generated Makefile reads (make's variables given from outside):
 # what a build was made with, beside the sources.
-BUILD_VARIABLES = ("CC", "LD", "OBJCOPY", "AR", "CFLAGS", "LDFLAGS", "CPU_FLAGS", "OSQP_OPTFLAGS",
+BUILD_VARIABLES = ("CC", "LD", "OBJCOPY", "AR", "CFLAGS", "LDFLAGS", "CPU_FLAGS", "SOLVER_OPTFLAGS",
                    "CASADI_OPTFLAGS", "KERNEL_OPTFLAGS")
 
 

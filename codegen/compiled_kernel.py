@@ -1,9 +1,9 @@
 """Kernels: Functions of dense matrix loops, each compiled at -O3 in a C file of its own.
 
 The QP data are up to ~10^6 lines of scalar code (the linearization's SX) that only -O1 compiles
-in reasonable time (-O3: 130-145 s per 7-DoF TS or FS file against 7-11 s). The loops of matrix
-products around them, compiled in the same file, then run at -O1 speed: 7-DoF Baxter's
-zero-order hold took 34 us there against 14 us at -O3 (dense). So those loops are kernels: the
+in reasonable time (-O3 takes over ten times as long). The loops of matrix products around them,
+compiled in the same file, would then run at -O1 speed, well behind -O3's vectorized loops. So
+those loops are kernels: the
 QP data call each as a CasADi ``external``, CasADi emits a call to its symbol, and the generated
 folder compiles the kernel's own file (CasADi's code of the same Function) at -O3
 (KERNEL_OPTFLAGS). The kernels are the hold (``linearization.base``) and, for condensed blocks
@@ -12,8 +12,9 @@ larger than ``mpc.KERNEL_BLOCK_INSTRUCTIONS``, the condensing (``mpc``).
 To build the graph, CasADi needs the compiled function: each kernel is compiled once into the
 user cache, at -O1 (it serves CasADi's evaluation, the graph and the test oracle; without
 fast-math, -O1 and -O3 compute the same operations in the same order, so the same numbers, and
--O1 compiles 7-DoF Baxter's condensing in seconds where -O3 takes a minute). Its symbol carries the robot's library prefix, like every other symbol of the
-library, its name and a digest of its C, so two kernels never share a symbol.
+-O1 compiles a large condensing many times faster). Its symbol carries the robot's library
+prefix, like every other symbol of the library, its name and a digest of its C, so two kernels
+never share a symbol.
 
 CasADi cannot differentiate through an external; nothing does (methods differentiate the
 continuous model, before the hold, and the QP's matrices are placed, not differentiated).
@@ -53,7 +54,7 @@ _STRAIGHT_LINE: dict[tuple, ca.Function] = {}
 def straight_line(name: str, build, *operands):
     """``build(*operands)``; for MX operands as a call of an SX Function of their sparsity (one
     Function per name and sparsity, shared by every call), so the kernel's C computes it in
-    straight-line scalar code (7-DoF Baxter's condensing at -O3, timed from Python: 195 -> 80 us)."""
+    straight-line scalar code, its operands in registers."""
     if not all(isinstance(operand, ca.MX) for operand in operands):
         return build(*operands)
     key = (name,) + tuple(operand.sparsity().serialize() for operand in operands)

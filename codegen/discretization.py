@@ -88,11 +88,9 @@ def zoh(a, b, dt: float, squarings: int):
 def zoh_function(n_states: int, n_columns: int, dt: float, squarings: int) -> ca.Function:
     """``zoh`` as a Function of matrix operations that callers keep as one call, never inlined.
 
-    Its C is loops over dense products (dense: at -O3 they vectorize; 7.9 us for 7-DoF Baxter's
-    hold, 160 us for a 20-joint chain's, timed alone). Inlined into scalar SX code it is ~10^5
-    straight-line instructions (14 states): as fast in a hot loop, but the rest of a control
-    step evicts it from the instruction cache, and cold it runs 4x slower (measured on the
-    Pade(6) hold this replaced).
+    Its C is loops over dense products (dense: at -O3 they vectorize). Inlined into scalar SX code
+    it is ~10^5 straight-line instructions (14 states): as fast in a hot loop, but the rest of a
+    control step evicts it from the instruction cache, and cold it runs several times slower.
     """
     a, b = ca.MX.sym("A", n_states, n_states), ca.MX.sym("B", n_states, n_columns)
     return ca.Function("zoh", [a, b], list(zoh(a, b, dt, squarings)), ["A", "B"], ["Ad", "Gamma"],

@@ -48,9 +48,9 @@ QDES_SANITY_MARGIN_RAD = 50.0
 # size of scalar C: ~1e5 operations compile in seconds, ~1e6 in minutes).
 SX_INSTRUCTION_LIMIT = 300_000
 # Condensed blocks above this many scalar operations each are condensed by the compiled kernel:
-# its straight-line products at -O3 beat inline scalar code at -O1 there (Nightcrawler's CT,
-# 36k a block: QP data 84 -> 56 us; baxter's TS, 44k: 15 -> 12 us), and lose below it, where the
-# kernel's calls cost more than they save (7-DoF Baxter's CT, 4.6k a block: 26 -> 43 us).
+# its straight-line products at -O3 beat inline scalar code at -O1 there (the QP data of the 3-DoF
+# Baxter's TS, 44k a block, and Nightcrawler's CT, 36k, were faster with it), and lose below it,
+# where the kernel's calls cost more than they save (the 7-DoF Baxter's CT, 4.6k a block).
 KERNEL_BLOCK_INSTRUCTIONS = 20_000
 
 

@@ -42,8 +42,8 @@ def _code_without_comments(path: Path) -> str:
 
 @functools.lru_cache(maxsize=None)
 def _parsed_without_comments(path: Path, mtime_ns: int, size: int) -> str:
-    """``_code_without_comments`` once per version of the file (parsing codegen takes 0.6 s, and
-    every folder checked or generated needs it)."""
+    """``_code_without_comments`` once per version of the file (parsing all of codegen is slow
+    next to a reuse check, and every folder checked or generated needs it)."""
     tree = ast.parse(path.read_text())
     for node in ast.walk(tree):
         body = getattr(node, "body", None)

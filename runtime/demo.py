@@ -40,7 +40,8 @@ TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
 # The nonlinear MPC baseline's run, s: Fig. 4's step settles in under 0.2 s, and each of its
-# steps costs about 0.5 s of IPOPT (so 150 steps, not Table I's four tests of 300)
+# steps costs hundreds of IPOPT's milliseconds (the report gives its median), so 150 steps, not
+# Table I's four tests of 300
 NMPC_DURATION_S = 0.5
 
 

@@ -60,7 +60,7 @@ class CasadiConic:
     ``own_problem``: the same MPC in another formulation that suits the plugin better, whose QP
     data ``data_for`` evaluates (untimed) at each step. HPIPM's dense IPM gets the condensed
     form: CasADi hands it one stage, and the sparse form as one stage is a dense 420-variable
-    KKT system at 7 DoF, 140 ms a step. ``hpipm_tolerance``, ``hpipm_iterations`` and
+    KKT system at 7 DoF. ``hpipm_tolerance``, ``hpipm_iterations`` and
     ``hpipm_mode``: its residual tolerances, iteration cap and mode (the benchmark's: 1e-6, 100,
     "speed").
     """

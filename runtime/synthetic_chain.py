@@ -22,8 +22,8 @@ LIMIT_RAD = 2.5
 DT_S = 0.005                    # 200 Hz, as the 7-DoF Baxter
 
 # The 7-DoF Baxter's [mpc] weights (TS/FS and CT's own), so every chain runs the same controller
-# configuration; the Riccati solver for every method, the fastest at 10-20 joints (`linmpc bench`:
-# CT-J at 20 joints 254 us a step against DAQP's 470). The CT methods' Python oracle (OSQP's
+# configuration; the Riccati solver for every method, the fastest at 10-20 joints (`linmpc bench`
+# times it against DAQP). The CT methods' Python oracle (OSQP's
 # Python interface, its default settings) solves the condensed form, as the 7-DoF Baxter's does.
 MPC_TOML = """
 [mpc]

@@ -61,7 +61,7 @@ def source_dir() -> Path:
     cached.parent.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cached.parent.parent) as tmp:
         # the source distribution of DAQP alone: ":all:" would build pip's build requirements
-        # from source too (3 min on a fresh pip cache, against 7 s)
+        # from source too, which takes minutes
         result = subprocess.run([sys.executable, "-m", "pip", "download", "--quiet", "--no-binary",
                                  "daqp", "--no-deps", f"daqp=={DAQP_VERSION}", "-d", tmp],
                                 capture_output=True, text=True)

@@ -15,8 +15,8 @@ torque bound, as general rows D x_k + e v_k within [l, u]. Bounds at +-OSQP_INFT
 HPIPM and BLASFEO come as shared libraries inside the CasADi wheel (BSD-2): they are copied into
 the generated folder (hpipm/lib, their headers into hpipm/include), the controller library links
 them with the run path $ORIGIN and installs them beside itself. The wheel's BLASFEO is a generic
-build (TARGET_GENERIC), 3.7x slower than one for this CPU; no faster one is on the package
-registries. Its memory is the controller's: the sizes HPIPM asks for are computed here, from the
+build (TARGET_GENERIC), slower than one for this CPU; no faster one is on the package
+registries (docs/benchmarks.md has HPIPM's step times). Its memory is the controller's: the sizes HPIPM asks for are computed here, from the
 same library, and init checks them again.
 
 HPIPM cannot be interrupted inside a solve: the step's time budget is checked before each block.

@@ -20,7 +20,10 @@ C step's timing used for the ratios against the peers, come from those same step
 """
 from __future__ import annotations
 
+import datetime
 import importlib.util
+import os
+import platform
 
 import time
 from pathlib import Path
@@ -207,13 +210,29 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
     out.mkdir(parents=True, exist_ok=True)
     json_file = json_file or out / "bench.json"
     write_json(json_file, result)
-    (out / "bench.md").write_text(markdown(all_rows, fits, settings))
+    (out / "bench.md").write_text(markdown(all_rows, fits, settings, machine_line(robots, chain_sizes, settings)))
     if fits:
         plot_scaling(chain_rows, fits, out / "bench_scaling.png")
     progress(f"wrote {json_file}, {out / 'bench.md'}"
              f"{', ' + str(out / 'bench_scaling.png') if fits else ''} "
              f"({time.perf_counter() - start:.0f} s)")
     return result
+
+
+def machine_line(robots, chain_sizes, settings: BenchSettings) -> str:
+    """What ran the benchmark, for the report: the command, the CPU, the date."""
+    cpuinfo = Path("/proc/cpuinfo")
+    names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+             if line.startswith("model name")] if cpuinfo.is_file() else []
+    cpu = names[0] if names else platform.processor() or "an unknown CPU"
+
+    def listed(items) -> str:
+        return ",".join(map(str, items)) or "''"
+    command = (f"linmpc bench --robots {listed(robots)} --chain {listed(chain_sizes)} --peers "
+               f"{listed(settings.peers)} --repeats {settings.repeats} --peer-steps "
+               f"{settings.peer_steps} --tests {settings.tests}")
+    return (f"Written by `{command}` on {cpu} ({os.cpu_count()} cores, timed on core "
+            f"{bench_cpu(settings)}), {datetime.date.today().isoformat()}.")
 
 
 def _peer_names(ctx, param, value):

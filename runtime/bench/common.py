@@ -22,8 +22,8 @@ IMPLS = (*LINMPC_IMPLS, *PEERS)
 ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)
 # TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
-# as n^3 and compiles in minutes beyond this many joints (14 joints, FS alone: 525 s, 8 min of it
-# gcc on one 2.5 MB file); CT runs the whole chain.
+# as n^3 and compiles in minutes beyond this many joints (most of it gcc on one file of
+# megabytes); CT runs the whole chain.
 COUPLED_MAX_JOINTS = 8
 GENERATE_TIMEOUT_S = 420
 

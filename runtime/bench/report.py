@@ -14,8 +14,8 @@ def _fmt(value, digits=0):
     return f"{value:.{digits}f}"
 
 
-def markdown(rows: list[dict], fits: dict, settings: BenchSettings) -> str:
-    lines = ["# linmpc benchmark", "",
+def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str = "") -> str:
+    lines = ["# linmpc benchmark", "", *([machine, ""] if machine else []),
              f"One core, medians and p99 over {settings.repeats} passes of recorded closed-loop data "
              f"(linmpc-c); peers and Python paths over the first {settings.peer_steps} steps of the "
              "first run, timed on their solve call only. Ratio: median over linmpc-c's median on the "

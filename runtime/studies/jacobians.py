@@ -3,7 +3,7 @@
 At random states, the forward- and central-difference Jacobians [df/dx, df/du] (the paper's
 numeric route, Sec. IV-A) are compared with the exact ones from CasADi's AD, and each CasADi
 Function ``TaylorSeries(robot, jacobian=...).continuous`` is timed. Timing uses the Function's
-buffer interface, which skips the Python argument conversion (50-90 us a call), so it measures the
+buffer interface, which skips the Python argument conversion, so it measures the
 evaluation itself; the operation count is what predicts the cost of the generated C.
 """
 from __future__ import annotations
