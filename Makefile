@@ -25,10 +25,9 @@ PYTEST := $(PY) -m pytest -q -n auto --dist loadfile
 test: $(STAMP)
 	$(PYTEST) --durations=20
 
-# The tests that build no C library, in one process (two workers' start-up costs more than they
-# save here): LINMPC_TEST_QUICK=1 fails one that does.
+# The tests that build no C library, a test file per core: LINMPC_TEST_QUICK=1 fails one that does.
 test-quick: $(STAMP)
-	LINMPC_TEST_QUICK=1 $(PY) -m pytest -q -m "not builds_c and not slow" --durations=10
+	LINMPC_TEST_QUICK=1 $(PYTEST) -m "not builds_c and not slow" --durations=10
 
 # results/tune_study.{md,json,png}: is CT easier to tune? Every method of baxter, baxter7 and
 # nightcrawler tuned by Optuna with the same budget, the sensitivity around each best, and baxter's

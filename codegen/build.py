@@ -52,8 +52,8 @@ def functions_library(folder: Path, robot_name: str) -> Path:
 
 
 def compiler() -> list[str]:
-    """The C compiler command the generated Makefile uses (make's $(CC): the environment's CC or
-    cc), split as make's shell splits it, so a launcher works: CC="ccache cc"."""
+    """The C compiler (the environment's CC or cc), split as make's shell splits it, so a launcher
+    works: CC="ccache cc". The generated Makefile's $(CC); build() runs it behind the compile cache."""
     return shlex.split(os.environ.get("CC", "cc")) or ["cc"]
 
 

@@ -10,8 +10,10 @@ same condensing kernel six times. This is ccache's preprocessor mode, reduced to
 Makefile calls; with ccache installed, CC="ccache cc" still works (it runs inside this).
 
 build.py calls make with CC="<python> <this file>" and the real compiler in LINMPC_CC; the cache
-folder is LINMPC_OBJECT_CACHE (build.py: the user cache's ``objects/``). A standalone script:
-it imports nothing of linmpc, so it starts in milliseconds.
+folder is LINMPC_OBJECT_CACHE (build.py: the user cache's ``objects/``), kept under MAX_BYTES by
+dropping the least recently used objects. A standalone script: it imports nothing of linmpc, so
+it starts in milliseconds. The cache never fails a build: where it cannot be read or written, the
+compile runs as it would without it.
 """
 from __future__ import annotations
 
@@ -26,7 +28,8 @@ from pathlib import Path
 REAL_COMPILER = "LINMPC_CC"
 CACHE_FOLDER = "LINMPC_OBJECT_CACHE"
 # Bumped when what enters the key changes, so no object from an older key is reused.
-KEY_VERSION = "1"
+KEY_VERSION = "2"
+MAX_BYTES = 2 * 1024 ** 3
 
 
 def _compile_arguments(args: list[str]) -> tuple[str, str, list[str]] | None:
@@ -43,27 +46,54 @@ def _compile_arguments(args: list[str]) -> tuple[str, str, list[str]] | None:
 
 
 def _key(compiler: list[str], source: str, flags: list[str]) -> str | None:
-    """The cache key: the compiler and its version, the flags and the preprocessed source (every
-    header it includes, as this compile sees it); None if preprocessing fails (the compile then
-    reports the error)."""
+    """The cache key: the compiler and its version, the flags, the macros they predefine (which
+    name the target's instruction set: -march=native differs from one CPU to another) and the
+    preprocessed source (every header it includes, as this compile sees it); None if
+    preprocessing fails (the compile then reports the error)."""
     version = subprocess.run([*compiler, "--version"], capture_output=True)
+    target = subprocess.run([*compiler, *flags, "-dM", "-E", "-x", "c", os.devnull], capture_output=True)
     preprocessed = subprocess.run([*compiler, *flags, "-E", source], capture_output=True)
-    if version.returncode or preprocessed.returncode:
+    if version.returncode or target.returncode or preprocessed.returncode:
         return None
     digest = hashlib.sha256()
     for part in (KEY_VERSION.encode(), version.stdout, shlex.join(compiler).encode(),
-                 shlex.join(flags).encode(), preprocessed.stdout):
+                 shlex.join(flags).encode(), target.stdout, preprocessed.stdout):
         digest.update(len(part).to_bytes(8, "little") + part)
     return digest.hexdigest()
 
 
-def _copy_atomically(source: Path, target: Path) -> None:
-    """target becomes source's bytes in one rename: a reader never sees half an object."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
-    with os.fdopen(handle, "wb") as out:
-        out.write(source.read_bytes())
-    os.replace(temporary, target)
+def _copy_atomically(source: Path, target: Path) -> bool:
+    """target becomes source's bytes in one rename, readable by all (a reader never sees half an
+    object); False, and nothing left behind, where that cannot be done."""
+    temporary = None
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
+        with os.fdopen(handle, "wb") as out:
+            out.write(source.read_bytes())
+        os.chmod(temporary, 0o644)
+        os.replace(temporary, target)
+        return True
+    except OSError:
+        if temporary is not None and os.path.exists(temporary):
+            os.unlink(temporary)
+        return False
+
+
+def _prune(folder: Path) -> None:
+    """The least recently used objects dropped until the folder holds at most MAX_BYTES."""
+    try:
+        entries = [(entry.stat().st_mtime, entry.stat().st_size, entry.path)
+                   for sub in os.scandir(folder) if sub.is_dir()
+                   for entry in os.scandir(sub.path) if entry.name.endswith(".o")]
+        total = sum(size for _, size, _ in entries)
+        for _, size, path in sorted(entries):
+            if total <= MAX_BYTES:
+                break
+            os.unlink(path)
+            total -= size
+    except OSError:      # another process pruned it first, or the folder is not ours to change
+        pass
 
 
 def main(args: list[str]) -> int:
@@ -74,12 +104,15 @@ def main(args: list[str]) -> int:
     if key is None:
         return subprocess.run([*compiler, *args]).returncode
     cached = Path(folder) / key[:2] / f"{key}.o"
-    if cached.is_file():
-        _copy_atomically(cached, Path(parsed[1]))
+    if cached.is_file() and _copy_atomically(cached, Path(parsed[1])):
+        try:
+            os.utime(cached)          # recently used: kept longest by _prune
+        except OSError:
+            pass
         return 0
     status = subprocess.run([*compiler, *args]).returncode
-    if status == 0:
-        _copy_atomically(Path(parsed[1]), cached)
+    if status == 0 and _copy_atomically(Path(parsed[1]), cached):
+        _prune(Path(folder))
     return status
 
 

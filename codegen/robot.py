@@ -2,7 +2,7 @@
 constant, and its workspace apart, as Pinocchio keeps Model and Data apart.
 
 A robot folder ``robots/<name>/`` holds ``robot.toml`` (every parameter with its unit and source)
-and, optionally, its own URDF. Adding a robot is adding a folder. See robots/README.md for the
+and, optionally, its own URDF. Adding a robot is adding a folder. See docs/robots.md for the
 file format. A Robot never changes: a variant (other run-time parameters, other MPC settings) is
 a new Robot (robot_variants.py), and each user of the numeric quantities holds its own
 ``RobotData`` (the Plant does), so copies share no buffers.
@@ -14,6 +14,7 @@ import math
 import os
 from functools import cached_property
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import pinocchio as pin
@@ -57,7 +58,7 @@ class Robot:
         n = d.base_model.nv
         self._set(path=d.path, folder=d.path.parent, name=d.name, description=d.description,
                   urdf_path=d.urdf_path, free_joints=list(d.joint_names), joint_names=list(d.joint_names),
-                  locked_joints=dict(d.locked_joints), n_joints=n, dt=d.dt, actuation=d.actuation,
+                  locked_joints=MappingProxyType(dict(d.locked_joints)), n_joints=n, dt=d.dt, actuation=d.actuation,
                   n_states=n * (2 + d.actuation.extra_states_per_joint),
                   n_inputs=n * d.actuation.inputs_per_joint,
                   q_lower=_constant(d.base_model.lowerPositionLimit),
@@ -67,8 +68,9 @@ class Robot:
                   table=d.table,
                   # the URDF's model; the run-time parameters (defaults: as the file has it) act on it
                   base_model=d.base_model,
-                  body_parameters={"mass_scale": _constant(np.ones(n)), "inertia_scale": _constant(np.ones(n)),
-                                   "payload_mass": _constant(np.zeros(1)), "payload_com": _constant(np.zeros(3))},
+                  body_parameters=MappingProxyType({
+                      "mass_scale": _constant(np.ones(n)), "inertia_scale": _constant(np.ones(n)),
+                      "payload_mass": _constant(np.zeros(1)), "payload_com": _constant(np.zeros(3))}),
                   # True for a copy whose generated code differs from the file's
                   shape_variant=False)
         self._set_numeric_models()

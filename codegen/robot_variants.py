@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import math
+from types import MappingProxyType
 
 import numpy as np
 
@@ -47,7 +48,7 @@ def with_changes(robot, mass_scale=None, inertia_scale=None, payload_mass=None, 
             raise ValueError(f"'{key}' must be finite, got {value}")
         values[key] = value
     new_dt = robot.dt if dt is None else float(dt)
-    return robot._variant(True, dt=new_dt, body_parameters=body,
+    return robot._variant(True, dt=new_dt, body_parameters=MappingProxyType(body),
                           actuation=type(robot.actuation)(values),
                           shape_variant=robot.shape_variant or new_dt != robot.dt)
 

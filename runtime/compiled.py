@@ -198,6 +198,7 @@ class CompiledLibrary:
         self.prefix = library_name(robot.name)
         self.cdll = ctypes.CDLL(str(shared))
         self._functions = None
+        self._status_strings = {}
         generation_id = self.cdll[f"{self.prefix}_generation_id"]
         generation_id.restype = ctypes.c_char_p
         if generation_id().decode() != self.manifest["shape_digest"]:
@@ -215,9 +216,11 @@ class CompiledLibrary:
 
     def status_string(self, solver: str, code: int) -> str:
         """A solver status as the library's text of it (``linmpc_<robot>_<solver>_status_string``)."""
-        function = self.cdll[f"{self.prefix}_{solver}_status_string"]
-        function.argtypes, function.restype = [_int], ctypes.c_char_p
-        return function(code).decode()
+        if solver not in self._status_strings:
+            function = self.cdll[f"{self.prefix}_{solver}_status_string"]
+            function.argtypes, function.restype = [_int], ctypes.c_char_p
+            self._status_strings[solver] = function
+        return self._status_strings[solver](code).decode()
 
     def function(self, name: str) -> CompiledFunction:
         """An emitted CasADi function by its name without the prefix: 'dynamics', '<method>_qp_data'
@@ -321,6 +324,9 @@ class CompiledMpc:
     def solver_status_text(self) -> str:
         """The last step's solver status as text, with the solver's name and code."""
         code = self.info.solver_status
+        if self.info.status in (Status.INVALID_ARGUMENT, Status.QP_DATA_FAILED, Status.NOT_INITIALIZED) \
+                or (self.info.status == Status.TIME_LIMIT and self.info.iterations == 0):
+            return f"{self.solver}: no solve ({Status(self.info.status).name.lower()})"
         return f"{self.solver} status {code}: {self.library.status_string(self.solver, code)}"
 
     def set_last_input(self, u) -> None:

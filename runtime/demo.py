@@ -39,6 +39,9 @@ TUNE_TRIALS = 6
 TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
+# The studies of the robot files' [studies] default lists that the demo runs (the benchmark is
+# `make bench`'s).
+DEMO_STUDIES = tuple(study for study in STUDIES if study != "bench")
 # The nonlinear MPC baseline's run, s: Fig. 4's step settles in under 0.2 s, and each of its
 # steps costs hundreds of IPOPT's milliseconds (the report gives its median), so 150 steps, not
 # Table I's four tests of 300
@@ -170,8 +173,7 @@ def _method_findings(result: dict, other: tuple[str, dict] | None) -> list[str]:
         backends = {result["methods"][m]["backend"] for m in ("ts", "ct")}
         lines.append(f"- CT's step is {ts / ct:.1f}x faster than TS's here ({' and '.join(sorted(backends))} "
                      f"backend), with {len(result['joint_names'])} joints against {other[0]}'s "
-                     f"{len(other[1]['joint_names'])}. The paper ran only CT on the 7-DoF arm because "
-                     "TS and FS did not scale.")
+                     f"{len(other[1]['joint_names'])}.")
     return lines
 
 
@@ -312,7 +314,9 @@ def steps_section(run: DemoRun) -> list[str]:
     """Per robot: its step tests, what the paper published about them, and the variants its
     file asks for (effort-bounded, real limits)."""
     lines = []
-    for name in run.robots["steps"]:
+    names = run.robots["steps"]
+    compared = {step_settings(load_robot(name)).compare_with for name in names}
+    for name in sorted(names, key=lambda n: n not in compared):   # a compared robot's run first
         robot = load_robot(name)
         settings = step_settings(robot)
         run.stamp(f"step tests: {name}" + (f" ({settings.paper})" if settings.paper else ""))
@@ -329,12 +333,13 @@ def steps_section(run: DemoRun) -> list[str]:
                   "tests: " + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})" for t in tests)
                   + f", {result['duration_s']:g} s each; inputs bounded as `input_bounds = \"{bounds}\"`.",
                   "", _table(result, robot), ""]
-        if settings.table_i:
+        if set(settings.table_i) & set(result["methods"]):
             lines += ["Against the paper's Table I:", "",
                       *_table_i_comparison(result, settings.table_i, robot), ""]
-        lines += [*_method_findings(result, other), *_claim_findings(result, settings.claims), "",
+        lines += [*_method_findings(result, other), *_claim_findings(result, settings.claims),
+                  *([f"- The paper: {settings.paper_says}"] if settings.paper_says else []), "",
                   *_figure(figure, f"{name} steps")]
-        if "p_min" in robot.actuation.values:
+        if robot.actuation.input_limits:
             plot_planned_pressures(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{figure}_plan.png")
             lines += ["Each method's plan where an applied pressure is at its bound: the pressures "
                       "stay within p_min and p_max over the whole horizon and the last "
@@ -496,12 +501,17 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None, rob
     (also its Table I fit), sensitivity samples and processes (its step tests are always the
     robots' own), the nonlinear MPC baseline's run (``nmpc_duration`` s; None: none) and the
     pose-to-pose moves (``poses_duration`` s each; None: none)."""
-    unknown = set(robots or {}) - set(STUDIES)
+    robots = robots or {}
+    unknown = set(robots) - set(DEMO_STUDIES)
     if unknown:
-        raise ValueError(f"no study {', '.join(sorted(unknown))}; the studies are {', '.join(STUDIES)}")
+        raise ValueError(f"no demo study {', '.join(sorted(unknown))}; they are {', '.join(DEMO_STUDIES)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    run = DemoRun(out, progress, {study: tuple((robots or {}).get(study, robots_for(study))) for study in STUDIES},
+    chosen = {study: tuple(robots[study]) if study in robots else robots_for(study) for study in DEMO_STUDIES}
+    for study in ("effort-bounds", "real-limits"):       # the step tests' variants
+        for name in set(chosen[study]) - set(chosen["steps"]):
+            progress(f"[demo] {name}: its file lists {study} but not steps, whose variant it is; skipped")
+    run = DemoRun(out, progress, chosen,
                   tests, duration, tuple(inertia_scales), tune_trials, tune_sensitivity_samples, tune_jobs,
                   nmpc_duration, poses_duration)
     report = [line for section in SECTIONS for line in section(run)]

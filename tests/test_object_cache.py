@@ -72,3 +72,25 @@ def test_the_cache_folder_is_the_users_unless_the_variable_moves_or_empties_it(m
     assert object_cache_dir() == tmp_path / "elsewhere"
     monkeypatch.setenv("LINMPC_OBJECT_CACHE", "")
     assert object_cache_dir() is None
+
+
+def test_a_cache_it_cannot_write_does_not_fail_the_compile(tmp_path):
+    folder = source_folder(tmp_path, "a", 1)
+    cache = tmp_path / "cache"
+    cache.write_text("a file where the folder should be")      # nothing can be stored in it
+    result = compile_in(folder, cache, "-c", "f.c", "-o", "f.o")
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr
+    assert (folder / "f.o").stat().st_size > 0 and cache.is_file()
+
+
+def test_the_least_recently_used_objects_go_when_the_cache_is_full(tmp_path, monkeypatch):
+    import os
+    cache = tmp_path / "cache"
+    for age, name in enumerate(["old", "middle", "new"]):
+        path = cache / name[:2] / f"{name}.o"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"x" * 100)
+        os.utime(path, (1000 + age, 1000 + age))
+    monkeypatch.setattr(object_cache, "MAX_BYTES", 250)
+    object_cache._prune(cache)
+    assert sorted(p.stem for p in cached_objects(cache)) == ["middle", "new"]

@@ -1,4 +1,4 @@
-"""What robots/README.md says of the URDF: joint damping is not read, continuous joints are
+"""What docs/robots.md says of the URDF: joint damping is not read, continuous joints are
 refused, and the documented fix (a revolute copy with limits) loads."""
 import numpy as np
 import pytest

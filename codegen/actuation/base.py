@@ -4,6 +4,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
+from types import MappingProxyType
+
 import numpy as np
 
 
@@ -54,9 +56,19 @@ class ActuationModel(ABC):
     extra_state_names: tuple[str, ...] = ()
     extra_state_units: tuple[str, ...] = ()
     law: str = ""             # the model in one sentence (the generated header quotes it)
+    # the parameters that bound its inputs from below and above (pneumatic: the pressures), or None
+    input_limits: tuple[str, str] | None = None
 
     def __init__(self, values: dict[str, np.ndarray]):
-        self.values = values
+        """``values``: each parameter's value (numbers, or CasADi symbols in the symbolic model);
+        numbers kept read-only (a robot's model never changes; a variant has a model of its own)."""
+        constant = {}
+        for key, value in values.items():
+            if not is_casadi(value):
+                value = np.array(value, dtype=float)
+                value.setflags(write=False)
+            constant[key] = value
+        self.values = MappingProxyType(constant)
 
     def __getattr__(self, key):
         values = self.__dict__.get("values", {})

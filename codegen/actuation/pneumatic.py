@@ -19,6 +19,7 @@ from .base import ActuationModel, ParameterSpec, is_casadi
 
 class PneumaticActuation(ActuationModel):
     name = "pneumatic"
+    input_limits = ("p_min", "p_max")
     gravity_compensated = False
     extra_states_per_joint = 2
     inputs_per_joint = 2

@@ -230,7 +230,8 @@ def machine_line(robots, chain_sizes, settings: BenchSettings) -> str:
         return ",".join(map(str, items)) or "''"
     command = (f"linmpc bench --robots {listed(robots)} --chain {listed(chain_sizes)} --peers "
                f"{listed(settings.peers)} --repeats {settings.repeats} --peer-steps "
-               f"{settings.peer_steps} --tests {settings.tests}")
+               f"{settings.peer_steps} --tests {settings.tests}"
+               + (f" --duration {settings.duration:g}" if settings.duration else ""))
     return (f"Written by `{command}` on {cpu} ({os.cpu_count()} cores, timed on core "
             f"{bench_cpu(settings)}), {datetime.date.today().isoformat()}.")
 

@@ -195,16 +195,11 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _pyplot():
-    plt = pyplot()
-    return plt
-
-
 def plot_predictions(study: AccuracyStudy, path: Path) -> None:
     """Fig. 3 for every joint: truth, each method's restarted predictions and qdes (left), and
     the prediction errors on their own log scale (right: 0.001-1 deg errors vanish on the
     angles' 20-70 deg axes)."""
-    plt = _pyplot()
+    plt = pyplot()
     robot, horizon = study.robot, study.horizon
     n = robot.n_joints
     fig, axes = plt.subplots(n, 2, figsize=(12, 2.0 * n + 0.4), sharex=True, squeeze=False)
@@ -236,12 +231,12 @@ def plot_predictions(study: AccuracyStudy, path: Path) -> None:
     axes[0, 1].set_title("prediction error in q", fontsize=9)
     for a in axes[-1]:
         a.set_xlabel("time (s)")
-    _save(fig, path, plt)
+    save_figure(fig, path)
 
 
 def plot_horizon_sweep(result: dict, path: Path) -> None:
     """RMS (solid) and max (dashed) error over all joints against horizon length, per method."""
-    plt = _pyplot()
+    plt = pyplot()
     sweep = result["horizon_sweep"]
     steps = np.array(sweep["horizon_steps"])
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -258,13 +253,10 @@ def plot_horizon_sweep(result: dict, path: Path) -> None:
     ax.set_title(f"{result['robot']}: error growth with horizon length")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=3)
-    _save(fig, path, plt)
+    save_figure(fig, path)
 
 
 def horizon_plot_path(plot_path: Path) -> Path:
     """Where the horizon-growth figure goes: beside the Fig. 3 plot, with a suffix."""
     return plot_path.with_name(f"{plot_path.stem}_horizons{plot_path.suffix or '.png'}")
 
-
-def _save(fig, path: Path, plt) -> None:
-    save_figure(fig, path)

@@ -1,4 +1,4 @@
-"""Pose to pose on the 7-DoF arm (paper Sec. VIII-A, Figs. 6-7): the gripper between two poses.
+"""Pose to pose (paper Sec. VIII-A, Figs. 6-7): the end effector between the robot file's poses.
 
 The paper moved Baxter's right arm between two end-effector poses (its Fig. 6, shown only as
 photographs) and plotted the gripper's distance from the goal position against time (Fig. 7),
@@ -132,7 +132,8 @@ def time_within(t, distance, threshold: float) -> float:
 
 
 def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None) -> tuple[dict, dict]:
-    """Every method pose 1 -> 2 and 2 -> 1: (JSON result, the error series per move and method)."""
+    """Every method from each pose to the next and from the last to the first: (JSON result, the
+    error series per move and method)."""
     frame, poses = joint_goals(robot)
     goals = [np.array(p["q_goal_rad"]) for p in poses]
     moves = [(a, (a + 1) % len(poses)) for a in range(len(poses))]   # around the cycle and back
@@ -196,8 +197,8 @@ def poses_description(result: dict) -> str:
 
 
 def plot_poses(result: dict, series: dict, path: Path) -> None:
-    """Fig. 7: the gripper's distance from its goal position against time, pose 1 -> 2 above and
-    2 -> 1 below, every method; beside it the orientation error."""
+    """Fig. 7: the end effector's distance from its goal position against time, a row per move,
+    every method; beside it the orientation error."""
     plt = pyplot()
     moves = result["moves"]
     fig, axes = plt.subplots(len(moves), 2, figsize=(11, 3.2 * len(moves)), sharex=True, squeeze=False)
@@ -221,7 +222,7 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
-@click.command("poses", short_help="Pose to pose: the gripper between two poses, joint goals by IK.")
+@click.command("poses", short_help="Pose to pose: the end effector between the file's poses, joint goals by IK.")
 @click.argument("robot", type=ROBOT)
 @click.option("--methods", default="ts,fs,ct,cartesian", show_default=True,
               help="Comma-separated methods: 'cartesian' is the Cartesian-position MPC of the "
@@ -232,9 +233,10 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
               help="Simulated time per move, s.")
 @json_option("Write the poses, joint goals, IK residuals and per-method errors here.")
 @plot_option("Fig. 7-style PNG: distance from the goal position (and orientation error) against "
-             "time, pose 1 -> 2 and 2 -> 1.")
+             "time, a row per move.")
 def poses_command(robot, methods, duration, json_file, plot_file):
-    """Pose to pose (Sec. VIII-A, Figs. 6-7): the gripper between two poses, joint goals by IK."""
+    """Pose to pose (Sec. VIII-A, Figs. 6-7): the end effector between the poses of the robot
+    file's [studies.poses], joint goals by IK."""
     check_methods_available(robot, methods)
     result, series = run_poses(robot, methods, duration, progress)
     click.echo(poses_description(result))

@@ -226,9 +226,12 @@ def input_panel(robot: Robot, run: ClosedLoopRun) -> tuple[list, str, list]:
     """
     n = robot.n_joints
     values = robot.actuation.values
-    if robot.actuation.name == "pneumatic":
-        curves = [np.stack([run.u[:, j], run.u[:, n + j]], axis=1) for j in range(n)]
-        return curves, "kPa", [(values["p_min"], "$p_{min}$"), (values["p_max"], "$p_{max}$")]
+    if robot.actuation.input_limits:
+        low, high = robot.actuation.input_limits
+        per_input = robot.actuation.inputs_per_joint
+        curves = [np.stack([run.u[:, k * n + j] for k in range(per_input)], axis=1) for j in range(n)]
+        unit = robot.actuation.input_units[0]
+        return curves, unit, [(values[low], f"${low}$"), (values[high], f"${high}$")]
     torque = spring_torque(robot, run)
     return ([torque[:, [j]] for j in range(n)], "N*m",
             [(-robot.effort_limit, "-effort"), (robot.effort_limit, "+effort")])
@@ -300,7 +303,9 @@ def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: P
 
     n = robot.n_joints
     values = robot.actuation.values
-    p_min, p_max = np.tile(values["p_min"], 2), np.tile(values["p_max"], 2)
+    low, high = robot.actuation.input_limits          # the parameters bounding the inputs
+    per_input = robot.actuation.inputs_per_joint
+    p_min, p_max = np.tile(values[low], per_input), np.tile(values[high], per_input)
     fig, axes = plt.subplots(n, 1, figsize=(6.5, 1.7 * n + 0.8), sharex=True, squeeze=False)
     plant = Plant(robot)
     for order, (method, run) in enumerate(runs.items()):
@@ -319,8 +324,8 @@ def plot_planned_pressures(robot: Robot, runs: dict[str, ClosedLoopRun], path: P
     distinct = problem.stages[0][0]
     for j in range(n):
         ax = axes[j, 0]
-        ax.axhline(values["p_min"][j], color="k", ls="--", lw=0.8)
-        ax.axhline(values["p_max"][j], color="k", ls="--", lw=0.8)
+        ax.axhline(values[low][j], color="k", ls="--", lw=0.8)
+        ax.axhline(values[high][j], color="k", ls="--", lw=0.8)
         ax.axvspan(distinct - 1, problem.horizon - 1, color="0.9", zorder=0)
         ax.set_ylabel(f"Link {j + 1}\n$p_{{des}}$ (kPa)", fontsize=8)
         ax.grid(alpha=0.3)

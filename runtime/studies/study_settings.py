@@ -11,6 +11,7 @@ the generated code.
     duration_s = 1.0                        # simulated time per test
     plot_inputs = false                     # the figure shows the inputs against their bounds too
     compare_with = "other robot"            # the report sets the step time beside that robot's
+    paper_says = "..."                      # what the paper says of these tests (the report quotes it)
     tests = [{ start_deg = [...], goal_deg = [...], note = "..." }, ...]
     [studies.steps.table_i.<method>]        # the paper's Table I: per joint rise_s, settle_s, overshoot_pct
     [studies.steps.claims.<method>]         # the paper's statements: final_error_deg_at_least, control_rate_hz_at_most
@@ -33,7 +34,8 @@ from linmpc.codegen.solvers.base import close_match
 STUDIES = ("accuracy", "steps", "effort-bounds", "real-limits", "nmpc", "robustness", "poses",
            "payload", "tune-study", "bench")
 TABLES = ("default", "steps", "payload", "poses")
-STEP_KEYS = ("paper", "title", "duration_s", "plot_inputs", "compare_with", "tests", "table_i", "claims")
+STEP_KEYS = ("paper", "title", "duration_s", "plot_inputs", "compare_with", "tests", "table_i", "claims",
+             "paper_says")
 TEST_KEYS = ("start_deg", "goal_deg", "note")
 TABLE_I_METRICS = ("rise_s", "settle_s", "overshoot_pct")
 CLAIMS = ("final_error_deg_at_least", "control_rate_hz_at_most")
@@ -67,6 +69,7 @@ class StepSettings:
     tests: tuple[StepTest, ...]     # empty: the generic tests
     table_i: dict                   # method -> {metric: per-joint values}
     claims: dict                    # method -> {claim: value}
+    paper_says: str | None          # what the paper says of these tests, in its words
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,8 @@ class _Table:
 
     def numbers(self, key: str, length: int | None) -> tuple[float, ...]:
         value = self.table.get(key)
+        if value is None:
+            self.fail(key, "is missing")
         if not (isinstance(value, list) and value and all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
             self.fail(key, f"must be a list of finite numbers, got {value!r}")
@@ -179,15 +184,16 @@ def step_settings(robot) -> StepSettings:
         test = _Table(robot.path, f"studies.steps.tests[{i}]", entry, TEST_KEYS)
         tests.append(StepTest(test.numbers("start_deg", n), test.numbers("goal_deg", n),
                               test.text("note", required=True)))
-    per_method = {}
-    for key, known in (("table_i", TABLE_I_METRICS), ("claims", CLAIMS)):
-        methods = steps.sub(key, method_names())
-        per_method[key] = {}
-        for method in methods.table:
-            entries = methods.sub(method, known)
-            per_method[key][method] = {
-                name: (entries.numbers(name, n) if key == "table_i" else entries.number(name))
-                for name in entries.table}
+    table_i, claims = steps.sub("table_i", method_names()), steps.sub("claims", method_names())
+    published = {}
+    for method in table_i.table:       # every metric per joint: rise and settling > 0 s, overshoot >= 0 %
+        metrics = table_i.sub(method, TABLE_I_METRICS)
+        published[method] = {name: metrics.numbers(name, n) for name in TABLE_I_METRICS}
+        for name, values in published[method].items():
+            if min(values) < 0 or (name != "overshoot_pct" and min(values) == 0):
+                metrics.fail(name, f"must be {'>= 0' if name == 'overshoot_pct' else '> 0'}, got {list(values)}")
+    stated = {method: {name: claims.sub(method, CLAIMS).number(name)
+                       for name in claims.sub(method, CLAIMS).table} for method in claims.table}
     plot_inputs = steps.table.get("plot_inputs", False)
     if not isinstance(plot_inputs, bool):
         steps.fail("plot_inputs", f"must be true or false, got {plot_inputs!r}")
@@ -196,8 +202,8 @@ def step_settings(robot) -> StepSettings:
         steps.fail("compare_with", f"names no robot folder: {compare_with!r}")
     return StepSettings(steps.text("paper"), steps.text("title"),
                         steps.number("duration_s", positive=True, default=DEFAULT_DURATION_S),
-                        plot_inputs, compare_with, tuple(tests), per_method["table_i"],
-                        per_method["claims"])
+                        plot_inputs, compare_with, tuple(tests), published, stated,
+                        steps.text("paper_says"))
 
 
 def payload_settings(robot) -> PayloadSettings:
