@@ -81,6 +81,10 @@ def _values(array, unit: str) -> str:
             else ", ".join(f"{v:g}" for v in np.asarray(array, dtype=float)) + f" {unit}")
 
 
+def _degrees(angles) -> str:
+    return "(" + ", ".join(f"{a:.1f}" for a in angles) + ")"
+
+
 def _links(robot) -> str:
     return f"links 1-{robot.n_joints}"
 
@@ -330,7 +334,8 @@ def steps_section(run: DemoRun) -> list[str]:
             if settings.compare_with in run.step_results else None
         lines += [f"## Step tests: {name}" + (f" ({settings.paper})" if settings.paper else ""), "",
                   f"{robot.description} (`robots/{name}/robot.toml`). Mean over {len(tests)} step "
-                  "tests: " + "; ".join(f"{t.start_deg} -> {t.goal_deg} deg ({t.note})" for t in tests)
+                  "tests: " + "; ".join(f"{_degrees(t.start_deg)} -> {_degrees(t.goal_deg)} deg ({t.note})"
+                                        for t in tests)
                   + f", {result['duration_s']:g} s each; inputs bounded as `input_bounds = \"{bounds}\"`.",
                   "", _table(result, robot), ""]
         if set(settings.table_i) & set(result["methods"]):
