@@ -1,7 +1,7 @@
 """The nonlinear MPC baseline: TS's problem (cost, horizon, hold, input bounds) on the nonlinear
 model itself, solved by IPOPT through CasADi's nlpsol. The upper bound on control quality that
 the linearizations are measured against, not a real-time controller: a step takes hundreds of
-milliseconds (the 3-DoF Baxter: 0.3-1 s), and it runs in Python, not in the generated C.
+milliseconds (the demo's report gives its median), and it runs in Python, not in the generated C.
 
 The prediction is multiple shooting: x_{k+1} = F(x_k, u_k), F the same zero-order-hold RK4 as the
 plant (``Plant``: the input held over the control period, ``Robot.rk4_substeps`` steps), on the
@@ -18,6 +18,7 @@ methods, never a stand-in for one.
 """
 from __future__ import annotations
 
+import os
 import time
 from types import SimpleNamespace
 
@@ -94,7 +95,10 @@ class NonlinearMpc:
         target = ca.MX.zeros(ns)
         target[list(cost.angle_rows)] = goal[list(cost.angle_joints)]
 
-        shoot = rk4_step(robot).map(self.horizon)
+        # the stages in parallel threads, one per core this process may use: IPOPT's Hessian and
+        # constraint Jacobian are evaluated stage by stage, most of a solve (the same numbers)
+        threads = max(1, min(self.horizon, len(os.sched_getaffinity(0))))
+        shoot = rk4_step(robot).map(self.horizon, "thread", threads)
         before = ca.horzcat(x0, *predicted[:-1])
         defects = ca.vec(ca.horzcat(*predicted) - shoot(before, ca.horzcat(*us)))
         objective = 0
