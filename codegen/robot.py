@@ -57,7 +57,7 @@ class Robot:
         d: RobotDescription = read_robot(path)
         n = d.base_model.nv
         self._set(path=d.path, folder=d.path.parent, name=d.name, description=d.description,
-                  urdf_path=d.urdf_path, free_joints=list(d.joint_names), joint_names=list(d.joint_names),
+                  urdf_path=d.urdf_path, joint_names=list(d.joint_names),
                   locked_joints=MappingProxyType(dict(d.locked_joints)), n_joints=n, dt=d.dt, actuation=d.actuation,
                   n_states=n * (2 + d.actuation.extra_states_per_joint),
                   n_inputs=n * d.actuation.inputs_per_joint,

@@ -69,8 +69,9 @@ def read_robot(path: Path) -> RobotDescription:
             r.fail(f"parameters.{key}", f"is not a parameter of the {model_kind} model; "
                                         f"known: {', '.join(known)}")
     actuation = cls(values)
-    if model_kind == "pneumatic" and np.any(values["p_min"] >= values["p_max"]):
-        r.fail("parameters.p_min", "must be below parameters.p_max")
+    if cls.input_limits and np.any(values[cls.input_limits[0]] >= values[cls.input_limits[1]]):
+        low, high = cls.input_limits
+        r.fail(f"parameters.{low}", f"must be below parameters.{high}")
 
     q_start = r.quantity("start.q", "rad", n, allow_zero=True, allow_negative=True)
     lower, upper = np.array(model.lowerPositionLimit), np.array(model.upperPositionLimit)

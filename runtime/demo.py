@@ -27,9 +27,9 @@ from .studies import accuracy, payload, poses
 from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
-from .studies.steps import (METRIC_HEADERS, metrics_table, plot_planned_pressures, plot_responses,
-                            run_steps, spring_torque, step_tests, steps_result, timing_table,
-                            with_input_bounds)
+from .studies.steps import (METRIC_HEADERS, format_metric, metrics_table, plot_planned_pressures,
+                            plot_responses, run_steps, spring_torque, step_tests, steps_result,
+                            timing_table, with_input_bounds)
 from .studies.study_settings import STUDIES, robots_for, step_settings
 from .studies.style import METHOD_LABELS
 
@@ -106,8 +106,7 @@ def _table_i_comparison(result: dict, paper: dict, robot) -> list[str]:
     for method in methods:
         ours = result["methods"][method]
         for metric, values in paper[method].items():
-            fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
-            measured = ", ".join("—" if not np.isfinite(v) else fmt.format(v) for v in ours[metric])
+            measured = format_metric(metric, ours[metric])
             lines.append(f"| {METHOD_LABELS[method]} | {METRIC_HEADERS[metric]} | {', '.join(f'{v:g}' for v in values)} "
                          f"| {measured} |")
     ours_os = {m: _mean(result["methods"][m]["overshoot_pct"]) for m in methods}
@@ -217,12 +216,13 @@ def _peak_effort_ratio(robot, runs: dict) -> dict[str, float]:
 
 
 def step_study(run: DemoRun, robot, name: str, title: str | None = None, inputs: bool = False,
-               real_limits: bool = False) -> tuple[dict, dict]:
-    """Every method on the robot's step tests (the run's first ``tests``): ``<name>.json`` and,
-    with a title, ``<name>.png`` (with ``inputs``, the inputs against their bounds beside the
-    angles). Returns (JSON result, runs per method)."""
-    chosen = step_tests(robot)[:run.tests]
-    runs = run_steps(robot, METHODS, chosen, run.duration, progress=run.progress, real_limits=real_limits)
+               real_limits: bool = False, methods=METHODS, tests=None, duration=None) -> tuple[dict, dict]:
+    """``methods`` on the robot's step tests (default: the run's first ``tests`` of them, the run's
+    duration): ``<name>.json`` and, with a title, ``<name>.png`` (with ``inputs``, the inputs
+    against their bounds beside the angles). Returns (JSON result, runs per method)."""
+    chosen = step_tests(robot)[:run.tests] if tests is None else tests
+    runs = run_steps(robot, list(methods), chosen, run.duration if duration is None else duration,
+                     progress=run.progress, real_limits=real_limits)
     result = steps_result(robot, runs, chosen)
     result["plant_real_limits"] = real_limits
     write_json(run.out / f"{name}.json", result)
@@ -366,12 +366,9 @@ def nmpc_section(run: DemoRun) -> list[str]:
         run.stamp(f"nonlinear MPC baseline: {name}, first step test")
         robot = load_robot(name)
         test = step_tests(robot)[0]
-        runs = run_steps(robot, [*METHODS, "nmpc"], [test], run.nmpc_duration, progress=run.progress)
-        result = steps_result(robot, runs, [test])
         figure = f"steps_{name}_nmpc"
-        write_json(run.out / f"{figure}.json", result)
-        plot_responses(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{figure}.png",
-                       f"{name}: the linearized MPCs and the nonlinear MPC ({test.note})")
+        result, _ = step_study(run, robot, figure, f"the linearized MPCs and the nonlinear MPC ({test.note})",
+                               methods=[*METHODS, "nmpc"], tests=[test], duration=run.nmpc_duration)
         s = result["methods"]["nmpc"]
         gaps = [f"{METHOD_LABELS[m]} {_mean(o['rise_s']) - _mean(s['rise_s']):+.3f} s rise, "
                 f"{_mean(o['overshoot_pct']) - _mean(s['overshoot_pct']):+.1f} % overshoot, "

@@ -29,7 +29,7 @@ from linmpc.codegen.robot import Robot
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..nmpc import BASELINES
 from .steps import check_methods_available, run_steps
-from .study_settings import Pose, StepTest, pose_settings, robots_with_poses
+from .study_settings import Pose, StepTest, pose_settings, robots_with
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
 
 
@@ -100,7 +100,7 @@ def joint_goals(robot: Robot) -> tuple[str, list[dict]]:
     settings = pose_settings(robot)
     if settings is None:
         raise click.UsageError(f"{robot.name}'s robot file defines no poses ([studies.poses]); "
-                               f"robots with poses: {', '.join(robots_with_poses()) or 'none'}")
+                               f"robots with poses: {', '.join(robots_with('poses')) or 'none'}")
     frame, poses = settings
     out = []
     for pose in poses:

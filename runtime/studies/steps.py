@@ -170,15 +170,23 @@ def format_value(value: float, digits: int) -> str:
     return "—" if not math.isfinite(value) else f"{value:.{digits}f}"
 
 
+# The digits each metric is printed with (s to the ms, % and J to the tenth or hundredth)
+METRIC_DIGITS = {"rise_s": 3, "settle_s": 3, "overshoot_pct": 1, "sse_deg": 2, ENERGY: 2}
+
+
+def format_metric(metric: str, values) -> str:
+    """A metric's per-joint values, comma-separated, at its digits ("—" where not finite)."""
+    return ", ".join(format_value(float(v), METRIC_DIGITS[metric]) for v in values)
+
+
 def metrics_table(blocks: list[tuple[str, dict]], joint_names: list[str]) -> str:
     """Table I as Markdown: one block of link rows per (label, summary)."""
-    digits = {"rise_s": 3, "settle_s": 3, "overshoot_pct": 1, "sse_deg": 2, ENERGY: 2}
     columns = (*METRIC_NAMES, ENERGY)
     lines = ["| method | link | " + " | ".join(METRIC_HEADERS[m] for m in columns) + " |",
              "|---|---|" + "---:|" * len(columns)]
     for label, summary in blocks:
         for j, joint in enumerate(joint_names):
-            cells = [format_value(float(summary[m][j]), digits[m]) for m in columns]
+            cells = [format_value(float(summary[m][j]), METRIC_DIGITS[m]) for m in columns]
             first = label if j == 0 else ""
             lines.append(f"| {first} | Link {j + 1} ({joint}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from linmpc.codegen.robot_file import (ROBOTS_DIR, ROBOT_FILE, RobotFileError, available_robots,
-                                       read_robot_file, unknown_keys)
+from linmpc.codegen.robot_file import (RobotFileError, available_robots, read_robot_file,
+                                       resolve_robot_file, unknown_keys)
 from linmpc.codegen.solvers.base import close_match
 
 # The studies a robot's `default` list may name: `make demo`'s sections (the effort-bounded and
@@ -161,18 +161,30 @@ def default_studies(path, table: dict) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _robot_files(names=None):
+    """(name, path, parsed file) of each robot (default: every robot folder)."""
+    for name in available_robots() if names is None else names:
+        path = resolve_robot_file(name)
+        yield name, path, read_robot_file(path)
+
+
 def robots_for(study: str) -> tuple[str, ...]:
     """The robots whose file lists ``study`` in its [studies] default, by name."""
     if study not in STUDIES:
         raise ValueError(f"unknown study {study!r}; the studies are {', '.join(STUDIES)}")
-    return tuple(name for name in available_robots()
-                 if study in default_studies(ROBOTS_DIR / name / ROBOT_FILE,
-                                             read_robot_file(ROBOTS_DIR / name / ROBOT_FILE)))
+    return tuple(name for name, path, table in _robot_files() if study in default_studies(path, table))
 
 
-def robots_with_poses() -> tuple[str, ...]:
-    return tuple(name for name in available_robots()
-                 if "poses" in read_robot_file(ROBOTS_DIR / name / ROBOT_FILE).get("studies", {}))
+def robots_with(*keys: str, names=None) -> tuple[str, ...]:
+    """Of ``names`` (default: every robot folder), the robots whose file has the table
+    [studies.<keys>] (as parsed: the study that reads it checks it)."""
+    def has(table: dict) -> bool:
+        for key in ("studies", *keys):
+            if not isinstance(table, dict) or key not in table:
+                return False
+            table = table[key]
+        return bool(table)
+    return tuple(name for name, _, table in _robot_files(names) if has(table))
 
 
 def step_settings(robot) -> StepSettings:

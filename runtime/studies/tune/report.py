@@ -2,13 +2,12 @@
 trials, and the tuning study's report with its Table I fit."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 
-from ..steps import METRIC_HEADERS
+from ..steps import METRIC_HEADERS, format_metric
 from ..style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
 from .search import NEAR_BEST_FRACTION, OBJECTIVES, TABLE_I_OVERSHOOT_SCALE_PCT, objective_of
 
@@ -111,10 +110,8 @@ def _table_i_fit_report(name: str, paper: dict, fit: dict) -> list[str]:
               "|---|---:|---:|---|---|---|"]
     for method, e in fit.items():
         for k, metric in enumerate(("rise_s", "settle_s", "overshoot_pct")):
-            fmt = "{:.1f}" if metric == "overshoot_pct" else "{:.3f}"
             published = ", ".join(f"{v:g}" for v in paper[method][metric])
-            ours = ", ".join("—" if not math.isfinite(v) else fmt.format(v)
-                             for v in e["best_summary"][metric])
+            ours = format_metric(metric, e["best_summary"][metric])
             head = (f"| {METHOD_LABELS[method]} | {objective_of(e, 'file'):.3f} | {objective_of(e, 'best'):.3f} |" if k == 0
                     else "| | | |")
             lines.append(f"{head} {METRIC_HEADERS[metric]} | {published} | {ours} |")

@@ -11,15 +11,15 @@ import numpy as np
 
 from linmpc.codegen.methods import method_names
 from linmpc.codegen.mpc_settings import WEIGHT_NAMES, mpc_weights
-from linmpc.codegen.robot import Robot, load_robot
-from linmpc.codegen.robot_file import RobotFileError, available_robots, unknown_keys
+from linmpc.codegen.robot import Robot
+from linmpc.codegen.robot_file import RobotFileError, unknown_keys
 
 from ...cli_types import ProgressBar
 from ...parallel import Executor, require_tune_extra
 from ..metrics import METRIC_NAMES
 from ..step_tasks import StepTask, ensure_generated, run_step_task, step_tasks
 from ..steps import duration_for, step_tests
-from ..study_settings import step_settings
+from ..study_settings import robots_with, step_settings
 
 DEFAULT_RANGE_FACTOR = 30.0
 OBJECTIVES = {"score": "tuning score", "table-i": "distance to the paper's Table I"}
@@ -168,13 +168,7 @@ def check_objective(robot: Robot, method: str, objective: str) -> None:
     if objective == "table-i" and method not in step_settings(robot).table_i:
         raise click.UsageError(f"the table-i objective fits the paper's Table I, which {robot.path} "
                                f"does not give for {method} ([studies.steps.table_i.{method}]); "
-                               f"robots that give it: {', '.join(robots_with_table_i()) or 'none'}")
-
-
-def robots_with_table_i(names=None) -> list[str]:
-    """Of ``names`` (default: every robot folder), those whose file gives the paper's Table I."""
-    names = available_robots() if names is None else names
-    return [name for name in names if step_settings(load_robot(name)).table_i]
+                               f"robots that give it: {', '.join(robots_with('steps', 'table_i')) or 'none'}")
 
 
 def default_storage(robot: Robot) -> str:

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from linmpc.codegen.robot import load_robot
 
 from ...cli_types import progress
 from ...parallel import Executor
-from ..study_settings import robots_for, step_settings
-from .search import NEAR_BEST_FRACTION, PERTURBATION, Tuning, robots_with_table_i, sensitivity
+from ..study_settings import robots_for, robots_with, step_settings
+from .search import NEAR_BEST_FRACTION, PERTURBATION, Tuning, sensitivity
 
 
 STUDY_METHODS = ("ts", "fs", "ct")
@@ -41,7 +39,7 @@ def run_tuning_study(executor: Executor, trials: int, sensitivity_samples: int, 
             entry["sensitivity"] = sensitivity(tuning, executor, sensitivity_samples, seed)
             entry["wall_time_s"] = time.perf_counter() - started
             result["robots"][name]["methods"][method] = entry
-    for name in robots_with_table_i(robots) if fit_trials else []:
+    for name in robots_with("steps", "table_i", names=robots) if fit_trials else []:
         robot = load_robot(name)
         fitted = [m for m in methods if m in step_settings(robot).table_i]
         result["table_i_fit"][name] = {"paper": {m: step_settings(robot).table_i[m] for m in fitted},
