@@ -223,16 +223,32 @@ def _condensed_cost(a, b, c, x0, target, stage, extra_terminal, output_weight, o
             blocked[row][col] = blocked[row][col] + hess[i][j]
             if row == col and i != j:                   # a lower block folded onto the diagonal
                 blocked[row][col] = blocked[row][col] + hess[i][j].T
-    upper = [blocked[row][col] for col in range(distinct) for row in range(col + 1)]
+    return _twice_upper_triangle(blocked), 2 * ca.vertcat(*blocked_grad)
 
-    def assemble(*blocks):                              # 2 triu([blocked]), columns in turn
-        it = iter(blocks)
-        columns = [[next(it) for _ in range(col + 1)] for col in range(distinct)]
-        kind_of = type(blocks[0])
-        return ca.triu(2 * ca.vertcat(*[ca.horzcat(*[columns[col][row] if col >= row else kind_of(m, m)
-                                                     for col in range(distinct)])
-                                        for row in range(distinct)]))
-    return straight_line("assemble", assemble, *upper), 2 * ca.vertcat(*blocked_grad)
+
+def _twice_upper_triangle(blocks):
+    """2 triu of the block matrix whose upper blocks are ``blocks[row][col]`` (col >= row): one
+    indexed copy of the blocks' nonzeros into the triangle's CSC order. As straight-line code (a
+    store per entry) it took most of a kernel's compile time (over a minute at -O3 for 7 inputs
+    and 20 steps); as a concatenation of the blocks, ten times the copy's run time."""
+    m = blocks[0][0].shape[0]
+    rows, cols, sources, nonzeros, offset = [], [], [], [], 0
+    for r, blocks_of_row in enumerate(blocks):
+        for c in range(r, len(blocks)):
+            block = blocks_of_row[c]
+            block_rows, block_cols = block.sparsity().get_triplet()
+            for k, (i, j) in enumerate(zip(block_rows, block_cols)):
+                if r * m + i <= c * m + j:
+                    rows.append(r * m + i)
+                    cols.append(c * m + j)
+                    sources.append(offset + k)
+            nonzeros.append(block.nz[:])
+            offset += block.nnz()
+    order = np.lexsort((rows, cols))                    # column by column: CSC
+    size = m * len(blocks)
+    pattern = ca.Sparsity.triplet(size, size, list(np.array(rows)[order]), list(np.array(cols)[order]))
+    values = ca.vertcat(*nonzeros)
+    return type(values)(pattern, 2 * values[list(np.array(sources)[order])])
 
 
 CONDENSING_INPUTS = ("A", "B", "c", "x0", "target", "stage", "terminal", "output_weight",
