@@ -377,7 +377,7 @@ def nmpc_section(run: DemoRun) -> list[str]:
         lines += [f"## Nonlinear MPC baseline: {name}", "",
                   f"TS's problem (cost, horizon of {MpcSettings.from_robot(robot, 'ts').horizon} steps, hold, "
                   "input bounds) on the nonlinear model itself: multiple shooting with the plant's "
-                  "zero-order-hold RK4, solved by IPOPT through CasADi's nlpsol in Python (backend "
+                  "zero-order-hold RK4, solved by IPOPT (Gauss-Newton Hessian) through CasADi's nlpsol in Python (backend "
                   f"`{s['backend']}`), warm-started from the shifted last solution; beside it the "
                   f"linearized MPCs on the same test ({test.note}, {run.nmpc_duration:g} s). The baseline is the "
                   "upper bound on control quality, not a real-time controller: its median step took "

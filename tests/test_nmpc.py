@@ -71,3 +71,18 @@ def test_steps_command_takes_nmpc_and_says_it_is_not_real_time(linear_arm, tmp_p
 def test_unknown_method_lists_nmpc():
     result = CliRunner().invoke(cli, ["steps", "baxter", "--methods", "nmpcx"])
     assert result.exit_code == 2 and "nmpc" in result.output
+
+
+def test_the_gauss_newton_hessian_reaches_the_exact_hessians_solution(tmp_path):
+    """On a nonlinear arm (two links under gravity, the defects curved) the default Gauss-Newton
+    Hessian and the exact one solve to the same inputs along a closed loop, the Gauss-Newton
+    solves in more iterations; an unknown Hessian is refused by name."""
+    r = linmpc.load_robot(write_chain(tmp_path, 2))
+    goal = r.q_start + np.array([0.4, -0.3])
+    runs = {hessian: run_closed_loop(NonlinearMpc(r, hessian), Plant(r), r.q_start, goal, 0.05)
+            for hessian in ("gauss-newton", "exact")}
+    assert all(run.failures() == 0 for run in runs.values())
+    np.testing.assert_allclose(runs["gauss-newton"].u, runs["exact"].u, atol=1e-7)    # rad
+    assert np.sum(runs["gauss-newton"].iterations) > np.sum(runs["exact"].iterations)
+    with pytest.raises(ValueError, match="hessian must be one of gauss-newton, exact, got 'bfgs'"):
+        NonlinearMpc(r, "bfgs")
