@@ -29,7 +29,8 @@ def is_casadi(value) -> bool:
 def like(value, reference):
     """``value`` in the array type of ``reference``, so one law serves numpy and CasADi (a
     CasADi value, a run-time parameter's symbol, stays as it is)."""
-    if is_casadi(value) or not is_casadi(reference):
+    # numpy first: the plant evaluates the laws a few hundred thousand times a study
+    if type(reference) is np.ndarray or is_casadi(value) or not is_casadi(reference):
         return value
     import casadi as ca
     return ca.DM(value)

@@ -58,8 +58,8 @@ class PayloadRun:
     implementation: dict
 
 
-def _plant_model(robot: Robot, mass: float, com) -> Plant:
-    return Plant(robot.with_changes(payload_mass=mass, payload_com=com))
+def _plant_model(robot: Robot, mass: float, com, substeps: int | None = None) -> Plant:
+    return Plant(robot.with_changes(payload_mass=mass, payload_com=com), substeps)
 
 
 def run_payload(robot: Robot, method: str, model: str, progress=None) -> PayloadRun:
@@ -78,21 +78,20 @@ def run_payload(robot: Robot, method: str, model: str, progress=None) -> Payload
     states, goals, estimates, oks = [x], [], [], []
     estimate, information = 0.0, 1e-9
     max_mass = 4 * mass
-    # the estimator's model, rebuilt only when its estimate moved (Pinocchio copies are not free)
-    model_at = {}
+    held = None
 
     def predict(m, x, u):
-        key = round(float(m), 6)
-        if key not in model_at:
-            model_at.clear()
-            model_at[key] = _plant_model(robot, key, com)
-        return model_at[key].step(x, u)
+        """The estimator's one-step prediction with payload m, integrated as the plant integrates
+        (its substeps, not found again for each candidate model: most of the estimator's time)."""
+        return _plant_model(robot, m, com, loaded.substeps).step(x, u)
 
     for k in range(steps):
         goal = goal_a if k < pick else goal_b
         if model == "told" and k == pick:
             estimate = mass
-        controller.set_params(payload_mass=estimate)
+        if estimate != held:         # a parameter change makes the C update its matrices
+            controller.set_params(payload_mass=estimate)
+            held = estimate
         step = controller.step(x, goal)
         plant = plain if k < pick else loaded
         x_next = plant.step(x, step.u)
