@@ -99,7 +99,7 @@ def build(folder: Path, robot_name: str, jobs: int | None = None) -> BuildResult
     command, environment = [make, "-C", str(folder), f"-j{jobs}"], dict(os.environ)
     cache = object_cache_dir()
     if cache is not None:
-        launcher = shlex.join([sys.executable, object_cache.__file__])
+        launcher = shlex.join([sys.executable, "-S", object_cache.__file__])   # -S: stdlib only
         command.append(f"CC={launcher}")
         environment.update({object_cache.REAL_COMPILER: shlex.join(compiler()),
                             object_cache.CACHE_FOLDER: str(cache)})

@@ -3,6 +3,7 @@ whose preprocessed source, flags and compiler match an earlier one's reuses its 
 in an included header or a flag compiles again; a failed compile is reported and not kept; links
 pass through."""
 import os
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -34,14 +35,26 @@ def cached_objects(cache: Path) -> list[Path]:
     return sorted(cache.rglob("*.o"))
 
 
+def logging_compiler(folder: Path) -> tuple[str, Path]:
+    """A compiler that writes each command line it runs to a log, then runs cc."""
+    log, script = folder / "compiles.log", folder / "cc-logged"
+    script.write_text(f'#!/bin/sh\necho "$*" >> {log}\nexec cc "$@"\n')
+    script.chmod(0o755)
+    return str(script), log
+
+
 def test_an_equal_compile_reuses_the_object_and_a_changed_header_or_flag_compiles_again(tmp_path):
     cache = tmp_path / "cache"
+    cc, log = logging_compiler(tmp_path)
     a, b = source_folder(tmp_path, "a", 1), source_folder(tmp_path, "b", 1)
-    assert compile_in(a, cache, "-O1", "-c", "f.c", "-o", "f.o").returncode == 0
+    assert compile_in(a, cache, "-O1", "-c", "f.c", "-o", "f.o", cc=cc).returncode == 0
     assert len(cached_objects(cache)) == 1
-    # the same source and flags in another folder: the cached object, byte for byte
-    assert compile_in(b, cache, "-O1", "-c", "f.c", "-o", "f.o").returncode == 0
+    compiles = [line for line in log.read_text().splitlines() if " -c " in f" {line} "]
+    assert len(compiles) == 1
+    # the same source and flags in another folder: the cached object, byte for byte, no compile
+    assert compile_in(b, cache, "-O1", "-c", "f.c", "-o", "f.o", cc=cc).returncode == 0
     assert len(cached_objects(cache)) == 1
+    assert [line for line in log.read_text().splitlines() if " -c " in f" {line} "] == compiles
     assert (b / "f.o").read_bytes() == (a / "f.o").read_bytes() == cached_objects(cache)[0].read_bytes()
     # a header the source includes, then a flag: each a new object
     (b / "value.h").write_text("#define VALUE 2\n")
@@ -94,3 +107,9 @@ def test_the_least_recently_used_objects_go_when_the_cache_is_full(tmp_path, mon
     monkeypatch.setattr(object_cache, "MAX_BYTES", 250)
     object_cache._prune(cache)
     assert sorted(p.stem for p in cached_objects(cache)) == ["middle", "new"]
+
+
+def test_the_real_compiler_is_read_as_shlex_wrote_it(monkeypatch):
+    for command in (["cc"], ["ccache", "cc", "-m64"], ["/opt/my tools/cc", "-DNAME=\"a b\""]):
+        monkeypatch.setenv(object_cache.REAL_COMPILER, shlex.join(command))
+        assert object_cache._compiler() == command
