@@ -32,7 +32,7 @@ def emit_casadi(function: ca.Function, name: str, folder: Path) -> None:
 def function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
     """C name -> Function for everything CasADi emits; dynamics is always there (the example needs it)."""
     name = library_name(robot.name)
-    functions = {f"{name}_{p.method}_qp_data": p.qp_data for p in problems}
+    functions = {p.qp_data_name(name): p.qp_data for p in problems}
     extras = {"dynamics": robot.symbolic.dynamics}
     for f in extra_functions:
         if f.name() in extras and f.name() != "dynamics":

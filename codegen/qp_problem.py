@@ -82,6 +82,12 @@ class QpProblem:
         p = self.parameters.defaults if p is None else p
         return [np.asarray(v, dtype=float).ravel() for v in self.qp_data(x, goal, u_prev, p)]
 
+    def qp_data_name(self, library: str) -> str:
+        """qp_data's C name in ``library``, by its content: methods whose QP data are the same
+        (the same problem for another solver) share one file, one compile within a library and,
+        through the compile cache, one across libraries."""
+        return f"{library}_qp_data_{function_digest(self.qp_data)[:12]}"
+
     def shift_stages(self, v: np.ndarray) -> np.ndarray:
         """v (a block's z or constraint duals) moved one stage earlier in every segment, the
         last stage repeated."""
@@ -128,9 +134,16 @@ def reference_point(robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return x0, x0[n:2 * n].copy(), u0
 
 
+def function_digest(function: ca.Function) -> str:
+    """A Function's content by its serialization (its name and its inputs' names included)."""
+    return hashlib.sha256(function.serialize().encode()).hexdigest()
+
+
 def _fingerprint(value):
     """A JSON-able fingerprint of a QpProblem field: CasADi objects by their serialization."""
-    if isinstance(value, (ca.Function, ca.Sparsity)):
+    if isinstance(value, ca.Function):
+        return function_digest(value)
+    if isinstance(value, ca.Sparsity):
         return hashlib.sha256(value.serialize().encode()).hexdigest()
     if isinstance(value, ParameterVector):
         return value.describe()

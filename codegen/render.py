@@ -58,7 +58,7 @@ def solver_spec(robot, problem: QpProblem) -> dict:
     return {
         "library": name,
         "method": problem.method,
-        "qp_data": f"{name}_{problem.method}_qp_data",
+        "qp_data": problem.qp_data_name(name),
         "step": f"{name}_{problem.method}_step",
         "matrices_change": problem.matrices_change,
         "horizon": problem.horizon,

@@ -223,12 +223,14 @@ class CompiledLibrary:
         return self._status_strings[solver](code).decode()
 
     def function(self, name: str) -> CompiledFunction:
-        """An emitted CasADi function by its name without the prefix: 'dynamics', '<method>_qp_data'
+        """An emitted CasADi function by its name without the prefix: 'dynamics', or a method's
+        QP data as '<method>_qp_data' (its C name is its content's: the manifest says which)
         (from the folder's functions library: the controller library exports only its API)."""
-        full = f"{self.prefix}_{name}"
+        qp_data = {f"{method}_qp_data": spec["qp_data"] for method, spec in self.manifest["methods"].items()}
+        full = qp_data.get(name, f"{self.prefix}_{name}")
         if full not in self.manifest["functions"]:
-            known = ", ".join(f[len(self.prefix) + 1:] for f in self.manifest["functions"])
-            raise KeyError(f"{self.folder} has no function {name!r}; it has {known}")
+            others = [f[len(self.prefix) + 1:] for f in self.manifest["functions"] if f not in qp_data.values()]
+            raise KeyError(f"{self.folder} has no function {name!r}; it has {', '.join([*qp_data, *others])}")
         if self._functions is None:
             self._functions = ctypes.CDLL(str(functions_library(self.folder, self.robot.name)))
         return CompiledFunction(self._functions, full)
