@@ -71,10 +71,12 @@ def simulate_command(robot, step_deg, duration, plot_file, json_file):
 @cli.command("demo")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
               show_default=True, help="Folder for the report, figures and JSON.")
-def demo_command(out):
+@click.option("--jobs", type=click.IntRange(min=1), default=None,
+              help="Processes running the report's sections in parallel  [default: one per core]")
+def demo_command(out, jobs):
     """Run the study and write results/ (report, figures, JSON)."""
     from .demo import run_demo
-    report = run_demo(out, progress=progress)
+    report = run_demo(out, progress=progress, jobs=jobs)
     click.echo(f"wrote {report}")
 
 

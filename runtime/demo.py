@@ -7,12 +7,17 @@ pose to pose (Figs. 6-7), the payload pick-up, a short tuning study (the paper's
 easier to tune; `make tune` runs the full one) and the compute time. Which robots a section takes
 is their robot files' word ([studies] default); what the paper published that a section compares
 with (Table I, its statements) is in the files too ([studies.steps]). Every number in the
-report's prose is read from the robot or the run.
+report's prose is read from the robot or the run. The sections between the first (the libraries)
+and the last (the compute time) run in parallel processes, one per core.
 """
 from __future__ import annotations
 
+import multiprocessing
+import os
+import threading
 import time
-from dataclasses import dataclass, field
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -489,20 +494,70 @@ def compute_time_section(run: DemoRun) -> list[str]:
 
 SECTIONS = (generation_section, accuracy_section, steps_section, nmpc_section, robustness_section,
             poses_section, payload_section, tuning_section, compute_time_section)
+# Between the first (which builds the libraries the others run) and the last (which reads every
+# step result), the sections read nothing of each other and write files of their own: they run
+# in parallel, one per process.
+PARALLEL_SECTIONS = SECTIONS[1:-1]
+
+_worker_progress = None      # in a worker process: the queue its progress lines go to
+
+
+def _send_progress_to(queue) -> None:
+    global _worker_progress
+    _worker_progress = queue
+
+
+def _section_in_worker(section: Callable[[DemoRun], list[str]], run: DemoRun) -> tuple[list[str], dict]:
+    """A section run in a worker process: its report lines and the step results it recorded."""
+    run.progress = _worker_progress.put
+    return section(run), run.step_results
+
+
+def _forward(queue, progress: Callable[[str], None]) -> None:
+    """The workers' progress lines to ``progress``, until None."""
+    for line in iter(queue.get, None):
+        progress(line)
+
+
+def _parallel_sections(run: DemoRun, jobs: int) -> list[list[str]]:
+    """PARALLEL_SECTIONS' lines, in their order, from ``jobs`` processes (1: this one); their
+    step results merged into ``run``, their progress lines passed on as they come."""
+    if jobs == 1:
+        return [section(run) for section in PARALLEL_SECTIONS]
+    context = multiprocessing.get_context("spawn")      # a fresh interpreter: no forked threads
+    queue = context.SimpleQueue()
+    forwarder = threading.Thread(target=_forward, args=(queue, run.progress), daemon=True)
+    forwarder.start()
+    try:
+        with ProcessPoolExecutor(jobs, mp_context=context, initializer=_send_progress_to,
+                                 initargs=(queue,)) as pool:
+            futures = [pool.submit(_section_in_worker, section, replace(run, progress=None))
+                       for section in PARALLEL_SECTIONS]
+            results = [future.result() for future in futures]
+    finally:
+        queue.put(None)
+        forwarder.join()
+    for _, step_results in results:
+        run.step_results.update(step_results)
+    return [lines for lines, _ in results]
 
 
 def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None, robots: dict | None = None,
              tests=None, duration=None, inertia_scales=INERTIA_SCALES, tune_trials=TUNE_TRIALS,
              tune_sensitivity_samples=TUNE_SENSITIVITY_SAMPLES, tune_jobs=TUNE_JOBS,
              nmpc_duration: float | None = NMPC_DURATION_S,
-             poses_duration: float | None = poses.DURATION_S) -> Path:
+             poses_duration: float | None = poses.DURATION_S, jobs: int | None = None) -> Path:
     """Every section into ``out``; returns the report's path. The defaults are `make demo`'s; the
     others make a smaller demo: ``robots`` (study -> robot names, over the robot files' choice
     for the studies it names), the first ``tests`` step tests per robot, ``duration`` s per test
     (None: the robot file's), the robustness sweep's scales, the tuning study's trials per method
     (also its Table I fit), sensitivity samples and processes (its step tests are always the
     robots' own), the nonlinear MPC baseline's run (``nmpc_duration`` s; None: none) and the
-    pose-to-pose moves (``poses_duration`` s each; None: none)."""
+    pose-to-pose moves (``poses_duration`` s each; None: none); ``jobs`` processes run the
+    sections between the first and the last (default: one per core this process may use)."""
+    jobs = len(os.sched_getaffinity(0)) if jobs is None else jobs
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs}")
     robots = robots or {}
     unknown = set(robots) - set(DEMO_STUDIES)
     if unknown:
@@ -516,7 +571,9 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None, rob
     run = DemoRun(out, progress, chosen,
                   tests, duration, tuple(inertia_scales), tune_trials, tune_sensitivity_samples, tune_jobs,
                   nmpc_duration, poses_duration)
-    report = [line for section in SECTIONS for line in section(run)]
+    first, last = SECTIONS[0], SECTIONS[-1]
+    sections = [first(run), *_parallel_sections(run, min(jobs, len(PARALLEL_SECTIONS))), last(run)]
+    report = [line for lines in sections for line in lines]
     path = out / "report.md"
     path.write_text("\n".join(report))
     return path
