@@ -58,6 +58,7 @@ class Executor:
                                      param_hint="'--jobs'")
         self.jobs, self.dask_address = jobs, dask_address
         self.client = None
+        self._local_workers = False       # whether joblib started loky workers for this executor
 
     def __enter__(self) -> "Executor":
         if self.dask_address is not None:
@@ -72,6 +73,12 @@ class Executor:
         if self.client is not None:
             self.client.close()
             self.client = None
+        if self._local_workers:
+            # loky keeps its workers for 300 s for the next call; a process that exits waits for
+            # its children, so one that ends after its executor (a demo section) would wait that long
+            from joblib.externals.loky import get_reusable_executor
+            get_reusable_executor(max_workers=self.width).shutdown(wait=True)
+            self._local_workers = False
 
     @property
     def width(self) -> int:
@@ -94,6 +101,7 @@ class Executor:
             with joblib.parallel_config(backend="dask", n_jobs=-1):
                 yield
         else:
+            self._local_workers = self.jobs != 1
             with joblib.parallel_config(backend="loky", n_jobs=self.jobs):
                 yield
 

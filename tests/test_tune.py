@@ -289,3 +289,14 @@ def test_tune_study_writes_its_report_json_and_figure(tmp_path):
         assert e["best_score_s"] <= e["file_score_s"] and 1 <= e["trials_to_near_best"] <= 2
     assert (tmp_path / "tune_study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| baxter | CT-MPC | 9 |" in (tmp_path / "tune_study.md").read_text()
+
+
+def test_local_processes_end_with_their_executor():
+    """joblib keeps loky's workers for its next call; the Executor ends them on exit, so a process
+    that ran one (a demo section in a worker) exits without waiting for their idle timeout."""
+    import math
+    import multiprocessing
+    with Executor(2) as executor:
+        assert executor.map(math.sqrt, [4.0, 9.0]) == [2.0, 3.0]
+        assert len(multiprocessing.active_children()) >= 2       # loky's workers, alive
+    assert multiprocessing.active_children() == []
