@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import ActuationModel, ParameterSpec, is_casadi
+from .base import ActuationModel, ParameterSpec, is_casadi, like
 
 
 class PneumaticActuation(ActuationModel):
@@ -53,14 +53,21 @@ class PneumaticActuation(ActuationModel):
                 - self.p("ks", q) * q - self.p("kd", q) * qd)
 
     def actuator_rate(self, z, u):
-        p_plus, p_minus = self._split(z)
-        des_plus, des_minus = self._split(u)
-        rate_plus = -self.p("alpha_plus", z) * p_plus + self.p("beta_plus", z) * des_plus
-        rate_minus = -self.p("alpha_minus", z) * p_minus + self.p("beta_minus", z) * des_minus
-        if not is_casadi(z):
-            return np.concatenate([rate_plus, rate_minus])
-        import casadi as ca
-        return ca.vertcat(rate_plus, rate_minus)
+        # z = [p+, p-] and u = [p+des, p-des] stack the chambers alike: one product a term
+        return -self._chambers("alpha", z) * z + self._chambers("beta", z) * u
+
+    def _chambers(self, key: str, reference):
+        """``key``'s + and - chamber values stacked as z stacks the chambers (kept: the values
+        never change, and the plant asks for them a few hundred thousand times a study)."""
+        stacked = self.__dict__.setdefault("_stacked", {})
+        if key not in stacked:
+            plus, minus = self.values[f"{key}_plus"], self.values[f"{key}_minus"]
+            if is_casadi(plus) or is_casadi(minus):
+                import casadi as ca
+                stacked[key] = ca.vertcat(plus, minus)
+            else:
+                stacked[key] = np.concatenate([plus, minus])
+        return like(stacked[key], reference)
 
     def equilibrium(self, q, gravity):
         """Rest at q with the chamber pair centred in its range, so both sides keep authority."""
