@@ -9,12 +9,10 @@ ROBOT  ?= baxter
 
 install: $(STAMP)
 
-# --no-compile: each module is byte-compiled when first imported, not all of every dependency
-# up front (12 s of a fresh install)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet --no-compile -e '.[test,tune]'
+	$(PY) -m pip install --quiet -e '.[test,tune]'
 	touch $(STAMP)
 
 demo: $(STAMP)

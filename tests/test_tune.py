@@ -296,7 +296,12 @@ def test_local_processes_end_with_their_executor():
     that ran one (a demo section in a worker) exits without waiting for their idle timeout."""
     import math
     import multiprocessing
+    def children():      # beside those of the tests before it (a dask cluster's)
+        return {child.pid for child in multiprocessing.active_children()} - before
+
+    before = set()
+    before = children()
     with Executor(2) as executor:
         assert executor.map(math.sqrt, [4.0, 9.0]) == [2.0, 3.0]
-        assert len(multiprocessing.active_children()) >= 2       # loky's workers, alive
-    assert multiprocessing.active_children() == []
+        assert len(children()) >= 2       # loky's workers, alive
+    assert children() == set()
