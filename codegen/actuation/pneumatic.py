@@ -56,18 +56,21 @@ class PneumaticActuation(ActuationModel):
         # z = [p+, p-] and u = [p+des, p-des] stack the chambers alike: one product a term
         return -self._chambers("alpha", z) * z + self._chambers("beta", z) * u
 
-    def _chambers(self, key: str, reference):
-        """``key``'s + and - chamber values stacked as z stacks the chambers (kept: the values
-        never change, and the plant asks for them a few hundred thousand times a study)."""
-        stacked = self.__dict__.setdefault("_stacked", {})
-        if key not in stacked:
+    def __init__(self, values):
+        super().__init__(values)
+        # the poles and gains of the + and - chambers stacked as z stacks them, once: the values
+        # never change, and the plant asks for them a few hundred thousand times a study
+        self._stacked = {}
+        for key in ("alpha", "beta"):
             plus, minus = self.values[f"{key}_plus"], self.values[f"{key}_minus"]
             if is_casadi(plus) or is_casadi(minus):
                 import casadi as ca
-                stacked[key] = ca.vertcat(plus, minus)
+                self._stacked[key] = ca.vertcat(plus, minus)
             else:
-                stacked[key] = np.concatenate([plus, minus])
-        return like(stacked[key], reference)
+                self._stacked[key] = np.concatenate([plus, minus])
+
+    def _chambers(self, key: str, reference):
+        return like(self._stacked[key], reference)
 
     def equilibrium(self, q, gravity):
         """Rest at q with the chamber pair centred in its range, so both sides keep authority."""
