@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field, fields
-from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -83,15 +82,11 @@ class QpProblem:
         p = self.parameters.defaults if p is None else p
         return [np.asarray(v, dtype=float).ravel() for v in self.qp_data(x, goal, u_prev, p)]
 
-    @cached_property
-    def _qp_data_digest(self) -> str:
-        return function_digest(self.qp_data)     # once: emitting and rendering both name it
-
     def qp_data_name(self, library: str) -> str:
         """qp_data's C name in ``library``, by its content: methods whose QP data are the same
         (the same problem for another solver) share one file, one compile within a library and,
         through the compile cache, one across libraries."""
-        return f"{library}_qp_data_{self._qp_data_digest[:12]}"
+        return f"{library}_qp_data_{function_digest(self.qp_data)[:12]}"
 
     def shift_stages(self, v: np.ndarray) -> np.ndarray:
         """v (a block's z or constraint duals) moved one stage earlier in every segment, the
