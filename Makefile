@@ -9,10 +9,16 @@ ROBOT  ?= baxter
 
 install: $(STAMP)
 
+# pip byte-compiles what it installs one file after another; compileall does it on every core
+# (PYTHONDONTWRITEBYTECODE=1 environments would otherwise compile each module at each import).
+PIP_INSTALL = $(PY) -m pip install --quiet --no-compile
+COMPILE_VENV = $(PY) -m compileall -q -j 0 $(VENV)/lib
+
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,tune]'
+	$(PIP_INSTALL) -e '.[test,tune]'
+	$(COMPILE_VENV)
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -47,7 +53,8 @@ generate: $(STAMP)
 # report becomes docs/benchmarks.md
 BENCH_STAMP := $(VENV)/.bench-installed
 $(BENCH_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet -e '.[test,tune,bench]'
+	$(PIP_INSTALL) -e '.[test,tune,bench]'
+	$(COMPILE_VENV)
 	touch $(BENCH_STAMP)
 
 bench: $(BENCH_STAMP)

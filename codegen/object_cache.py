@@ -25,7 +25,7 @@ import sys
 REAL_COMPILER = "LINMPC_CC"
 CACHE_FOLDER = "LINMPC_OBJECT_CACHE"
 # Bumped when what enters the key changes, so no object from an older key is reused.
-KEY_VERSION = "3"
+KEY_VERSION = "4"
 MAX_BYTES = 2 * 1024 ** 3
 
 
@@ -54,17 +54,44 @@ def _run(command: list[str], output: str | None = None) -> int:
     return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
 
 
+def _executable(word: str) -> str | None:
+    """The file a word of the compiler's command runs (searched on PATH as the shell would), or
+    None where it names no file (an argument such as ``-m64``)."""
+    folders = [""] if os.sep in word else os.environ.get("PATH", os.defpath).split(os.pathsep)
+    for folder in folders:
+        path = os.path.join(folder, word)
+        if os.path.isfile(path) and os.access(path, os.X_OK):
+            return os.path.realpath(path)
+    return None
+
+
+def _compiler_identity(compiler: list[str]) -> bytes:
+    """Each executable of the compiler's command by its real path, size and modification time:
+    ccache's default check, one stat where ``cc --version`` would start a process per compile
+    (an upgrade replaces the file, and a version string can outlive a patched compiler)."""
+    parts = []
+    for word in compiler:
+        path = _executable(word)
+        if path is not None:
+            status = os.stat(path)
+            parts.append(f"{path}\0{status.st_size}\0{status.st_mtime_ns}")
+    return "\0\0".join(parts).encode()
+
+
 def _key(compiler: list[str], source: str, flags: list[str], scratch: str) -> str | None:
-    """The cache key: the compiler and its version, the flags, the macros they predefine (which
-    name the target's instruction set: -march=native differs from one CPU to another) and the
-    preprocessed source (every header it includes, as this compile sees it); None if
-    preprocessing fails (the compile then reports the error). ``scratch``: a file name the
-    compiler's outputs pass through."""
+    """The cache key: the compiler (its command and executables), the flags, for flags that
+    name this CPU (-march=native and the like, which differ from one CPU to another) the macros
+    they predefine, and the preprocessed source (every header it includes, as this compile sees
+    it); None if preprocessing fails (the compile then reports the error). ``scratch``: a file
+    name the compiler's outputs pass through."""
     import hashlib
     digest = hashlib.sha256()
     digest.update(KEY_VERSION.encode() + b"\0" + "\0".join([*compiler, "", *flags]).encode())
-    for command in ([*compiler, "--version"], [*compiler, *flags, "-dM", "-E", "-x", "c", os.devnull],
-                    [*compiler, *flags, "-E", source]):
+    digest.update(_compiler_identity(compiler) + b"\0")
+    commands = [[*compiler, *flags, "-E", source]]
+    if any(flag.endswith("=native") for flag in flags):
+        commands.insert(0, [*compiler, *flags, "-dM", "-E", "-x", "c", os.devnull])
+    for command in commands:
         try:
             if _run(command, scratch) != 0:
                 return None

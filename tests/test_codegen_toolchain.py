@@ -4,7 +4,6 @@ isolation of solvers and robots, determinism, stale and failed generations, the 
 The QpProblems are small stand-ins (tests/codegen_problems.py) so the builds stay quick; the
 toolchain only sees the QpProblem contract.
 """
-import ctypes
 import json
 import re
 import shutil
@@ -312,22 +311,6 @@ def test_c_example_is_clean_under_valgrind(baxter_folder):
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "ERROR SUMMARY: 0 errors" in result.stderr
-
-
-@pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")
-def test_cmake_builds_the_same_library(baxter_folder, tmp_path):
-    build = tmp_path / "cmake-build"
-    for command in (["cmake", "-S", str(baxter_folder), "-B", str(build), "-DLINMPC_BUILD_EXAMPLES=ON"],
-                    ["cmake", "--build", str(build), "-j2"]):
-        result = subprocess.run(command, capture_output=True, text=True)
-        assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert (build / "liblinmpc_baxter.a").is_file()
-    example = subprocess.run([str(build / "example_main")], capture_output=True, text=True)
-    assert example.returncode == 0, example.stdout
-    library = ctypes.CDLL(str(build / "liblinmpc_baxter.so"))
-    library.linmpc_baxter_generation_id.restype = ctypes.c_char_p
-    assert library.linmpc_baxter_generation_id().decode() == \
-        check_manifest(robot("baxter"), baxter_folder)["shape_digest"]
 
 
 @pytest.mark.builds_c

@@ -1,5 +1,5 @@
 """The generated C library as an integrator gets it: built from a copy of the folder with only
-cmake and a compiler, installed (CMake and the Makefile), found by find_package and by
+cmake and a compiler (the Makefile's library, its example too), installed (CMake and the Makefile), found by find_package and by
 pkg-config from a C and a C++ program that run a closed loop against the library's own model;
 the same argument checks in C as in Python."""
 import ctypes
@@ -15,7 +15,7 @@ import pytest
 from linmpc.codegen.mpc import build_problem, build_problems
 from linmpc.codegen.solvers import solver_override
 from linmpc.codegen.robot import GOAL_TOLERANCE_RAD
-from linmpc.runtime.compiled import CompiledMpc, Status
+from linmpc.runtime.compiled import CompiledMpc, Status, check_manifest
 from linmpc.runtime.controller import Controller
 
 from conftest import robot
@@ -118,16 +118,34 @@ def folder(library):
 
 
 @pytest.fixture(scope="module")
-def cmake_prefix(folder, tmp_path_factory):
-    """A copy of the generated folder (no build/, no Python needed) built and installed by CMake."""
+def cmake_build(folder, tmp_path_factory):
+    """A copy of the generated folder (no build/, no Python needed) built by CMake, its examples
+    too, and installed: (build folder, prefix)."""
     root = tmp_path_factory.mktemp("install")
     source = root / "source"
     shutil.copytree(folder, source, ignore=shutil.ignore_patterns("build"))
-    prefix = root / "prefix"
-    run(["cmake", "-S", str(source), "-B", str(root / "build")])
-    run(["cmake", "--build", str(root / "build"), "-j2"])
-    run(["cmake", "--install", str(root / "build"), "--prefix", str(prefix)])
-    return prefix
+    build, prefix = root / "build", root / "prefix"
+    run(["cmake", "-S", str(source), "-B", str(build), "-DLINMPC_BUILD_EXAMPLES=ON"])
+    run(["cmake", "--build", str(build), "-j2"])
+    run(["cmake", "--install", str(build), "--prefix", str(prefix)])
+    return build, prefix
+
+
+@pytest.fixture(scope="module")
+def cmake_prefix(cmake_build):
+    return cmake_build[1]
+
+
+def test_cmake_builds_the_same_library(folder, cmake_build):
+    """CMake's build is the Makefile's library: the same generation id, and its example runs."""
+    build, _ = cmake_build
+    assert (build / "liblinmpc_baxter.a").is_file()
+    example = subprocess.run([str(build / "example_main")], capture_output=True, text=True)
+    assert example.returncode == 0, example.stdout
+    library = ctypes.CDLL(str(build / "liblinmpc_baxter.so"))
+    library.linmpc_baxter_generation_id.restype = ctypes.c_char_p
+    assert library.linmpc_baxter_generation_id().decode() == \
+        check_manifest(robot("baxter"), folder)["shape_digest"]
 
 
 def test_cmake_install_layout(cmake_prefix):

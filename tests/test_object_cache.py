@@ -64,6 +64,22 @@ def test_an_equal_compile_reuses_the_object_and_a_changed_header_or_flag_compile
     assert len(cached_objects(cache)) == 3
 
 
+def test_a_replaced_compiler_compiles_again(tmp_path):
+    """The compiler's executable is in the key (its path, size and time, as ccache checks it):
+    the same compile after an upgrade of the compiler is not served from the older one's object."""
+    cache = tmp_path / "cache"
+    cc, log = logging_compiler(tmp_path)
+    folder = source_folder(tmp_path, "a", 1)
+    for _ in range(2):
+        assert compile_in(folder, cache, "-O1", "-c", "f.c", "-o", "f.o", cc=cc).returncode == 0
+    assert len(cached_objects(cache)) == 1
+    script = Path(cc)
+    script.write_text(script.read_text().replace("exec cc", "exec  cc"))     # an upgrade
+    assert compile_in(folder, cache, "-O1", "-c", "f.c", "-o", "f.o", cc=cc).returncode == 0
+    assert len(cached_objects(cache)) == 2
+    assert sum(" -c " in f" {line} " for line in log.read_text().splitlines()) == 2
+
+
 def test_a_failed_compile_is_reported_and_not_kept_and_a_link_passes_through(tmp_path):
     cache = tmp_path / "cache"
     folder = source_folder(tmp_path, "a", 1)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from linmpc.codegen.build import OBJECT_CACHE_VARIABLE, object_cache_dir
 from linmpc.codegen.paths import CHECKOUT
 from linmpc.codegen.solvers.daqp import source_dir
 
@@ -85,6 +86,8 @@ def test_installed_package_generates_outside_site_packages_and_runs(installed, w
     root, python, site = installed
     env = {k: v for k, v in os.environ.items() if k not in ("LINMPC_GENERATED_DIR", "PYTHONPATH")}
     env["LINMPC_DAQP_SOURCE"] = str(source_dir())    # no second fetch from PyPI
+    # the session's compiled objects: a user cache of its own need not compile them again
+    env[OBJECT_CACHE_VARIABLE] = str(object_cache_dir() or "")
     if where == "LINMPC_GENERATED_DIR":
         env["LINMPC_GENERATED_DIR"] = str(tmp_path / "generated")
         expected = tmp_path / "generated" / "baxter"
