@@ -65,7 +65,7 @@ def example_robot_data_dir() -> Path:
 # the tuning study; [studies]: by the studies).
 FILE_KEYS = {"": ("name", "description", "model", "urdf", "joints", "parameters", "start", "mpc",
                  "tune", "studies"),
-             "urdf": ("package", "path"), "joints": ("free", "locked"), "start": ("q",)}
+             "urdf": ("package", "path"), "joints": ("free", "locked", "continuous"), "start": ("q",)}
 
 def unknown_keys(path: Path, section: str, table: dict, known) -> None:
     """One line naming the file, the section and a key it does not take, with the close match."""

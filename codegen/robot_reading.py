@@ -5,6 +5,7 @@ parameters. Every problem is a RobotFileError naming the file and the key.
 from __future__ import annotations
 
 import re
+import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from .robot_file import FileReader, RobotFileError, example_robot_data_dir, read
 
 MAX_DT = 1.0   # s
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+PRISMATIC = re.compile(r"^JointModelP(X|Y|Z|rismatic)")   # Pinocchio's prismatic joints
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,8 @@ def read_robot(path: Path) -> RobotDescription:
     if not free or not all(isinstance(j, str) for j in free):
         r.fail("joints.free", "must be a non-empty list of joint names")
     locked = r.get("joints.locked", dict, default={}, required=False)
-    model = _reduced_model(r, urdf_path, free, locked)
+    continuous = r.get("joints.continuous", dict, default={}, required=False)
+    model = _reduced_model(r, urdf_path, free, locked, continuous)
     n = model.nv
 
     dt = float(r.quantity("parameters.dt", "s", None, allow_zero=False)[0])
@@ -98,16 +101,54 @@ def _urdf_path(r: FileReader, folder: Path) -> Path:
     return path
 
 
-def _reduced_model(r: FileReader, urdf_path: Path, free: list[str], locked: dict) -> pin.Model:
-    """The URDF's model with every joint but the free ones locked (at the file's angle, else 0)."""
+def _urdf_model(r: FileReader, urdf_path: Path, free: list[str], continuous: dict) -> pin.Model:
+    """The URDF's model, its continuous joints revolute over the range [joints.continuous] gives
+    (a free one must have one; a locked one turns over [-pi, pi]): linmpc's models take one angle
+    per joint, where Pinocchio would give a continuous joint two coordinates (cos, sin)."""
     try:
-        full = pin.buildModelFromUrdf(str(urdf_path))
+        root = ElementTree.fromstring(urdf_path.read_text())
+    except ElementTree.ParseError as err:
+        raise RobotFileError(f"{r.path}: URDF {urdf_path} does not parse: {err}") from None
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    for joint in continuous:
+        if joint not in joints or joints[joint].get("type") != "continuous":
+            r.fail(f"joints.continuous.{joint}", f"is not a continuous joint of {urdf_path.name}")
+    for name, element in joints.items():
+        if element.get("type") != "continuous":
+            continue
+        lower, upper = -np.pi, np.pi
+        if name in free and name not in continuous:
+            r.fail("joints.free", f"names '{name}', a continuous joint of {urdf_path.name}: give "
+                                  f"its range in [joints.continuous] ({name} = {{ value = [-3.14159, "
+                                  '3.14159], unit = "rad", source = "..." })')
+        if name in continuous:
+            key = f"joints.continuous.{name}"
+            lower, upper = r.quantity(key, "rad", 2, allow_zero=True, allow_negative=True)
+            if not lower < upper:
+                r.fail(key, f"must be a range [lower, upper] with lower < upper, got [{lower:g}, {upper:g}]")
+        limit = element.find("limit")
+        if limit is None:
+            limit = ElementTree.SubElement(element, "limit", effort="0", velocity="0")
+        element.set("type", "revolute")
+        limit.set("lower", repr(float(lower)))
+        limit.set("upper", repr(float(upper)))
+    try:
+        return pin.buildModelFromXML(ElementTree.tostring(root, encoding="unicode"))
     except Exception as err:  # Pinocchio raises plain RuntimeError/ValueError on bad XML
         raise RobotFileError(f"{r.path}: URDF {urdf_path} does not parse: {err}") from None
+
+
+def _reduced_model(r: FileReader, urdf_path: Path, free: list[str], locked: dict,
+                   continuous: dict) -> pin.Model:
+    """The URDF's model with every joint but the free ones locked (at the file's angle, else 0)."""
+    full = _urdf_model(r, urdf_path, free, continuous)
     names = list(full.names)
     for joint in free:
         if joint not in names:
             r.fail("joints.free", f"names '{joint}', which is not a joint of {urdf_path.name}")
+    for joint in continuous:
+        if joint not in free:
+            r.fail(f"joints.continuous.{joint}", "gives the range of a joint that is not free")
     if len(set(free)) != len(free):
         r.fail("joints.free", "lists a joint twice")
     q_ref = pin.neutral(full)
@@ -116,14 +157,15 @@ def _reduced_model(r: FileReader, urdf_path: Path, free: list[str], locked: dict
             r.fail(f"joints.locked.{joint}", f"is not a joint of {urdf_path.name}")
         if joint in free:
             r.fail(f"joints.locked.{joint}", "is also listed as free")
-        value = r.quantity(f"joints.locked.{joint}", "rad", None, allow_zero=True, allow_negative=True)
         jmodel = full.joints[full.getJointId(joint)]
+        unit = "m" if PRISMATIC.search(jmodel.shortname()) else "rad"
+        value = r.quantity(f"joints.locked.{joint}", unit, None, allow_zero=True, allow_negative=True)
         if jmodel.nq != 1:
             r.fail(f"joints.locked.{joint}", "locks a joint with more than one coordinate")
         lower, upper = full.lowerPositionLimit[jmodel.idx_q], full.upperPositionLimit[jmodel.idx_q]
         if not lower <= value[0] <= upper:
             r.fail(f"joints.locked.{joint}",
-                   f"is {value[0]:g} rad, outside the URDF joint limits [{lower:g}, {upper:g}]")
+                   f"is {value[0]:g} {unit}, outside the URDF joint limits [{lower:g}, {upper:g}]")
         q_ref[jmodel.idx_q] = value[0]
     lock_ids = [full.getJointId(nm) for nm in names[1:] if nm not in free]
     reduced = pin.buildReducedModel(full, lock_ids, q_ref)

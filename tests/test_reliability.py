@@ -296,9 +296,11 @@ q = {{ value = {[0.1] * n}, unit = "rad", source = "test" }}
 @pytest.mark.parametrize("joints,free,locked,message", [
     ([("j1", "revolute"), ("j2", "prismatic")], None, "",
      "joint 'j2' \\(JointModelP.\\) is not a revolute joint"),
-    ([("j1", "revolute"), ("j2", "continuous")], None, "", "joint 'j2' .* has nq=2, nv=1"),
+    ([("j1", "revolute"), ("j2", "continuous")], None, "",
+     "names 'j2', a continuous joint of arm.urdf: give its range in \\[joints.continuous\\]"),
     ([("j1", "revolute"), ("j2", "continuous")], ["j1"],
-     'j2 = { value = 0.0, unit = "rad", source = "test" }', "locks a joint with more than one"),
+     'j2 = { value = 4.0, unit = "rad", source = "test" }',
+     "is 4 rad, outside the URDF joint limits \\[-3.14159, 3.14159\\]"),
     ([("j1", "revolute"), ("j2", "fixed")], None, "", "names 'j2', which is not a joint"),
     ([("j1", "revolute"), ("j2", "revolute")], ["j1"],
      'j2 = { value = 2.5, unit = "rad", source = "test" }', "outside the URDF joint limits \\[-2, 2\\]"),

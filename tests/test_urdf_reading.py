@@ -24,6 +24,7 @@ LINK = ('<link name="{name}"><inertial><mass value="1"/><origin xyz="0.2 0 0"/>'
 JOINT = ('<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
          '<origin xyz="{offset} 0 0"/><axis xyz="0 1 0"/>{limit}<dynamics damping="{damping}"/></joint>')
 LIMIT = '<limit lower="-3.1" upper="3.1" effort="20" velocity="2"/>'
+CONTINUOUS_LIMIT = '<limit effort="20" velocity="2"/>'
 
 
 def arm(folder, second_joint="revolute", damping=0.0):
@@ -32,7 +33,8 @@ def arm(folder, second_joint="revolute", damping=0.0):
     joints = [JOINT.format(name="j1", kind="revolute", parent="base", child="l1", offset=0,
                            limit=LIMIT, damping=damping),
               JOINT.format(name="j2", kind=second_joint, parent="l1", child="l2", offset=0.4,
-                           limit=LIMIT if second_joint == "revolute" else "", damping=damping)]
+                           limit=LIMIT if second_joint == "revolute" else CONTINUOUS_LIMIT,
+                           damping=damping)]
     links = ['<link name="base"/>', LINK.format(name="l1"), LINK.format(name="l2")]
     (folder / "arm.urdf").write_text(f'<robot name="arm">{"".join(links + joints)}</robot>')
     (folder / "robot.toml").write_text(ROBOT_TOML)
@@ -54,10 +56,19 @@ def test_urdf_joint_damping_changes_neither_model_nor_plant(tmp_path):
     assert np.linalg.norm(qdd_change) > 0.1
 
 
-def test_continuous_joint_is_refused_and_a_revolute_copy_with_limits_loads(tmp_path):
-    with pytest.raises(RobotFileError, match=r"joint 'j2' \(JointModelRUBY\) has nq=2, nv=1: "
-                                             r"only 1-DoF revolute joints are supported"):
+def test_a_continuous_joint_turns_over_the_range_its_file_gives(tmp_path):
+    """One angle per joint: a free continuous joint is revolute over [joints.continuous]'s range,
+    which the file must give (else Pinocchio's two coordinates, cos and sin)."""
+    with pytest.raises(RobotFileError, match=r"names 'j2', a continuous joint of arm.urdf: give its "
+                                             r"range in \[joints.continuous\]"):
         linmpc.load_robot(arm(tmp_path / "continuous", second_joint="continuous"))
+    ranged = arm(tmp_path / "ranged", second_joint="continuous")
+    (ranged / "robot.toml").write_text(ROBOT_TOML + '[joints.continuous]\n'
+                                       'j2 = { value = [-2.5, 2.5], unit = "rad", source = "test" }\n')
+    turning = linmpc.load_robot(ranged)
+    np.testing.assert_allclose(turning.q_lower, [-3.1, -2.5])
+    np.testing.assert_allclose(turning.q_upper, [3.1, 2.5])
+    np.testing.assert_allclose(turning.effort_limit, 20.0)
     fixed = linmpc.load_robot(arm(tmp_path / "revolute"))
     assert fixed.n_joints == 2
     np.testing.assert_allclose(fixed.q_lower, -3.1)
