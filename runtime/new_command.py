@@ -46,8 +46,9 @@ def check_robot(robot, say) -> list[str]:
     study = run_accuracy_study(robot, horizon=horizon, dt=None, duration=max(0.5, horizon * robot.dt),
                                progress=say)
     for method, errors in study.errors.items():
-        say(f"{robot.name}: {METHOD_NAMES.get(method, method)} predicts q within "
-            f"{float(np.max(errors)):.3g} deg over {horizon} steps after a step")
+        say(f"{robot.name}: {METHOD_NAMES.get(method, method)}'s model predicts q over {horizon} "
+            f"steps after a {study.step_deg:g} deg step within {float(np.max(errors)):.3g} deg "
+            f"(RMS {float(np.sqrt(np.mean(np.square(errors)))):.3g} deg)")
     methods = methods_for(robot)
     tests = step_tests(robot)
     runs = run_steps(robot, methods, tests=tests, progress=say)

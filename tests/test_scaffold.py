@@ -95,6 +95,24 @@ def test_new_writes_an_arm_that_loads_and_reaches_its_goals_with_every_method(tm
     assert again.exit_code != 0 and "exists" in again.output and "--force" in again.output
 
 
+@pytest.mark.builds_c
+def test_a_missed_goal_names_the_method_the_joint_and_what_to_change(tmp_path, packages, monkeypatch):
+    """Step tests too short to settle (0.05 s): every method misses, each named with the joint
+    furthest from its goal and a change to make; the command fails, the file stays for editing."""
+    import linmpc.codegen.scaffold as scaffold_module
+    monkeypatch.setattr(scaffold_module, "STEP_DURATION_S", 0.05)
+    urdf = tmp_path / "arm3.urdf"
+    urdf.write_text(arm_urdf())
+    result = new("arm3", "--urdf", urdf, "--out", tmp_path / "arm3", "--package-dir", packages)
+    assert result.exit_code == 1, result.output
+    missed = re.findall(r"^  (TS|FS|CT) missed the goal of test '(out|back|the other way)': "
+                        r"(shoulder|elbow|wrist) ended [0-9.]+ deg from it .*; raise \[mpc\.(ts|fs|ct)\.weights\]",
+                        result.output, re.M)
+    assert {m[0] for m in missed} == {"TS", "FS", "CT"} and len(missed) == 9, result.output
+    assert "arm3: 9 step goals missed" in result.output
+    assert (tmp_path / "arm3" / "robot.toml").is_file()
+
+
 def bad_joints(kind):
     base = joint("shoulder", "revolute", "base", "link1")
     return {
