@@ -17,7 +17,7 @@ COMPILE_VENV = $(PY) -m compileall -q -j 0 $(VENV)/lib
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PIP_INSTALL) -e '.[test,tune]'
+	$(PIP_INSTALL) -e '.[test,tune,mujoco]'
 	$(COMPILE_VENV)
 	touch $(STAMP)
 
@@ -53,7 +53,7 @@ generate: $(STAMP)
 # report becomes docs/benchmarks.md
 BENCH_STAMP := $(VENV)/.bench-installed
 $(BENCH_STAMP): $(STAMP)
-	$(PIP_INSTALL) -e '.[test,tune,bench]'
+	$(PIP_INSTALL) -e '.[test,tune,mujoco,bench]'
 	$(COMPILE_VENV)
 	touch $(BENCH_STAMP)
 

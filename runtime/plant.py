@@ -16,6 +16,8 @@ from linmpc.codegen.robot import Robot
 class Plant:
     """Simulates ``robot`` one control period (``robot.dt``) at a time."""
 
+    name = "linmpc"
+
     def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False):
         self.robot = robot
         self.data = robot.create_data()      # the plant's own workspace
@@ -55,3 +57,17 @@ class Plant:
         for k, u in enumerate(inputs):
             states[k + 1] = self.step(states[k], u)
         return states
+
+
+def plant_kinds() -> dict:
+    """The plants a closed loop can run against, by the name the command line and JSON use:
+    linmpc's RK4 of the robot's own model, or MuJoCo (runtime/mujoco_plant.py)."""
+    from .mujoco_plant import MujocoPlant
+    return {Plant.name: Plant, MujocoPlant.name: MujocoPlant}
+
+
+def make_plant(kind: str, robot: Robot, substeps: int | None = None, real_limits: bool = False):
+    kinds = plant_kinds()
+    if kind not in kinds:
+        raise ValueError(f"no plant {kind!r}; the plants are {', '.join(kinds)}")
+    return kinds[kind](robot, substeps=substeps, real_limits=real_limits)

@@ -52,7 +52,7 @@ def test_steps_prints_results_on_stdout_progress_on_stderr_and_succeeds(tmp_path
                                       "--json", str(tmp_path / "t.json")])
     assert result.exit_code == 0, result.output
     lines = result.stdout.splitlines()
-    assert lines[0] == "baxter: mean over 4 step tests"
+    assert lines[0] == "baxter: mean over 4 step tests on the linmpc plant"
     assert lines[1].startswith("| method | link | 90% rise (s)")
     assert any(line.startswith("| baxter | CT-MPC |") for line in lines)
     assert "test 1/4" not in result.stdout and "wrote" not in result.stdout
@@ -70,7 +70,7 @@ def test_steps_that_miss_a_goal_exit_non_zero_with_the_reason():
     stderr ends with one line naming what failed."""
     result = CliRunner().invoke(cli, ["steps", "baxter", "--methods", "ct", "--duration", "0.15"])
     assert result.exit_code == 1
-    assert result.stdout.startswith("baxter: mean over 4 step tests")
+    assert result.stdout.startswith("baxter: mean over 4 step tests on the linmpc plant")
     last = result.stderr.strip().splitlines()[-1]
     assert last == ("Error: baxter: CT-MPC did not reach 4 of 4 goals within 1 deg over the last "
                     "0.2 s (paper Fig. 4, Fig. 4's step back, mixed directions, larger: 30, 30, "

@@ -32,8 +32,10 @@ from linmpc.codegen.robot import Robot
 
 from ..cli_types import ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..controller import Controller
-from ..plant import Plant
+from ..mujoco_plant import MujocoPlantError
+from ..plant import Plant, make_plant
 from .metrics import REACHED_DEG, WINDOW_S, max_error_over_last
+from .steps import plant_option
 from .study_settings import payload_settings
 from .style import METHOD_COLORS, METHOD_LABELS, pyplot, save_figure
 
@@ -62,7 +64,9 @@ def _plant_model(robot: Robot, mass: float, com, substeps: int | None = None) ->
     return Plant(robot.with_changes(payload_mass=mass, payload_com=com), substeps)
 
 
-def run_payload(robot: Robot, method: str, model: str, progress=None) -> PayloadRun:
+def run_payload(robot: Robot, method: str, model: str, progress=None, plant: str = Plant.name) -> PayloadRun:
+    """One method through the pick-up on the ``plant`` (a name of ``plant_kinds``; the mass
+    estimator's candidate models stay linmpc's, as the controller's model is)."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
@@ -71,7 +75,8 @@ def run_payload(robot: Robot, method: str, model: str, progress=None) -> Payload
     goal_b = np.clip(goal_a + np.deg2rad(b_deg), robot.q_lower, robot.q_upper)
     controller = Controller(robot, method)
     controller.set_params(payload_com=com)
-    plain, loaded = Plant(robot), _plant_model(robot, mass, com)
+    plain = make_plant(plant, robot)
+    loaded = make_plant(plant, robot.with_changes(payload_mass=mass, payload_com=com))
     pick = int(round(before_s / robot.dt))
     steps = pick + int(round(after_s / robot.dt))
     x, _ = robot.equilibrium()
@@ -134,11 +139,13 @@ def summarize(robot: Robot, run: PayloadRun) -> dict:
             "estimate_settle_s": settle_s}
 
 
-def run_payload_study(robot: Robot, methods=("ts", "fs", "ct"), progress=None) -> tuple[dict, dict]:
+def run_payload_study(robot: Robot, methods=("ts", "fs", "ct"), progress=None,
+                      plant: str = Plant.name) -> tuple[dict, dict]:
     """(JSON result, runs by (method, model)) over every method and model."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
-    runs = {(m, model): run_payload(robot, m, model, progress) for m in methods for model in MODELS}
-    return ({"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt, "payload_kg": mass,
+    runs = {(m, model): run_payload(robot, m, model, progress, plant) for m in methods for model in MODELS}
+    return ({"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt, "plant": plant,
+             "payload_kg": mass,
              "payload_com_m": list(com), "goal_a_offset_deg": a_deg, "goal_b_offset_deg": b_deg,
              "pick_up_s": before_s, "after_s": after_s, "forgetting": FORGETTING,
              "settled_fraction": SETTLED_FRACTION, "reached_deg": REACHED_DEG,
@@ -188,10 +195,14 @@ def plot_payload(robot: Robot, runs: dict, path) -> None:
               callback=lambda ctx, param, value: parse_methods(value, method_names()))
 @json_option("Write each run's tracking errors and mass estimate here.")
 @plot_option("PNG: the tracking error of every run and the estimates against time.")
-def payload_command(robot, methods, json_file, plot_file):
+@plant_option
+def payload_command(robot, methods, json_file, plot_file, plant_kind):
     """A payload picked up mid-run: each method with the nominal model, told the payload, and
     estimating its mass on line (the paper's future work)."""
-    result, runs = run_payload_study(robot, methods, progress=progress)
+    try:
+        result, runs = run_payload_study(robot, methods, progress=progress, plant=plant_kind)
+    except MujocoPlantError as err:
+        raise click.UsageError(str(err)) from None
     click.echo(payload_table(result))
     write_outputs(result, json_file, plot_file,
                   lambda path: plot_payload(robot, runs, path))

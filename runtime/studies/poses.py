@@ -28,7 +28,9 @@ from linmpc.codegen.robot import Robot
 
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..nmpc import BASELINES
-from .steps import check_methods_available, run_steps
+from ..mujoco_plant import MujocoPlantError
+from ..plant import Plant
+from .steps import check_methods_available, plant_option, run_steps
 from .study_settings import Pose, StepTest, pose_settings, robots_with
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
 
@@ -131,17 +133,18 @@ def time_within(t, distance, threshold: float) -> float:
     return float("nan") if above[-1] == len(t) - 1 else float(t[above[-1] + 1])
 
 
-def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None) -> tuple[dict, dict]:
-    """Every method from each pose to the next and from the last to the first: (JSON result, the
-    error series per move and method)."""
+def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None,
+              plant: str = Plant.name) -> tuple[dict, dict]:
+    """Every method from each pose to the next and from the last to the first, on the ``plant``
+    (a name of ``plant_kinds``): (JSON result, the error series per move and method)."""
     frame, poses = joint_goals(robot)
     goals = [np.array(p["q_goal_rad"]) for p in poses]
     moves = [(a, (a + 1) % len(poses)) for a in range(len(poses))]   # around the cycle and back
     tests = [StepTest(tuple(np.rad2deg(goals[a])), tuple(np.rad2deg(goals[b])),
                       f"{poses[a]['name']} -> {poses[b]['name']}") for a, b in moves]
-    runs = run_steps(robot, methods, tests, duration, progress=progress)
+    runs = run_steps(robot, methods, tests, duration, progress=progress, plant=plant)
     result = {"robot": robot.name, "joint_names": robot.joint_names, "frame": frame, "dt_s": robot.dt,
-              "duration_s": duration,
+              "duration_s": duration, "plant": plant,
               "within_m": WITHIN_M, "poses": poses, "moves": []}
     series = {}
     for index, (a, b) in enumerate(moves):
@@ -234,11 +237,15 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
 @json_option("Write the poses, joint goals, IK residuals and per-method errors here.")
 @plot_option("Fig. 7-style PNG: distance from the goal position (and orientation error) against "
              "time, a row per move.")
-def poses_command(robot, methods, duration, json_file, plot_file):
+@plant_option
+def poses_command(robot, methods, duration, json_file, plot_file, plant_kind):
     """Pose to pose (Sec. VIII-A, Figs. 6-7): the end effector between the poses of the robot
     file's [studies.poses], joint goals by IK."""
     check_methods_available(robot, methods)
-    result, series = run_poses(robot, methods, duration, progress)
+    try:
+        result, series = run_poses(robot, methods, duration, progress, plant=plant_kind)
+    except MujocoPlantError as err:
+        raise click.UsageError(str(err)) from None
     click.echo(poses_description(result))
     click.echo("")
     click.echo(poses_table(result))

@@ -22,7 +22,8 @@ from linmpc.codegen.methods import method_names, methods_for
 from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 
 from ..nmpc import BASELINES, controller_for
-from ..plant import Plant
+from ..mujoco_plant import MujocoPlantError
+from ..plant import Plant, make_plant, plant_kinds
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from linmpc.codegen.robot import Robot
 from .study_settings import StepTest, step_settings
@@ -120,14 +121,15 @@ def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
 
 def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Robot | None = None,
               progress: Callable[[str], None] | None = None,
-              real_limits: bool = False, time_budget: bool = False) -> dict[str, list[ClosedLoopRun]]:
-    """Every method on every test; the plant is ``plant_robot`` (default: the controller's robot),
-    with the arm's real limits (torque clamped at the URDF effort, URDF damping) if asked. With
-    ``time_budget`` each C step has the robot file's time budget, as on the robot (else none: the
-    simulated plant waits)."""
+              real_limits: bool = False, time_budget: bool = False,
+              plant: str = Plant.name) -> dict[str, list[ClosedLoopRun]]:
+    """Every method on every test; the plant (``plant``: a name of ``plant_kinds``) simulates
+    ``plant_robot`` (default: the controller's robot), with the arm's real limits (torque clamped
+    at the URDF effort, URDF damping) if asked. With ``time_budget`` each C step has the robot
+    file's time budget, as on the robot (else none: the simulated plant waits)."""
     tests = tests if tests is not None else step_tests(robot)
     duration = duration if duration is not None else duration_for(robot)
-    plant = Plant(plant_robot if plant_robot is not None else robot, real_limits=real_limits)
+    plant = make_plant(plant, plant_robot if plant_robot is not None else robot, real_limits=real_limits)
     runs = {}
     for method in methods:
         controller = controller_for(robot, method)
@@ -374,6 +376,16 @@ def closed_loop_arguments(command):
     return click.argument("robot", type=ROBOT)(command)
 
 
+def plant_option(command):
+    """--plant: what a closed-loop study's controllers run against (``plant_kinds``)."""
+    return click.option(
+        "--plant", "plant_kind", type=click.Choice(list(plant_kinds())), default=Plant.name,
+        show_default=True,
+        help="What the controllers run against: linmpc's RK4 of the robot's model, or MuJoCo's "
+             "reading of the robot's URDF (impedance arms: the impedance law as MuJoCo "
+             "actuators, gravity compensated).")(command)
+
+
 @click.command("steps")
 @closed_loop_arguments
 @click.option("--duration", type=POSITIVE, default=None,
@@ -389,8 +401,9 @@ def closed_loop_arguments(command):
               help="Give each C step the robot file's time budget ([mpc] max_step_s, default 0.8 "
                    "dt), as on the robot: a step that spends it holds the last input and is "
                    "counted (else the simulated plant waits for the controller).")
+@plant_option
 def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, real_limits,
-                  time_budget):
+                  time_budget, plant_kind):
     """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII).
 
     Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
@@ -403,12 +416,16 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
                                "is not a real-time controller and has none")
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
-    runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits,
-                     time_budget=time_budget)
+    try:
+        runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits,
+                         time_budget=time_budget, plant=plant_kind)
+    except MujocoPlantError as err:
+        raise click.UsageError(str(err)) from None
     result = steps_result(robot, runs, tests)
+    result["plant"] = plant_kind
     result["plant_real_limits"] = real_limits
     result["time_budget"] = time_budget
-    click.echo(f"{robot.name}: mean over {len(tests)} step tests")
+    click.echo(f"{robot.name}: mean over {len(tests)} step tests on the {plant_kind} plant")
     click.echo(metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()],
                              robot.joint_names))
     click.echo("")
