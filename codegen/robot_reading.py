@@ -15,6 +15,7 @@ import pinocchio as pin
 from .actuation import MODELS, ActuationModel
 from .kinematic_tree import RigidBodyTree, UnsupportedModelError
 from .robot_file import FileReader, RobotFileError, example_robot_data_dir, read_robot_file
+from .urdf_tree import CONTINUOUS_RANGE_RAD
 
 MAX_DT = 1.0   # s
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
@@ -109,18 +110,18 @@ def _urdf_model(r: FileReader, urdf_path: Path, free: list[str], continuous: dic
         root = ElementTree.fromstring(urdf_path.read_text())
     except ElementTree.ParseError as err:
         raise RobotFileError(f"{r.path}: URDF {urdf_path} does not parse: {err}") from None
-    joints = {j.get("name"): j for j in root.iter("joint")}
+    joints = {j.get("name"): j for j in root.findall("joint")}   # not a <transmission>'s
     for joint in continuous:
         if joint not in joints or joints[joint].get("type") != "continuous":
             r.fail(f"joints.continuous.{joint}", f"is not a continuous joint of {urdf_path.name}")
     for name, element in joints.items():
         if element.get("type") != "continuous":
             continue
-        lower, upper = -np.pi, np.pi
+        lower, upper = CONTINUOUS_RANGE_RAD
         if name in free and name not in continuous:
             r.fail("joints.free", f"names '{name}', a continuous joint of {urdf_path.name}: give "
-                                  f"its range in [joints.continuous] ({name} = {{ value = [-3.14159, "
-                                  '3.14159], unit = "rad", source = "..." })')
+                                  f"its range in [joints.continuous] ({name} = {{ value = [{lower:.6f}, "
+                                  f'{upper:.6f}], unit = "rad", source = "..." }})')
         if name in continuous:
             key = f"joints.continuous.{name}"
             lower, upper = r.quantity(key, "rad", 2, allow_zero=True, allow_negative=True)

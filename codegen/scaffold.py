@@ -42,15 +42,16 @@ import pinocchio as pin
 
 from .paths import TEMPLATES_DIR
 from .robot_file import ROBOT_FILE, RobotFileError, example_robot_data_dir
-from .robot_reading import NAME_PATTERN, read_robot
-from .urdf_tree import UrdfError, UrdfJoint, UrdfTree, read_urdf_tree, resolve_packages
+from .robot_reading import MAX_DT, NAME_PATTERN, read_robot
+from .urdf_tree import (CONTINUOUS_RANGE_RAD, UrdfError, UrdfJoint, UrdfTree, read_urdf_tree,
+                        resolve_packages)
 
 NATURAL_FREQUENCY_RAD_S = 10.0
 DAMPING_RATIO = 0.5
 EFFORT_ERROR_RAD = 0.5
 STEPS_PER_RAD = 20.0
 DT_QUANTUM_S = 0.0005
-MAX_DT_S = 0.01
+DERIVED_DT_CAP_S = 0.01      # the longest period the bandwidth rule gives
 STEP_DEG = 20.0
 LIMIT_MARGIN_DEG = 5.0
 MAX_CONDITION = 50.0
@@ -120,6 +121,7 @@ class Scaffold:
     ct_weights: dict
     tests: list[dict]
     packages: dict[str, Path] = field(default_factory=dict)
+    capped: list[str] = field(default_factory=list)    # joints whose kp the effort limit caps
 
 
 def _fail(tree: UrdfTree, problem: str):
@@ -150,7 +152,7 @@ def _free_joints(tree: UrdfTree, tip: str | None, free: list[str] | None) -> tup
     for joint in joints:
         if joint.type == "prismatic":
             _fail(tree, f"joint '{joint.name}' is prismatic: linmpc's models take revolute joints; "
-                        "lock it (--lock NAME=METRES) or leave it out of --free")
+                        "leave it out of --free (it is then locked; --lock NAME=METRES sets where)")
         if joint.type not in ("revolute", "continuous"):
             _fail(tree, f"joint '{joint.name}' is {joint.type}, not a movable joint")
         if not joint.effort:
@@ -159,48 +161,70 @@ def _free_joints(tree: UrdfTree, tip: str | None, free: list[str] | None) -> tup
         if joint.type == "revolute" and (joint.lower is None or joint.upper is None
                                          or not joint.lower < joint.upper):
             _fail(tree, f"joint '{joint.name}' is revolute without a range (<limit lower upper>)")
+    free_names = {j.name for j in joints}
+    for joint in tree.joints:
+        if joint.mimics in free_names:
+            _fail(tree, f"joint '{joint.name}' mimics the free joint '{joint.mimics}': linmpc's "
+                        "models move each joint on its own; leave the master out of --free")
     return joints, tip
 
 
-def _locked_joints(tree: UrdfTree, free: list[UrdfJoint], locks: dict[str, float]):
+def _range(joint: UrdfJoint) -> tuple[float | None, float | None]:
+    return CONTINUOUS_RANGE_RAD if joint.type == "continuous" else (joint.lower, joint.upper)
+
+
+def _locked_joints(tree: UrdfTree, free: list[UrdfJoint], tip: str, locks: dict[str, float]):
     """Every other movable joint locked: (entries, why each is locked)."""
     free_names = {j.name for j in free}
+    on_chain = {j.name for j in tree.path_to(tip)}
     for name in locks:
         if name not in {j.name for j in tree.joints}:
             _fail(tree, f"--lock names '{name}', which is not a joint of the URDF")
+        if not tree.joint(name).movable:
+            _fail(tree, f"--lock names '{name}', a {tree.joint(name).type} joint, which does not move")
         if name in free_names:
-            _fail(tree, f"--lock names '{name}', which is free")
+            _fail(tree, f"--lock names '{name}', which is free (leave it out of --free to lock it)")
     entries, why = {}, {}
     for joint in tree.joints:
         if not joint.movable or joint.name in free_names:
             continue
         unit = "m" if joint.type == "prismatic" else "rad"
-        lower = -math.pi if joint.type == "continuous" else joint.lower
-        upper = math.pi if joint.type == "continuous" else joint.upper
+        lower, upper = _range(joint)
         if joint.name in locks:
             value, source = locks[joint.name], "linmpc new --lock"
         elif lower is not None and upper is not None and not lower <= 0.0 <= upper:
             value, source = 0.5 * (lower + upper), "scaffold: mid-range (0 is outside its limits)"
         else:
             value, source = 0.0, "scaffold: the URDF's zero"
+        value = round(float(value), 6)
         if lower is not None and upper is not None and not lower <= value <= upper:
-            _fail(tree, f"--lock {joint.name}={value:g} is outside its limits [{lower:g}, {upper:g}] {unit}")
-        entries[joint.name] = Entry(round(float(value), 6), unit, source)
+            _fail(tree, f"--lock {joint.name}={value} is outside its limits [{lower:.6f}, {upper:.6f}] {unit}")
+        entries[joint.name] = Entry(value, unit, source)
         why[joint.name] = ("mimics " + joint.mimics if joint.mimics else
                            "a hand's or gripper's joint" if joint.gripper_like else
-                           "prismatic" if joint.type == "prismatic" else "not on the arm's chain")
+                           "prismatic" if joint.type == "prismatic" else
+                           "on the arm's chain, not chosen free" if joint.name in on_chain else
+                           "not on the arm's chain")
     return entries, why
 
 
+def _condition(matrix: np.ndarray) -> float:
+    singular = np.linalg.svd(matrix, compute_uv=False)[:min(matrix.shape)]
+    return float(singular[0] / singular[-1]) if singular[-1] > 1e-12 * max(singular[0], 1.0) else math.inf
+
+
 def _conditioning(model: pin.Model, data: pin.Data, frame: int, q: np.ndarray) -> float:
-    """Condition number of the tip's Jacobian (translation rows over the arm's reach)."""
+    """The worse condition number of the tip's Jacobian (its translation rows over the arm's
+    reach, the sum of its links' lengths) and of its translation rows alone (an arm of fewer
+    than six joints can lose a direction of motion while its rotation rows keep the whole
+    Jacobian of full rank)."""
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
     jacobian = pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED).reshape(6, -1).copy()
-    reach = max(np.linalg.norm(data.oMf[frame].translation), 1e-3)
+    points = [data.oMi[i].translation for i in range(1, model.njoints)] + [data.oMf[frame].translation]
+    reach = max(sum(np.linalg.norm(b - a) for a, b in zip(points, points[1:])), 1e-3)
     jacobian[:3] /= reach
-    singular = np.linalg.svd(jacobian, compute_uv=False)[:min(jacobian.shape)]
-    return float(singular[0] / singular[-1]) if singular[-1] > 1e-12 else math.inf
+    return max(_condition(jacobian), _condition(jacobian[:3]))
 
 
 def _round(values, digits: int = 4) -> list[float]:
@@ -213,21 +237,20 @@ def scaffold(name: str, source: UrdfSource, tip: str | None = None, free: list[s
     """The robot folder's contents by the module's rules (nothing written)."""
     if not NAME_PATTERN.match(name):
         raise ScaffoldError(f"robot name '{name}' must match {NAME_PATTERN.pattern} (it names generated C)")
-    if dt is not None and not 0 < dt <= MAX_DT_S * 10:
-        raise ScaffoldError(f"--dt {dt:g}: a control period must be positive and at most {MAX_DT_S * 10:g} s")
+    if dt is not None and not 0 < dt <= MAX_DT:
+        raise ScaffoldError(f"--dt {dt:g}: a control period must be positive and at most {MAX_DT:g} s")
     try:
         tree = read_urdf_tree(source.path)
         packages = {} if source.package_path else resolve_packages(tree, list(package_dirs))
         joints, tip = _free_joints(tree, tip, free)
     except UrdfError as err:
         raise ScaffoldError(str(err)) from None
-    locked, why = _locked_joints(tree, joints, locks or {})
+    locked, why = _locked_joints(tree, joints, tip, locks or {})
     n = len(joints)
-    continuous = {j.name: Entry([-round(math.pi, 6), round(math.pi, 6)], "rad",
+    continuous = {j.name: Entry(list(CONTINUOUS_RANGE_RAD), "rad",
                                 "scaffold: a continuous joint, half a turn either side of its zero")
                   for j in joints if j.type == "continuous"}
-    lower = np.array([-math.pi if j.type == "continuous" else j.lower for j in joints])
-    upper = np.array([math.pi if j.type == "continuous" else j.upper for j in joints])
+    lower, upper = (np.array(bound, dtype=float) for bound in zip(*map(_range, joints)))
 
     # the start: room for a step test on either side of each joint
     amplitude = np.minimum(np.deg2rad(STEP_DEG), 0.25 * (upper - lower))
@@ -241,18 +264,17 @@ def scaffold(name: str, source: UrdfSource, tip: str | None = None, free: list[s
     # placeholders, read by the robot reader (which also checks the chain and the joints).
     placeholder = Entry([1.0] * n, "", "")
     draft = Scaffold(name, "", source, [j.name for j in joints], tip, locked, why, continuous,
-                     Entry(dt or MAX_DT_S, "s", ""), dataclasses.replace(placeholder, unit="N*m/rad"),
+                     Entry(dt or DERIVED_DT_CAP_S, "s", ""), dataclasses.replace(placeholder, unit="N*m/rad"),
                      dataclasses.replace(placeholder, unit="N*m*s/rad"),
                      Entry([float(v) for v in start], "rad", ""), math.nan, CT_WEIGHTS, [], packages)
     with tempfile.TemporaryDirectory() as tmp:
         try:
             model = read_robot(write_folder(draft, Path(tmp))).base_model
-        except RobotFileError as err:
-            raise ScaffoldError(str(err).replace(str(Path(tmp) / ROBOT_FILE), str(tree.path))) from None
+        except RobotFileError as err:      # named as the user knows them: no temporary folder
+            message = str(err).replace(str(Path(tmp) / ROBOT_FILE), "the scaffolded robot file")
+            raise ScaffoldError(message.replace(str(Path(tmp) / source.path.name), str(tree.path))) from None
     data = model.createData()
-    if not model.existFrame(tip):
-        _fail(tree, f"the tip link '{tip}' is not in the model")
-    frame = model.getFrameId(tip)
+    frame = model.getFrameId(tip, pin.FrameType.BODY)
     condition = _conditioning(model, data, frame, start)
     start_source = f"scaffold: {first_choice}; the tip's Jacobian condition number there {condition:.3g}"
     if condition > MAX_CONDITION:
@@ -266,13 +288,20 @@ def scaffold(name: str, source: UrdfSource, tip: str | None = None, free: list[s
                 best, best_condition = candidate, c
             if c <= MAX_CONDITION / 2:
                 break
+        found = (f"condition {best_condition:.3g}" if best_condition <= MAX_CONDITION else
+                 f"the best it found, condition {best_condition:.3g}, is still near singular: "
+                 "choose the start by hand")
         start_source = (f"scaffold: {first_choice} was near singular there (the tip's Jacobian "
                         f"condition number {condition:.3g}); a seeded search moved each joint up "
-                        f"to {START_SEARCH_RAD:g} rad from it: condition {best_condition:.3g}")
+                        f"to {START_SEARCH_RAD:g} rad from it: {found}")
         start, condition = np.round(best, 3), best_condition
 
     # gains from the arm's own inertia at the start
     inertia = np.diag(pin.crba(model, data, start)).copy()
+    for joint, m in zip(joints, inertia):
+        if not m > 1e-9:
+            _fail(tree, f"joint '{joint.name}' moves no inertia at the start ({m:.3g} kg*m^2 about "
+                        "its axis): its links need their <inertial>, or leave it out of --free")
     effort = np.array([j.effort for j in joints])
     omega = np.full(n, NATURAL_FREQUENCY_RAD_S)
     kp = np.minimum(inertia * omega ** 2, effort / EFFORT_ERROR_RAD)
@@ -285,7 +314,7 @@ def scaffold(name: str, source: UrdfSource, tip: str | None = None, free: list[s
     kd_source = f"scaffold: kd = 2 zeta sqrt(kp m), damping ratio zeta = {DAMPING_RATIO:g}"
     if dt is None:
         period = math.floor(1.0 / (STEPS_PER_RAD * float(np.max(omega))) / DT_QUANTUM_S) * DT_QUANTUM_S
-        period = min(max(period, DT_QUANTUM_S), MAX_DT_S)
+        period = min(max(period, DT_QUANTUM_S), DERIVED_DT_CAP_S)
         dt_entry = Entry(round(period, 6), "s", f"scaffold: {STEPS_PER_RAD:g} periods per radian of "
                          f"the fastest joint's natural motion (w = {np.max(omega):.3g} rad/s), "
                          f"{1 / period:.4g} Hz")
@@ -294,18 +323,19 @@ def scaffold(name: str, source: UrdfSource, tip: str | None = None, free: list[s
 
     sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
     step = np.rad2deg(amplitude) * sign
+    start = np.round(start, 6)
     start_deg = np.rad2deg(start)
-    tests = [{"start_deg": _round(start_deg, 6), "goal_deg": _round(start_deg + step, 6), "note": "out"},
-             {"start_deg": _round(start_deg + step, 6), "goal_deg": _round(start_deg, 6), "note": "back"},
-             {"start_deg": _round(start_deg, 6), "goal_deg": _round(start_deg - step, 6),
+    tests = [{"start_deg": _round(start_deg, 12), "goal_deg": _round(start_deg + step, 12), "note": "out"},
+             {"start_deg": _round(start_deg + step, 12), "goal_deg": _round(start_deg, 12), "note": "back"},
+             {"start_deg": _round(start_deg, 12), "goal_deg": _round(start_deg - step, 12),
               "note": "the other way"}]
     description = (f"{tree.path.stem}, {n} joints free (scaffolded from its URDF by linmpc new), "
                    f"impedance-controlled, {1 / dt_entry.value:.4g} Hz")
     return dataclasses.replace(
         draft, description=description, dt=dt_entry, kp=Entry(_round(kp), "N*m/rad", kp_source),
         kd=Entry(_round(kd), "N*m*s/rad", kd_source),
-        start=Entry([round(float(v), 6) for v in start], "rad", start_source),
-        start_condition=condition, tests=tests)
+        start=Entry([float(v) for v in start], "rad", start_source),
+        start_condition=condition, tests=tests, capped=capped)
 
 
 def render(s: Scaffold) -> str:
@@ -339,15 +369,15 @@ def write_folder(s: Scaffold, folder: Path, force: bool = False) -> Path:
     unless ``force``."""
     folder = Path(folder)
     target = folder / ROBOT_FILE
-    if target.exists() and not force:
-        raise ScaffoldError(f"{target} exists; choose another --out or pass --force to replace it")
-    text = render(s)
+    files = {ROBOT_FILE: render(s)}
+    if s.urdf.package_path is None:
+        files[s.urdf.path.name] = s.urdf.path.read_text()
+    for file_name in files:
+        if (folder / file_name).exists() and not force and (folder / file_name).resolve() != s.urdf.path:
+            raise ScaffoldError(f"{folder / file_name} exists; choose another --out or pass --force to replace it")
     folder.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=folder, prefix=".new-"))
     try:
-        files = {ROBOT_FILE: text}
-        if s.urdf.package_path is None:
-            files[s.urdf.path.name] = s.urdf.path.read_text()
         for file_name, content in files.items():
             (staging / file_name).write_text(content)
         for file_name in files:

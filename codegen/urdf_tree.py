@@ -7,6 +7,7 @@ Every problem is a UrdfError whose message is one line naming the file and what 
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 import xml.etree.ElementTree as ElementTree
@@ -19,6 +20,8 @@ BASE_MOVING = ("floating", "planar")
 # Joints of a hand or gripper by their name: locked unless chosen free.
 GRIPPER_NAME = re.compile(r"finger|gripper|jaw|thumb|knuckle|palm|hand", re.IGNORECASE)
 PACKAGE_URL = re.compile(r"package://([^/]+)/")
+# The range a continuous joint turns over where the robot file states none (a locked one's).
+CONTINUOUS_RANGE_RAD = (-math.pi, math.pi)
 
 
 class UrdfError(ValueError):
@@ -34,7 +37,6 @@ class UrdfJoint:
     lower: float | None            # rad (m for a prismatic joint); None where the URDF gives none
     upper: float | None
     effort: float | None           # N*m (N)
-    velocity: float | None         # rad/s (m/s)
     mimics: str | None             # the joint this one mimics
 
     @property
@@ -52,11 +54,6 @@ class UrdfTree:
     text: str
     links: tuple[str, ...]
     joints: tuple[UrdfJoint, ...]
-
-    @property
-    def root(self) -> str:
-        children = {j.child for j in self.joints}
-        return next(link for link in self.links if link not in children)
 
     def joint(self, name: str) -> UrdfJoint:
         return next(j for j in self.joints if j.name == name)
@@ -98,7 +95,17 @@ class UrdfTree:
             tips = sorted(self.joint(joints[-1]).child for joints in candidates)
             raise UrdfError(f"{self.path}: the tree holds {len(candidates)} arms of {longest} "
                             f"joints (tips {', '.join(tips)}); choose one with --tip LINK")
-        return self.joint(candidates[0][-1]).child
+        return self.rigid_tip(self.joint(candidates[0][-1]).child)
+
+    def rigid_tip(self, link: str) -> str:
+        """The deepest link fixed to ``link`` (a tool or hand frame past the last joint, whose
+        motion the last joint's rotation moves, where the joint's own link sits on its axis)."""
+        deepest, frontier = (0, link), [(0, link)]
+        while frontier:
+            depth, current = frontier.pop()
+            deepest = max(deepest, (depth, current), key=lambda entry: entry[0])
+            frontier += [(depth + 1, j.child) for j in self.joints if j.parent == current and j.type == "fixed"]
+        return deepest[1]
 
     def packages(self) -> list[str]:
         """The ROS packages its ``package://`` paths name, in order of appearance."""
@@ -139,18 +146,31 @@ def read_urdf_tree(path: Path) -> UrdfTree:
                             f"and '{name}': a closed chain, which linmpc cannot model")
         parent_of[child] = name
         limit, mimic = element.find("limit"), element.find("mimic")
+        for link in (parent, child):
+            if link not in links:
+                raise UrdfError(f"{path}: joint '{name}' names the link '{link}', which the URDF "
+                                "does not define")
         try:
             joints.append(UrdfJoint(name, kind, parent, child, _number(limit, "lower"),
                                     _number(limit, "upper"), _number(limit, "effort"),
-                                    _number(limit, "velocity"),
                                     None if mimic is None else mimic.get("joint")))
         except ValueError as err:
             raise UrdfError(f"{path}: joint '{name}' has a limit that is not a number: {err}") from None
-    tree = UrdfTree(path, text, links, tuple(joints))
-    if len([link for link in links if link not in parent_of]) != 1:
-        raise UrdfError(f"{path}: the links form no single tree (roots: "
-                        f"{', '.join(link for link in links if link not in parent_of)})")
-    return tree
+    roots = [link for link in links if link not in parent_of]
+    if len(roots) != 1:
+        raise UrdfError(f"{path}: the links form no single tree (links without a parent joint: "
+                        f"{', '.join(roots) or 'none'})")
+    reached, frontier = {roots[0]}, [roots[0]]
+    while frontier:
+        link = frontier.pop()
+        for joint in joints:
+            if joint.parent == link and joint.child not in reached:
+                reached.add(joint.child)
+                frontier.append(joint.child)
+    if len(reached) != len(links):
+        raise UrdfError(f"{path}: links {', '.join(l for l in links if l not in reached)} are not "
+                        f"connected to the base link {roots[0]} (a loop of joints among them)")
+    return UrdfTree(path, text, links, tuple(joints))
 
 
 def package_folders(package_dirs: list[Path]) -> list[Path]:

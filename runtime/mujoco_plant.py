@@ -12,13 +12,14 @@ dynamics (Eq. 10-17) that MuJoCo's actuators do not express; Nightcrawler stays 
 """
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ElementTree
 
 import numpy as np
 import pinocchio as pin
 
 from linmpc.codegen.robot import Robot
+
+from .plant import SimulatedPlant
 
 MOVABLE = ("revolute", "continuous", "prismatic")
 # MuJoCo's URDF import, told to keep the URDF's inertias as they are and fuse what no joint moves
@@ -67,7 +68,7 @@ def mujoco_urdf(robot: Robot) -> str:
             for child in link.findall(tag):
                 link.remove(child)
     free = dict(zip(robot.joint_names, zip(robot.q_lower, robot.q_upper)))
-    for joint in root.iter("joint"):
+    for joint in root.findall("joint"):         # not a <transmission>'s
         name = joint.get("name")
         if name in free:
             if joint.get("type") == "continuous":
@@ -83,8 +84,8 @@ def mujoco_urdf(robot: Robot) -> str:
     return ElementTree.tostring(root, encoding="unicode")
 
 
-class MujocoPlant:
-    """Simulates ``robot`` one control period at a time in MuJoCo; Plant's interface."""
+class MujocoPlant(SimulatedPlant):
+    """Simulates ``robot`` one control period at a time in MuJoCo."""
 
     name = "mujoco"
 
@@ -186,27 +187,3 @@ class MujocoPlant:
         for _ in range(self.substeps):
             self._mujoco.mj_step(self.model, self.data)
         return np.concatenate([self.data.qvel, self.data.qpos])
-
-    def simulate(self, x0, inputs) -> np.ndarray:
-        """States x_0 .. x_N under the inputs u_0 .. u_{N-1} (one row each)."""
-        inputs = np.atleast_2d(np.asarray(inputs, dtype=float))
-        states = np.empty((inputs.shape[0] + 1, self.robot.n_states))
-        states[0] = x0
-        for k, u in enumerate(inputs):
-            states[k + 1] = self.step(states[k], u)
-        return states
-
-
-def compare(robot, count=20, seed=0):
-    """(worst relative acceleration difference, ...) at random states: a helper for the check."""
-    rng = np.random.default_rng(seed)
-    plant = MujocoPlant(robot)
-    worst = 0.0
-    for _ in range(count):
-        q = rng.uniform(np.maximum(robot.q_lower, -3), np.minimum(robot.q_upper, 3))
-        qd = rng.uniform(-2, 2, robot.n_joints)
-        u = q + rng.uniform(-0.5, 0.5, robot.n_joints)
-        x = np.concatenate([qd, q])
-        ours, theirs = robot.dynamics(x, u), plant.dynamics(x, u)
-        worst = max(worst, float(np.max(np.abs(ours - theirs)) / max(1.0, np.max(np.abs(ours)))))
-    return worst

@@ -13,7 +13,7 @@ import numpy as np
 
 from linmpc.codegen.robot import load_robot
 from linmpc.codegen.robot_file import ROBOTS_DIR, RobotFileError
-from linmpc.codegen.scaffold import ScaffoldError, UrdfSource, scaffold, write_folder
+from linmpc.codegen.scaffold import MAX_CONDITION, ScaffoldError, UrdfSource, scaffold, write_folder
 
 from .cli_types import POSITIVE, progress
 
@@ -36,8 +36,8 @@ def check_robot(robot, say) -> list[str]:
     """The accuracy of each method's model and its step tests in generated C; the problems found,
     each with what to change (empty: every goal reached)."""
     from .studies.accuracy import run_accuracy_study
-    from .studies.metrics import REACHED_DEG
-    from .studies.steps import run_steps, step_tests, steps_result
+    from .studies.metrics import REACHED_DEG, WINDOW_S
+    from .studies.steps import failures, run_steps, step_tests, steps_result
     from .studies.style import METHOD_NAMES
     from linmpc.codegen.methods import methods_for
     from linmpc.codegen.mpc_settings import MpcSettings
@@ -60,18 +60,20 @@ def check_robot(robot, say) -> list[str]:
         for test, run, reached in zip(tests, method_runs, summary["reached"]):
             if reached:
                 continue
-            error = np.abs(np.rad2deg(run.q[-1] - run.q_goal))
+            last = run.t >= run.t[-1] - WINDOW_S       # the window "reached" is judged over
+            error = np.max(np.abs(np.rad2deg(run.q[last] - run.q_goal)), axis=0)
             joint = robot.joint_names[int(np.argmax(error))]
             change = (f"raise [mpc.{method}.weights] input_rate (its inputs change too fast for its "
                       "model)" if run.diverged else
                       f"raise [mpc.{method}.weights] velocity, or lower the file's kp on {joint}")
-            problems.append(f"{label} missed the goal of test '{test.note}': {joint} ended "
-                            f"{float(np.max(error)):.2f} deg from it (within {REACHED_DEG:g} deg is "
-                            f"reached); {change}")
+            problems.append(f"{label} missed the goal of test '{test.note}': {joint} was up to "
+                            f"{float(np.max(error)):.2f} deg from it over the last {WINDOW_S:g} s "
+                            f"(within {REACHED_DEG:g} deg is reached); {change}")
         say(f"{robot.name}: {label} reached {sum(summary['reached'])} of {len(tests)} step goals "
             f"({summary['backend']} / {summary['solver']}, median step "
             f"{summary['step_time_ms']['median']:.3f} ms)")
-    return problems
+    # and the solver failures steps.failures judges (goals missed are listed above, per test)
+    return problems + [reason for reason in failures(result) if "did not reach" not in reason]
 
 
 @click.command("new")
@@ -105,7 +107,7 @@ def new_command(name, urdf, from_spec, tip, free, lock, dt, out, package_dir, fo
     start = time.perf_counter()
     try:
         source = UrdfSource.parse(urdf, from_spec)
-        chosen = scaffold(name, source, tip=tip, free=free.split(",") if free else None,
+        chosen = scaffold(name, source, tip=tip, free=[j.strip() for j in free.split(",")] if free else None,
                           locks=_locks(lock), dt=dt, package_dirs=list(package_dir))
         path = write_folder(chosen, out if out is not None else ROBOTS_DIR / name, force=force)
     except ScaffoldError as err:
@@ -113,7 +115,11 @@ def new_command(name, urdf, from_spec, tip, free, lock, dt, out, package_dir, fo
     click.echo(f"{name}: wrote {path}: {len(chosen.free)} free joints ({', '.join(chosen.free)}), "
                f"tip {chosen.tip}, {len(chosen.locked)} locked, dt {chosen.dt.value:g} s, the tip's "
                f"Jacobian condition number {chosen.start_condition:.3g} at the start")
-    click.echo("  review the values whose source says 'scaffold:' (gains, dt, start, weights, tests)")
+    click.echo("  review the values whose source says 'scaffold:' (gains, dt, start) and the "
+               "'# scaffold:' comments (weights, step tests)")
+    if chosen.start_condition > MAX_CONDITION:
+        click.echo(f"  warning: the start pose is near singular (condition {chosen.start_condition:.3g}); "
+                   "choose start.q by hand", err=True)
     if no_check:
         return
     try:

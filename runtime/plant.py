@@ -13,7 +13,25 @@ import numpy as np
 from linmpc.codegen.robot import Robot
 
 
-class Plant:
+class SimulatedPlant:
+    """What a closed loop steps: ``robot``, ``substeps`` per control period, and ``step``."""
+
+    robot: Robot
+
+    def step(self, x, u) -> np.ndarray:
+        raise NotImplementedError
+
+    def simulate(self, x0, inputs) -> np.ndarray:
+        """States x_0 .. x_N under the inputs u_0 .. u_{N-1} (one row each)."""
+        inputs = np.atleast_2d(np.asarray(inputs, dtype=float))
+        states = np.empty((inputs.shape[0] + 1, self.robot.n_states))
+        states[0] = x0
+        for k, u in enumerate(inputs):
+            states[k + 1] = self.step(states[k], u)
+        return states
+
+
+class Plant(SimulatedPlant):
     """Simulates ``robot`` one control period (``robot.dt``) at a time."""
 
     name = "linmpc"
@@ -48,26 +66,3 @@ class Plant:
             k4 = f(x + h * k3, u)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         return x
-
-    def simulate(self, x0, inputs) -> np.ndarray:
-        """States x_0 .. x_N under the inputs u_0 .. u_{N-1} (one row each)."""
-        inputs = np.atleast_2d(np.asarray(inputs, dtype=float))
-        states = np.empty((inputs.shape[0] + 1, self.robot.n_states))
-        states[0] = x0
-        for k, u in enumerate(inputs):
-            states[k + 1] = self.step(states[k], u)
-        return states
-
-
-def plant_kinds() -> dict:
-    """The plants a closed loop can run against, by the name the command line and JSON use:
-    linmpc's RK4 of the robot's own model, or MuJoCo (runtime/mujoco_plant.py)."""
-    from .mujoco_plant import MujocoPlant
-    return {Plant.name: Plant, MujocoPlant.name: MujocoPlant}
-
-
-def make_plant(kind: str, robot: Robot, substeps: int | None = None, real_limits: bool = False):
-    kinds = plant_kinds()
-    if kind not in kinds:
-        raise ValueError(f"no plant {kind!r}; the plants are {', '.join(kinds)}")
-    return kinds[kind](robot, substeps=substeps, real_limits=real_limits)

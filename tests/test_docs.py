@@ -27,7 +27,7 @@ else:  # pragma: no cover
 
 import linmpc
 from linmpc.codegen.mpc_settings import check_mpc_keys
-from linmpc.codegen.robot_file import REPO_ROOT, ROBOTS_DIR
+from linmpc.codegen.robot_file import FILE_KEYS, REPO_ROOT, ROBOTS_DIR, unknown_keys
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import default_folder
 from linmpc.runtime.studies.study_settings import check_study_tables
@@ -155,7 +155,9 @@ def test_toml_blocks_are_robot_files_or_tables_their_reader_takes(text, tmp_path
     if "studies" in table:
         target = linmpc.load_robot(ROBOTS_DIR / "nightcrawler")   # the fragment's joint count
         check_study_tables(target.with_file_table({**target.table, "studies": table["studies"]}))
-    assert set(table) <= {"mpc", "tune", "studies"}, set(table)
+    if "joints" in table:          # a [joints] fragment: keys the reader takes
+        unknown_keys(base.path, "joints", table["joints"], FILE_KEYS["joints"])
+    assert set(table) <= {"mpc", "tune", "studies", "joints"}, set(table)
 
 
 @pytest.mark.parametrize("text", blocks("xml"))

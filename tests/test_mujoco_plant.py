@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from linmpc.runtime.mujoco_plant import MujocoPlant, MujocoPlantError
-from linmpc.runtime.plant import Plant, make_plant
+from linmpc.runtime.plant import Plant
+from linmpc.runtime.plants import make_plant
 
 from conftest import random_states, robot
 

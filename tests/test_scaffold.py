@@ -39,10 +39,13 @@ def arm_urdf(joints_xml=None, links=("base", "link1", "link2", "link3", "hand", 
                               limit='lower="0" upper="0.04" effort="10" velocity="0.1"',
                               extra='<mimic joint="left_finger_joint"/>'))
     masses = {"base": 2.0, "link1": 1.5, "link2": 1.0, "link3": 0.5, "hand": 0.3,
-              "left_finger": 0.02, "right_finger": 0.02}
+              "left_finger": 0.02, "right_finger": 0.02, "massless": 0.0}
     body = "".join(LINK.format(name=name, mass=masses.get(name, 0.5), com=0.15,
                                i=0.01 * masses.get(name, 0.5)) for name in links)
-    return f'<?xml version="1.0"?>\n<robot name="arm3">\n{body}{joints_xml}</robot>\n'
+    # a ROS transmission names the elbow too: the joints are the <robot>'s own <joint> elements
+    transmission = ('  <transmission name="elbow_drive"><joint name="elbow"><hardwareInterface>'
+                    'EffortJointInterface</hardwareInterface></joint></transmission>\n')
+    return f'<?xml version="1.0"?>\n<robot name="arm3">\n{body}{joints_xml}{transmission}</robot>\n'
 
 
 @pytest.fixture
@@ -106,7 +109,8 @@ def test_a_missed_goal_names_the_method_the_joint_and_what_to_change(tmp_path, p
     result = new("arm3", "--urdf", urdf, "--out", tmp_path / "arm3", "--package-dir", packages)
     assert result.exit_code == 1, result.output
     missed = re.findall(r"^  (TS|FS|CT) missed the goal of test '(out|back|the other way)': "
-                        r"(shoulder|elbow|wrist) ended [0-9.]+ deg from it .*; raise \[mpc\.(ts|fs|ct)\.weights\]",
+                        r"(shoulder|elbow|wrist) was up to [0-9.]+ deg from it over the last 0.2 s "
+                        r".*; raise \[mpc\.(ts|fs|ct)\.weights\]",
                         result.output, re.M)
     assert {m[0] for m in missed} == {"TS", "FS", "CT"} and len(missed) == 9, result.output
     assert "arm3: 9 step goals missed" in result.output
@@ -123,6 +127,9 @@ def bad_joints(kind):
                              limit='lower="-1" upper="1" effort="0" velocity="1"'),
         "prismatic": joint("slide", "prismatic", "base", "link1",
                            limit='lower="0" upper="0.5" effort="10" velocity="1"'),
+        "massless": joint("shoulder", "revolute", "base", "massless"),
+        "missing link": base + joint("elbow", "revolute", "link1", "ghost"),
+        "loop": base + joint("a", "revolute", "link2", "link3") + joint("b", "revolute", "link3", "link2"),
     }[kind]
 
 
@@ -132,10 +139,14 @@ def bad_joints(kind):
     ("fixed only", "no movable joint"),
     ("zero effort", "joint 'shoulder' has zero effort"),
     ("prismatic", "joint 'slide' is prismatic: linmpc's models take revolute joints"),
+    ("massless", "joint 'shoulder' moves no inertia at the start"),
+    ("missing link", "joint 'elbow' names the link 'ghost', which the URDF does not define"),
+    ("loop", "links link2, link3 are not connected to the base link base"),
 ])
 def test_bad_urdfs_get_one_line_naming_the_problem(tmp_path, packages, kind, message):
     urdf = tmp_path / "bad.urdf"
-    urdf.write_text(arm_urdf(bad_joints(kind), links=("base", "link1")))
+    links = {"massless": ("base", "massless"), "loop": ("base", "link1", "link2", "link3")}
+    urdf.write_text(arm_urdf(bad_joints(kind), links=links.get(kind, ("base", "link1"))))
     result = new("bad", "--urdf", urdf, "--out", tmp_path / "bad", "--package-dir", packages)
     assert result.exit_code != 0
     lines = result.output.strip().splitlines()
@@ -149,6 +160,7 @@ def test_bad_urdfs_get_one_line_naming_the_problem(tmp_path, packages, kind, mes
     ("prismatic free", "joint 'left_finger_joint' is prismatic"),
     ("no package", "its meshes name package://arm3_description/, a ROS package found in none of the package folders"),
     ("bad lock", "'shoulder' is not JOINT=VALUE"),
+    ("fixed lock", "--lock names 'hand_mount', a fixed joint, which does not move"),
     ("bad name", "robot name 'Arm-3' must match"),
 ])
 def test_bad_choices_get_one_line_naming_the_problem(tmp_path, packages, monkeypatch, case, message):
@@ -156,7 +168,7 @@ def test_bad_choices_get_one_line_naming_the_problem(tmp_path, packages, monkeyp
     urdf = tmp_path / "arm3.urdf"
     urdf.write_text("<robot name='x'><link name='a'></robot" if case == "not xml" else arm_urdf())
     extra = {"no tip": ["--tip", "nowhere"], "prismatic free": ["--free", "shoulder,left_finger_joint"],
-             "bad lock": ["--lock", "shoulder"]}.get(case, [])
+             "bad lock": ["--lock", "shoulder"], "fixed lock": ["--lock", "hand_mount=0.3"]}.get(case, [])
     name = "Arm-3" if case == "bad name" else "arm3"
     dirs = [] if case == "no package" else ["--package-dir", packages]
     result = new(name, "--urdf", urdf, "--out", tmp_path / "out", *dirs, *extra)

@@ -33,7 +33,8 @@ from linmpc.codegen.robot import Robot
 from ..cli_types import ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..controller import Controller
 from ..mujoco_plant import MujocoPlantError
-from ..plant import Plant, make_plant
+from ..plant import Plant
+from ..plants import DEFAULT_PLANT, make_plant
 from .metrics import REACHED_DEG, WINDOW_S, max_error_over_last
 from .steps import plant_option
 from .study_settings import payload_settings
@@ -64,8 +65,8 @@ def _plant_model(robot: Robot, mass: float, com, substeps: int | None = None) ->
     return Plant(robot.with_changes(payload_mass=mass, payload_com=com), substeps)
 
 
-def run_payload(robot: Robot, method: str, model: str, progress=None, plant: str = Plant.name) -> PayloadRun:
-    """One method through the pick-up on the ``plant`` (a name of ``plant_kinds``; the mass
+def run_payload(robot: Robot, method: str, model: str, progress=None, plant: str = DEFAULT_PLANT) -> PayloadRun:
+    """One method through the pick-up on the ``plant`` (a name of ``plants.PLANTS``; the mass
     estimator's candidate models stay linmpc's, as the controller's model is)."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     if model not in MODELS:
@@ -73,10 +74,10 @@ def run_payload(robot: Robot, method: str, model: str, progress=None, plant: str
     com = np.asarray(com, dtype=float)
     goal_a = np.clip(robot.q_start + np.deg2rad(a_deg), robot.q_lower, robot.q_upper)
     goal_b = np.clip(goal_a + np.deg2rad(b_deg), robot.q_lower, robot.q_upper)
+    plain = make_plant(plant, robot)          # first: a plant that cannot be is said before any build
+    loaded = make_plant(plant, robot.with_changes(payload_mass=mass, payload_com=com))
     controller = Controller(robot, method)
     controller.set_params(payload_com=com)
-    plain = make_plant(plant, robot)
-    loaded = make_plant(plant, robot.with_changes(payload_mass=mass, payload_com=com))
     pick = int(round(before_s / robot.dt))
     steps = pick + int(round(after_s / robot.dt))
     x, _ = robot.equilibrium()
@@ -140,7 +141,7 @@ def summarize(robot: Robot, run: PayloadRun) -> dict:
 
 
 def run_payload_study(robot: Robot, methods=("ts", "fs", "ct"), progress=None,
-                      plant: str = Plant.name) -> tuple[dict, dict]:
+                      plant: str = DEFAULT_PLANT) -> tuple[dict, dict]:
     """(JSON result, runs by (method, model)) over every method and model."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     runs = {(m, model): run_payload(robot, m, model, progress, plant) for m in methods for model in MODELS}

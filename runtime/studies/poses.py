@@ -29,7 +29,7 @@ from linmpc.codegen.robot import Robot
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..nmpc import BASELINES
 from ..mujoco_plant import MujocoPlantError
-from ..plant import Plant
+from ..plants import DEFAULT_PLANT
 from .steps import check_methods_available, plant_option, run_steps
 from .study_settings import Pose, StepTest, pose_settings, robots_with
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
@@ -134,9 +134,9 @@ def time_within(t, distance, threshold: float) -> float:
 
 
 def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None,
-              plant: str = Plant.name) -> tuple[dict, dict]:
+              plant: str = DEFAULT_PLANT) -> tuple[dict, dict]:
     """Every method from each pose to the next and from the last to the first, on the ``plant``
-    (a name of ``plant_kinds``): (JSON result, the error series per move and method)."""
+    (a name of ``plants.PLANTS``): (JSON result, the error series per move and method)."""
     frame, poses = joint_goals(robot)
     goals = [np.array(p["q_goal_rad"]) for p in poses]
     moves = [(a, (a + 1) % len(poses)) for a in range(len(poses))]   # around the cycle and back

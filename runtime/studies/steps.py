@@ -23,7 +23,8 @@ from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 
 from ..nmpc import BASELINES, controller_for
 from ..mujoco_plant import MujocoPlantError
-from ..plant import Plant, make_plant, plant_kinds
+from ..plant import Plant
+from ..plants import DEFAULT_PLANT, PLANTS, make_plant
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from linmpc.codegen.robot import Robot
 from .study_settings import StepTest, step_settings
@@ -122,8 +123,8 @@ def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
 def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Robot | None = None,
               progress: Callable[[str], None] | None = None,
               real_limits: bool = False, time_budget: bool = False,
-              plant: str = Plant.name) -> dict[str, list[ClosedLoopRun]]:
-    """Every method on every test; the plant (``plant``: a name of ``plant_kinds``) simulates
+              plant: str = DEFAULT_PLANT) -> dict[str, list[ClosedLoopRun]]:
+    """Every method on every test; the plant (``plant``: a name of ``plants.PLANTS``) simulates
     ``plant_robot`` (default: the controller's robot), with the arm's real limits (torque clamped
     at the URDF effort, URDF damping) if asked. With ``time_budget`` each C step has the robot
     file's time budget, as on the robot (else none: the simulated plant waits)."""
@@ -377,9 +378,9 @@ def closed_loop_arguments(command):
 
 
 def plant_option(command):
-    """--plant: what a closed-loop study's controllers run against (``plant_kinds``)."""
+    """--plant: what a closed-loop study's controllers run against (``plants.PLANTS``)."""
     return click.option(
-        "--plant", "plant_kind", type=click.Choice(list(plant_kinds())), default=Plant.name,
+        "--plant", "plant_kind", type=click.Choice(list(PLANTS)), default=DEFAULT_PLANT,
         show_default=True,
         help="What the controllers run against: linmpc's RK4 of the robot's model, or MuJoCo's "
              "reading of the robot's URDF (impedance arms: the impedance law as MuJoCo "
