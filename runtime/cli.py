@@ -91,10 +91,11 @@ from .studies.poses import poses_command  # noqa: E402
 from .studies.robustness import robustness_command  # noqa: E402
 from .studies.steps import steps_command  # noqa: E402
 from .studies.tune import tune_command, tune_study_command  # noqa: E402
+from .video import sim_command  # noqa: E402
 
 for command in (accuracy_command, jacobians_command, steps_command, robustness_command,
                 payload_command, poses_command, tune_command, tune_study_command, generate_command,
-                bench_command, longrun_command, new_command):
+                bench_command, longrun_command, new_command, sim_command):
     cli.add_command(command)
 
 def main():
