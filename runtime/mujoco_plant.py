@@ -138,6 +138,7 @@ class MujocoPlant(SimulatedPlant):
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         model = spec.compile()
+        self.spec = spec          # as MJCF (spec.to_xml()) for MuJoCo's C library: linmpc rt
         self._apply_body_parameters(model)
         return model
 
