@@ -37,6 +37,7 @@ from .studies.steps import (METRIC_HEADERS, format_metric, metrics_table, plot_p
                             timing_table, with_input_bounds)
 from .studies.study_settings import STUDIES, robots_for, step_settings
 from .studies.style import METHOD_LABELS
+from .video import frames, write_gif
 
 # The demo's tuning study: a short budget (`make tune` runs 100 trials), in two local processes,
 # that keeps `make demo` within 10 minutes on 2 cores.
@@ -44,6 +45,7 @@ TUNE_TRIALS = 6
 TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
+VIDEO_METHOD = "ct"       # each robot's step tests are shown as a video of the paper's method
 # The studies of the robot files' [studies] default lists that the demo runs (the benchmark is
 # `make bench`'s).
 DEMO_STUDIES = tuple(study for study in STUDIES if study != "bench")
@@ -241,6 +243,13 @@ def _figure(name: str, alt: str) -> list[str]:
     return [f"![{alt}]({name}.png)", ""]
 
 
+def _video(run: DemoRun, robot, closed_loop, name: str, label: str) -> list[str]:
+    """``<name>.gif``, the run rendered (runtime/video.py), and its line in the report."""
+    write_gif(frames(robot, closed_loop, label), run.out / f"{name}.gif")
+    return [f"The run as a video (the arm as capsules, its tip orange, the goal's tip green): "
+            f"{label}.", "", f"![{label}]({name}.gif)", ""]
+
+
 def generation_section(run: DemoRun) -> list[str]:
     """Every robot's C library generated and compiled up front where its folder does not fit."""
     built = []
@@ -348,7 +357,9 @@ def steps_section(run: DemoRun) -> list[str]:
                       *_table_i_comparison(result, settings.table_i, robot), ""]
         lines += [*_method_findings(result, other), *_claim_findings(result, settings.claims),
                   *([f"- The paper: {settings.paper_says}"] if settings.paper_says else []), "",
-                  *_figure(figure, f"{name} steps")]
+                  *_figure(figure, f"{name} steps"),
+                  *_video(run, robot, runs[VIDEO_METHOD][0], f"{figure}_{VIDEO_METHOD}",
+                          f"{name} {METHOD_LABELS[VIDEO_METHOD]}, {tests[0].note}")]
         if robot.actuation.input_limits:
             plot_planned_pressures(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{figure}_plan.png")
             lines += ["Each method's plan where an applied pressure is at its bound: the pressures "

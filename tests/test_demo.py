@@ -64,15 +64,23 @@ def test_report_has_every_section_and_markdown_tables_only(demo):
 def test_report_links_every_figure_it_wrote(demo):
     out, text, _ = demo
     linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
-    written = sorted(p.name for p in out.glob("*.png"))
+    written = sorted(p.name for p in [*out.glob("*.png"), *out.glob("*.gif")])
     assert sorted(linked) == written
     assert {"accuracy_baxter.png", "accuracy_baxter_horizons.png", "steps_baxter.png",
             "steps_baxter_effort_bounded.png", "robustness_baxter.png",
             "robustness_baxter_metrics.png", "steps_nightcrawler.png", "steps_nightcrawler_plan.png",
             "steps_baxter7.png", "payload_baxter.png", "tune_study.png", "steps_baxter_nmpc.png",
-            "poses_baxter7.png"} == set(written)
+            "poses_baxter7.png", "steps_baxter_ct.gif", "steps_baxter7_ct.gif",
+            "steps_nightcrawler_ct.gif"} == set(written)
     for name in written:
-        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / name).stat().st_size > 20_000
+        header = (out / name).read_bytes()[:8]
+        assert header == b"\x89PNG\r\n\x1a\n" or header[:6] == b"GIF89a", name
+        assert (out / name).stat().st_size > 20_000, name
+    # each video's frames are a run: the arm moves from the first to the last
+    from PIL import Image
+    for name in (n for n in written if n.endswith(".gif")):
+        with Image.open(out / name) as video:
+            assert video.n_frames > 5, name
 
 
 def test_every_json_key_carries_its_unit(demo):
