@@ -45,7 +45,7 @@ TUNE_TRIALS = 6
 TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
-VIDEO_METHOD = "ct"       # each robot's step tests are shown as a video of the paper's method
+VIDEO_METHOD = "ct"       # the step tests and the first move between poses as videos of the paper's method
 # The studies of the robot files' [studies] default lists that the demo runs (the benchmark is
 # `make bench`'s).
 DEMO_STUDIES = tuple(study for study in STUDIES if study != "bench")
@@ -430,7 +430,7 @@ def poses_section(run: DemoRun) -> list[str]:
     for name in run.robots["poses"] if run.poses_duration else ():
         run.stamp(f"pose to pose: {name} (Sec. VIII-A, Figs. 6-7)")
         robot = load_robot(name)
-        result, series = poses.run_poses(robot, methods_for(robot), run.poses_duration, run.progress)
+        result, series, runs = poses.run_poses(robot, methods_for(robot), run.poses_duration, run.progress)
         write_json(run.out / f"poses_{name}.json", result)
         poses.plot_poses(result, series, run.out / f"poses_{name}.png")
         lines += [f"## Pose to pose: {name} (Sec. VIII-A, Figs. 6-7)", "",
@@ -450,7 +450,10 @@ def poses_section(run: DemoRun) -> list[str]:
                       "takes it; the joint-space MPCs (TS, FS, CT) drive both to zero, since the "
                       "joint goal fixes the whole pose, which is the paper's point that CT \"has the "
                       "potential\" to control orientation.", ""]
-        lines += _figure(f"poses_{name}", f"{name} pose to pose")
+        lines += [*_figure(f"poses_{name}", f"{name} pose to pose"),
+                  *_video(run, robot, runs[VIDEO_METHOD][0], f"poses_{name}_{VIDEO_METHOD}",
+                          f"{name} {METHOD_LABELS[VIDEO_METHOD]}, {result['moves'][0]['from']} -> "
+                          f"{result['moves'][0]['to']}")]
     return lines
 
 

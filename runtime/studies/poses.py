@@ -134,9 +134,10 @@ def time_within(t, distance, threshold: float) -> float:
 
 
 def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None,
-              plant: str = DEFAULT_PLANT) -> tuple[dict, dict]:
+              plant: str = DEFAULT_PLANT) -> tuple[dict, dict, dict]:
     """Every method from each pose to the next and from the last to the first, on the ``plant``
-    (a name of ``plants.PLANTS``): (JSON result, the error series per move and method)."""
+    (a name of ``plants.PLANTS``): (JSON result, the error series per move and method, the
+    closed-loop runs per method, one per move)."""
     frame, poses = joint_goals(robot)
     goals = [np.array(p["q_goal_rad"]) for p in poses]
     moves = [(a, (a + 1) % len(poses)) for a in range(len(poses))]   # around the cycle and back
@@ -167,7 +168,7 @@ def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None
                 "t_s": run.t.tolist(), "position_error_m": position.tolist(),
                 "orientation_error_rad": orientation.tolist()}
         result["moves"].append(move)
-    return result, series
+    return result, series, runs
 
 
 def poses_table(result: dict) -> str:
@@ -243,7 +244,7 @@ def poses_command(robot, methods, duration, json_file, plot_file, plant_kind):
     file's [studies.poses], joint goals by IK."""
     check_methods_available(robot, methods)
     try:
-        result, series = run_poses(robot, methods, duration, progress, plant=plant_kind)
+        result, series, _ = run_poses(robot, methods, duration, progress, plant=plant_kind)
     except MujocoPlantError as err:
         raise click.UsageError(str(err)) from None
     click.echo(poses_description(result))
