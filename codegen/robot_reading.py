@@ -15,7 +15,7 @@ import pinocchio as pin
 from .actuation import MODELS, ActuationModel
 from .kinematic_tree import RigidBodyTree, UnsupportedModelError
 from .robot_file import FileReader, RobotFileError, example_robot_data_dir, read_robot_file
-from .urdf_tree import CONTINUOUS_RANGE_RAD
+from .urdf_tree import CONTINUOUS_RANGE_RAD, make_revolute
 
 MAX_DT = 1.0   # s
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
@@ -127,12 +127,7 @@ def _urdf_model(r: FileReader, urdf_path: Path, free: list[str], continuous: dic
             lower, upper = r.quantity(key, "rad", 2, allow_zero=True, allow_negative=True)
             if not lower < upper:
                 r.fail(key, f"must be a range [lower, upper] with lower < upper, got [{lower:g}, {upper:g}]")
-        limit = element.find("limit")
-        if limit is None:
-            limit = ElementTree.SubElement(element, "limit", effort="0", velocity="0")
-        element.set("type", "revolute")
-        limit.set("lower", repr(float(lower)))
-        limit.set("upper", repr(float(upper)))
+        make_revolute(element, lower, upper)
     try:
         return pin.buildModelFromXML(ElementTree.tostring(root, encoding="unicode"))
     except Exception as err:  # Pinocchio raises plain RuntimeError/ValueError on bad XML

@@ -173,6 +173,18 @@ def read_urdf_tree(path: Path) -> UrdfTree:
     return UrdfTree(path, text, links, tuple(joints))
 
 
+def make_revolute(joint: ElementTree.Element, lower: float, upper: float) -> None:
+    """A URDF <joint> element (a continuous one) made revolute over [lower, upper] rad: linmpc's
+    models take one angle per joint, where Pinocchio and MuJoCo would give a continuous joint two
+    coordinates (cos, sin). Its effort and velocity limits stay."""
+    limit = joint.find("limit")
+    if limit is None:
+        limit = ElementTree.SubElement(joint, "limit", effort="0", velocity="0")
+    joint.set("type", "revolute")
+    limit.set("lower", repr(float(lower)))
+    limit.set("upper", repr(float(upper)))
+
+
 def package_folders(package_dirs: list[Path]) -> list[Path]:
     """Where ROS packages are looked for: the given folders, then $ROS_PACKAGE_PATH's."""
     ros = [Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]

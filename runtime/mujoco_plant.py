@@ -18,6 +18,7 @@ import numpy as np
 import pinocchio as pin
 
 from linmpc.codegen.robot import Robot
+from linmpc.codegen.urdf_tree import make_revolute
 
 from .plant import SimulatedPlant
 
@@ -72,12 +73,7 @@ def mujoco_urdf(robot: Robot) -> str:
         name = joint.get("name")
         if name in free:
             if joint.get("type") == "continuous":
-                joint.set("type", "revolute")
-                limit = joint.find("limit")
-                if limit is None:
-                    limit = ElementTree.SubElement(joint, "limit", effort="0", velocity="0")
-                limit.set("lower", repr(float(free[name][0])))
-                limit.set("upper", repr(float(free[name][1])))
+                make_revolute(joint, *free[name])
         elif joint.get("type") in MOVABLE:
             _welded(joint, robot.locked_joints.get(name, 0.0))
     root.insert(0, ElementTree.fromstring(COMPILER))

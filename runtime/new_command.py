@@ -37,7 +37,7 @@ def check_robot(robot, say) -> list[str]:
     each with what to change (empty: every goal reached)."""
     from .studies.accuracy import run_accuracy_study
     from .studies.metrics import REACHED_DEG, WINDOW_S
-    from .studies.steps import failures, run_steps, step_tests, steps_result
+    from .studies.steps import held_failures, run_steps, step_tests, steps_result
     from .studies.style import METHOD_NAMES
     from linmpc.codegen.methods import methods_for
     from linmpc.codegen.mpc_settings import MpcSettings
@@ -72,8 +72,7 @@ def check_robot(robot, say) -> list[str]:
         say(f"{robot.name}: {label} reached {sum(summary['reached'])} of {len(tests)} step goals "
             f"({summary['backend']} / {summary['solver']}, median step "
             f"{summary['step_time_ms']['median']:.3f} ms)")
-    # and the solver failures steps.failures judges (goals missed are listed above, per test)
-    return problems + [reason for reason in failures(result) if "did not reach" not in reason]
+    return problems + held_failures(result)    # the goals missed are above, per test and joint
 
 
 @click.command("new")
@@ -129,6 +128,6 @@ def new_command(name, urdf, from_spec, tip, free, lock, dt, out, package_dir, fo
     problems = check_robot(robot, progress)
     elapsed = time.perf_counter() - start
     if problems:
-        raise click.ClickException(f"{name}: {len(problems)} step goals missed ({elapsed:.0f} s):\n  "
+        raise click.ClickException(f"{name}: {len(problems)} problems ({elapsed:.0f} s):\n  "
                                    + "\n  ".join(problems))
     click.echo(f"{name}: every method reached every step goal ({elapsed:.0f} s, generation included)")

@@ -113,7 +113,7 @@ def test_a_missed_goal_names_the_method_the_joint_and_what_to_change(tmp_path, p
                         r".*; raise \[mpc\.(ts|fs|ct)\.weights\]",
                         result.output, re.M)
     assert {m[0] for m in missed} == {"TS", "FS", "CT"} and len(missed) == 9, result.output
-    assert "arm3: 9 step goals missed" in result.output
+    assert "arm3: 9 problems" in result.output
     assert (tmp_path / "arm3" / "robot.toml").is_file()
 
 

@@ -149,22 +149,29 @@ def steps_result(robot: Robot, runs: dict[str, list[ClosedLoopRun]], tests: list
             "methods": {method: summarize(robot, method_runs) for method, method_runs in runs.items()}}
 
 
-def failures(result: dict) -> list[str]:
-    """Why a steps result fails, one phrase per method that failed: goals not reached, or its
-    last input held (failed solves) on more than MAX_HELD_FRACTION of its steps."""
+def held_failures(result: dict) -> list[str]:
+    """One phrase per method whose last input was held (failed solves) on more than
+    MAX_HELD_FRACTION of its steps."""
     reasons = []
     for method, s in result["methods"].items():
-        label = METHOD_LABELS.get(method, method)
-        missed = [test["note"] for test, reached in zip(result["tests"], s["reached"]) if not reached]
-        if missed:
-            reasons.append(f"{label} did not reach {len(missed)} of {len(s['reached'])} goals "
-                           f"within {REACHED_DEG:g} deg over the last {WINDOW_S:g} s "
-                           f"({', '.join(missed)})")
         held, steps = sum(s["solver_failures"]), sum(s["control_steps"])
         if held > MAX_HELD_FRACTION * steps:
-            reasons.append(f"{label}'s solver failed on {held} of {steps} steps "
-                           f"(more than {100 * MAX_HELD_FRACTION:g} %)")
+            reasons.append(f"{METHOD_LABELS.get(method, method)}'s solver failed on {held} of "
+                           f"{steps} steps (more than {100 * MAX_HELD_FRACTION:g} %)")
     return reasons
+
+
+def failures(result: dict) -> list[str]:
+    """Why a steps result fails, one phrase per method and reason: goals not reached, or its
+    last input held on more than MAX_HELD_FRACTION of its steps."""
+    reasons = []
+    for method, s in result["methods"].items():
+        missed = [test["note"] for test, reached in zip(result["tests"], s["reached"]) if not reached]
+        if missed:
+            reasons.append(f"{METHOD_LABELS.get(method, method)} did not reach {len(missed)} of "
+                           f"{len(s['reached'])} goals within {REACHED_DEG:g} deg over the last "
+                           f"{WINDOW_S:g} s ({', '.join(missed)})")
+    return reasons + held_failures(result)
 
 
 # --- output: one table printer, one response plot, JSON --------------------------------------
