@@ -17,6 +17,8 @@
     exports.map, <lib>.pc      the shared library's exported symbols; the pkg-config file
     example_main.c             a closed loop in C against an RK4 simulation of the generated dynamics
     fuzz_main.c                a fuzz driver of every step (`make fuzz`; `make sanitize`: ASan + UBSan)
+    rt_main.c                  a driver's real-time loop against MuJoCo's C library (`make rt`;
+                               CMake -DLINMPC_BUILD_EXAMPLES=ON), the template for embedding it
     build/                     the compiled libraries and example (not part of the deterministic output)
 
 The shared library exports only the documented API (``linmpc_<robot>_*`` and

@@ -170,8 +170,8 @@ def solver_builds(specs: list[dict]) -> list[dict]:
 
 def render_library(robot, specs: list[dict], functions: list[str], kernels: list[str],
                    parameters: ParameterVector, digest: str, cpu_flags: str, folder: Path) -> dict:
-    """Every template into ``folder``: the header, the C glue per method, the builds, the example
-    and the fuzz driver. Returns the example's context (the manifest records its goal)."""
+    """Every template into ``folder``: the header, the C glue per method, the builds, the example,
+    the fuzz driver and the real-time loop. Returns the example's context (the manifest records its goal)."""
     name = library_name(robot.name)
     shared = shared_libraries(specs)
     builds = solver_builds(specs)
@@ -198,7 +198,8 @@ def render_library(robot, specs: list[dict], functions: list[str], kernels: list
     outputs = [(f"include/linmpc/{name}.h", "linmpc.h.j2", {}), (f"src/{name}.c", "library.c.j2", {}),
                ("Makefile", "Makefile.j2", {}), ("CMakeLists.txt", "CMakeLists.txt.j2", {}),
                ("exports.map", "exports.map.j2", {}), (f"{name}.pc", "library.pc.j2", {}),
-               ("example_main.c", "example_main.c.j2", {}), ("fuzz_main.c", "fuzz_main.c.j2", {})]
+               ("example_main.c", "example_main.c.j2", {}), ("fuzz_main.c", "fuzz_main.c.j2", {}),
+               ("rt_main.c", "rt_main.c.j2", {})]
     outputs += [(f"src/{name}_{s['method']}.c", "method.c.j2", {"s": s}) for s in specs]
     for path, template, per_file in outputs:
         target = folder / path

@@ -25,9 +25,9 @@ from .paths import CODEGEN_DIR, MANIFEST, TEMPLATES_DIR
 from .solvers import BACKENDS
 from .solvers.daqp import DAQP_VERSION
 
-# Templates of programs beside the library (example, fuzz driver, benchmark): a change to them
-# does not change the controller.
-PROGRAM_TEMPLATES = ("example_main.c.j2", "fuzz_main.c.j2", "bench_main.c.j2")
+# Templates of programs beside the library (example, fuzz driver, benchmark, real-time loop): a
+# change to them does not change the controller.
+PROGRAM_TEMPLATES = ("example_main.c.j2", "fuzz_main.c.j2", "bench_main.c.j2", "rt_main.c.j2")
 
 
 def _digest(data) -> str:

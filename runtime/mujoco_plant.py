@@ -134,7 +134,6 @@ class MujocoPlant(SimulatedPlant):
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         model = spec.compile()
-        self.spec = spec          # as MJCF (spec.to_xml()) for MuJoCo's C library: linmpc rt
         self._apply_body_parameters(model)
         return model
 
@@ -163,6 +162,11 @@ class MujocoPlant(SimulatedPlant):
             # the compiler marked bodies whose inertial frame is their own, which then skip
             # body_ipos and body_iquat: these are set here
             model.body_sameframe[b] = 0
+
+    def save(self, path) -> None:
+        """MuJoCo's compiled model as it runs (body parameters applied) to ``path`` (.mjb), for
+        MuJoCo's C library (mj_loadModel): the generated folder's rt_main."""
+        self._mujoco.mj_saveModel(self.model, str(path), None)
 
     def _load(self, x, u) -> None:
         n = self.robot.n_joints

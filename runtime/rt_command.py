@@ -1,24 +1,25 @@
 """``linmpc rt ROBOT``: the generated C controller in a real-time loop against MuJoCo's C library,
-as a driver runs it (codegen/templates/rt_main.c.j2): absolute deadlines, locked memory,
-SCHED_FIFO where permitted; the figures (compute time, wake-up latency, deadline misses, status
-counts) as JSON. ``--load`` keeps every other core busy meanwhile.
+as a driver runs it: the generated folder's rt_main.c (its template codegen/templates/rt_main.c.j2),
+built by the folder's own ``make rt`` against the installed mujoco package's libmujoco: absolute
+deadlines, locked memory, SCHED_FIFO where permitted; the figures (compute time, wake-up latency,
+deadline misses, status counts) as JSON. ``--load`` keeps every other core busy meanwhile.
 """
 from __future__ import annotations
 
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import click
-import jinja2
 
 from linmpc.codegen.build import compiler
 from linmpc.codegen.methods import method_names
-from linmpc.codegen.paths import TEMPLATES_DIR
+from linmpc.codegen.staging import generation_lock
 
 from .cli_types import POSITIVE, ROBOT, json_option, parse_methods, progress, write_outputs
 from .compiled import Status, default_folder
@@ -32,55 +33,54 @@ class RealTimeError(RuntimeError):
     """The loop could not be built or run; the message says why."""
 
 
-def mujoco_library() -> tuple[Path, Path]:
-    """(the folder of libmujoco.so, its include folder) inside the installed mujoco package."""
+def mujoco_dir() -> Path:
+    """The installed mujoco package's folder: libmujoco.so* and include/mujoco/ (the wheel's)."""
     import mujoco
     folder = Path(mujoco.__file__).parent
-    libraries = sorted(folder.glob("libmujoco.so*"))
-    if not libraries or not (folder / "include" / "mujoco" / "mujoco.h").is_file():
+    if not list(folder.glob("libmujoco.so*")) or not (folder / "include" / "mujoco" / "mujoco.h").is_file():
         raise RealTimeError(f"the mujoco package in {folder} ships no libmujoco.so and headers")
-    return libraries[0], folder / "include"
+    return folder
 
 
-def build_loop(robot, method: str, folder: Path, plant: MujocoPlant, work: Path) -> Path:
-    """The loop's C rendered for (robot, method) and compiled against the folder's shared library
-    and MuJoCo's; returns the program."""
-    source = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
-                                undefined=jinja2.StrictUndefined).get_template("rt_main.c.j2").render(
-        robot=robot.name, ROBOT=robot.name.upper(), method=method, dt=f"{robot.dt:g}",
-        substeps=plant.substeps)
-    (work / "rt_main.c").write_text(source)
-    library, include = mujoco_library()
-    build = folder / "build"
-    command = [*compiler(), "-O2", "-Wall", "-o", "rt_main", "rt_main.c", f"-I{folder / 'include'}",
-               f"-I{include}", str(build / f"liblinmpc_{robot.name}.so"), f"-Wl,-rpath,{build}",
-               str(library), f"-Wl,-rpath,{library.parent}", "-lm"]
-    result = subprocess.run(command, cwd=work, capture_output=True, text=True)
+def build_loop(folder: Path) -> Path:
+    """The folder's rt_main, built by its Makefile (``make rt``) against the mujoco package's C
+    library, while no other process regenerates the folder; returns the program."""
+    make = shutil.which("make")
+    if make is None:
+        raise RealTimeError("GNU make is not installed; it builds the generated C")
+    command = [make, "-C", str(folder), "rt", f"MUJOCO_DIR={mujoco_dir()}", f"CC={shlex.join(compiler())}"]
+    with generation_lock(folder.parent, folder.name):
+        result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
-        raise RealTimeError(f"compiling the loop failed ({shlex.join(command)}):\n{result.stderr[-2000:]}")
-    return work / "rt_main"
+        raise RealTimeError(f"building {folder / 'rt_main.c'} failed (make rt):\n"
+                            f"{(result.stdout + result.stderr)[-2000:]}")
+    return folder / "build" / "rt_main"
 
 
-def run_loop(robot, method: str, seconds: float, load: bool = False) -> dict:
-    """The loop's figures (its JSON), with ``load`` a busy process on each other core."""
+def run_loop(robot, method: str, seconds: float, load: bool = False,
+             model_file: Path | None = None) -> dict:
+    """The loop's figures (its JSON), with ``load`` a busy process on each other core. The plant
+    is MuJoCo's compiled model of the robot (mj_saveModel: the body parameters applied), kept at
+    ``model_file`` if given."""
     from .studies.step_tasks import ensure_generated
     plant = MujocoPlant(robot)          # first: a robot MuJoCo cannot simulate is said before any build
     ensure_generated(robot)
-    folder = default_folder(robot)
+    program = build_loop(default_folder(robot))
     cores = sorted(os.sched_getaffinity(0))
     stress = []
     with tempfile.TemporaryDirectory(prefix="linmpc-rt-") as tmp:
-        work = Path(tmp)
-        (work / "model.xml").write_text(plant.spec.to_xml())
-        program = build_loop(robot, method, folder, plant, work)
+        model = Path(tmp) / f"{robot.name}.mjb"
+        plant.save(model)
+        if model_file is not None:
+            shutil.copyfile(model, model_file)
         try:
             if load:
                 for core in cores[1:] or cores:
                     stress.append(subprocess.Popen(
                         [sys.executable, "-c", LOAD_PROGRAM],
                         preexec_fn=lambda core=core: os.sched_setaffinity(0, {core})))
-            result = subprocess.run([str(program), "model.xml", repr(seconds), repr(GOAL_OFFSET_DEG)],
-                                    cwd=work, capture_output=True, text=True, timeout=seconds * 3 + 60,
+            result = subprocess.run([str(program), method, str(model), repr(seconds), repr(GOAL_OFFSET_DEG)],
+                                    capture_output=True, text=True, timeout=seconds * 3 + 60,
                                     preexec_fn=lambda: os.sched_setaffinity(0, {cores[0]}))
         finally:
             for process in stress:
@@ -92,7 +92,7 @@ def run_loop(robot, method: str, seconds: float, load: bool = False) -> dict:
     figures["status_counts"] = {Status(int(code)).name.lower(): count
                                 for code, count in figures["status_counts"].items()}
     figures.update(plant="mujoco", load_cores=len(stress), loop_core=cores[0],
-                   goal_offset_deg=GOAL_OFFSET_DEG)
+                   goal_offset_deg=GOAL_OFFSET_DEG, program=str(program))
     return figures
 
 
@@ -123,13 +123,19 @@ def describe(figures: dict) -> str:
 @click.option("--seconds", type=POSITIVE, default=60.0, show_default=True,
               help="Wall (and simulated) time of the loop.")
 @click.option("--load", is_flag=True, help="Keep every other core busy while the loop runs.")
+@click.option("--model", "model_file", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also keep MuJoCo's compiled model of the arm (.mjb) that the loop ran, for "
+                   "running the folder's build/rt_main by hand.")
 @json_option("Write the loop's figures here.")
-def rt_command(robot, method, seconds, load, json_file):
+def rt_command(robot, method, seconds, load, model_file, json_file):
     """The generated C controller in a real-time loop against MuJoCo's C library: compute time,
     wake-up latency and deadline misses on absolute deadlines."""
-    progress(f"{robot.name}: building the real-time loop of {method} (codegen/templates/rt_main.c.j2)")
+    if model_file is not None and model_file.suffix != ".mjb":
+        raise click.BadParameter(f"{model_file}: the model is MuJoCo's compiled model; name it .mjb",
+                                 param_hint="--model")
+    progress(f"{robot.name}: building the real-time loop ({default_folder(robot) / 'rt_main.c'}, make rt)")
     try:
-        figures = run_loop(robot, method, seconds, load)
+        figures = run_loop(robot, method, seconds, load, model_file)
     except (RealTimeError, MujocoPlantError) as err:
         raise click.ClickException(str(err)) from None
     click.echo(describe(figures))

@@ -1,9 +1,11 @@
 """The generated C library as an integrator gets it: built from a copy of the folder with only
-cmake and a compiler (the Makefile's library, its example too), installed (CMake and the Makefile), found by find_package and by
+cmake and a compiler (the Makefile's library, its example and real-time loop too), installed (CMake and the Makefile), found by find_package and by
 pkg-config from a C and a C++ program that run a closed loop against the library's own model;
 the same argument checks in C as in Python."""
 import ctypes
 import dataclasses
+import json
+import math
 import os
 import shutil
 import subprocess
@@ -125,7 +127,9 @@ def cmake_build(folder, tmp_path_factory):
     source = root / "source"
     shutil.copytree(folder, source, ignore=shutil.ignore_patterns("build"))
     build, prefix = root / "build", root / "prefix"
-    run(["cmake", "-S", str(source), "-B", str(build), "-DLINMPC_BUILD_EXAMPLES=ON"])
+    # the interpreter whose mujoco package holds MuJoCo's C library, for rt_main
+    run(["cmake", "-S", str(source), "-B", str(build), "-DLINMPC_BUILD_EXAMPLES=ON",
+         f"-DPython3_EXECUTABLE={sys.executable}"])
     run(["cmake", "--build", str(build), "-j2"])
     run(["cmake", "--install", str(build), "--prefix", str(prefix)])
     return build, prefix
@@ -148,6 +152,22 @@ def test_cmake_builds_the_same_library(folder, cmake_build):
         check_manifest(robot("baxter"), folder)["shape_digest"]
 
 
+def test_cmake_builds_the_real_time_loop_against_mujocos_c_library(cmake_build, tmp_path):
+    """rt_main, found MuJoCo through the Python package, runs either method on deadlines and
+    names a method the library does not have."""
+    from linmpc.runtime.mujoco_plant import MujocoPlant
+    build, _ = cmake_build
+    model = tmp_path / "baxter.mjb"
+    MujocoPlant(robot("baxter")).save(model)
+    for method in ("ct", "fs_hpipm"):
+        figures = json.loads(run([str(build / "rt_main"), method, str(model), "0.5", "5"]).stdout)
+        assert figures["method"] == method and figures["steps"] == round(0.5 / figures["dt_s"])
+        assert figures["status_counts"] == {"0": figures["steps"]}          # LINMPC_OK each period
+        assert figures["compute_us"]["median"] > 0 and math.isfinite(figures["final_error_deg"])
+    unknown = subprocess.run([str(build / "rt_main"), "ts", str(model), "1", "5"], capture_output=True, text=True)
+    assert unknown.returncode == 2 and "no method 'ts' in linmpc_baxter; it has ct, fs_hpipm" in unknown.stderr
+
+
 def test_cmake_install_layout(cmake_prefix):
     lib = cmake_prefix / "lib"
     assert (cmake_prefix / "include" / "linmpc" / "linmpc_baxter.h").is_file()
@@ -160,7 +180,8 @@ def test_cmake_install_layout(cmake_prefix):
     assert "[libhpipm.so]" in soname and "Library runpath: [$ORIGIN/linmpc_baxter]" in soname
     solvers = lib / "linmpc_baxter"      # HPIPM and BLASFEO in a folder of their own
     assert (solvers / "libhpipm.so").is_file() and (solvers / "libblasfeo.so.0").is_file()
-    assert not list(cmake_prefix.rglob("example_main")) and not list(cmake_prefix.rglob("*casadi*"))
+    assert not list(cmake_prefix.rglob("example_main")) and not list(cmake_prefix.rglob("rt_main"))
+    assert not list(cmake_prefix.rglob("*casadi*"))
 
 
 def test_find_package_consumer_runs_a_closed_loop(cmake_prefix, tmp_path):

@@ -2,6 +2,7 @@
 absolute deadlines; a 2-second run's figures."""
 import json
 import math
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -27,6 +28,14 @@ def test_a_two_second_loop_runs_its_count_on_deadlines_and_reports_finite_figure
     assert figures["final_error_deg"] < 1.0          # the 10 deg step, reached in 2 s
     assert isinstance(figures["sched_fifo"], bool) and isinstance(figures["mlockall"], bool)
     assert "periods of 3.33333 ms on absolute deadlines against MuJoCo" in result.output
+    # the generated folder's own loop, built by its Makefile
+    program = Path(figures["program"])
+    assert program.parts[-3:] == ("baxter", "build", "rt_main") and (program.parent.parent / "rt_main.c").is_file()
+
+
+def test_the_model_is_kept_on_request_and_must_be_compiled(tmp_path):
+    result = CliRunner().invoke(cli, ["rt", "baxter", "--seconds", "1", "--model", str(tmp_path / "arm.xml")])
+    assert result.exit_code == 2 and "the model is MuJoCo's compiled model; name it .mjb" in result.output
 
 
 def test_the_pneumatic_arm_has_no_loop_against_mujoco():
