@@ -243,9 +243,15 @@ def _figure(name: str, alt: str) -> list[str]:
     return [f"![{alt}]({name}.png)", ""]
 
 
-def _video(run: DemoRun, robot, closed_loop, name: str, label: str) -> list[str]:
-    """``<name>.gif``, the run rendered (runtime/video.py), and its line in the report."""
-    write_gif(frames(robot, closed_loop, label), run.out / f"{name}.gif")
+def _motion(closed_loop) -> tuple:
+    """(t, q, goal) of a closed-loop run, as a video draws it."""
+    return closed_loop.t, closed_loop.q, closed_loop.q_goal
+
+
+def _video(run: DemoRun, robot, motion, name: str, label: str, **options) -> list[str]:
+    """``<name>.gif``, the motion (t, q, goals: runtime/video.py's frames) rendered, and its line
+    in the report."""
+    write_gif(frames(robot, *motion, label, **options), run.out / f"{name}.gif")
     return [f"The run as a video (the arm as capsules, its tip orange, the goal's tip green): "
             f"{label}.", "", f"![{label}]({name}.gif)", ""]
 
@@ -358,7 +364,7 @@ def steps_section(run: DemoRun) -> list[str]:
         lines += [*_method_findings(result, other), *_claim_findings(result, settings.claims),
                   *([f"- The paper: {settings.paper_says}"] if settings.paper_says else []), "",
                   *_figure(figure, f"{name} steps"),
-                  *_video(run, robot, runs[VIDEO_METHOD][0], f"{figure}_{VIDEO_METHOD}",
+                  *_video(run, robot, _motion(runs[VIDEO_METHOD][0]), f"{figure}_{VIDEO_METHOD}",
                           f"{name} {METHOD_LABELS[VIDEO_METHOD]}, {tests[0].note}")]
         if robot.actuation.input_limits:
             plot_planned_pressures(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{figure}_plan.png")
@@ -451,7 +457,7 @@ def poses_section(run: DemoRun) -> list[str]:
                       "joint goal fixes the whole pose, which is the paper's point that CT \"has the "
                       "potential\" to control orientation.", ""]
         lines += [*_figure(f"poses_{name}", f"{name} pose to pose"),
-                  *_video(run, robot, runs[VIDEO_METHOD][0], f"poses_{name}_{VIDEO_METHOD}",
+                  *_video(run, robot, _motion(runs[VIDEO_METHOD][0]), f"poses_{name}_{VIDEO_METHOD}",
                           f"{name} {METHOD_LABELS[VIDEO_METHOD]}, {result['moves'][0]['from']} -> "
                           f"{result['moves'][0]['to']}")]
     return lines
@@ -473,9 +479,14 @@ def payload_section(run: DemoRun) -> list[str]:
         result, runs = payload.run_payload_study(robot, progress=run.progress)
         write_json(run.out / f"payload_{name}.json", result)
         payload.plot_payload(robot, runs, run.out / f"payload_{name}.png")
+        told = runs[(VIDEO_METHOD, "told")]
+        goals = np.vstack([told.q_goal, told.q_goal[-1:]])        # one goal per sample
         lines += [f"### {name}: {result['payload_kg']:g} kg at {result['payload_com_m']} m in the "
                   "last joint's frame", "", payload.payload_table(result), "",
-                  *_figure(f"payload_{name}", f"payload {name}")]
+                  *_figure(f"payload_{name}", f"payload {name}"),
+                  *_video(run, robot, (told.t, told.q, goals), f"payload_{name}_{VIDEO_METHOD}",
+                          f"{name} {METHOD_LABELS[VIDEO_METHOD]}, payload told at the pick-up "
+                          "(brown: the payload)", payload=(result["payload_com_m"], told.t[told.pick_step]))]
     return lines
 
 

@@ -28,7 +28,9 @@ FPS = 25
 SIZE = (480, 360)               # px, width x height
 LINK_RADIUS_M = 0.03
 GOAL_RADIUS_M = 0.05
+PAYLOAD_HALF_SIDE_M = 0.04
 TIP_COLOR, GOAL_COLOR, LINK_COLOR = (0.9, 0.4, 0.1, 1.0), (0.1, 0.7, 0.2, 0.6), (0.3, 0.45, 0.7, 1.0)
+PAYLOAD_COLOR = (0.5, 0.3, 0.2, 1.0)
 
 
 class VideoError(RuntimeError):
@@ -52,10 +54,11 @@ def _subtree(body, depth=0):
         yield from _subtree(child, depth + 1)
 
 
-def drawing_model(robot: Robot):
+def drawing_model(robot: Robot, payload_com=None):
     """(model, the tip's geom name) of the arm as capsules from each link's origin to its
     children's, from the first free joint's link out, and a sphere at the deepest link past the
-    last free joint (the tip)."""
+    last free joint (the tip); with ``payload_com`` (m, the last joint's frame) a geom "payload"
+    there."""
     mujoco = _mujoco()
     spec = mujoco.MjSpec.from_string(mujoco_urdf(robot))
     spec.compiler.discardvisual = False        # the capsules below are drawing-only geoms
@@ -68,6 +71,10 @@ def drawing_model(robot: Robot):
     _, tip = max(_subtree(spec.joints[-1].parent), key=lambda entry: entry[0])
     tip.add_geom(name="tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[1.5 * LINK_RADIUS_M, 0, 0],
                  rgba=list(TIP_COLOR), **drawing)
+    if payload_com is not None:
+        spec.joints[-1].parent.add_geom(name="payload", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                        size=[PAYLOAD_HALF_SIDE_M] * 3, pos=list(payload_com),
+                                        rgba=list(PAYLOAD_COLOR), **drawing)
     spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                      builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.95, 0.95, 0.97],
                      rgb2=[0.75, 0.78, 0.82], width=64, height=64)
@@ -80,17 +87,28 @@ def drawing_model(robot: Robot):
     return spec.compile(), "tip"
 
 
-def frames(robot: Robot, run: ClosedLoopRun, label: str, size=SIZE, fps: int = FPS) -> list[np.ndarray]:
-    """The run as RGB frames (height x width x 3), ``fps`` a second of simulated time."""
+def frames(robot: Robot, t, q, goals, label: str, size=SIZE, fps: int = FPS,
+           payload: tuple[np.ndarray, float] | None = None) -> list[np.ndarray]:
+    """The motion q(t) (rad, one row per sample) as RGB frames (height x width x 3), ``fps`` a
+    second of simulated time; ``goals`` one goal for the whole motion or one per sample (the
+    marker moves with it). ``payload`` (centre of mass in the last joint's frame, m; time of the
+    pick-up, s) draws the payload carried from then on."""
     from PIL import Image, ImageDraw
     mujoco = _mujoco()
-    model, tip = drawing_model(robot)
+    t, q = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
+    goals = np.broadcast_to(np.asarray(goals, dtype=float), q.shape)
+    model, tip = drawing_model(robot, None if payload is None else payload[0])
     data = mujoco.MjData(model)
     tip_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, tip)
-    data.qpos[:] = run.q_goal
-    mujoco.mj_forward(model, data)
-    data.mocap_pos[0] = data.geom_xpos[tip_id]          # where the goal puts the tip
-    points = data.geom_xpos.copy()
+    payload_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "payload")
+
+    goal_tips, points = {}, []          # where each goal puts the tip; every geom there
+    for goal in np.unique(goals, axis=0):
+        data.qpos[:] = goal
+        mujoco.mj_forward(model, data)
+        goal_tips[tuple(goal)] = data.geom_xpos[tip_id].copy()
+        points.append(data.geom_xpos.copy())
+    points = np.concatenate(points)
     camera = mujoco.MjvCamera()
     camera.lookat[:] = 0.5 * (points.min(axis=0) + points.max(axis=0))
     camera.distance = 2.2 * max(float(np.max(np.ptp(points, axis=0))), 0.3)
@@ -103,16 +121,19 @@ def frames(robot: Robot, run: ClosedLoopRun, label: str, size=SIZE, fps: int = F
                          "libosmesa installed") from None
     images = []
     try:
-        for t in np.arange(0.0, run.t[-1] + 1e-9, 1.0 / fps):
-            k = min(int(np.searchsorted(run.t, t - 1e-12)), len(run.t) - 1)
-            data.qpos[:] = run.q[k]
+        for now in np.arange(0.0, t[-1] + 1e-9, 1.0 / fps):
+            k = min(int(np.searchsorted(t, now - 1e-12)), len(t) - 1)
+            data.mocap_pos[0] = goal_tips[tuple(goals[k])]
+            if payload is not None:
+                model.geom_rgba[payload_id, 3] = PAYLOAD_COLOR[3] if t[k] >= payload[1] else 0.0
+            data.qpos[:] = q[k]
             mujoco.mj_forward(model, data)
             renderer.update_scene(data, camera)
             image = Image.fromarray(renderer.render())
-            error = float(np.max(np.abs(np.rad2deg(run.q[k] - run.q_goal))))
+            error = float(np.max(np.abs(np.rad2deg(q[k] - goals[k]))))
             draw = ImageDraw.Draw(image)
             draw.rectangle((0, 0, size[0], 22), fill=(255, 255, 255))
-            draw.text((8, 5), f"{label}   t = {run.t[k]:.2f} s   largest joint error {error:.2f} deg"
+            draw.text((8, 5), f"{label}   t = {t[k]:.2f} s   largest joint error {error:.2f} deg"
                       "   (green: the goal)", fill=(0, 0, 0))
             images.append(np.asarray(image))
     finally:
@@ -163,7 +184,7 @@ def sim_command(robot, method, plant_kind, test_index, duration, video_file):
     start = time.perf_counter()
     try:
         run = run_steps(robot, [method], [test], duration, plant=plant_kind)[method][0]
-        images = frames(robot, run, f"{robot.name} {METHOD_LABELS.get(method, method)} "
+        images = frames(robot, run.t, run.q, run.q_goal, f"{robot.name} {METHOD_LABELS.get(method, method)} "
                                     f"({plant_kind} plant)")
         write_gif(images, video_file)
     except (VideoError, MujocoPlantError) as err:

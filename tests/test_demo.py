@@ -71,7 +71,7 @@ def test_report_links_every_figure_it_wrote(demo):
             "robustness_baxter_metrics.png", "steps_nightcrawler.png", "steps_nightcrawler_plan.png",
             "steps_baxter7.png", "payload_baxter.png", "tune_study.png", "steps_baxter_nmpc.png",
             "poses_baxter7.png", "steps_baxter_ct.gif", "steps_baxter7_ct.gif",
-            "steps_nightcrawler_ct.gif", "poses_baxter7_ct.gif"} == set(written)
+            "steps_nightcrawler_ct.gif", "poses_baxter7_ct.gif", "payload_baxter_ct.gif"} == set(written)
     for name in written:
         header = (out / name).read_bytes()[:8]
         assert header == b"\x89PNG\r\n\x1a\n" or header[:6] == b"GIF89a", name

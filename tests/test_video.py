@@ -7,6 +7,8 @@ from PIL import Image
 from linmpc.runtime.cli import cli
 from linmpc.runtime.video import FPS, SIZE
 
+from conftest import robot
+
 pytestmark = pytest.mark.builds_c
 
 
@@ -35,3 +37,18 @@ def test_a_video_is_a_gif_and_a_test_must_exist(tmp_path):
     assert result.exit_code == 2 and "videos are written as GIF" in result.output
     result = CliRunner().invoke(cli, ["sim", "baxter", "--test", "9", "--video", str(tmp_path / "v.gif")])
     assert result.exit_code == 2 and "baxter has 4 step tests" in result.output
+
+
+def test_the_payload_appears_at_the_pick_up_and_the_goal_marker_follows_the_goal():
+    from linmpc.runtime.video import frames
+    rob = robot("baxter")
+    t = np.arange(0.0, 0.401, 0.01)
+    q = np.tile(rob.q_start, (len(t), 1))             # the arm still: only the drawing changes
+    goals = np.where((t < 0.3)[:, None], rob.q_start, rob.q_start + 0.5)
+    images = [np.asarray(image, dtype=float)[30:] for image in
+              frames(rob, t, q, goals, "test", payload=([0.0, 0.0, 0.05], 0.15))]
+    change = [float(np.mean(np.abs(b - a))) for a, b in zip(images, images[1:])]
+    # frames 0.00 .. 0.40 s at 25 a second: the payload drawn from the fourth (0.16 s), the goal
+    # moved at the eighth (0.32 s); nothing else changes
+    assert len(images) == 11
+    assert [i + 1 for i, c in enumerate(change) if c > 1e-3] == [4, 8]
