@@ -37,6 +37,7 @@ from .studies.steps import (METRIC_HEADERS, format_metric, metrics_table, plot_p
                             timing_table, with_input_bounds)
 from .studies.study_settings import STUDIES, robots_for, step_settings
 from .studies.style import METHOD_LABELS
+from .plants import PlantChoice
 from .video import frames, write_gif
 
 # The demo's tuning study: a short budget (`make tune` runs 100 trials), in two local processes,
@@ -229,9 +230,8 @@ def step_study(run: DemoRun, robot, name: str, title: str | None = None, inputs:
     against their bounds beside the angles). Returns (JSON result, runs per method)."""
     chosen = step_tests(robot)[:run.tests] if tests is None else tests
     runs = run_steps(robot, list(methods), chosen, run.duration if duration is None else duration,
-                     progress=run.progress, real_limits=real_limits)
-    result = steps_result(robot, runs, chosen)
-    result["plant_real_limits"] = real_limits
+                     progress=run.progress, plant=PlantChoice(real_limits=real_limits))
+    result = {**steps_result(robot, runs, chosen), **PlantChoice(real_limits=real_limits).describe()}
     write_json(run.out / f"{name}.json", result)
     if title:
         plot_responses(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{name}.png",

@@ -4,8 +4,10 @@ controller does it (every body's ``gravcomp``), integrated by MuJoCo's RK4 at th
 plant takes. So a closed loop runs against another engine's reading of the same URDF, not
 against the model the controller was built from.
 
-Options for what the URDF carries and the model leaves out: ``real_limits``, as linmpc's plant
-takes it (the actuator torque clamped at the URDF effort, the URDF's joint damping).
+What the URDF carries and the model leaves out: ``real_limits``, as linmpc's plant takes it (the
+actuator torque clamped at the URDF effort, the URDF's joint damping), and the plant's OPTIONS:
+the URDF's joint friction, its joint limits and contacts between the links' collision geometry
+(primitives and the meshes MuJoCo reads, STL and OBJ; Collada meshes are left out and counted).
 
 Only impedance-actuated robots: the pneumatic model's chamber pressures are states with their own
 dynamics (Eq. 10-17) that MuJoCo's actuators do not express; Nightcrawler stays on linmpc's plant.
@@ -13,16 +15,19 @@ dynamics (Eq. 10-17) that MuJoCo's actuators do not express; Nightcrawler stays 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ElementTree
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from linmpc.codegen.robot import Robot
+from linmpc.codegen.robot_file import example_robot_data_dir
 from linmpc.codegen.urdf_tree import make_revolute
 
 from .plant import SimulatedPlant
 
 MOVABLE = ("revolute", "continuous", "prismatic")
+MESH_SUFFIXES = (".stl", ".obj")            # the mesh files MuJoCo reads
 # MuJoCo's URDF import, told to keep the URDF's inertias as they are and fuse what no joint moves
 # (as Pinocchio's reduced model does).
 COMPILER = ('<mujoco><compiler angle="radian" discardvisual="true" fusestatic="true" '
@@ -59,15 +64,48 @@ def _welded(joint: ElementTree.Element, value: float) -> None:
             joint.remove(child)
 
 
-def mujoco_urdf(robot: Robot) -> str:
-    """The robot's URDF as MuJoCo takes it: no visual or collision geometry (the plant needs no
-    meshes), every joint but the free ones welded at its locked value, the free continuous ones
-    revolute over the robot's range."""
+def mesh_file(filename: str, urdf_path: Path) -> Path | None:
+    """The file a URDF's mesh ``filename`` names, where MuJoCo can read it: a ``package://``
+    path of example-robot-data, or a path relative to the URDF; None for another package, a
+    missing file or a format MuJoCo does not read (Collada)."""
+    if filename.startswith("package://"):
+        package, _, rest = filename[len("package://"):].partition("/")
+        if package != "example-robot-data":
+            return None
+        path = example_robot_data_dir().parent / rest
+    else:
+        path = urdf_path.parent / filename.removeprefix("file://")
+    return path.resolve() if path.suffix.lower() in MESH_SUFFIXES and path.is_file() else None
+
+
+def _keep_geometry(link: ElementTree.Element, tag: str, urdf_path: Path) -> int:
+    """Keeps ``link``'s <tag> elements MuJoCo reads, their meshes at absolute paths; removes the
+    others and returns how many."""
+    dropped = 0
+    for element in link.findall(tag):
+        mesh = element.find("geometry/mesh")
+        path = None if mesh is None else mesh_file(mesh.get("filename", ""), urdf_path)
+        if mesh is not None and path is None:
+            link.remove(element)
+            dropped += 1
+        elif path is not None:
+            mesh.set("filename", str(path))
+    return dropped
+
+
+def mujoco_urdf(robot: Robot, geometry: str | None = None) -> tuple[str, int]:
+    """(the robot's URDF as MuJoCo takes it, how many of its geometries were left out): only the
+    ``geometry`` ("visual" or "collision") MuJoCo reads, or none; every joint but the free ones
+    welded at its locked value, the free continuous ones revolute over the robot's range."""
     root = ElementTree.fromstring(robot.urdf_path.read_text())
+    dropped = 0
     for link in root.iter("link"):
         for tag in ("visual", "collision"):
-            for child in link.findall(tag):
-                link.remove(child)
+            if tag == geometry:
+                dropped += _keep_geometry(link, tag, robot.urdf_path)
+            else:
+                for child in link.findall(tag):
+                    link.remove(child)
     free = dict(zip(robot.joint_names, zip(robot.q_lower, robot.q_upper)))
     for joint in root.findall("joint"):         # not a <transmission>'s
         name = joint.get("name")
@@ -76,16 +114,26 @@ def mujoco_urdf(robot: Robot) -> str:
                 make_revolute(joint, *free[name])
         elif joint.get("type") in MOVABLE:
             _welded(joint, robot.locked_joints.get(name, 0.0))
-    root.insert(0, ElementTree.fromstring(COMPILER))
-    return ElementTree.tostring(root, encoding="unicode")
+    compiler = ElementTree.fromstring(COMPILER)
+    compiler.find("compiler").set("discardvisual", "false" if geometry == "visual" else "true")
+    root.insert(0, compiler)
+    return ElementTree.tostring(root, encoding="unicode"), dropped
 
 
 class MujocoPlant(SimulatedPlant):
     """Simulates ``robot`` one control period at a time in MuJoCo."""
 
     name = "mujoco"
+    OPTIONS = {
+        "friction": "the URDF's joint friction (<dynamics friction>, N m) as MuJoCo's frictionloss",
+        "joint-limits": "the URDF's joint position limits as MuJoCo's limit constraints",
+        "contacts": "contacts between the links' collision geometry (primitives, STL and OBJ "
+                    "meshes; not Collada), but for parent and child and the links that touch at "
+                    "the start pose",
+    }
 
-    def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False):
+    def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False,
+                 options: tuple[str, ...] = ()):
         try:
             import mujoco
         except ImportError:
@@ -98,6 +146,7 @@ class MujocoPlant(SimulatedPlant):
         self._mujoco = mujoco
         self.robot = robot
         self.real_limits = real_limits
+        self.options = self.checked_options(options)
         substeps = robot.rk4_substeps() if substeps is None else substeps
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
@@ -107,7 +156,8 @@ class MujocoPlant(SimulatedPlant):
 
     def _compiled(self, mujoco):
         robot = self.robot
-        spec = mujoco.MjSpec.from_string(mujoco_urdf(robot))
+        urdf, self.geometry_left_out = mujoco_urdf(robot, "collision" if "contacts" in self.options else None)
+        spec = mujoco.MjSpec.from_string(urdf)
         joints = {joint.name: joint for joint in spec.joints}
         if [j.name for j in spec.joints] != list(robot.joint_names):
             raise MujocoPlantError(f"{robot.name}: MuJoCo's joints {[j.name for j in spec.joints]} "
@@ -115,11 +165,13 @@ class MujocoPlant(SimulatedPlant):
         for body in spec.bodies:
             body.gravcomp = 1.0
         kp, kd = robot.actuation.values["kp"], robot.actuation.values["kd"]
+        friction = np.asarray(robot.pinocchio_model.friction)
         for i, name in enumerate(robot.joint_names):
             joint = joints[name]
-            joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+            if "joint-limits" not in self.options:     # else the URDF's range, as imported
+                joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
             joint.armature = 0.0
-            joint.frictionloss = 0.0
+            joint.frictionloss = float(friction[i]) if "friction" in self.options else 0.0
             if not self.real_limits:
                 joint.damping = [0.0, 0.0, 0.0]   # MuJoCo 4: a damping polynomial
             joint.actfrclimited = (mujoco.mjtLimited.mjLIMITED_TRUE if self.real_limits
@@ -132,10 +184,29 @@ class MujocoPlant(SimulatedPlant):
                               gainprm=[kp[i]] + [0.0] * 9, biasprm=[0.0, -kp[i], -kd[i]] + [0.0] * 7)
         spec.option.timestep = robot.dt / self.substeps
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
-        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        if "contacts" not in self.options:
+            spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
         model = spec.compile()
+        self.excluded_contacts = self._exclude_contacts_at_start(spec, model) if "contacts" in self.options else []
+        if self.excluded_contacts:
+            model = spec.compile()
         self._apply_body_parameters(model)
         return model
+
+    def _exclude_contacts_at_start(self, spec, model) -> list[tuple[str, str]]:
+        """The pairs of bodies in contact at the robot's start pose, excluded from contact in
+        ``spec`` (the rule of MoveIt's setup assistant for links "in collision by default":
+        collision meshes of neighbouring links overlap by construction)."""
+        mujoco = self._mujoco
+        data = mujoco.MjData(model)
+        data.qpos[:] = self.robot.q_start
+        mujoco.mj_forward(model, data)
+        pairs = sorted({tuple(sorted((model.body(model.geom_bodyid[contact.geom1]).name,
+                                      model.body(model.geom_bodyid[contact.geom2]).name)))
+                        for contact in data.contact[:data.ncon]})
+        for first, second in pairs:
+            spec.add_exclude(bodyname1=first, bodyname2=second)
+        return pairs
 
     def _apply_body_parameters(self, model) -> None:
         """The robot's mass and inertia factors and payload on MuJoCo's bodies (each the link of

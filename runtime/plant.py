@@ -13,10 +13,27 @@ import numpy as np
 from linmpc.codegen.robot import Robot
 
 
+class PlantOptionError(ValueError):
+    """A plant asked for an option it does not have; the message names those it has."""
+
+
 class SimulatedPlant:
     """What a closed loop steps: ``robot``, ``substeps`` per control period, and ``step``."""
 
     robot: Robot
+    # what the plant can add to the robot's model, by option name: what it adds
+    OPTIONS: dict[str, str] = {}
+    name: str
+
+    @classmethod
+    def checked_options(cls, options) -> tuple[str, ...]:
+        """``options`` without repeats, each one of OPTIONS (else PlantOptionError)."""
+        options = tuple(dict.fromkeys(options))
+        unknown = [option for option in options if option not in cls.OPTIONS]
+        if unknown:
+            raise PlantOptionError(f"the {cls.name} plant has no option {', '.join(map(repr, unknown))}; "
+                                   f"its options: {', '.join(cls.OPTIONS) or 'none'}")
+        return options
 
     def step(self, x, u) -> np.ndarray:
         raise NotImplementedError
@@ -36,7 +53,9 @@ class Plant(SimulatedPlant):
 
     name = "linmpc"
 
-    def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False):
+    def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False,
+                 options: tuple[str, ...] = ()):
+        self.options = self.checked_options(options)
         self.robot = robot
         self.data = robot.create_data()      # the plant's own workspace
         self.real_limits = real_limits

@@ -3,9 +3,9 @@ MUJOCO_GL=osmesa), a marker where the goal puts the tip, and a caption with the 
 and the error; written as an animated GIF through Pillow (matplotlib's own dependency, so no
 encoder to install).
 
-The arm is drawn as capsules from each link's joint to the next (and to the tip): the URDFs at
-hand carry Collada meshes, which MuJoCo does not read, and a stick figure is the same for every
-arm a user brings.
+The arm is drawn by its URDF's visual meshes where MuJoCo reads them (STL, OBJ), and the links
+whose meshes are Collada (which MuJoCo does not read) as capsules from each link's joint to the
+next (and to the tip).
 """
 from __future__ import annotations
 
@@ -20,15 +20,13 @@ from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import Robot
 
 from .cli_types import POSITIVE, ROBOT, parse_methods, progress
-from .mujoco_plant import MujocoPlantError, mujoco_urdf
-from .plants import DEFAULT_PLANT, PLANTS
-from .studies.closed_loop import ClosedLoopRun
+from .mujoco_plant import mujoco_urdf
+from .studies.steps import plant_option
 
 FPS = 25
 SIZE = (480, 360)               # px, width x height
-LINK_RADIUS_M = 0.03
-GOAL_RADIUS_M = 0.05
-PAYLOAD_HALF_SIDE_M = 0.04
+# sizes as fractions of the arm's length
+LINK_RADIUS, TIP_RADIUS, GOAL_RADIUS, PAYLOAD_HALF_SIDE = 0.02, 0.03, 0.035, 0.03
 TIP_COLOR, GOAL_COLOR, LINK_COLOR = (0.9, 0.4, 0.1, 1.0), (0.1, 0.7, 0.2, 0.6), (0.3, 0.45, 0.7, 1.0)
 PAYLOAD_COLOR = (0.5, 0.3, 0.2, 1.0)
 
@@ -47,33 +45,42 @@ def _mujoco():
     return mujoco
 
 
-def _subtree(body, depth=0):
-    """(depth, body) of ``body`` and every body below it."""
-    yield depth, body
+def _subtree(body, depth=0, distance=0.0):
+    """(depth, body, distance along the chain from ``body``, m) of ``body`` and every body below."""
+    yield depth, body, distance
     for child in body.bodies:
-        yield from _subtree(child, depth + 1)
+        yield from _subtree(child, depth + 1, distance + float(np.linalg.norm(child.pos)))
 
 
 def drawing_model(robot: Robot, payload_com=None):
-    """(model, the tip's geom name) of the arm as capsules from each link's origin to its
-    children's, from the first free joint's link out, and a sphere at the deepest link past the
-    last free joint (the tip); with ``payload_com`` (m, the last joint's frame) a geom "payload"
-    there."""
+    """(model, the tip's geom name) of the arm, from the first free joint's link out (the rest of
+    the robot left out): each link by its URDF visual meshes where MuJoCo reads them (STL, OBJ),
+    else as capsules from its origin to its children's; a sphere at the deepest link past the
+    last free joint (the tip); with ``payload_com`` (m, the last joint's frame) a box "payload"
+    there. Sizes are fractions of the arm's length (the sum of its links')."""
     mujoco = _mujoco()
-    spec = mujoco.MjSpec.from_string(mujoco_urdf(robot))
-    spec.compiler.discardvisual = False        # the capsules below are drawing-only geoms
+    spec = mujoco.MjSpec.from_string(mujoco_urdf(robot, "visual")[0])
+    arm = [body for _, body, _ in _subtree(spec.joints[0].parent)]
+    along = {body.name: distance for _, body, distance in _subtree(spec.joints[0].parent)}
+    for body in spec.bodies:
+        if body.name not in along:
+            for geom in list(body.geoms):
+                spec.delete(geom)
+    _, tip, _ = max(_subtree(spec.joints[-1].parent), key=lambda entry: entry[0])
+    scale = max(along[tip.name], 0.2)         # m, the arm's length to its tip
     drawing = dict(contype=0, conaffinity=0)
-    for _, body in _subtree(spec.joints[0].parent):
+    for body in arm:
+        if any(geom.type == mujoco.mjtGeom.mjGEOM_MESH for geom in body.geoms):
+            continue                           # drawn by its own mesh
         for end in (np.array(child.pos) for child in body.bodies):
             if np.linalg.norm(end) > 1e-6:
-                body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[LINK_RADIUS_M, 0, 0],
+                body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[LINK_RADIUS * scale, 0, 0],
                               fromto=[0, 0, 0, *end], rgba=list(LINK_COLOR), **drawing)
-    _, tip = max(_subtree(spec.joints[-1].parent), key=lambda entry: entry[0])
-    tip.add_geom(name="tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[1.5 * LINK_RADIUS_M, 0, 0],
+    tip.add_geom(name="tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[TIP_RADIUS * scale, 0, 0],
                  rgba=list(TIP_COLOR), **drawing)
     if payload_com is not None:
         spec.joints[-1].parent.add_geom(name="payload", type=mujoco.mjtGeom.mjGEOM_BOX,
-                                        size=[PAYLOAD_HALF_SIDE_M] * 3, pos=list(payload_com),
+                                        size=[PAYLOAD_HALF_SIDE * scale] * 3, pos=list(payload_com),
                                         rgba=list(PAYLOAD_COLOR), **drawing)
     spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                      builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.95, 0.95, 0.97],
@@ -81,8 +88,8 @@ def drawing_model(robot: Robot, payload_com=None):
     world = spec.worldbody
     world.add_light(pos=[0, 0, 4], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
     goal = world.add_body(name="goal", mocap=True)
-    goal.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[GOAL_RADIUS_M, 0, 0], rgba=list(GOAL_COLOR),
-                  **drawing)
+    goal.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[GOAL_RADIUS * scale, 0, 0],
+                  rgba=list(GOAL_COLOR), **drawing)
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     return spec.compile(), "tip"
 
@@ -160,15 +167,14 @@ def write_gif(images: list[np.ndarray], path: Path, fps: int = FPS) -> Path:
 @click.option("--method", default="ct", show_default=True,
               callback=lambda ctx, param, value: parse_methods(value, method_names())[0] if value else value,
               help="The method whose generated C controller runs.")
-@click.option("--plant", "plant_kind", type=click.Choice(list(PLANTS)), default=DEFAULT_PLANT,
-              show_default=True, help="What the controller runs against (as `linmpc steps --plant`).")
 @click.option("--test", "test_index", type=click.IntRange(min=1), default=1, show_default=True,
               help="Which of the robot file's step tests.")
 @click.option("--duration", type=POSITIVE, default=None,
               help="Simulated time, s  [default: the robot file's step-test duration]")
 @click.option("--video", "video_file", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="The animated GIF to write.")
-def sim_command(robot, method, plant_kind, test_index, duration, video_file):
+@plant_option
+def sim_command(robot, method, plant, test_index, duration, video_file):
     """One step test in closed loop, rendered: the arm, its goal and a caption, as a GIF."""
     import time
     from .studies.steps import check_methods_available, run_steps, step_tests
@@ -183,11 +189,11 @@ def sim_command(robot, method, plant_kind, test_index, duration, video_file):
     test = tests[test_index - 1]
     start = time.perf_counter()
     try:
-        run = run_steps(robot, [method], [test], duration, plant=plant_kind)[method][0]
-        images = frames(robot, run.t, run.q, run.q_goal, f"{robot.name} {METHOD_LABELS.get(method, method)} "
-                                    f"({plant_kind} plant)")
+        run = run_steps(robot, [method], [test], duration, plant=plant)[method][0]
+        images = frames(robot, run.t, run.q, run.q_goal,
+                        f"{robot.name} {METHOD_LABELS.get(method, method)} ({plant.label})")
         write_gif(images, video_file)
-    except (VideoError, MujocoPlantError) as err:
+    except VideoError as err:
         raise click.ClickException(str(err)) from None
     progress(f"wrote {video_file}: {len(images)} frames of {SIZE[0]}x{SIZE[1]} px, "
              f"{run.t[-1]:.2f} s of {test.note} ({time.perf_counter() - start:.1f} s)")

@@ -6,7 +6,7 @@ import pytest
 
 from linmpc.runtime.mujoco_plant import MujocoPlant, MujocoPlantError
 from linmpc.runtime.plant import Plant
-from linmpc.runtime.plants import make_plant
+from linmpc.runtime.plants import PlantChoice, PlantOptionError
 
 from conftest import random_states, robot
 
@@ -51,7 +51,7 @@ def test_a_closed_loop_on_either_plant_is_the_same_run():
     from linmpc.runtime.studies.steps import run_steps, step_tests
     rob = robot("baxter")
     tests = step_tests(rob)[:1]
-    runs = {kind: run_steps(rob, ["ts", "ct"], tests, 0.5, plant=kind) for kind in ("linmpc", "mujoco")}
+    runs = {kind: run_steps(rob, ["ts", "ct"], tests, 0.5, plant=PlantChoice(kind)) for kind in ("linmpc", "mujoco")}
     for method in ("ts", "ct"):
         ours, theirs = runs["linmpc"][method][0], runs["mujoco"][method][0]
         assert np.max(np.abs(np.rad2deg(ours.q - theirs.q))) < 1e-4
@@ -60,9 +60,9 @@ def test_a_closed_loop_on_either_plant_is_the_same_run():
 
 def test_the_pneumatic_arm_stays_on_linmpcs_plant():
     with pytest.raises(MujocoPlantError, match="nightcrawler: the pneumatic model's actuator states"):
-        make_plant("mujoco", robot("nightcrawler"))
-    with pytest.raises(ValueError, match="no plant 'bullet'; the plants are linmpc, mujoco"):
-        make_plant("bullet", robot("baxter"))
+        PlantChoice("mujoco").make(robot("nightcrawler"))
+    with pytest.raises(PlantOptionError, match="no plant 'bullet'; the plants are linmpc, mujoco"):
+        PlantChoice("bullet")
 
 
 def test_the_commands_take_the_plant_and_refuse_it_by_name():
@@ -73,3 +73,70 @@ def test_the_commands_take_the_plant_and_refuse_it_by_name():
         assert result.exit_code == 2, result.output
         assert "nightcrawler: the pneumatic model's actuator states" in result.output.splitlines()[-1]
     assert "--plant [linmpc|mujoco]" in CliRunner().invoke(cli, ["poses", "--help"]).output
+
+
+def _mass_matrix(plant):
+    import mujoco
+    n = plant.robot.n_joints
+    matrix = np.zeros((n, n))
+    mujoco.mj_fullM(plant.model, plant.data, matrix)
+    return matrix
+
+
+def test_the_friction_option_is_the_urdfs_friction_bounded_at_its_value():
+    """xarm7's URDF gives 1 N m on every joint: moving, MuJoCo's friction force M (a - a_free) is
+    within it on each joint and reaches it on some; at rest a torque below it barely moves the arm."""
+    rob = robot("xarm7")
+    n = rob.n_joints
+    free, rubbing = MujocoPlant(rob), MujocoPlant(rob, options=("friction",))
+    friction = np.asarray(rob.pinocchio_model.friction)
+    assert np.all(friction == 1.0)
+    q = np.random.default_rng(1).uniform(rob.q_lower, rob.q_upper)
+    x, u = np.concatenate([np.where(np.arange(n) % 2, 1.0, -1.0), q]), q + 0.1
+    change = rubbing.dynamics(x, u)[:n] - free.dynamics(x, u)[:n]
+    force = _mass_matrix(rubbing) @ change                  # M at x, after the forward pass
+    assert np.all(np.abs(force) <= friction + 1e-9) and np.sum(np.abs(force) > friction - 1e-6) >= 3
+    at_rest, small = np.concatenate([np.zeros(n), q]), q + 0.5 / rob.actuation.values["kp"]   # 0.5 N m
+    assert np.max(np.abs(rubbing.dynamics(at_rest, small)[:n])) < 0.2 * np.max(np.abs(free.dynamics(at_rest, small)[:n]))
+
+
+def test_the_joint_limits_option_holds_the_urdfs_range():
+    rob = robot("xarm7")
+    n = rob.n_joints
+    free, limited = MujocoPlant(rob), MujocoPlant(rob, options=("joint-limits",))
+    assert np.allclose(limited.model.jnt_range, np.column_stack([rob.q_lower, rob.q_upper]))
+    q = np.random.default_rng(1).uniform(rob.q_lower, rob.q_upper)
+    for offset, same in ((-0.05, True), (0.05, False)):     # inside the range, then past it
+        q[1] = rob.q_upper[1] + offset
+        x, u = np.concatenate([np.zeros(n), q]), q + 0.2    # pushed further up
+        ours, theirs = free.dynamics(x, u)[1], limited.dynamics(x, u)[1]
+        assert (ours == theirs) if same else (theirs < 0 < ours), (offset, ours, theirs)
+
+
+def test_the_contacts_option_touches_only_where_links_meet():
+    """baxter7's collision geometry (primitives): no contact at the start pose (the links that
+    touch there excluded) and the model's accelerations there; folded states touch and differ."""
+    rob = robot("baxter7")
+    touching = MujocoPlant(rob, options=("contacts",))
+    assert touching.geometry_left_out == 2 and touching.excluded_contacts   # two Collada meshes
+    x0, u0 = rob.equilibrium()
+    assert np.max(np.abs(touching.dynamics(x0, u0) - rob.dynamics(x0, u0))) < 1e-9
+    assert touching.data.ncon == 0
+    states, inputs = random_states(rob, 60, seed=2)
+    differ = []
+    for x, u in zip(states, inputs):
+        difference = np.max(np.abs(touching.dynamics(x, u) - rob.dynamics(x, u)))
+        differ.append((touching.data.ncon > 0, difference > 1e-6))
+    assert any(contact for contact, _ in differ)
+    assert all(contact == changed for contact, changed in differ)
+
+
+def test_a_plant_takes_only_its_own_options_and_the_json_names_them(tmp_path):
+    with pytest.raises(PlantOptionError, match="the linmpc plant has no option 'contacts'; its options: none"):
+        PlantChoice("linmpc", options=("contacts",))
+    assert PlantChoice("mujoco", True, ("contacts", "friction", "contacts")).label == \
+        "mujoco plant with the real limits, contacts, friction"
+    from click.testing import CliRunner
+    from linmpc.runtime.cli import cli
+    result = CliRunner().invoke(cli, ["steps", "baxter", "--plant-option", "friction"])
+    assert result.exit_code == 2 and "the linmpc plant has no option 'friction'" in result.output

@@ -32,9 +32,8 @@ from linmpc.codegen.robot import Robot
 
 from ..cli_types import ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..controller import Controller
-from ..mujoco_plant import MujocoPlantError
 from ..plant import Plant
-from ..plants import DEFAULT_PLANT, make_plant
+from ..plants import PlantChoice
 from .metrics import REACHED_DEG, WINDOW_S, max_error_over_last
 from .steps import plant_option
 from .study_settings import payload_settings
@@ -65,17 +64,18 @@ def _plant_model(robot: Robot, mass: float, com, substeps: int | None = None) ->
     return Plant(robot.with_changes(payload_mass=mass, payload_com=com), substeps)
 
 
-def run_payload(robot: Robot, method: str, model: str, progress=None, plant: str = DEFAULT_PLANT) -> PayloadRun:
-    """One method through the pick-up on the ``plant`` (a name of ``plants.PLANTS``; the mass
-    estimator's candidate models stay linmpc's, as the controller's model is)."""
+def run_payload(robot: Robot, method: str, model: str, progress=None,
+                plant: PlantChoice = PlantChoice()) -> PayloadRun:
+    """One method through the pick-up on the ``plant`` (the mass estimator's candidate models
+    stay linmpc's, as the controller's model is)."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
     com = np.asarray(com, dtype=float)
     goal_a = np.clip(robot.q_start + np.deg2rad(a_deg), robot.q_lower, robot.q_upper)
     goal_b = np.clip(goal_a + np.deg2rad(b_deg), robot.q_lower, robot.q_upper)
-    plain = make_plant(plant, robot)          # first: a plant that cannot be is said before any build
-    loaded = make_plant(plant, robot.with_changes(payload_mass=mass, payload_com=com))
+    plain = plant.make(robot)          # first: a plant that cannot be is said before any build
+    loaded = plant.make(robot.with_changes(payload_mass=mass, payload_com=com))
     controller = Controller(robot, method)
     controller.set_params(payload_com=com)
     pick = int(round(before_s / robot.dt))
@@ -141,11 +141,11 @@ def summarize(robot: Robot, run: PayloadRun) -> dict:
 
 
 def run_payload_study(robot: Robot, methods=("ts", "fs", "ct"), progress=None,
-                      plant: str = DEFAULT_PLANT) -> tuple[dict, dict]:
+                      plant: PlantChoice = PlantChoice()) -> tuple[dict, dict]:
     """(JSON result, runs by (method, model)) over every method and model."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     runs = {(m, model): run_payload(robot, m, model, progress, plant) for m in methods for model in MODELS}
-    return ({"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt, "plant": plant,
+    return ({"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt, **plant.describe(),
              "payload_kg": mass,
              "payload_com_m": list(com), "goal_a_offset_deg": a_deg, "goal_b_offset_deg": b_deg,
              "pick_up_s": before_s, "after_s": after_s, "forgetting": FORGETTING,
@@ -197,13 +197,10 @@ def plot_payload(robot: Robot, runs: dict, path) -> None:
 @json_option("Write each run's tracking errors and mass estimate here.")
 @plot_option("PNG: the tracking error of every run and the estimates against time.")
 @plant_option
-def payload_command(robot, methods, json_file, plot_file, plant_kind):
+def payload_command(robot, methods, json_file, plot_file, plant):
     """A payload picked up mid-run: each method with the nominal model, told the payload, and
     estimating its mass on line (the paper's future work)."""
-    try:
-        result, runs = run_payload_study(robot, methods, progress=progress, plant=plant_kind)
-    except MujocoPlantError as err:
-        raise click.UsageError(str(err)) from None
+    result, runs = run_payload_study(robot, methods, progress=progress, plant=plant)
     click.echo(payload_table(result))
     write_outputs(result, json_file, plot_file,
                   lambda path: plot_payload(robot, runs, path))

@@ -28,8 +28,7 @@ from linmpc.codegen.robot import Robot
 
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from ..nmpc import BASELINES
-from ..mujoco_plant import MujocoPlantError
-from ..plants import DEFAULT_PLANT
+from ..plants import PlantChoice
 from .steps import check_methods_available, plant_option, run_steps
 from .study_settings import Pose, StepTest, pose_settings, robots_with
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
@@ -134,9 +133,9 @@ def time_within(t, distance, threshold: float) -> float:
 
 
 def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None,
-              plant: str = DEFAULT_PLANT) -> tuple[dict, dict, dict]:
-    """Every method from each pose to the next and from the last to the first, on the ``plant``
-    (a name of ``plants.PLANTS``): (JSON result, the error series per move and method, the
+              plant: PlantChoice = PlantChoice()) -> tuple[dict, dict, dict]:
+    """Every method from each pose to the next and from the last to the first, on the ``plant``:
+    (JSON result, the error series per move and method, the
     closed-loop runs per method, one per move)."""
     frame, poses = joint_goals(robot)
     goals = [np.array(p["q_goal_rad"]) for p in poses]
@@ -145,7 +144,7 @@ def run_poses(robot: Robot, methods, duration: float = DURATION_S, progress=None
                       f"{poses[a]['name']} -> {poses[b]['name']}") for a, b in moves]
     runs = run_steps(robot, methods, tests, duration, progress=progress, plant=plant)
     result = {"robot": robot.name, "joint_names": robot.joint_names, "frame": frame, "dt_s": robot.dt,
-              "duration_s": duration, "plant": plant,
+              "duration_s": duration, **plant.describe(),
               "within_m": WITHIN_M, "poses": poses, "moves": []}
     series = {}
     for index, (a, b) in enumerate(moves):
@@ -239,14 +238,11 @@ def plot_poses(result: dict, series: dict, path: Path) -> None:
 @plot_option("Fig. 7-style PNG: distance from the goal position (and orientation error) against "
              "time, a row per move.")
 @plant_option
-def poses_command(robot, methods, duration, json_file, plot_file, plant_kind):
+def poses_command(robot, methods, duration, json_file, plot_file, plant):
     """Pose to pose (Sec. VIII-A, Figs. 6-7): the end effector between the poses of the robot
     file's [studies.poses], joint goals by IK."""
     check_methods_available(robot, methods)
-    try:
-        result, series, _ = run_poses(robot, methods, duration, progress, plant=plant_kind)
-    except MujocoPlantError as err:
-        raise click.UsageError(str(err)) from None
+    result, series, _ = run_poses(robot, methods, duration, progress, plant=plant)
     click.echo(poses_description(result))
     click.echo("")
     click.echo(poses_table(result))

@@ -28,12 +28,13 @@ import numpy as np
 
 from ..cli_types import progress, json_option, plot_option, write_outputs
 from ..parallel import Executor, executor_options
+from ..plants import PlantChoice
 from linmpc.codegen.robot import Robot
 
 from .metrics import WINDOW_S
 from .study_settings import payload_settings
-from .steps import (check_methods_available, closed_loop_arguments, format_value, plot_responses, run_steps, step_tests,
-                    steps_result, with_input_bounds)
+from .steps import (check_methods_available, closed_loop_arguments, format_value, plant_option, plot_responses,
+                    run_steps, step_tests, steps_result, with_input_bounds)
 from .style import METHOD_COLORS, METHOD_LABELS, METHOD_LINESTYLES, pyplot, save_figure
 
 INERTIA_SCALES = (0.25, 0.5, 1.0, 1.5, 2.0)
@@ -57,18 +58,19 @@ def is_stable(run) -> bool:
 
 
 def run_robustness(robot: Robot, methods, progress=None, scales=INERTIA_SCALES, tests=None,
-                   duration=None) -> tuple[dict, dict]:
-    """(JSON result, runs per variant and method) over every variant (``scales``, Kd); ``tests``
-    and ``duration`` as run_steps takes them (default: the robot's four step tests and time)."""
+                   duration=None, plant: PlantChoice = PlantChoice()) -> tuple[dict, dict]:
+    """(JSON result, runs per variant and method) over every variant (``scales``, Kd) on the
+    ``plant``; ``tests`` and ``duration`` as run_steps takes them (default: the robot's four step
+    tests and time)."""
     tests = tests if tests is not None else step_tests(robot)
     result = {"robot": robot.name, "joint_names": robot.joint_names, "inertia_scales": list(scales),
               "kd_factor": KD_FACTOR, "stable_deg": STABLE_DEG, "stable_window_s": WINDOW_S,
-              "variants": {}}
+              **plant.describe(), "variants": {}}
     all_runs = {}
     for key, label, model in variants(robot, scales):
         if progress:
             progress(f"[robustness] {robot.name}: controller model with {label}")
-        runs = run_steps(model, methods, tests, duration, plant_robot=robot, progress=progress)
+        runs = run_steps(model, methods, tests, duration, plant_robot=robot, progress=progress, plant=plant)
         summary = steps_result(robot, runs, tests)
         for method, method_runs in runs.items():
             summary["methods"][method]["stable"] = all(is_stable(r) for r in method_runs)
@@ -182,8 +184,8 @@ def _model_json(robot: Robot, model: dict) -> dict:
 
 
 def run_monte_carlo(robot: Robot, methods, samples: int, executor: Executor, seed: int = 0,
-                    tests=None, duration=None) -> dict:
-    """Every method on the step tests with each sample's controller model, the plant nominal:
+                    tests=None, duration=None, plant: PlantChoice = PlantChoice()) -> dict:
+    """Every method on the step tests with each sample's controller model, the ``plant`` nominal:
     per method and sample, stable or not and the mean over tests and links of Table I's metrics."""
     from .step_tasks import ensure_generated, run_step_task, step_tasks
     from .steps import duration_for
@@ -192,11 +194,11 @@ def run_monte_carlo(robot: Robot, methods, samples: int, executor: Executor, see
     models = monte_carlo_models(robot, samples, seed)
     ensure_generated(robot)
     tasks = [task for method in methods for model in models
-             for task in step_tasks(robot, method, tests, duration, model)]
+             for task in step_tasks(robot, method, tests, duration, model, plant)]
     outcomes = executor.map(run_step_task, tasks, bar=f"monte carlo {robot.name}")
     per_sample = len(tests)
     result = {"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt,
-              "duration_s": duration, "samples": samples, "seed": seed, "mass_inertia_factor_max": MC_SCALE,
+              "duration_s": duration, **plant.describe(), "samples": samples, "seed": seed, "mass_inertia_factor_max": MC_SCALE,
               "kd_factor_max": KD_FACTOR, "stable_deg": STABLE_DEG, "stable_window_s": WINDOW_S,
               "models": [_model_json(robot, model) for model in models], "methods": {}}
     for m, method in enumerate(methods):
@@ -241,8 +243,9 @@ def monte_carlo_table(result: dict) -> str:
               help="Instead: this many random controller models (mass, inertia, Kd, payload).")
 @click.option("--seed", type=int, default=0, show_default=True, help="The Monte Carlo draws' seed.")
 @executor_options
+@plant_option
 def robustness_command(robot, methods, input_bounds, json_file, plot_file, samples, seed, jobs,
-                       dask_address):
+                       dask_address, plant):
     """Controller model with mass/inertia scaled 0.25-2x and Kd x3, plant nominal (Sec. VII);
     or, with --monte-carlo, random controller models."""
     check_methods_available(robot, methods)
@@ -257,10 +260,10 @@ def robustness_command(robot, methods, input_bounds, json_file, plot_file, sampl
             raise click.UsageError("--plot is the fixed sweep's; the Monte Carlo sweep has --json")
         with Executor(jobs, dask_address) as executor:
             progress(f"[robustness] {robot.name}: {samples} random controller models on {executor.where}")
-            result = run_monte_carlo(robot, methods, samples, executor, seed)
+            result = run_monte_carlo(robot, methods, samples, executor, seed, plant=plant)
         click.echo(monte_carlo_table(result))
         write_outputs(result, json_file)
         return
-    result, all_runs = run_robustness(robot, methods, progress=progress)
+    result, all_runs = run_robustness(robot, methods, progress=progress, plant=plant)
     click.echo(robustness_table(result))
     write_outputs(result, json_file, plot_file, lambda path: plot_robustness(robot, result, all_runs, path))

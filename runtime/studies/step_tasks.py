@@ -6,7 +6,7 @@ A task names its robot by the robot file's path; each process (or thread) loads 
 builds each method's Controller once, over the already generated library (``generate=False``:
 ``ensure_generated`` is called in the parent before dispatching, so workers never race to
 generate), and sets the task's parameters, the robot file's values with the task's changes, at
-every task. The plant is the robot as its file has it.
+every task. The plant (a PlantChoice) simulates the robot as its file has it.
 """
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ from linmpc.codegen.robot import Robot, load_robot
 
 from ..compiled import default_folder, folder_fits
 from ..controller import Controller
-from ..plant import Plant
+from ..plant import SimulatedPlant
+from ..plants import PlantChoice
 from .closed_loop import run_closed_loop
 from .metrics import step_score
 from .study_settings import StepTest
@@ -35,10 +36,11 @@ class StepTask:
     # the controller's run-time parameters that differ from the robot file's, by name
     # (weight_tracking, mass_scale, kd, payload_mass, ...; codegen/parameters.py)
     params: dict = field(default_factory=dict)
+    plant: PlantChoice = PlantChoice()
 
 
 def step_tasks(robot: Robot, method: str, tests: list[StepTest], duration_s: float,
-               params: dict | None = None) -> list[StepTask]:
+               params: dict | None = None, plant: PlantChoice = PlantChoice()) -> list[StepTask]:
     """One task per test, every one with the same parameters. A task names its robot by its file,
     so ``robot`` must be the robot as its file has it (not a ``with_mpc`` or ``with_changes``
     copy: put a copy's run-time parameters in ``params``)."""
@@ -47,7 +49,7 @@ def step_tasks(robot: Robot, method: str, tests: list[StepTest], duration_s: flo
                          "(a task loads the robot file); change the file instead")
     params = {name: np.asarray(value, dtype=float).tolist() for name, value in (params or {}).items()}
     return [StepTask(str(robot.path), method, tuple(test.start.tolist()), tuple(test.goal.tolist()),
-                     float(duration_s), params) for test in tests]
+                     float(duration_s), params, plant) for test in tests]
 
 
 def ensure_generated(robot: Robot) -> None:
@@ -59,20 +61,20 @@ def ensure_generated(robot: Robot) -> None:
 _local = threading.local()
 
 
-def _worker_state(robot_file: str, method: str) -> tuple[Controller, Plant]:
-    """This thread's Controller and nominal plant for (robot file, method), built once."""
+def _worker_state(robot_file: str, method: str, plant: PlantChoice) -> tuple[Controller, SimulatedPlant]:
+    """This thread's Controller and nominal plant for (robot file, method, plant), built once."""
     cache = _local.__dict__.setdefault("cache", {})
-    key = (robot_file, method)
+    key = (robot_file, method, plant)
     if key not in cache:
         robot = load_robot(robot_file)
-        cache[key] = (Controller(robot, method, generate=False), Plant(robot))
+        cache[key] = (Controller(robot, method, generate=False), plant.make(robot))
     return cache[key]
 
 
 def run_step_task(task: StepTask) -> dict:
     """The task's closed loop and its metrics: the tuning score (s), Table I's metrics per joint,
     the largest error over the run's last 0.2 s, whether it diverged, the held steps."""
-    controller, plant = _worker_state(task.robot_file, task.method)
+    controller, plant = _worker_state(task.robot_file, task.method, task.plant)
     controller.set_params(**task.params)
     run = run_closed_loop(controller, plant, np.array(task.start_rad), np.array(task.goal_rad),
                           task.duration_s)

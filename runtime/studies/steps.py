@@ -11,6 +11,7 @@ mixed, wider), 1.5 s each.
 """
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Callable
@@ -24,7 +25,7 @@ from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 from ..nmpc import BASELINES, controller_for
 from ..mujoco_plant import MujocoPlantError
 from ..plant import Plant
-from ..plants import DEFAULT_PLANT, PLANTS, make_plant
+from ..plants import DEFAULT_PLANT, PLANT_OPTIONS, PLANTS, PlantChoice, PlantOptionError
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from linmpc.codegen.robot import Robot
 from .study_settings import StepTest, step_settings
@@ -122,15 +123,14 @@ def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
 
 def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Robot | None = None,
               progress: Callable[[str], None] | None = None,
-              real_limits: bool = False, time_budget: bool = False,
-              plant: str = DEFAULT_PLANT) -> dict[str, list[ClosedLoopRun]]:
-    """Every method on every test; the plant (``plant``: a name of ``plants.PLANTS``) simulates
-    ``plant_robot`` (default: the controller's robot), with the arm's real limits (torque clamped
-    at the URDF effort, URDF damping) if asked. With ``time_budget`` each C step has the robot
-    file's time budget, as on the robot (else none: the simulated plant waits)."""
+              time_budget: bool = False,
+              plant: PlantChoice = PlantChoice()) -> dict[str, list[ClosedLoopRun]]:
+    """Every method on every test; the ``plant`` simulates ``plant_robot`` (default: the
+    controller's robot). With ``time_budget`` each C step has the robot file's time budget, as on
+    the robot (else none: the simulated plant waits)."""
     tests = tests if tests is not None else step_tests(robot)
     duration = duration if duration is not None else duration_for(robot)
-    plant = make_plant(plant, plant_robot if plant_robot is not None else robot, real_limits=real_limits)
+    plant = plant.make(plant_robot if plant_robot is not None else robot)
     runs = {}
     for method in methods:
         controller = controller_for(robot, method)
@@ -385,13 +385,36 @@ def closed_loop_arguments(command):
 
 
 def plant_option(command):
-    """--plant: what a closed-loop study's controllers run against (``plants.PLANTS``)."""
-    return click.option(
-        "--plant", "plant_kind", type=click.Choice(list(PLANTS)), default=DEFAULT_PLANT,
-        show_default=True,
-        help="What the controllers run against: linmpc's RK4 of the robot's model, or MuJoCo's "
-             "reading of the robot's URDF (impedance arms: the impedance law as MuJoCo "
-             "actuators, gravity compensated).")(command)
+    """--plant, --real-limits and --plant-option: what a closed-loop study's controllers run
+    against, given to the command as ``plant`` (a PlantChoice)."""
+    @functools.wraps(command)
+    def with_plant(*args, plant_kind, real_limits, plant_options, **kwargs):
+        try:
+            plant = PlantChoice(plant_kind, real_limits, tuple(plant_options))
+        except PlantOptionError as err:
+            raise click.BadParameter(str(err), param_hint="--plant-option") from None
+        try:
+            return command(*args, plant=plant, **kwargs)
+        except MujocoPlantError as err:
+            raise click.UsageError(str(err)) from None
+    options = [
+        click.option("--plant", "plant_kind", type=click.Choice(list(PLANTS)), default=DEFAULT_PLANT,
+                     show_default=True,
+                     help="What the controllers run against: linmpc's RK4 of the robot's model, or "
+                          "MuJoCo's reading of the robot's URDF (impedance arms: the impedance law "
+                          "as MuJoCo actuators, gravity compensated)."),
+        click.option("--real-limits", is_flag=True,
+                     help="A plant with the arm's real limits: the actuator torque clamped at the "
+                          "URDF effort limits, and the URDF joint damping (the model has neither)."),
+        click.option("--plant-option", "plant_options", type=click.Choice(PLANT_OPTIONS), multiple=True,
+                     help="Add to the plant what the URDF carries and the model leaves out "
+                          "(repeatable): " + "; ".join(
+                              f"{name} ({kind} plant): {text}" for kind, plant in PLANTS.items()
+                              for name, text in plant.OPTIONS.items()) + "."),
+    ]
+    for option in reversed(options):
+        with_plant = option(with_plant)
+    return with_plant
 
 
 @click.command("steps")
@@ -402,16 +425,12 @@ def plant_option(command):
 @json_option("Write metrics per method and link, per test, and step times here.")
 @plot_option("Fig. 4-style PNG of the first step test, with each joint's inputs against their "
              "bounds beside it.")
-@click.option("--real-limits", is_flag=True,
-              help="A plant with the arm's real limits: the actuator torque clamped at the URDF "
-                   "effort limits, and the URDF joint damping (the model has neither).")
 @click.option("--time-budget", is_flag=True,
               help="Give each C step the robot file's time budget ([mpc] max_step_s, default 0.8 "
                    "dt), as on the robot: a step that spends it holds the last input and is "
                    "counted (else the simulated plant waits for the controller).")
 @plant_option
-def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, real_limits,
-                  time_budget, plant_kind):
+def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, time_budget, plant):
     """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII).
 
     Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
@@ -424,16 +443,10 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
                                "is not a real-time controller and has none")
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
-    try:
-        runs = run_steps(robot, methods, tests, duration, progress=progress, real_limits=real_limits,
-                         time_budget=time_budget, plant=plant_kind)
-    except MujocoPlantError as err:
-        raise click.UsageError(str(err)) from None
-    result = steps_result(robot, runs, tests)
-    result["plant"] = plant_kind
-    result["plant_real_limits"] = real_limits
-    result["time_budget"] = time_budget
-    click.echo(f"{robot.name}: mean over {len(tests)} step tests on the {plant_kind} plant")
+    runs = run_steps(robot, methods, tests, duration, progress=progress, time_budget=time_budget,
+                     plant=plant)
+    result = {**steps_result(robot, runs, tests), **plant.describe(), "time_budget": time_budget}
+    click.echo(f"{robot.name}: mean over {len(tests)} step tests on the {plant.label}")
     click.echo(metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()],
                              robot.joint_names))
     click.echo("")

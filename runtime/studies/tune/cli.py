@@ -12,6 +12,7 @@ from linmpc.codegen.methods import method_names
 from ...cli_types import POSITIVE, ROBOT, json_option, plot_option, progress, write_outputs
 from ...parallel import Executor, executor_options
 from ..output import write_json
+from ..steps import plant_option
 from ..study_settings import robots_for
 from ..style import METHOD_LABELS
 from .apply import apply_weights, source_note, weights_snippet
@@ -40,8 +41,9 @@ from .study import run_tuning_study
               help="Write the best weights into the robot file ([mpc.<method>.weights], with a note).")
 @json_option("Write the study's trials, best weights and metrics here.")
 @plot_option("PNG of the best value so far against trials.")
+@plant_option
 def tune_command(robot, method, trials, objective, storage, study_name, seed, jobs, dask_address,
-                 duration, apply_, json_file, plot_file):
+                 duration, apply_, json_file, plot_file, plant):
     """Tune a method's MPC weights per joint with Optuna (TPE) on the step tests.
 
     Each trial runs the robot's step tests through the compiled C with its weights as run-time
@@ -51,7 +53,7 @@ def tune_command(robot, method, trials, objective, storage, study_name, seed, jo
     storage = storage or default_storage(robot)
     started = time.perf_counter()
     with Executor(jobs, dask_address) as executor:
-        tuning = Tuning(robot, method, objective, storage, study_name, seed, duration_s=duration)
+        tuning = Tuning(robot, method, objective, storage, study_name, seed, duration_s=duration, plant=plant)
         earlier = len(tuning.completed())
         progress(f"[tune] {robot.name} {method}: {trials} trials on {executor.where}"
                  + (f", continuing {earlier} earlier ones" if earlier else ""))

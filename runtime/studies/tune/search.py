@@ -16,6 +16,7 @@ from linmpc.codegen.robot_file import RobotFileError, unknown_keys
 
 from ...cli_types import ProgressBar
 from ...parallel import Executor, require_tune_extra
+from ...plants import PlantChoice
 from ..metrics import METRIC_NAMES
 from ..step_tasks import StepTask, ensure_generated, run_step_task, step_tasks
 from ..steps import duration_for, step_tests
@@ -189,11 +190,13 @@ class Tuning:
     """One Optuna study of a robot's method: created, or continued from its storage."""
 
     def __init__(self, robot: Robot, method: str, objective: str = "score", storage: str | None = None,
-                 study_name: str | None = None, seed: int = 0, tests=None, duration_s: float | None = None):
+                 study_name: str | None = None, seed: int = 0, tests=None, duration_s: float | None = None,
+                 plant: PlantChoice = PlantChoice()):
         require_tune_extra("optuna")
         import optuna
         check_objective(robot, method, objective)
         self.robot, self.method, self.objective, self.seed = robot, method, objective, seed
+        self.plant = plant
         self.space = WeightSpace(robot, method)
         self.tests = tests if tests is not None else step_tests(robot)
         self.duration_s = float(duration_s if duration_s is not None else duration_for(robot))
@@ -211,7 +214,7 @@ class Tuning:
                                      param_hint="'--storage'") from None
         setup = {"robot_file": str(robot.path), "objective": objective, "duration_s": self.duration_s,
                  "tests_deg": [[list(t.start_deg), list(t.goal_deg)] for t in self.tests],
-                 "space": self.space.describe()}
+                 "space": self.space.describe(), "plant": self.plant.describe()}
         recorded = {key: self.study.user_attrs[key] for key in setup if key in self.study.user_attrs}
         if recorded and recorded != {key: setup[key] for key in recorded}:
             differs = ", ".join(key for key in recorded if recorded[key] != setup[key])
@@ -224,7 +227,7 @@ class Tuning:
 
     def tasks(self, weights: dict[str, np.ndarray]) -> list[StepTask]:
         return step_tasks(self.robot, self.method, self.tests, self.duration_s,
-                          {f"weight_{name}": value for name, value in weights.items()})
+                          {f"weight_{name}": value for name, value in weights.items()}, self.plant)
 
     def evaluate(self, weight_sets: list[dict], executor: Executor) -> list[dict]:
         """Each weight set's test summary, every test of every set one task of one batch."""
@@ -271,7 +274,7 @@ class Tuning:
         key = OBJECTIVE_KEYS[self.objective]
         return {"robot": self.robot.name, "method": self.method, "objective": self.objective,
                 "storage": self.storage_url, "study_name": self.study_name, "seed": self.seed,
-                "duration_s": self.duration_s, "tests": len(self.tests),
+                "duration_s": self.duration_s, "tests": len(self.tests), **self.plant.describe(),
                 "joint_names": self.robot.joint_names, "dt_s": self.robot.dt,
                 "trials": len(trials), "space": self.space.describe(),
                 f"trial_{key}": values.tolist(), f"best_so_far_{key}": best_so_far.tolist(),
