@@ -37,6 +37,7 @@ from .studies.steps import (METRIC_HEADERS, format_metric, metrics_table, plot_p
                             timing_table, with_input_bounds)
 from .studies.study_settings import STUDIES, robots_for, step_settings
 from .studies.style import METHOD_LABELS
+from .mujoco_plant import MujocoPlant
 from .plants import PlantChoice
 from .video import frames, write_gif
 
@@ -224,14 +225,15 @@ def _peak_effort_ratio(robot, runs: dict) -> dict[str, float]:
 
 
 def step_study(run: DemoRun, robot, name: str, title: str | None = None, inputs: bool = False,
-               real_limits: bool = False, methods=METHODS, tests=None, duration=None) -> tuple[dict, dict]:
+               plant: PlantChoice = PlantChoice(), methods=METHODS, tests=None,
+               duration=None) -> tuple[dict, dict]:
     """``methods`` on the robot's step tests (default: the run's first ``tests`` of them, the run's
-    duration): ``<name>.json`` and, with a title, ``<name>.png`` (with ``inputs``, the inputs
+    duration) on the ``plant``: ``<name>.json`` and, with a title, ``<name>.png`` (with ``inputs``, the inputs
     against their bounds beside the angles). Returns (JSON result, runs per method)."""
     chosen = step_tests(robot)[:run.tests] if tests is None else tests
     runs = run_steps(robot, list(methods), chosen, run.duration if duration is None else duration,
-                     progress=run.progress, plant=PlantChoice(real_limits=real_limits))
-    result = {**steps_result(robot, runs, chosen), **PlantChoice(real_limits=real_limits).describe()}
+                     progress=run.progress, plant=plant)
+    result = {**steps_result(robot, runs, chosen), **plant.describe()}
     write_json(run.out / f"{name}.json", result)
     if title:
         plot_responses(robot, {m: r[0] for m, r in runs.items()}, run.out / f"{name}.png",
@@ -319,9 +321,10 @@ def _effort_bounds_lines(run: DemoRun, robot, runs: dict) -> list[str]:
 
 def _real_limits_lines(run: DemoRun, robot) -> list[str]:
     run.stamp(f"step tests: {robot.name} against a plant with the arm's real limits")
-    unbounded, _ = step_study(run, robot, f"steps_{robot.name}_real_limits", real_limits=True)
+    limited = PlantChoice(real_limits=True)
+    unbounded, _ = step_study(run, robot, f"steps_{robot.name}_real_limits", plant=limited)
     bounded, _ = step_study(run, with_input_bounds(robot, "torque"),
-                            f"steps_{robot.name}_real_limits_torque_bounded", real_limits=True)
+                            f"steps_{robot.name}_real_limits_torque_bounded", plant=limited)
     bounds = MpcSettings.from_robot(robot, "ts").input_bounds
     return ["### Against a plant with the arm's real limits", "",
             f"The plant clamps the actuator torque at the URDF effort limits ({_values(robot.effort_limit, 'N*m')}) "
@@ -332,6 +335,34 @@ def _real_limits_lines(run: DemoRun, robot) -> list[str]:
             "The MPC with the stage-wise torque bound |Kp (qdes_k - q_k) - Kd qd_k| <= the effort "
             f"limit (`input_bounds = \"torque\"`; goals reached: {_reached(bounded)}):", "",
             _table(bounded, robot), ""]
+
+
+def _mujoco_plant_lines(run: DemoRun, robot, runs: dict) -> list[str]:
+    """The step tests again on MuJoCo's plant: as it is (the same runs as on linmpc's plant, to
+    the difference shown), and with everything the URDF adds (the MPC as the file sets it)."""
+    run.stamp(f"step tests: {robot.name} on the MuJoCo plant")
+    plain = PlantChoice("mujoco")
+    everything = PlantChoice("mujoco", True, tuple(MujocoPlant.OPTIONS))
+    on_mujoco, mujoco_runs = step_study(run, robot, f"steps_{robot.name}_mujoco", plant=plain)
+    full, _ = step_study(run, robot, f"steps_{robot.name}_mujoco_everything", plant=everything)
+    ours = run.step_results[robot.name]["methods"]
+    rows = ["| method | reached, linmpc plant | reached, MuJoCo | largest difference of q between "
+            f"the plants (deg) | reached, {everything.label} |",
+            "|---|---:|---:|---:|---:|"]
+    for method, s in on_mujoco["methods"].items():
+        difference = max(float(np.max(np.abs(np.rad2deg(a.q - b.q))))
+                         for a, b in zip(runs[method], mujoco_runs[method]))
+        rows.append(f"| {METHOD_LABELS[method]} | {sum(ours[method]['reached'])}/{len(s['reached'])} | "
+                    f"{sum(s['reached'])}/{len(s['reached'])} | {difference:.1e} | "
+                    f"{sum(full['methods'][method]['reached'])}/{len(s['reached'])} |")
+    return ["### On the MuJoCo plant", "",
+            "The same step tests against MuJoCo's reading of the URDF (runtime/mujoco_plant.py; "
+            "`linmpc steps --plant mujoco`), then with everything MuJoCo adds that the model leaves "
+            "out: " + "; ".join(f"{name}: {text}" for name, text in
+                               {"real limits": "the effort clamp and the URDF damping",
+                                **MujocoPlant.OPTIONS}.items()) + ". The MPC as the file sets it "
+            "(a robot whose file also lists real-limits shows above what the torque-bounded MPC "
+            "does on a clamped plant).", "", *rows, ""]
 
 
 def steps_section(run: DemoRun) -> list[str]:
@@ -376,6 +407,8 @@ def steps_section(run: DemoRun) -> list[str]:
             lines += _effort_bounds_lines(run, robot, runs)
         if name in run.robots["real-limits"]:
             lines += _real_limits_lines(run, robot)
+        if name in run.robots["mujoco-plant"]:
+            lines += _mujoco_plant_lines(run, robot, runs)
     return lines
 
 
@@ -590,7 +623,7 @@ def run_demo(out: Path, progress: Callable[[str], None] = lambda line: None, rob
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     chosen = {study: tuple(robots[study]) if study in robots else robots_for(study) for study in DEMO_STUDIES}
-    for study in ("effort-bounds", "real-limits"):       # the step tests' variants
+    for study in ("effort-bounds", "real-limits", "mujoco-plant"):       # the step tests' variants
         for name in set(chosen[study]) - set(chosen["steps"]):
             progress(f"[demo] {name}: its file lists {study} but not steps, whose variant it is; skipped")
     run = DemoRun(out, progress, chosen,

@@ -52,9 +52,10 @@ def test_report_has_every_section_and_markdown_tables_only(demo):
             end = next((k for k, row in enumerate(lines[i:]) if not row.startswith("|")), len(lines) - i)
             assert all(row.count("|") == line.count("|") for row in lines[i:i + end]), line
     # accuracy (2), Table I and the paper comparison, effort-bounded, robustness, Nightcrawler,
-    # baxter7, the tuning study and its Table I fit, compute time; the nonlinear MPC's metrics and
+    # baxter7, the MuJoCo plant (baxter, baxter7), the tuning study and its Table I fit, compute
+    # time; the nonlinear MPC's metrics and
     # timing, the poses' errors
-    assert tables == 17
+    assert tables == 19
     assert not any(re.match(r"(method|TS|FS|CT) +\S", line) for line in lines)
     # the paper comparison names its columns, not the JSON keys
     assert "| TS-MPC | 90% rise (s) | 0.11, 0.08, 0.07 |" in text
@@ -96,7 +97,7 @@ def test_every_json_key_carries_its_unit(demo):
                 yield from keys(item)
 
     files = sorted(out.glob("*.json"))
-    assert len(files) == 12      # with the tuning study's, the nonlinear MPC baseline's and the poses'
+    assert len(files) == 16      # with the tuning study's, the nonlinear MPC baseline's, the poses' and MuJoCo's
     for path in files:
         found = set(keys(json.loads(path.read_text())))
         assert not found & UNITLESS_KEYS, (path.name, found & UNITLESS_KEYS)
@@ -141,3 +142,15 @@ def test_robustness_reproduces_the_pinned_verdicts_and_metrics(demo):
                                          "| mass & inertia x2", "| Kd x3"]
     assert "| mass & inertia x1 | 0.118 / 0.150 / 0.0 | " in table
     assert "TS-MPC with the mass/inertia sweep: stable at every scale." in text
+
+
+def test_the_mujoco_plant_runs_the_same_step_tests(demo):
+    """Each robot whose file lists mujoco-plant: the runs on both plants agree to 1e-4 deg."""
+    _, text, _ = demo
+    sections = text.split("### On the MuJoCo plant")[1:]
+    assert len(sections) == 2                   # baxter's and baxter7's
+    for section in sections:
+        table = section.split("\n\n")[2]         # after the heading and the paragraph
+        rows = [line.split("|") for line in table.splitlines()[2:]]
+        assert [row[1].strip() for row in rows] == ["TS-MPC", "FS-MPC", "CT-MPC"]
+        assert all(float(row[4]) < 1e-4 for row in rows), rows
