@@ -1,0 +1,68 @@
+"""Offset-free MPC: the generated step's disturbance observer (codegen/symbolic.py's
+external_torque, method.c.j2's observe_disturbance) estimates a constant joint torque from
+outside the model, and the MPC predicting with it leaves no steady-state error."""
+import numpy as np
+import pytest
+
+from linmpc.runtime.plant import Plant
+
+from conftest import robot
+
+
+@pytest.mark.parametrize("name", ["baxter", "baxter7", "nightcrawler"])
+def test_the_measured_external_torque_is_the_plants(name):
+    """At rest and moving, one period of linmpc's plant under a constant external torque: the
+    measurement (the period's mean acceleration at its midpoint) gives it back."""
+    rob = robot(name)
+    applied = np.linspace(0.5, 2.0, rob.n_joints) * np.where(np.arange(rob.n_joints) % 2, -1, 1)
+    plant = Plant(rob.with_changes(external_torque=applied))
+    x, u = rob.equilibrium()
+    moving = x.copy()
+    moving[:rob.n_joints] = 0.5
+    for x0 in (x, moving):
+        x1 = plant.step(x0, u)
+        measured = np.array(rob.symbolic.external_torque(x0, x1, u)).ravel()
+        assert np.max(np.abs(measured - applied)) < 5e-3, (measured, applied)
+        # and none where there is none
+        nominal = np.array(rob.symbolic.external_torque(x0, Plant(rob).step(x0, u), u)).ravel()
+        assert np.max(np.abs(nominal)) < 5e-3
+
+
+@pytest.mark.builds_c
+@pytest.mark.parametrize("method", ["ts", "fs", "ct"])
+def test_the_observer_removes_a_constant_disturbance_in_closed_loop(method):
+    from linmpc.runtime.controller import Controller
+    from linmpc.runtime.studies.closed_loop import run_closed_loop
+    rob = robot("baxter")
+    applied = 0.3 * rob.effort_limit * np.array([1.0, -1.0, 1.0])
+    plant = Plant(rob.with_changes(external_torque=applied))
+    controller = Controller(rob, method)
+    goal = rob.q_start + 0.2
+    end_error = {}
+    for gain in (0.0, 0.3):
+        controller.set_params(disturbance_observer_gain=gain)
+        run = run_closed_loop(controller, plant, rob.q_start, goal, 2.0)
+        end_error[gain] = float(np.max(np.abs(np.rad2deg(run.q[-1] - goal))))
+    estimate = controller.parameters()["external_torque"]
+    assert end_error[0.0] > 0.3 and end_error[0.3] < 0.01, end_error
+    assert np.max(np.abs(estimate - applied)) < 1e-2 * np.max(np.abs(applied))
+    controller.reset()                    # the observer on: its estimate forgotten
+    assert np.all(controller.parameters()["external_torque"] == 0.0)
+    controller.set_params(disturbance_observer_gain=0.0, external_torque=applied)
+    controller.reset()                    # off: a torque the user set stays
+    assert np.all(controller.parameters()["external_torque"] == applied)
+
+
+@pytest.mark.builds_c
+def test_offset_free_mpc_holds_nightcrawler_with_heavier_links():
+    """Nightcrawler carries its own weight: 30 % heavier links than the model are a constant
+    torque, which leaves each method degrees short without the observer and within 0.1 deg with it."""
+    from linmpc.runtime.studies.steps import run_steps, step_tests
+    rob = robot("nightcrawler")
+    tests = step_tests(rob)[:1]
+    heavier = rob.with_changes(mass_scale=1.3)
+    for gain, bound in ((0.0, None), (0.3, 0.1)):
+        runs = run_steps(rob, ["ts", "fs", "ct"], tests, 6.0, plant_robot=heavier, observer_gain=gain)
+        for method, (run,) in runs.items():
+            error = float(np.max(np.abs(np.rad2deg(run.q[-1] - run.q_goal))))
+            assert (error > 2.0) if bound is None else (error < bound), (method, gain, error)
