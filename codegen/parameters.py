@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 RANGE = 8.0
+OBSERVER_GAIN = "disturbance_observer_gain"
 DBL_MIN = float(np.finfo(float).tiny)     # "strictly positive" as an inclusive lower bound
 
 
@@ -178,6 +179,9 @@ def body_parameters(robot) -> ParameterVector:
                    values["payload_mass"], 0.0, np.inf),
         _parameter("payload_com", "m", "the payload's position in the last joint's frame (x, y, z)",
                    values["payload_com"], -np.inf, np.inf),
+        # what offset-free MPC's disturbance observer estimates (the step writes it when on)
+        _parameter("external_torque", "N*m", "a constant torque on each joint from outside the model",
+                   values["external_torque"], -robot.effort_limit, robot.effort_limit),
     ]) if n else ParameterVector([])
 
 
@@ -209,4 +213,7 @@ def mpc_parameters(robot, weights: dict[str, np.ndarray]) -> ParameterVector:
     if robot.actuation.name == "impedance":
         out.append(_parameter("effort_limit", "N*m", "joint torque limit of the input bounds",
                               robot.effort_limit, 0.0, np.inf))
+    out.append(_parameter(OBSERVER_GAIN, "1", "offset-free MPC: each step moves external_torque this "
+                          "fraction of the way to the torque the last period's motion shows (0: off, "
+                          "external_torque as set)", 0.0, 0.0, 1.0))
     return ParameterVector(out)

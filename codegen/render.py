@@ -12,7 +12,7 @@ import numpy as np
 from . import solvers
 from .build import library_name
 from .c_api import INFO_FIELDS, STEP_STATUSES, status_enumerator
-from .parameters import ParameterVector
+from .parameters import OBSERVER_GAIN, ParameterVector
 from .qp_problem import QpProblem, reference_point
 from .robot import GOAL_TOLERANCE_RAD
 from .paths import TEMPLATES_DIR
@@ -72,6 +72,7 @@ def solver_spec(robot, problem: QpProblem) -> dict:
         "stages": [list(map(int, segment)) for segment in problem.stages],
         "max_step_s": c_double(problem.max_step_s),
         "solver_settings": dict(sorted(chosen.effective_settings(problem).items())),
+        "observer": observer_spec(robot, problem),
         "params": {key: [c_double(v) for v in values] for key, values in (
             ("default", problem.parameters.defaults), ("lower", problem.parameters.lower),
             ("upper", problem.parameters.upper))},
@@ -80,6 +81,22 @@ def solver_spec(robot, problem: QpProblem) -> dict:
                    "statuses": chosen.statuses, "usable_statuses": list(chosen.usable_statuses),
                    **solver_status_context(robot, chosen)},
     }
+
+
+def observer_spec(robot, problem: QpProblem) -> dict | None:
+    """Offset-free MPC's disturbance observer, where the method's parameters start with the
+    robot model's (its external_torque Function reads that prefix) and hold its gain: the
+    offsets in p of external_torque and the gain, the Function and its C name; else None (a
+    problem made by hand)."""
+    model = robot.symbolic.parameters
+    names = problem.parameters.names
+    if names[:len(model.names)] != model.names or OBSERVER_GAIN not in names:
+        return None
+    offsets = problem.parameters.offsets
+    return {"torque_offset": offsets["external_torque"], "size": problem.parameters["external_torque"].size,
+            "gain_offset": offsets[OBSERVER_GAIN], "states": robot.n_states,
+            "function": robot.symbolic.parametric["external_torque"],
+            "c_name": f"{library_name(robot.name)}_external_torque"}
 
 
 def status_codes(prefix: str, table) -> list[dict]:

@@ -70,7 +70,8 @@ class Robot:
                   base_model=d.base_model,
                   body_parameters=MappingProxyType({
                       "mass_scale": _constant(np.ones(n)), "inertia_scale": _constant(np.ones(n)),
-                      "payload_mass": _constant(np.zeros(1)), "payload_com": _constant(np.zeros(3))}),
+                      "payload_mass": _constant(np.zeros(1)), "payload_com": _constant(np.zeros(3)),
+                      "external_torque": _constant(np.zeros(n))}),
                   # True for a copy whose generated code differs from the file's
                   shape_variant=False)
         self._set_numeric_models()
@@ -118,10 +119,10 @@ class Robot:
     # --- variants (robot_variants.py) ----------------------------------------------------------
 
     def with_changes(self, mass_scale=None, inertia_scale=None, payload_mass=None, payload_com=None,
-                     dt: float | None = None, **parameters) -> "Robot":
+                     dt: float | None = None, external_torque=None, **parameters) -> "Robot":
         """A copy with its run-time parameters changed: see robot_variants.with_changes."""
         return robot_variants.with_changes(self, mass_scale, inertia_scale, payload_mass, payload_com,
-                                           dt, **parameters)
+                                           dt, external_torque, **parameters)
 
     def with_mpc(self, **settings) -> "Robot":
         """A copy whose MPC takes these ``[mpc]`` settings for every method: see
@@ -208,18 +209,23 @@ class Robot:
         q = self._vector(q, self.n_joints, "q")
         return np.array(pin.computeGeneralizedGravity(self.pinocchio_model, (data or self.create_data()).model, q))
 
-    def dynamics(self, x, u, torque_limit=None, joint_damping=None, data: RobotData | None = None) -> np.ndarray:
+    def dynamics(self, x, u, torque_limit=None, joint_damping=None, friction_torque=None,
+                 data: RobotData | None = None) -> np.ndarray:
         """xdot = f(x, u), the continuous nonlinear model (Eq. 4 or Eq. 13). A real arm's limits,
         which the model leaves out, for a plant: the actuator torque clamped at ``torque_limit``
-        (N*m per joint), and ``joint_damping`` (N*m*s/rad per joint) against the velocity.
+        (N*m per joint), ``joint_damping`` (N*m*s/rad per joint) against the velocity, and a
+        ``friction_torque`` (N*m per joint) added.
         ``data``: the caller's workspace (a loop over steps passes one)."""
         qd, q, z = self.split_state(x)
         u = self._vector(u, self.n_inputs, "input u")
         tau = self.actuation.joint_torque(q, qd, z, u)
         if torque_limit is not None:
             tau = np.clip(tau, -torque_limit, torque_limit)
+        tau = tau + self.body_parameters["external_torque"]
         if joint_damping is not None:
             tau = tau - joint_damping * qd
+        if friction_torque is not None:
+            tau = tau + friction_torque
         qdd = pin.aba(self._dynamics_model, (data or self.create_data()).dynamics, q, qd, tau)
         return np.concatenate([qdd, qd, self.actuation.actuator_rate(z, u)])
 

@@ -13,11 +13,12 @@ from .mpc_settings import check_mpc_keys
 
 
 def with_changes(robot, mass_scale=None, inertia_scale=None, payload_mass=None, payload_com=None,
-                 dt: float | None = None, **parameters):
+                 dt: float | None = None, external_torque=None, **parameters):
     """A copy with its run-time parameters changed (codegen/parameters.py): link masses and
     rotational inertias scaled (a number or one per link), a payload on the last link (kg, at
-    payload_com in its frame, m), and/or actuation parameters replaced; or another control period
-    ``dt`` (that one changes the generated code).
+    payload_com in its frame, m), a constant ``external_torque`` on each joint (N*m, from outside
+    the model), and/or actuation parameters replaced; or another control period ``dt`` (that one
+    changes the generated code).
 
     A generated controller takes such a copy's parameters at run time (``Controller``); the
     robustness study gives the controller a copy while the plant keeps the original.
@@ -26,7 +27,8 @@ def with_changes(robot, mass_scale=None, inertia_scale=None, payload_mass=None, 
         raise ValueError(f"dt must be positive and finite, got {dt}")
     body = dict(robot.body_parameters)
     for key, value in (("mass_scale", mass_scale), ("inertia_scale", inertia_scale),
-                       ("payload_mass", payload_mass), ("payload_com", payload_com)):
+                       ("payload_mass", payload_mass), ("payload_com", payload_com),
+                       ("external_torque", external_torque)):
         if value is None:
             continue
         array = np.broadcast_to(np.asarray(value, dtype=float), body[key].shape).copy()

@@ -23,6 +23,8 @@ class SymbolicModel:
     ``state_space(x) -> (A, B, w)``: its fixed-state form xdot = A(x) x + B(x) u + w(x)
     (Eq. 5, 8-9 and 13, 16-17; w carries Nightcrawler's gravity term, zero for Baxter).
     ``mass_matrix(q)``, ``coriolis_matrix(q, qd)``, ``gravity(q)``: the rigid-body terms.
+    ``external_torque(x_before, x_after, u_before)``: the joint torque from outside the model
+    that the motion over one control period under u_before shows (offset-free MPC's measurement).
     """
 
     def __init__(self, robot):
@@ -43,7 +45,8 @@ class SymbolicModel:
         self.x, self.u = x, u
 
         gravity_in_plant = not robot.actuation.gravity_compensated
-        tau = act.joint_torque(q, qd, z, u)
+        actuator_torque = act.joint_torque(q, qd, z, u)
+        tau = actuator_torque + parts["external_torque"]
         zdot = act.actuator_rate(z, u)
         xdot = ca.vertcat(aba(tree, q, qd, tau, gravity=gravity_in_plant), qd, zdot)
 
@@ -80,6 +83,20 @@ class SymbolicModel:
         b_mat = ca.vertcat(solved[:, nx:nx + nu], ca.DM.zeros(n, nu), rate_u)
         w_vec = ca.vertcat(solved[:, nx + nu], zero, rate_offset)
         parametric["state_space"] = ([x], [a_mat, b_mat, w_vec], ["x"], ["A", "B", "w"])
+
+        # Offset-free MPC's measurement of the external torque: what the last period's motion
+        # needs beyond the actuators, M a + C qd (+ g) - tau_actuator at the period's midpoint,
+        # with a its mean acceleration (exact at rest; at speed, second order in dt).
+        x_before, x_after = ca.SX.sym("x_before", x.numel()), ca.SX.sym("x_after", x.numel())
+        u_before = ca.SX.sym("u_before", u.numel())
+        acceleration = ca.SX.sym("acceleration", n)
+        balance = (mass @ acceleration + coriolis @ qd - actuator_torque
+                   + (gravity_torque(tree, q) if gravity_in_plant else 0))
+        residual = ca.substitute(balance, ca.vertcat(x, u, acceleration),
+                                 ca.vertcat(0.5 * (x_before + x_after), u_before,
+                                            (x_after[:n] - x_before[:n]) / robot.dt))
+        parametric["external_torque"] = ([x_before, x_after, u_before], [residual],
+                                         ["x_before", "x_after", "u_before"], ["external_torque"])
         self.parametric: dict[str, ca.Function] = {
             name: ca.Function(name, [*args, p], outs, [*names_in, "p"], names_out)
             for name, (args, outs, names_in, names_out) in parametric.items()}
@@ -94,3 +111,4 @@ class SymbolicModel:
     gravity: ca.Function
     dynamics: ca.Function
     state_space: ca.Function
+    external_torque: ca.Function

@@ -244,6 +244,7 @@ class MujocoPlant(SimulatedPlant):
         self.data.qvel[:] = x[:n]
         self.data.qpos[:] = x[n:2 * n]
         self.data.ctrl[:] = u
+        self.data.qfrc_applied[:] = self.robot.body_parameters["external_torque"]
 
     def dynamics(self, x, u) -> np.ndarray:
         """xdot of the plant at (x, u): MuJoCo's accelerations."""

@@ -4,13 +4,15 @@ Fixed-step RK4 on Pinocchio's compiled ABA, with the input held over the control
 zero-order-hold controller applies). The plant takes its own Robot, so a study can control a
 plant whose parameters differ from the controller's model; ``real_limits`` adds what the model
 leaves out of a real arm: the actuator torque clamped at the URDF's effort limits and the URDF's
-joint damping.
+joint damping; the option ``friction`` a smooth Stribeck friction in every joint (``Friction``).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from linmpc.codegen.robot import Robot
+from linmpc.codegen.robot import RK4_STABILITY_MARGIN, Robot
 
 
 class PlantOptionError(ValueError):
@@ -48,10 +50,46 @@ class SimulatedPlant:
         return states
 
 
+class Friction:
+    """Joint friction, smooth Stribeck (N*m per joint):
+
+        tau_f(qd) = -(F_c + (F_s - F_c) exp(-(qd / v_s)^2)) tanh(qd / v_e)
+
+    F_c, the Coulomb level: the URDF's <dynamics friction> where it gives one, else
+    COULOMB_FRACTION of the joint's effort limit (our figure: no source gives Baxter's or
+    Nightcrawler's; harmonic-drive joints lose a few per cent of their rated torque to it);
+    F_s = STATIC_RATIO F_c the breakaway level, v_s the Stribeck velocity, v_e the smoothing
+    velocity that makes the law continuous (a plant's RK4 needs that; it also sets how stiff the
+    law is near rest, so the plant takes more substeps with it)."""
+
+    COULOMB_FRACTION = 0.02
+    STATIC_RATIO = 1.5
+    STRIBECK_VELOCITY = 0.05     # rad/s
+    SMOOTHING_VELOCITY = 0.02    # rad/s
+
+    def __init__(self, robot: Robot):
+        urdf = np.asarray(robot.pinocchio_model.friction, dtype=float)
+        self.coulomb = np.where(urdf > 0, urdf, self.COULOMB_FRACTION * robot.effort_limit)
+        self.static = self.STATIC_RATIO * self.coulomb
+
+    def torque(self, qd) -> np.ndarray:
+        level = self.coulomb + (self.static - self.coulomb) * np.exp(-(qd / self.STRIBECK_VELOCITY) ** 2)
+        return -level * np.tanh(qd / self.SMOOTHING_VELOCITY)
+
+    def stiffest_rate(self, robot: Robot) -> float:
+        """The law's steepest slope (at rest, F_s / v_e) over the arm's smallest inertia at the
+        start pose, 1/s: what RK4's step must resolve."""
+        inertia = float(np.min(np.linalg.eigvalsh(robot.mass_matrix(robot.q_start))))
+        return float(np.max(self.static)) / self.SMOOTHING_VELOCITY / inertia
+
+
 class Plant(SimulatedPlant):
     """Simulates ``robot`` one control period (``robot.dt``) at a time."""
 
     name = "linmpc"
+    OPTIONS = {"friction": "smooth Stribeck joint friction: Coulomb the URDF's <dynamics friction>, else "
+                           f"{100 * Friction.COULOMB_FRACTION:g} % of the effort limit; static "
+                           f"{Friction.STATIC_RATIO:g} x Coulomb below {Friction.STRIBECK_VELOCITY:g} rad/s"}
 
     def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False,
                  options: tuple[str, ...] = ()):
@@ -61,16 +99,22 @@ class Plant(SimulatedPlant):
         self.real_limits = real_limits
         self._limits = {"torque_limit": robot.effort_limit,
                         "joint_damping": np.array(robot.pinocchio_model.damping)} if real_limits else {}
+        self.friction = Friction(robot) if "friction" in self.options else None
         if substeps is None:
             substeps = robot.rk4_substeps()
+            if self.friction is not None:
+                substeps = max(substeps, math.ceil(robot.dt * self.friction.stiffest_rate(robot)
+                                                   / RK4_STABILITY_MARGIN))
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
         self.substeps = int(substeps)
         self.h = robot.dt / self.substeps
 
     def dynamics(self, x, u) -> np.ndarray:
-        """xdot of the plant: the robot's dynamics, with the real limits if the plant has them."""
-        return self.robot.dynamics(x, u, **self._limits, data=self.data)
+        """xdot of the plant: the robot's dynamics, with the real limits and friction if the
+        plant has them."""
+        friction = None if self.friction is None else self.friction.torque(x[:self.robot.n_joints])
+        return self.robot.dynamics(x, u, **self._limits, friction_torque=friction, data=self.data)
 
     def step(self, x, u) -> np.ndarray:
         """State after one control period with input u held."""

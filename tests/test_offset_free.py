@@ -66,3 +66,45 @@ def test_offset_free_mpc_holds_nightcrawler_with_heavier_links():
         for method, (run,) in runs.items():
             error = float(np.max(np.abs(np.rad2deg(run.q[-1] - run.q_goal))))
             assert (error > 2.0) if bound is None else (error < bound), (method, gain, error)
+
+
+def test_the_friction_option_is_the_stribeck_law():
+    """linmpc's plant with friction: the law by hand at rest, at the Stribeck velocity and
+    sliding fast, and the plant's acceleration changed by M^-1 of it."""
+    from linmpc.runtime.plant import Friction
+    rob = robot("baxter")
+    friction = Friction(rob)
+    assert np.allclose(friction.coulomb, 0.02 * rob.effort_limit)      # baxter's URDF gives none
+    assert np.allclose(friction.static, 1.5 * friction.coulomb)
+    v_s, v_e = Friction.STRIBECK_VELOCITY, Friction.SMOOTHING_VELOCITY
+    qd = np.array([0.0, v_s, -10.0])
+    expected = [0.0, -(friction.coulomb[1] + 0.5 * friction.coulomb[1] / np.e) * np.tanh(v_s / v_e),
+                friction.coulomb[2] * np.tanh(10.0 / v_e)]
+    assert np.allclose(friction.torque(qd), expected, rtol=1e-12, atol=0)
+    plant = Plant(rob, options=("friction",))
+    wrist = robot("baxter7")           # light links: the law's slope at rest takes more RK4 steps
+    assert Plant(wrist, options=("friction",)).substeps > Plant(wrist).substeps
+    x, u = rob.equilibrium()
+    x[:3] = qd
+    change = plant.dynamics(x, u)[:3] - rob.dynamics(x, u)[:3]
+    assert np.allclose(rob.mass_matrix(x[3:6]) @ change, friction.torque(qd), atol=1e-9)
+
+
+@pytest.mark.builds_c
+def test_offset_free_mpc_reaches_nightcrawlers_goals_through_friction():
+    """With friction TS and CT stop over a degree short of the goal; with the observer, a tenth
+    of that and within 0.2 deg at the end of the 4 s test (FS is TS's case: `linmpc steps
+    nightcrawler --plant-option friction --observer-gain 0.3` runs all three)."""
+    from linmpc.runtime.plants import PlantChoice
+    from linmpc.runtime.studies.steps import run_steps, step_tests
+    rob = robot("nightcrawler")
+    tests = step_tests(rob)[:1]
+    rubbing = PlantChoice("linmpc", options=("friction",))
+    errors = {}
+    for gain in (0.0, 0.3):
+        runs = run_steps(rob, ["ts", "ct"], tests, 4.0, plant=rubbing, observer_gain=gain)
+        errors[gain] = {method: float(np.max(np.abs(np.rad2deg(run.q[-1] - run.q_goal))))
+                        for method, (run,) in runs.items()}
+    for method, off in errors[0.0].items():
+        on = errors[0.3][method]
+        assert off > 1.0 and on < 0.2 and on < 0.1 * off, (method, off, on)

@@ -33,7 +33,7 @@ from conftest import robot
 
 SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:halt_on_error=1",
                  "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
-FUZZ_STEPS_ASAN = 150       # per method: each status code occurs several times (see the test)
+FUZZ_STEPS_ASAN = 600       # per method: each status code occurs many times whatever the draws (see the test; 0.4 s per 150 under ASan)
 FUZZ_STEPS_VALGRIND = 25    # valgrind runs the steps some 30x slower than ASan
 OSQP_MAX_ITER_REACHED = 7
 OSQP_DATA_VALIDATION_ERROR = 1

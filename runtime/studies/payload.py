@@ -35,7 +35,7 @@ from ..controller import Controller
 from ..plant import Plant
 from ..plants import PlantChoice
 from .metrics import REACHED_DEG, WINDOW_S, max_error_over_last
-from .steps import plant_option
+from .steps import observer_option, plant_option
 from .study_settings import payload_settings
 from .style import METHOD_COLORS, METHOD_LABELS, pyplot, save_figure
 
@@ -65,9 +65,9 @@ def _plant_model(robot: Robot, mass: float, com, substeps: int | None = None) ->
 
 
 def run_payload(robot: Robot, method: str, model: str, progress=None,
-                plant: PlantChoice = PlantChoice()) -> PayloadRun:
+                plant: PlantChoice = PlantChoice(), observer_gain: float = 0.0) -> PayloadRun:
     """One method through the pick-up on the ``plant`` (the mass estimator's candidate models
-    stay linmpc's, as the controller's model is)."""
+    stay linmpc's, as the controller's model is), offset-free with ``observer_gain`` > 0."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
@@ -77,7 +77,9 @@ def run_payload(robot: Robot, method: str, model: str, progress=None,
     plain = plant.make(robot)          # first: a plant that cannot be is said before any build
     loaded = plant.make(robot.with_changes(payload_mass=mass, payload_com=com))
     controller = Controller(robot, method)
-    controller.set_params(payload_com=com)
+    controller.set_params(payload_com=com, disturbance_observer_gain=observer_gain)
+    # set_params takes the robot file's values for what it is not given: the payload's place, the
+    # observer's gain and its estimate go with every change of the mass
     pick = int(round(before_s / robot.dt))
     steps = pick + int(round(after_s / robot.dt))
     x, _ = robot.equilibrium()
@@ -96,7 +98,8 @@ def run_payload(robot: Robot, method: str, model: str, progress=None,
         if model == "told" and k == pick:
             estimate = mass
         if estimate != held:         # a parameter change makes the C update its matrices
-            controller.set_params(payload_mass=estimate)
+            controller.set_params(payload_mass=estimate, payload_com=com, disturbance_observer_gain=observer_gain,
+                                  external_torque=controller.parameters()["external_torque"])
             held = estimate
         step = controller.step(x, goal)
         plant = plain if k < pick else loaded
@@ -141,11 +144,12 @@ def summarize(robot: Robot, run: PayloadRun) -> dict:
 
 
 def run_payload_study(robot: Robot, methods=("ts", "fs", "ct"), progress=None,
-                      plant: PlantChoice = PlantChoice()) -> tuple[dict, dict]:
+                      plant: PlantChoice = PlantChoice(), observer_gain: float = 0.0) -> tuple[dict, dict]:
     """(JSON result, runs by (method, model)) over every method and model."""
     mass, com, a_deg, b_deg, before_s, after_s = astuple(payload_settings(robot))
-    runs = {(m, model): run_payload(robot, m, model, progress, plant) for m in methods for model in MODELS}
-    return ({"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt, **plant.describe(),
+    runs = {(m, model): run_payload(robot, m, model, progress, plant, observer_gain)
+            for m in methods for model in MODELS}
+    return ({"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt, **plant.describe(), "observer_gain": observer_gain,
              "payload_kg": mass,
              "payload_com_m": list(com), "goal_a_offset_deg": a_deg, "goal_b_offset_deg": b_deg,
              "pick_up_s": before_s, "after_s": after_s, "forgetting": FORGETTING,
@@ -196,11 +200,12 @@ def plot_payload(robot: Robot, runs: dict, path) -> None:
               callback=lambda ctx, param, value: parse_methods(value, method_names()))
 @json_option("Write each run's tracking errors and mass estimate here.")
 @plot_option("PNG: the tracking error of every run and the estimates against time.")
+@observer_option
 @plant_option
-def payload_command(robot, methods, json_file, plot_file, plant):
+def payload_command(robot, methods, json_file, plot_file, observer_gain, plant):
     """A payload picked up mid-run: each method with the nominal model, told the payload, and
     estimating its mass on line (the paper's future work)."""
-    result, runs = run_payload_study(robot, methods, progress=progress, plant=plant)
+    result, runs = run_payload_study(robot, methods, progress=progress, plant=plant, observer_gain=observer_gain)
     click.echo(payload_table(result))
     write_outputs(result, json_file, plot_file,
                   lambda path: plot_payload(robot, runs, path))

@@ -124,10 +124,11 @@ def summarize(robot: Robot, runs: list[ClosedLoopRun]) -> dict:
 def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Robot | None = None,
               progress: Callable[[str], None] | None = None,
               time_budget: bool = False,
-              plant: PlantChoice = PlantChoice()) -> dict[str, list[ClosedLoopRun]]:
+              plant: PlantChoice = PlantChoice(), observer_gain: float = 0.0) -> dict[str, list[ClosedLoopRun]]:
     """Every method on every test; the ``plant`` simulates ``plant_robot`` (default: the
     controller's robot). With ``time_budget`` each C step has the robot file's time budget, as on
-    the robot (else none: the simulated plant waits)."""
+    the robot (else none: the simulated plant waits); with ``observer_gain`` > 0, offset-free MPC
+    (the C step's disturbance observer, its estimate reset at each test)."""
     tests = tests if tests is not None else step_tests(robot)
     duration = duration if duration is not None else duration_for(robot)
     plant = plant.make(plant_robot if plant_robot is not None else robot)
@@ -136,6 +137,8 @@ def run_steps(robot: Robot, methods, tests=None, duration=None, plant_robot: Rob
         controller = controller_for(robot, method)
         if time_budget:
             controller.set_max_step_s(controller.robot_max_step_s)
+        if observer_gain:
+            controller.set_params(disturbance_observer_gain=observer_gain)
         runs[method] = run_method(controller, plant, tests, duration, progress)
     return runs
 
@@ -384,6 +387,15 @@ def closed_loop_arguments(command):
     return click.argument("robot", type=ROBOT)(command)
 
 
+def observer_option(command):
+    """--observer-gain: offset-free MPC, the generated step's disturbance observer."""
+    return click.option(
+        "--observer-gain", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True,
+        help="Offset-free MPC: each C step moves its estimate of the joint torque from outside the "
+             "model (external_torque) this fraction of the way to what the last period's motion "
+             "shows, and predicts with it (0: off).")(command)
+
+
 def plant_option(command):
     """--plant, --real-limits and --plant-option: what a closed-loop study's controllers run
     against, given to the command as ``plant`` (a PlantChoice)."""
@@ -429,8 +441,10 @@ def plant_option(command):
               help="Give each C step the robot file's time budget ([mpc] max_step_s, default 0.8 "
                    "dt), as on the robot: a step that spends it holds the last input and is "
                    "counted (else the simulated plant waits for the controller).")
+@observer_option
 @plant_option
-def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, time_budget, plant):
+def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, time_budget, observer_gain,
+                  plant):
     """Closed-loop step tests: Table I metrics and compute time per step (Sec. VI, VIII).
 
     Exits with status 1, the reason on one line, if a method does not reach a goal (within 1 deg
@@ -441,11 +455,15 @@ def steps_command(robot, methods, input_bounds, duration, json_file, plot_file, 
     if time_budget and baselines:
         raise click.UsageError(f"--time-budget is the generated C's; the baseline {', '.join(baselines)} "
                                "is not a real-time controller and has none")
+    if observer_gain and baselines:
+        raise click.UsageError(f"--observer-gain is the generated C's; the baseline {', '.join(baselines)} "
+                               "has no disturbance observer")
     robot = with_input_bounds(robot, input_bounds)
     tests = step_tests(robot)
     runs = run_steps(robot, methods, tests, duration, progress=progress, time_budget=time_budget,
-                     plant=plant)
-    result = {**steps_result(robot, runs, tests), **plant.describe(), "time_budget": time_budget}
+                     plant=plant, observer_gain=observer_gain)
+    result = {**steps_result(robot, runs, tests), **plant.describe(), "time_budget": time_budget,
+              "observer_gain": observer_gain}
     click.echo(f"{robot.name}: mean over {len(tests)} step tests on the {plant.label}")
     click.echo(metrics_table([(METHOD_LABELS[m], s) for m, s in result["methods"].items()],
                              robot.joint_names))
