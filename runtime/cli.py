@@ -87,6 +87,7 @@ from .longrun import longrun_command  # noqa: E402
 from .new_command import new_command  # noqa: E402
 from .rt_command import rt_command  # noqa: E402
 from .studies.commands import accuracy_command, jacobians_command  # noqa: E402
+from .studies.mismatch import mismatch_command  # noqa: E402
 from .studies.payload import payload_command  # noqa: E402
 from .studies.poses import poses_command  # noqa: E402
 from .studies.robustness import robustness_command  # noqa: E402
@@ -96,7 +97,7 @@ from .video import sim_command  # noqa: E402
 
 for command in (accuracy_command, jacobians_command, steps_command, robustness_command,
                 payload_command, poses_command, tune_command, tune_study_command, generate_command,
-                bench_command, longrun_command, new_command, sim_command, rt_command):
+                bench_command, longrun_command, new_command, sim_command, rt_command, mismatch_command):
     cli.add_command(command)
 
 def main():

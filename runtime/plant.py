@@ -27,15 +27,39 @@ class SimulatedPlant:
     OPTIONS: dict[str, str] = {}
     name: str
 
+    # the options that take a magnitude (``name=value``), by name: its unit
+    MAGNITUDES: dict[str, str] = {}
+
     @classmethod
     def checked_options(cls, options) -> tuple[str, ...]:
-        """``options`` without repeats, each one of OPTIONS (else PlantOptionError)."""
+        """``options`` without repeats, each one of OPTIONS, ``name=value`` for those with a
+        magnitude (a number >= 0), else PlantOptionError."""
         options = tuple(dict.fromkeys(options))
-        unknown = [option for option in options if option not in cls.OPTIONS]
+        unknown = [option for option in options if option.partition("=")[0] not in cls.OPTIONS]
         if unknown:
             raise PlantOptionError(f"the {cls.name} plant has no option {', '.join(map(repr, unknown))}; "
                                    f"its options: {', '.join(cls.OPTIONS) or 'none'}")
+        for option in options:
+            name, given, value = option.partition("=")
+            if given and name not in cls.MAGNITUDES:
+                raise PlantOptionError(f"the {cls.name} plant's option {name!r} takes no magnitude, got {option!r}")
+            if given:
+                try:
+                    magnitude = float(value)
+                except ValueError:
+                    magnitude = float("nan")
+                if not (np.isfinite(magnitude) and magnitude >= 0):
+                    raise PlantOptionError(f"{option!r}: the magnitude of {name} ({cls.MAGNITUDES[name]}) "
+                                           "must be a number >= 0")
         return options
+
+    def option_magnitude(self, name: str) -> float | None:
+        """The magnitude given with option ``name`` (1 if it has none), None if it is off."""
+        for option in self.options:
+            key, given, value = option.partition("=")
+            if key == name:
+                return float(value) if given else 1.0
+        return None
 
     def step(self, x, u) -> np.ndarray:
         raise NotImplementedError
@@ -67,9 +91,9 @@ class Friction:
     STRIBECK_VELOCITY = 0.05     # rad/s
     SMOOTHING_VELOCITY = 0.02    # rad/s
 
-    def __init__(self, robot: Robot):
+    def __init__(self, robot: Robot, scale: float = 1.0):
         urdf = np.asarray(robot.pinocchio_model.friction, dtype=float)
-        self.coulomb = np.where(urdf > 0, urdf, self.COULOMB_FRACTION * robot.effort_limit)
+        self.coulomb = scale * np.where(urdf > 0, urdf, self.COULOMB_FRACTION * robot.effort_limit)
         self.static = self.STATIC_RATIO * self.coulomb
 
     def torque(self, qd) -> np.ndarray:
@@ -83,13 +107,18 @@ class Friction:
         return float(np.max(self.static)) / self.SMOOTHING_VELOCITY / inertia
 
 
+def _friction_option() -> str:
+    return ("smooth Stribeck joint friction (friction=SCALE: times this level): Coulomb the URDF's "
+            f"<dynamics friction>, else {100 * Friction.COULOMB_FRACTION:g} % of the effort limit; "
+            f"static {Friction.STATIC_RATIO:g} x Coulomb below {Friction.STRIBECK_VELOCITY:g} rad/s")
+
+
 class Plant(SimulatedPlant):
     """Simulates ``robot`` one control period (``robot.dt``) at a time."""
 
     name = "linmpc"
-    OPTIONS = {"friction": "smooth Stribeck joint friction: Coulomb the URDF's <dynamics friction>, else "
-                           f"{100 * Friction.COULOMB_FRACTION:g} % of the effort limit; static "
-                           f"{Friction.STATIC_RATIO:g} x Coulomb below {Friction.STRIBECK_VELOCITY:g} rad/s"}
+    OPTIONS = {"friction": _friction_option()}
+    MAGNITUDES = {"friction": "x the default level"}
 
     def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False,
                  options: tuple[str, ...] = ()):
@@ -99,7 +128,8 @@ class Plant(SimulatedPlant):
         self.real_limits = real_limits
         self._limits = {"torque_limit": robot.effort_limit,
                         "joint_damping": np.array(robot.pinocchio_model.damping)} if real_limits else {}
-        self.friction = Friction(robot) if "friction" in self.options else None
+        scale = self.option_magnitude("friction")
+        self.friction = Friction(robot, scale) if scale else None
         if substeps is None:
             substeps = robot.rk4_substeps()
             if self.friction is not None:

@@ -13,8 +13,6 @@ from .plant import Plant, PlantOptionError, SimulatedPlant
 
 PLANTS = {Plant.name: Plant, MujocoPlant.name: MujocoPlant}
 DEFAULT_PLANT = Plant.name
-# every plant's options, for the command line's choice (each plant checks its own)
-PLANT_OPTIONS = list(dict.fromkeys(option for plant in PLANTS.values() for option in plant.OPTIONS))
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,9 @@
 """The one closed-loop runner of the studies: an MPC controller against the nonlinear plant.
 
-The controller sees only the plant's measured state, as it would on a robot; the plant may be a
-different Robot than the controller's model (the robustness study). The run starts at rest at
-``q_start`` and steps the goal to ``q_goal`` at t = 0.
+The controller sees only the plant's measured state, as it would on a robot, through the loop's
+effects (runtime/loop_effects.py: sensor noise and quantization, a delay, a lag of the command);
+the plant may be a different Robot than the controller's model (the robustness study). The run
+starts at rest at ``q_start`` and steps the goal to ``q_goal`` at t = 0.
 """
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from ..controller import Controller
+from ..loop_effects import LoopEffects
 from ..plant import Plant
 from .metrics import REACHED_DEG, WINDOW_S, StepMetrics, max_error_over_last, step_metrics
 
@@ -68,14 +70,17 @@ class ClosedLoopRun:
 
 
 def run_closed_loop(controller: Controller, plant: Plant, q_start, q_goal, duration: float,
-                    progress: Callable[[str], None] | None = None) -> ClosedLoopRun:
-    """Run ``controller`` against ``plant`` for ``duration`` s, from rest at q_start to q_goal."""
+                    progress: Callable[[str], None] | None = None,
+                    effects: LoopEffects = LoopEffects()) -> ClosedLoopRun:
+    """Run ``controller`` against ``plant`` for ``duration`` s, from rest at q_start to q_goal,
+    through the loop's ``effects``. The run records the true state and the input applied."""
     robot = plant.robot
     if controller.robot.dt != robot.dt:
         raise ValueError(f"controller runs at dt={controller.robot.dt} s but the plant at {robot.dt} s")
     n = robot.n_joints
     q_goal = np.asarray(q_goal, dtype=float)
-    x, _ = robot.equilibrium(q_start)
+    x, u_start = robot.equilibrium(q_start)
+    loop = effects.loop(robot, u_start)
     controller.reset()
     steps = int(round(duration / robot.dt))
     states = [x]
@@ -84,10 +89,11 @@ def run_closed_loop(controller: Controller, plant: Plant, q_start, q_goal, durat
     label = f"{robot.name} {controller.method}"
     last_report = time.perf_counter()
     for k in range(steps):
-        result = controller.step(x, q_goal)
-        x = plant.step(x, result.u)
+        result = controller.step(loop.measure(x), q_goal)
+        applied = loop.actuate(result.u)
+        x = plant.step(x, applied)
         states.append(x)
-        inputs.append(result.u)
+        inputs.append(applied)
         statuses.append(result.status)
         oks.append(result.ok)
         iterations.append(result.iterations)

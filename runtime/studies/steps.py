@@ -25,7 +25,7 @@ from linmpc.codegen.mpc_settings import INPUT_BOUNDS
 from ..nmpc import BASELINES, controller_for
 from ..mujoco_plant import MujocoPlantError
 from ..plant import Plant
-from ..plants import DEFAULT_PLANT, PLANT_OPTIONS, PLANTS, PlantChoice, PlantOptionError
+from ..plants import DEFAULT_PLANT, PLANTS, PlantChoice, PlantOptionError
 from ..cli_types import POSITIVE, ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
 from linmpc.codegen.robot import Robot
 from .study_settings import StepTest, step_settings
@@ -418,9 +418,8 @@ def plant_option(command):
         click.option("--real-limits", is_flag=True,
                      help="A plant with the arm's real limits: the actuator torque clamped at the "
                           "URDF effort limits, and the URDF joint damping (the model has neither)."),
-        click.option("--plant-option", "plant_options", type=click.Choice(PLANT_OPTIONS), multiple=True,
-                     help="Add to the plant what the URDF carries and the model leaves out "
-                          "(repeatable): " + "; ".join(
+        click.option("--plant-option", "plant_options", multiple=True, metavar="NAME[=MAGNITUDE]",
+                     help="Add to the plant what the model leaves out (repeatable): " + "; ".join(
                               f"{name} ({kind} plant): {text}" for kind, plant in PLANTS.items()
                               for name, text in plant.OPTIONS.items()) + "."),
     ]

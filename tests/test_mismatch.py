@@ -1,0 +1,69 @@
+"""What the model leaves out: the loop's effects (runtime/loop_effects.py) by hand, and
+`linmpc mismatch` (runtime/studies/mismatch.py) on a small sweep."""
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from linmpc.runtime.loop_effects import LoopEffects
+
+from conftest import robot
+
+
+def test_the_ideal_loop_changes_nothing():
+    rob = robot("baxter")
+    loop = LoopEffects().loop(rob, np.zeros(3))
+    x, u = np.arange(6.0), np.array([0.1, 0.2, 0.3])
+    assert loop.measure(x) is x and np.array_equal(loop.actuate(u), u)
+
+
+def test_a_delay_applies_the_input_of_periods_ago_and_a_lag_is_first_order():
+    rob = robot("baxter")
+    start = np.zeros(3)
+    inputs = [np.full(3, float(k + 1)) for k in range(5)]
+    delayed = LoopEffects(delay_periods=2).loop(rob, start)
+    assert [float(delayed.actuate(u)[0]) for u in inputs] == [0.0, 0.0, 1.0, 2.0, 3.0]
+    lag = 0.03
+    lagged = LoopEffects(input_lag_s=lag).loop(rob, start)
+    alpha = 1.0 - np.exp(-rob.dt / lag)
+    values = [float(lagged.actuate(np.ones(3))[0]) for _ in range(4)]
+    assert np.allclose(values, [1.0 - (1.0 - alpha) ** (k + 1) for k in range(4)], rtol=1e-14)
+
+
+def test_the_sensors_quantize_and_add_noise_of_their_size():
+    rob = robot("nightcrawler")
+    x, _ = rob.equilibrium()
+    n = rob.n_joints
+    step = 0.09
+    quantized = LoopEffects(quantization_q_deg=step).loop(rob, np.zeros(rob.n_inputs)).measure(x + 1e-3)
+    counts = np.rad2deg(quantized[n:2 * n]) / step
+    assert np.allclose(counts, np.round(counts), atol=1e-9)
+    assert np.allclose(quantized[:n], x[:n] + 1e-3)              # velocities and pressures exact
+    assert np.abs(np.rad2deg(quantized[n:2 * n] - x[n:2 * n] - 1e-3)).max() <= step / 2 + 1e-12
+    noisy = LoopEffects(noise_q_deg=0.2, noise_actuator=3.0, seed=1).loop(rob, np.zeros(rob.n_inputs))
+    samples = np.array([noisy.measure(x) - x for _ in range(4000)])
+    assert np.allclose(np.rad2deg(samples[:, n:2 * n]).std(axis=0), 0.2, rtol=0.05)
+    assert np.allclose(samples[:, 2 * n:].std(axis=0), 3.0, rtol=0.05)
+    assert np.all(samples[:, :n] == 0)
+    with pytest.raises(ValueError, match="delay_periods must be a whole number of periods"):
+        LoopEffects(delay_periods=1.5)
+
+
+@pytest.mark.builds_c
+def test_the_mismatch_sweep_runs_each_case_and_the_observer_removes_the_mass_error(tmp_path):
+    from linmpc.runtime.cli import cli
+    out = tmp_path / "mismatch.json"
+    result = CliRunner().invoke(cli, ["mismatch", "nightcrawler", "--methods", "ts", "--effects",
+                                      "mass_error,delay_periods", "--tests", "1", "--duration", "3",
+                                      "--json", str(out), "--plot", str(tmp_path / "m.png")])
+    assert result.exit_code == 0, result.output
+    data = json.loads(out.read_text())
+    # per observer setting: the ideal loop, three magnitudes of each effect, both together
+    assert len(data["rows"]) == 2 * (1 + 3 + 3 + 1)
+    heavy = {r["observer"]: r for r in data["rows"] if r["effect"] == "mass_error" and r["magnitude"] == 1.3}
+    assert heavy[False]["final_error_deg"] > 2.0 and heavy[True]["final_error_deg"] < 0.1
+    assert "| mass_error | 1.3 x the model's link masses, the plant only | TS-MPC |" in result.output
+    assert (tmp_path / "m.png").stat().st_size > 10_000
+    refused = CliRunner().invoke(cli, ["mismatch", "baxter", "--effects", "wind"])
+    assert refused.exit_code == 2 and "no effect wind; the effects are friction" in refused.output
