@@ -132,11 +132,13 @@ def test_the_contacts_option_touches_only_where_links_meet():
 
 
 def test_a_plant_takes_only_its_own_options_and_the_json_names_them(tmp_path):
-    with pytest.raises(PlantOptionError, match="the linmpc plant has no option 'contacts'; its options: none"):
+    with pytest.raises(PlantOptionError, match="the linmpc plant has no option 'contacts'; its options: friction"):
         PlantChoice("linmpc", options=("contacts",))
+    with pytest.raises(PlantOptionError, match="the mujoco plant's option 'contacts' takes no magnitude"):
+        PlantChoice("mujoco", options=("contacts=2",))
     assert PlantChoice("mujoco", True, ("contacts", "friction", "contacts")).label == \
         "mujoco plant with the real limits, contacts, friction"
     from click.testing import CliRunner
     from linmpc.runtime.cli import cli
-    result = CliRunner().invoke(cli, ["steps", "baxter", "--plant-option", "friction"])
-    assert result.exit_code == 2 and "the linmpc plant has no option 'friction'" in result.output
+    result = CliRunner().invoke(cli, ["steps", "baxter", "--plant-option", "joint-limits"])
+    assert result.exit_code == 2 and "the linmpc plant has no option 'joint-limits'" in result.output
