@@ -9,7 +9,7 @@ import casadi as ca
 
 from .parameters import model_parameters
 from .kinematic_tree import RigidBodyTree
-from .rigid_body import aba, coriolis_matrix, crba, gravity_torque, with_body_parameters
+from .rigid_body import aba, coriolis_matrix, crba, gravity_torque, rnea, with_body_parameters
 
 
 class SymbolicModel:
@@ -85,16 +85,14 @@ class SymbolicModel:
         parametric["state_space"] = ([x], [a_mat, b_mat, w_vec], ["x"], ["A", "B", "w"])
 
         # Offset-free MPC's measurement of the external torque: what the last period's motion
-        # needs beyond the actuators, M a + C qd (+ g) - tau_actuator at the period's midpoint,
-        # with a its mean acceleration (exact at rest; at speed, second order in dt).
+        # needs beyond the actuators, M a + C qd (+ g) - tau_actuator by RNEA at the period's
+        # midpoint, with a its mean acceleration (exact at rest; at speed, second order in dt).
         x_before, x_after = ca.SX.sym("x_before", x.numel()), ca.SX.sym("x_after", x.numel())
         u_before = ca.SX.sym("u_before", u.numel())
-        acceleration = ca.SX.sym("acceleration", n)
-        balance = (mass @ acceleration + coriolis @ qd - actuator_torque
-                   + (gravity_torque(tree, q) if gravity_in_plant else 0))
-        residual = ca.substitute(balance, ca.vertcat(x, u, acceleration),
-                                 ca.vertcat(0.5 * (x_before + x_after), u_before,
-                                            (x_after[:n] - x_before[:n]) / robot.dt))
+        middle = 0.5 * (x_before + x_after)
+        acceleration = (x_after[:n] - x_before[:n]) / robot.dt
+        balance = rnea(tree, q, qd, acceleration, gravity=gravity_in_plant) - actuator_torque
+        residual = ca.substitute(balance, ca.vertcat(x, u), ca.vertcat(middle, u_before))
         parametric["external_torque"] = ([x_before, x_after, u_before], [residual],
                                          ["x_before", "x_after", "u_before"], ["external_torque"])
         self.parametric: dict[str, ca.Function] = {

@@ -9,11 +9,17 @@ actuator torque clamped at the URDF effort, the URDF's joint damping), and the p
 the URDF's joint friction, its joint limits and contacts between the links' collision geometry
 (primitives and the meshes MuJoCo reads, STL and OBJ; Collada meshes are left out and counted).
 
+MuJoCo resets a simulation that goes unstable (a NaN or huge acceleration, velocity or position)
+and says so in a warning; the plant's step returns a state of NaN then, which a closed loop
+reports as diverged, and MuJoCo's warnings go to Python's ``warnings`` instead of a
+MUJOCO_LOG.TXT in the working folder.
+
 Only impedance-actuated robots: the pneumatic model's chamber pressures are states with their own
 dynamics (Eq. 10-17) that MuJoCo's actuators do not express; Nightcrawler stays on linmpc's plant.
 """
 from __future__ import annotations
 
+import warnings
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
@@ -143,6 +149,9 @@ class MujocoPlant(SimulatedPlant):
             raise MujocoPlantError(
                 f"{robot.name}: the {robot.actuation.name} model's actuator states (Eq. 10-17) "
                 "have no MuJoCo actuator; this robot runs on linmpc's plant")
+        mujoco.set_mju_user_warning(lambda message: warnings.warn(f"MuJoCo: {message}", RuntimeWarning))
+        self._unstable = [mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                          mujoco.mjtWarning.mjWARN_BADQACC]
         self._mujoco = mujoco
         self.robot = robot
         self.real_limits = real_limits
@@ -255,8 +264,12 @@ class MujocoPlant(SimulatedPlant):
         return np.concatenate([self.data.qacc.copy(), x[:n]])
 
     def step(self, x, u) -> np.ndarray:
-        """State after one control period with input u held."""
+        """State after one control period with input u held; NaN where MuJoCo found the
+        simulation unstable (and reset it)."""
         self._load(np.asarray(x, dtype=float), np.asarray(u, dtype=float))
+        before = [self.data.warning[w].number for w in self._unstable]
         for _ in range(self.substeps):
             self._mujoco.mj_step(self.model, self.data)
+        if [self.data.warning[w].number for w in self._unstable] != before:
+            return np.full(self.robot.n_states, np.nan)
         return np.concatenate([self.data.qvel, self.data.qpos])

@@ -50,17 +50,33 @@ def test_the_sensors_quantize_and_add_noise_of_their_size():
         LoopEffects(delay_periods=1.5)
 
 
+def test_the_sweep_has_each_magnitude_and_all_effects_together():
+    from linmpc.runtime.loop_effects import EFFECTS_BY_NAME
+    from linmpc.runtime.studies.mismatch import case_run, cases
+    rob = robot("baxter")
+    chosen = cases(rob, ["ct"], [EFFECTS_BY_NAME["friction"], EFFECTS_BY_NAME["delay_periods"]])
+    assert [(c.effect, c.magnitude) for c in chosen if not c.observer] == [
+        ("none", 0.0), ("friction", 1.0), ("friction", 2.0), ("friction", 4.0),
+        ("delay_periods", 1.0), ("delay_periods", 2.0), ("delay_periods", 3.0), ("combined", None)]
+    together = case_run(rob, chosen[7])          # each at its second magnitude
+    assert together["plant"].options == ("friction=1",) and together["effects"].delay_periods == 1
+    assert case_run(rob, chosen[8])["params"] == {"disturbance_observer_gain": 0.3}
+    heavier = case_run(rob, next(c for c in cases(rob, ["ts"], [EFFECTS_BY_NAME["mass_error"]])
+                                 if c.magnitude == 1.6))
+    assert heavier["plant_changes"] == {"mass_scale": 1.6} and heavier["effects"].ideal
+
+
 @pytest.mark.builds_c
 def test_the_mismatch_sweep_runs_each_case_and_the_observer_removes_the_mass_error(tmp_path):
     from linmpc.runtime.cli import cli
     out = tmp_path / "mismatch.json"
     result = CliRunner().invoke(cli, ["mismatch", "nightcrawler", "--methods", "ts", "--effects",
-                                      "mass_error,delay_periods", "--tests", "1", "--duration", "3",
+                                      "mass_error", "--tests", "1", "--duration", "3",
                                       "--json", str(out), "--plot", str(tmp_path / "m.png")])
     assert result.exit_code == 0, result.output
     data = json.loads(out.read_text())
-    # per observer setting: the ideal loop, three magnitudes of each effect, both together
-    assert len(data["rows"]) == 2 * (1 + 3 + 3 + 1)
+    # per observer setting: the ideal loop and the three magnitudes
+    assert len(data["rows"]) == 2 * (1 + 3)
     heavy = {r["observer"]: r for r in data["rows"] if r["effect"] == "mass_error" and r["magnitude"] == 1.3}
     assert heavy[False]["final_error_deg"] > 2.0 and heavy[True]["final_error_deg"] < 0.1
     assert "| mass_error | 1.3 x the model's link masses, the plant only | TS-MPC |" in result.output

@@ -142,3 +142,17 @@ def test_a_plant_takes_only_its_own_options_and_the_json_names_them(tmp_path):
     from linmpc.runtime.cli import cli
     result = CliRunner().invoke(cli, ["steps", "baxter", "--plant-option", "joint-limits"])
     assert result.exit_code == 2 and "the linmpc plant has no option 'joint-limits'" in result.output
+
+
+def test_an_unstable_mujoco_step_is_nan_not_a_silent_reset(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)              # MuJoCo's default: a MUJOCO_LOG.TXT here
+    rob = robot("baxter")
+    plant = MujocoPlant(rob)
+    x, u = rob.equilibrium()
+    wild = x.copy()
+    wild[:rob.n_joints] = 1e12               # rad/s: MuJoCo's "huge value" check resets it
+    with pytest.warns(RuntimeWarning, match="MuJoCo: Nan, Inf or huge value"):
+        state = plant.step(wild, u)
+    assert np.all(np.isnan(state))
+    assert np.all(np.isfinite(plant.step(x, u)))   # a sane state steps as before
+    assert not list(tmp_path.iterdir())

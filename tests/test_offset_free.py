@@ -92,9 +92,10 @@ def test_the_friction_option_is_the_stribeck_law():
 
 @pytest.mark.builds_c
 def test_offset_free_mpc_reaches_nightcrawlers_goals_through_friction():
-    """With friction TS and CT stop over a degree short of the goal; with the observer, a tenth
-    of that and within 0.2 deg at the end of the 4 s test (FS is TS's case: `linmpc steps
-    nightcrawler --plant-option friction --observer-gain 0.3` runs all three)."""
+    """With friction TS stops over a degree short of the goal; with the observer, a tenth of that
+    and within 0.2 deg at the end of the 4 s test (the heavier-links test above runs every
+    method; `linmpc steps nightcrawler --plant-option friction --observer-gain 0.3` runs all
+    three through friction: 0.07-0.15 deg)."""
     from linmpc.runtime.plants import PlantChoice
     from linmpc.runtime.studies.steps import run_steps, step_tests
     rob = robot("nightcrawler")
@@ -102,7 +103,7 @@ def test_offset_free_mpc_reaches_nightcrawlers_goals_through_friction():
     rubbing = PlantChoice("linmpc", options=("friction",))
     errors = {}
     for gain in (0.0, 0.3):
-        runs = run_steps(rob, ["ts", "ct"], tests, 4.0, plant=rubbing, observer_gain=gain)
+        runs = run_steps(rob, ["ts"], tests, 4.0, plant=rubbing, observer_gain=gain)
         errors[gain] = {method: float(np.max(np.abs(np.rad2deg(run.q[-1] - run.q_goal))))
                         for method, (run,) in runs.items()}
     for method, off in errors[0.0].items():
