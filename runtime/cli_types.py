@@ -9,6 +9,7 @@ from typing import Callable
 
 import click
 
+from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import load_robot
 from linmpc.codegen.robot_file import RobotFileError
 
@@ -56,6 +57,12 @@ def parse_methods(text: str, allowed, offered: str = "choose from") -> list[str]
         raise click.BadParameter(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
                                  f"{offered} {', '.join(allowed)}", param_hint="'--methods'")
     return methods
+
+
+def methods_option(command):
+    """--methods: the generated methods a study runs (default TS, FS and CT)."""
+    return click.option("--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
+                        callback=lambda ctx, param, value: parse_methods(value, method_names()))(command)
 
 
 def progress(line: str) -> None:

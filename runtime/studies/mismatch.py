@@ -15,10 +15,9 @@ from dataclasses import dataclass
 import click
 import numpy as np
 
-from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import Robot
 
-from ..cli_types import POSITIVE, ROBOT, json_option, parse_methods, plot_option, progress, write_outputs
+from ..cli_types import POSITIVE, ROBOT, json_option, methods_option, plot_option, progress, write_outputs
 from ..loop_effects import EFFECTS, EFFECTS_BY_NAME, Effect, LoopEffects
 from ..parallel import Executor, executor_options
 from ..plants import PlantChoice
@@ -158,8 +157,7 @@ def plot_mismatch(result: dict, path) -> None:
 
 @click.command("mismatch")
 @click.argument("robot", type=ROBOT)
-@click.option("--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
-              callback=lambda ctx, param, value: parse_methods(value, method_names()))
+@methods_option
 @click.option("--effects", "effect_names", default=None, metavar="NAMES",
               help="Comma-separated effects [default: all: " + ", ".join(e.name for e in EFFECTS) + "].")
 @click.option("--tests", "test_count", type=click.IntRange(min=1), default=None,

@@ -27,10 +27,9 @@ from dataclasses import astuple, dataclass
 import click
 import numpy as np
 
-from linmpc.codegen.methods import method_names
 from linmpc.codegen.robot import Robot
 
-from ..cli_types import ROBOT, parse_methods, progress, json_option, plot_option, write_outputs
+from ..cli_types import ROBOT, methods_option, progress, json_option, plot_option, write_outputs
 from ..controller import Controller
 from ..plant import Plant
 from ..plants import PlantChoice
@@ -196,8 +195,7 @@ def plot_payload(robot: Robot, runs: dict, path) -> None:
 
 @click.command("payload")
 @click.argument("robot", type=ROBOT)
-@click.option("--methods", default="ts,fs,ct", show_default=True, help="Comma-separated methods.",
-              callback=lambda ctx, param, value: parse_methods(value, method_names()))
+@methods_option
 @json_option("Write each run's tracking errors and mass estimate here.")
 @plot_option("PNG: the tracking error of every run and the estimates against time.")
 @observer_option
