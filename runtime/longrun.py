@@ -18,7 +18,8 @@ import numpy as np
 
 from .cli_types import ROBOT, parse_methods, progress, json_option, write_outputs
 from .compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
-from .plant import Plant
+from .plants import PlantChoice
+from .studies.steps import plant_option
 from .studies.metrics import MAX_HELD_FRACTION, WINDOW_S
 
 GOAL_PERIOD_S = (1.0, 2.0)
@@ -52,10 +53,11 @@ def goal_schedule(robot, steps: int, rng) -> list[tuple[int, np.ndarray]]:
     return schedule
 
 
-def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progress=None) -> dict:
-    """One method's closed loop of ``steps`` control steps; the figures as a dict."""
+def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progress=None,
+               plant: PlantChoice = PlantChoice()) -> dict:
+    """One method's closed loop of ``steps`` control steps against the ``plant``; the figures as a dict."""
     method = controller.method
-    plant = Plant(robot)
+    plant = plant.make(robot)
     schedule = goal_schedule(robot, steps, np.random.default_rng(seed))
     starts = [s for s, _ in schedule] + [steps]
     x, _ = robot.equilibrium()
@@ -114,11 +116,12 @@ def run_method(robot, controller: CompiledMpc, steps: int, seed: int = 0, progre
 
 
 def run_longrun(robot, methods, steps: int, seed: int = 0, folder: Path | None = None,
-                progress=None) -> dict:
+                progress=None, plant: PlantChoice = PlantChoice()) -> dict:
+    plant.make(robot)                # a plant that cannot be is said before the controllers load
     # Every controller is loaded (and its manifest checked) before the first long loop starts.
     controllers = [CompiledMpc(robot, m, folder) for m in methods]
-    return {"robot": robot.name, "dt_s": robot.dt, "steps": steps, "seed": seed,
-            "methods": {c.method: run_method(robot, c, steps, seed, progress) for c in controllers}}
+    return {"robot": robot.name, "dt_s": robot.dt, "steps": steps, "seed": seed, **plant.describe(),
+            "methods": {c.method: run_method(robot, c, steps, seed, progress, plant) for c in controllers}}
 
 
 def failures(result: dict) -> list[str]:
@@ -163,7 +166,8 @@ def summary_lines(result: dict) -> list[str]:
               help="Folder holding the generated <robot>/ folder (as `linmpc generate "
                    "--generated-dir` wrote it)  [default: as `linmpc generate`'s]")
 @json_option("Write the status counts, memory readings and step times per method here.")
-def longrun_command(robot, steps, methods, seed, generated_dir, json_file):
+@plant_option
+def longrun_command(robot, steps, methods, seed, generated_dir, json_file, plant):
     """Long closed loop of the generated C controllers against the plant: holds, NaN, memory, slowdown.
 
     Exits with status 1, the reason on one line, if any input or state was not finite or a
@@ -175,7 +179,7 @@ def longrun_command(robot, steps, methods, seed, generated_dir, json_file):
     except GeneratedCodeError as err:
         raise click.ClickException(str(err)) from None
     chosen = available if methods is None else parse_methods(methods, available, "the generated library has")
-    result = run_longrun(robot, chosen, steps, seed, folder, progress=progress)
+    result = run_longrun(robot, chosen, steps, seed, folder, progress=progress, plant=plant)
     for line in summary_lines(result):
         click.echo(line)
     write_outputs(result, json_file)
