@@ -10,7 +10,7 @@ mismatch sweep (studies/mismatch.py) tries and where they come from.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -36,16 +36,6 @@ class LoopEffects:
                 raise ValueError(f"loop effect {f.name} must be finite and >= 0, got {value}")
         if int(self.delay_periods) != self.delay_periods:
             raise ValueError(f"delay_periods must be a whole number of periods, got {self.delay_periods}")
-
-    def with_changes(self, **changes) -> "LoopEffects":
-        return replace(self, **changes)
-
-    def describe(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    @property
-    def ideal(self) -> bool:
-        return all(getattr(self, f.name) == 0 for f in fields(self) if f.name != "seed")
 
     def loop(self, robot: Robot, u_start) -> "EffectLoop":
         return EffectLoop(self, robot, u_start)
@@ -87,23 +77,34 @@ class EffectLoop:
         return self.applied
 
 
+# How an effect's magnitude enters a run: a LoopEffects field, an option of linmpc's plant
+# (``name=magnitude``), or a run-time parameter of the plant's robot only (Robot.with_changes).
+LOOP, PLANT_OPTION, PLANT_CHANGE = "loop", "plant option", "plant change"
+
+
 @dataclass(frozen=True)
 class Effect:
     """A mismatch the sweep varies: its name, unit, the magnitudes it tries (the first: none),
-    where they come from, and how a magnitude enters a run (a LoopEffects field, the plant's
-    friction option, or a plant-only parameter change)."""
+    where they come from, and where a magnitude goes (``enters``: LOOP, PLANT_OPTION or
+    PLANT_CHANGE; ``target``: the field, option or parameter, default the name)."""
 
     name: str
     unit: str
     magnitudes: tuple[float, ...]
     source: str
-    applies_to: tuple[str, ...] = ("impedance", "pneumatic")
+    enters: str = LOOP
+    target: str = ""
+
+    @property
+    def key(self) -> str:
+        return self.target or self.name
 
 
 EFFECTS = (
     Effect("friction", "x the plant's default level", (0.0, 1.0, 2.0, 4.0),
            "linmpc's plant's Stribeck friction (runtime/plant.py: Coulomb the URDF's, else 2 % of "
-           "the effort limit) scaled; our figures, no source gives Baxter's or Nightcrawler's"),
+           "the effort limit) scaled; our figures, no source gives Baxter's or Nightcrawler's",
+           PLANT_OPTION),
     Effect("delay_periods", "control periods", (0, 1, 2, 3),
            "one period is the usual sense-compute-actuate pipeline of a driver; the paper does "
            "not state its lab's"),
@@ -115,6 +116,7 @@ EFFECTS = (
     Effect("quantization_q_deg", "deg", (0.0, 0.022, 0.09, 0.35),
            "14-, 12- and 10-bit encoders (360 deg / 2^bits)"),
     Effect("mass_error", "x the model's link masses, the plant only", (1.0, 1.3, 1.6, 2.0),
-           "the paper's robustness study perturbs the model by up to 2x (Sec. VII); here the plant"),
+           "the paper's robustness study perturbs the model by up to 2x (Sec. VII); here the plant",
+           PLANT_CHANGE, "mass_scale"),
 )
 EFFECTS_BY_NAME = {effect.name: effect for effect in EFFECTS}

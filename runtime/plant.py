@@ -30,35 +30,42 @@ class SimulatedPlant:
     # the options that take a magnitude (``name=value``), by name: its unit
     MAGNITUDES: dict[str, str] = {}
 
+    @staticmethod
+    def _parts(option: str) -> tuple[str, str | None]:
+        """(name, the magnitude's text or None) of ``name`` or ``name=magnitude``."""
+        name, given, value = option.partition("=")
+        return name, value if given else None
+
     @classmethod
     def checked_options(cls, options) -> tuple[str, ...]:
         """``options`` without repeats, each one of OPTIONS, ``name=value`` for those with a
         magnitude (a number >= 0), else PlantOptionError."""
         options = tuple(dict.fromkeys(options))
-        unknown = [option for option in options if option.partition("=")[0] not in cls.OPTIONS]
+        unknown = [option for option in options if cls._parts(option)[0] not in cls.OPTIONS]
         if unknown:
             raise PlantOptionError(f"the {cls.name} plant has no option {', '.join(map(repr, unknown))}; "
                                    f"its options: {', '.join(cls.OPTIONS) or 'none'}")
         for option in options:
-            name, given, value = option.partition("=")
-            if given and name not in cls.MAGNITUDES:
+            name, value = cls._parts(option)
+            if value is None:
+                continue
+            if name not in cls.MAGNITUDES:
                 raise PlantOptionError(f"the {cls.name} plant's option {name!r} takes no magnitude, got {option!r}")
-            if given:
-                try:
-                    magnitude = float(value)
-                except ValueError:
-                    magnitude = float("nan")
-                if not (np.isfinite(magnitude) and magnitude >= 0):
-                    raise PlantOptionError(f"{option!r}: the magnitude of {name} ({cls.MAGNITUDES[name]}) "
-                                           "must be a number >= 0")
+            try:
+                magnitude = float(value)
+            except ValueError:
+                magnitude = float("nan")
+            if not (np.isfinite(magnitude) and magnitude >= 0):
+                raise PlantOptionError(f"{option!r}: the magnitude of {name} ({cls.MAGNITUDES[name]}) "
+                                       "must be a number >= 0")
         return options
 
     def option_magnitude(self, name: str) -> float | None:
         """The magnitude given with option ``name`` (1 if it has none), None if it is off."""
         for option in self.options:
-            key, given, value = option.partition("=")
+            key, value = self._parts(option)
             if key == name:
-                return float(value) if given else 1.0
+                return 1.0 if value is None else float(value)
         return None
 
     def step(self, x, u) -> np.ndarray:

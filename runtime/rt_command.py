@@ -33,22 +33,14 @@ class RealTimeError(RuntimeError):
     """The loop could not be built or run; the message says why."""
 
 
-def mujoco_dir() -> Path:
-    """The installed mujoco package's folder: libmujoco.so* and include/mujoco/ (the wheel's)."""
-    import mujoco
-    folder = Path(mujoco.__file__).parent
-    if not list(folder.glob("libmujoco.so*")) or not (folder / "include" / "mujoco" / "mujoco.h").is_file():
-        raise RealTimeError(f"the mujoco package in {folder} ships no libmujoco.so and headers")
-    return folder
-
-
 def build_loop(folder: Path) -> Path:
-    """The folder's rt_main, built by its Makefile (``make rt``) against the mujoco package's C
-    library, while no other process regenerates the folder; returns the program."""
+    """The folder's rt_main, built by its Makefile (``make rt``, which finds MuJoCo's C library
+    in this interpreter's mujoco package and says when it cannot), while no other process
+    regenerates the folder; returns the program."""
     make = shutil.which("make")
     if make is None:
         raise RealTimeError("GNU make is not installed; it builds the generated C")
-    command = [make, "-C", str(folder), "rt", f"MUJOCO_DIR={mujoco_dir()}", f"CC={shlex.join(compiler())}"]
+    command = [make, "-C", str(folder), "rt", f"PYTHON={sys.executable}", f"CC={shlex.join(compiler())}"]
     with generation_lock(folder.parent, folder.name):
         result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:

@@ -57,11 +57,12 @@ def drawing_model(robot: Robot, payload_com=None):
     the robot left out): each link by its URDF visual meshes where MuJoCo reads them (STL, OBJ),
     else as capsules from its origin to its children's; a sphere at the deepest link past the
     last free joint (the tip); with ``payload_com`` (m, the last joint's frame) a box "payload"
-    there. Sizes are fractions of the arm's length (the sum of its links')."""
+    there. Sizes are fractions of the arm's length (along its links to the tip)."""
     mujoco = _mujoco()
     spec = mujoco.MjSpec.from_string(mujoco_urdf(robot, "visual")[0])
-    arm = [body for _, body, _ in _subtree(spec.joints[0].parent)]
-    along = {body.name: distance for _, body, distance in _subtree(spec.joints[0].parent)}
+    entries = list(_subtree(spec.joints[0].parent))
+    arm = [body for _, body, _ in entries]
+    along = {body.name: distance for _, body, distance in entries}
     for body in spec.bodies:
         if body.name not in along:
             for geom in list(body.geoms):

@@ -53,17 +53,16 @@ def test_the_sensors_quantize_and_add_noise_of_their_size():
 def test_the_sweep_has_each_magnitude_and_all_effects_together():
     from linmpc.runtime.loop_effects import EFFECTS_BY_NAME
     from linmpc.runtime.studies.mismatch import case_run, cases
-    rob = robot("baxter")
-    chosen = cases(rob, ["ct"], [EFFECTS_BY_NAME["friction"], EFFECTS_BY_NAME["delay_periods"]])
+    chosen = cases(["ct"], [EFFECTS_BY_NAME["friction"], EFFECTS_BY_NAME["delay_periods"]])
     assert [(c.effect, c.magnitude) for c in chosen if not c.observer] == [
         ("none", 0.0), ("friction", 1.0), ("friction", 2.0), ("friction", 4.0),
         ("delay_periods", 1.0), ("delay_periods", 2.0), ("delay_periods", 3.0), ("combined", None)]
-    together = case_run(rob, chosen[7])          # each at its second magnitude
+    together = case_run(chosen[7])          # each at its second magnitude
     assert together["plant"].options == ("friction=1",) and together["effects"].delay_periods == 1
-    assert case_run(rob, chosen[8])["params"] == {"disturbance_observer_gain": 0.3}
-    heavier = case_run(rob, next(c for c in cases(rob, ["ts"], [EFFECTS_BY_NAME["mass_error"]])
-                                 if c.magnitude == 1.6))
-    assert heavier["plant_changes"] == {"mass_scale": 1.6} and heavier["effects"].ideal
+    assert case_run(chosen[8])["params"] == {"disturbance_observer_gain": 0.3}
+    heavier = case_run(next(c for c in cases(["ts"], [EFFECTS_BY_NAME["mass_error"]])
+                            if c.magnitude == 1.6))
+    assert heavier["plant_changes"] == {"mass_scale": 1.6} and heavier["effects"] == LoopEffects()
 
 
 @pytest.mark.builds_c

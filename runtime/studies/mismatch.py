@@ -18,7 +18,7 @@ import numpy as np
 from linmpc.codegen.robot import Robot
 
 from ..cli_types import POSITIVE, ROBOT, json_option, methods_option, plot_option, progress, write_outputs
-from ..loop_effects import EFFECTS, EFFECTS_BY_NAME, Effect, LoopEffects
+from ..loop_effects import EFFECTS, EFFECTS_BY_NAME, LOOP, PLANT_CHANGE, PLANT_OPTION, Effect, LoopEffects
 from ..parallel import Executor, executor_options
 from ..plants import PlantChoice
 from .steps import check_methods_available, duration_for, step_tests
@@ -40,24 +40,20 @@ class Case:
         return dict(self.settings)
 
 
-def effects_for(robot: Robot, names=None) -> list[Effect]:
-    chosen = [EFFECTS_BY_NAME[name] for name in names] if names else list(EFFECTS)
-    return [effect for effect in chosen if robot.actuation.name in effect.applies_to]
-
-
-def case_run(robot: Robot, case: Case) -> dict:
-    """What a case's tasks are made with: the plant, its changes, the loop's effects, the
-    controller's parameters."""
-    magnitudes = case.magnitudes()
-    friction = magnitudes.pop("friction", 0.0)
-    mass = magnitudes.pop("mass_error", 1.0)
-    return {"plant": PlantChoice(options=(f"friction={friction:g}",) if friction else ()),
-            "plant_changes": {"mass_scale": mass} if mass != 1.0 else None,
-            "effects": LoopEffects(**magnitudes),
+def case_run(case: Case) -> dict:
+    """What a case's tasks are made with: the plant and its robot's changes, the loop's effects,
+    the controller's parameters; each effect's magnitude where the effect says it enters."""
+    into = {LOOP: {}, PLANT_OPTION: {}, PLANT_CHANGE: {}}
+    for name, magnitude in case.settings:
+        effect = EFFECTS_BY_NAME[name]
+        into[effect.enters][effect.key] = magnitude
+    return {"plant": PlantChoice(options=tuple(f"{key}={m:g}" for key, m in into[PLANT_OPTION].items())),
+            "plant_changes": into[PLANT_CHANGE] or None,
+            "effects": LoopEffects(**into[LOOP]),
             "params": {"disturbance_observer_gain": OBSERVER_GAIN} if case.observer else None}
 
 
-def cases(robot: Robot, methods, effects: list[Effect]) -> list[Case]:
+def cases(methods, effects: list[Effect]) -> list[Case]:
     """The ideal loop, each effect at each of its other magnitudes, and all of them together."""
     out = []
     for method in methods:
@@ -78,9 +74,9 @@ def run_mismatch(robot: Robot, methods, executor: Executor, effects: list[Effect
     tests = tests if tests is not None else step_tests(robot)
     duration = duration if duration is not None else duration_for(robot)
     ensure_generated(robot)
-    chosen = cases(robot, methods, effects)
+    chosen = cases(methods, effects)
     tasks = [task for case in chosen
-             for task in step_tasks(robot, case.method, tests, duration, **case_run(robot, case))]
+             for task in step_tasks(robot, case.method, tests, duration, **case_run(case))]
     outcomes = executor.map(run_step_task, tasks, bar=f"mismatch {robot.name}")
     rows = []
     for index, case in enumerate(chosen):
@@ -96,7 +92,7 @@ def run_mismatch(robot: Robot, methods, executor: Executor, effects: list[Effect
     return {"robot": robot.name, "joint_names": robot.joint_names, "dt_s": robot.dt,
             "duration_s": duration, "tests": len(tests), "observer_gain": OBSERVER_GAIN,
             "effects": [{"name": e.name, "unit": e.unit, "magnitudes": list(e.magnitudes),
-                         "source": e.source} for e in effects],
+                         "source": e.source, "enters": e.enters} for e in effects],
             "combined": {e.name: e.magnitudes[1] for e in effects}, "rows": rows}
 
 
@@ -177,7 +173,7 @@ def mismatch_command(robot, methods, effect_names, test_count, duration, jobs, d
     if unknown:
         raise click.BadParameter(f"no effect {', '.join(unknown)}; the effects are "
                                  f"{', '.join(EFFECTS_BY_NAME)}", param_hint="--effects")
-    effects = effects_for(robot, names)
+    effects = [EFFECTS_BY_NAME[name] for name in names] if names else list(EFFECTS)
     tests = step_tests(robot)[:test_count] if test_count else None
     with Executor(jobs, dask_address) as executor:
         progress(f"[mismatch] {robot.name}: {len(effects)} effects, {len(methods)} methods on {executor.where}")
