@@ -117,14 +117,15 @@ def plot_option(help: str):
 def write_outputs(result: dict, json_file: Path | None = None, plot_file: Path | None = None,
                   draw: Callable[[Path], object] | None = None) -> None:
     """The JSON and the figure a command was asked for, each file it wrote said on stderr.
-    ``draw(path)`` draws the figure at path; a figure with a second one beside it returns that
-    one's path."""
+    ``draw(path)`` draws the figure at path; a figure with others beside it returns their paths
+    (one path or a list)."""
     if json_file:
         write_json(json_file, result)
         progress(f"wrote {json_file}")
     if plot_file:
-        beside = draw(plot_file)
-        progress(f"wrote {plot_file}" + (f" and {beside}" if beside else ""))
+        beside = draw(plot_file) or []
+        beside = [beside] if isinstance(beside, (str, Path)) else list(beside)
+        progress(f"wrote {', '.join(map(str, [plot_file, *beside]))}")
 
 
 ROBOT = RobotType()

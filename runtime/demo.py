@@ -1,8 +1,8 @@
 """`make demo`: the paper's study, written to a results folder as a Markdown report, PNGs and JSON.
 
-One function per section of the report, in SECTIONS' order: model accuracy (Sec. V, Fig. 3), the
-step tests of each robot (Table I, Fig. 4 and its effort-bounded and real-limits variants;
-Nightcrawler's Fig. 8; the 7-DoF arm), the nonlinear MPC baseline, robustness (Sec. VII, Fig. 5),
+One function per section of the report, in SECTIONS' order: model accuracy (Sec. V, Fig. 3) and
+its error bounds, the step tests of each robot (Table I, Fig. 4 and its effort-bounded and
+real-limits variants; Nightcrawler's Fig. 8; the 7-DoF arm), the nonlinear MPC baseline, robustness (Sec. VII, Fig. 5),
 pose to pose (Figs. 6-7), the payload pick-up, a short tuning study (the paper's claim that CT is
 easier to tune; `make tune` runs the full one) and the compute time. Which robots a section takes
 is their robot files' word ([studies] default); what the paper published that a section compares
@@ -28,7 +28,7 @@ from .generate_command import generate_robot
 from linmpc.codegen.methods import methods_for
 from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.robot import load_robot
-from .studies import accuracy, payload, poses
+from .studies import accuracy, error_bounds, payload, poses
 from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
@@ -294,13 +294,21 @@ def accuracy_section(run: DemoRun) -> list[str]:
         robot = load_robot(name)
         study = accuracy.run_accuracy_study(robot, progress=run.progress)
         result = study.to_json()
-        write_json(run.out / f"accuracy_{name}.json", result)
         accuracy.plot_predictions(study, run.out / f"accuracy_{name}.png")
         sweep = accuracy.horizon_plot_path(run.out / f"accuracy_{name}.png")
         accuracy.plot_horizon_sweep(result, sweep)
+        bound = error_bounds.run_error_bounds(study, progress=run.progress)
+        result["error_bounds"] = bound.to_json()
+        bounds_figure = error_bounds.bounds_plot_path(run.out / f"accuracy_{name}.png")
+        error_bounds.plot_bounds(bound, bounds_figure)
+        write_json(run.out / f"accuracy_{name}.json", result)
         lines += [f"### {name}", "", accuracy.format_table(result), "",
                   f"![{name} accuracy](accuracy_{name}.png)", "",
-                  f"![{name} error against horizon length]({sweep.name})", ""]
+                  f"![{name} error against horizon length]({sweep.name})", "",
+                  "A bound on each prediction's error from the plant's derivatives along the "
+                  "path it took (docs/studies.md, error bounds), checked on every sample:", "",
+                  error_bounds.format_table(result["error_bounds"]), "",
+                  f"![{name} error bounds]({bounds_figure.name})", ""]
     return lines
 
 

@@ -51,11 +51,11 @@ def test_report_has_every_section_and_markdown_tables_only(demo):
             assert re.fullmatch(r"\|(---:?\|)+", lines[i + 1]), lines[i + 1]
             end = next((k for k, row in enumerate(lines[i:]) if not row.startswith("|")), len(lines) - i)
             assert all(row.count("|") == line.count("|") for row in lines[i:i + end]), line
-    # accuracy (2), Table I and the paper comparison, effort-bounded, robustness, Nightcrawler,
+    # accuracy (2) and its error bounds, Table I and the paper comparison, effort-bounded, robustness, Nightcrawler,
     # baxter7, the MuJoCo plant (baxter, baxter7), the tuning study and its Table I fit, compute
     # time; the nonlinear MPC's metrics and
     # timing, the poses' errors
-    assert tables == 19
+    assert tables == 20
     assert not any(re.match(r"(method|TS|FS|CT) +\S", line) for line in lines)
     # the paper comparison names its columns, not the JSON keys
     assert "| TS-MPC | 90% rise (s) | 0.11, 0.08, 0.07 |" in text
@@ -67,7 +67,8 @@ def test_report_links_every_figure_it_wrote(demo):
     linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     written = sorted(p.name for p in [*out.glob("*.png"), *out.glob("*.gif")])
     assert sorted(linked) == written
-    assert {"accuracy_baxter.png", "accuracy_baxter_horizons.png", "steps_baxter.png",
+    assert {"accuracy_baxter.png", "accuracy_baxter_horizons.png", "accuracy_baxter_bounds.png",
+            "steps_baxter.png",
             "steps_baxter_effort_bounded.png", "robustness_baxter.png",
             "robustness_baxter_metrics.png", "steps_nightcrawler.png", "steps_nightcrawler_plan.png",
             "steps_baxter7.png", "payload_baxter.png", "tune_study.png", "steps_baxter_nmpc.png",

@@ -35,7 +35,8 @@ def test_accuracy_prints_its_table(accuracy_run):
     sweep = rows.index("| method | 5 | 10 | 15 | 20 | 30 | 40 | 50 | 60 |")
     for method in METHODS:
         # one row per joint in the first table, starting with the method's; one in the sweep's
-        assert sum(line.startswith(f"| {method.upper()} | ") for line in rows) == 2
+        # and one in the bounds'
+        assert sum(line.startswith(f"| {method.upper()} | ") for line in rows) == 3
         assert any(line.startswith(f"| {method.upper()} | ") for line in rows[sweep:])
     table = rows[header:header + 2 + len(METHODS) * robot(name).n_joints]
     assert all(line.count("|") == rows[header].count("|") for line in table)
@@ -56,6 +57,20 @@ def test_accuracy_json_has_the_required_finite_errors(accuracy_run):
             assert np.array(stats["per_horizon"][key]).shape == (2, n)
     assert (folder / "a.png").stat().st_size > 10_000
     assert (folder / "a_horizons.png").stat().st_size > 10_000
+    assert (folder / "a_bounds.png").stat().st_size > 10_000
+
+
+def test_accuracy_bounds_hold_on_every_sample(accuracy_run):
+    """The error bound (runtime/studies/error_bounds.py) holds on every predicted step and joint of
+    every horizon length, and is not vacuous: its median is within 5x of the measured error."""
+    name, output, data, _ = accuracy_run
+    assert f"{name}: bound on the prediction error in q against the measured error" in output
+    bounds = data["error_bounds"]
+    assert set(bounds["methods"]) == set(METHODS)
+    for method, stats in bounds["methods"].items():
+        for length, tight in [("main", stats["main"]), *stats["horizon_sweep"].items()]:
+            assert tight["samples"] > 0 and tight["held"] == tight["samples"], (method, length, tight)
+            assert 1 <= tight["ratio_median"] < 5, (method, length, tight)
 
 
 # baxter's errors (deg, per joint) of `linmpc accuracy baxter --duration 0.3`, measured on this
@@ -105,9 +120,10 @@ def test_predictions_restart_from_the_true_state(name):
 
 def test_accuracy_dt_and_horizon_options():
     result = CliRunner().invoke(cli, ["accuracy", "baxter", "--dt", "0.0025", "--horizon", "20",
-                                      "--duration", "0.1"])
+                                      "--duration", "0.1", "--no-bounds"])
     assert result.exit_code == 0, result.output
     assert "2 horizons of 20 steps x 0.0025 s" in result.output
+    assert "bound on the prediction error" not in result.output
 
 
 def test_accuracy_duration_shorter_than_a_horizon_is_named():

@@ -38,15 +38,27 @@ def step_input(robot: Robot, step_deg: float = STEP_DEG):
     return x0, u, q_target
 
 
+def whole_state_model(linearization: Linearization, x0, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Ad, Bd, c) on the whole state of the linear model built at (x0, u): the method's blocks
+    (one per joint for CT) placed in their rows and columns."""
+    robot = linearization.robot
+    ad = np.zeros((robot.n_states, robot.n_states))
+    bd = np.zeros((robot.n_states, robot.n_inputs))
+    c = np.zeros(robot.n_states)
+    for (a, b, offset), block in zip(linearization.evaluate(x0, u), linearization.blocks):
+        s = block.states
+        ad[np.ix_(s, s)], bd[np.ix_(s, block.inputs)], c[s] = a, b, offset
+    return ad, bd, c
+
+
 def predict(linearization: Linearization, x0, u, steps: int) -> np.ndarray:
     """States x_0 .. x_steps of the linear model built at (x0, u), with u held."""
-    blocks = linearization.evaluate(x0, u)
+    ad, bd, c = whole_state_model(linearization, x0, u)
+    held = bd @ np.asarray(u, float) + c
     trajectory = np.empty((steps + 1, linearization.robot.n_states))
     trajectory[0] = x0
     for k in range(steps):
-        for (a, b, c), block in zip(blocks, linearization.blocks):
-            s = block.states
-            trajectory[k + 1, s] = a @ trajectory[k, s] + b @ u[block.inputs] + c
+        trajectory[k + 1] = ad @ trajectory[k] + held
     return trajectory
 
 
@@ -93,6 +105,7 @@ class AccuracyStudy:
     q_target: np.ndarray      # the pose u holds at rest (qdes for impedance robots)
     t: np.ndarray             # times of the main study's steps, s
     x_true: np.ndarray        # plant states at t
+    x_sweep: np.ndarray       # plant states over the horizon sweep's steps (x_true is its start)
     predictions: dict         # method -> (horizons, horizon + 1, n_states)
     errors: dict              # method -> (horizons, horizon + 1, n_joints), deg
     sweep: dict               # horizon length -> method -> errors as above
@@ -164,7 +177,7 @@ def run_accuracy_study(robot: Robot, horizon: int = PAPER_HORIZON, dt: float | N
             sweep[h][method] = q_errors_deg(robot, swept, x_true)
     main_steps = count * horizon
     t = np.arange(main_steps + 1) * robot.dt
-    return AccuracyStudy(robot, horizon, step_deg, u, q_target, t, x_true[:main_steps + 1],
+    return AccuracyStudy(robot, horizon, step_deg, u, q_target, t, x_true[:main_steps + 1], x_true,
                          predictions, errors, sweep)
 
 
