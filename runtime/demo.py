@@ -2,10 +2,11 @@
 
 One function per section of the report, in SECTIONS' order: model accuracy (Sec. V, Fig. 3) and
 its error bounds, the step tests of each robot (Table I, Fig. 4 and its effort-bounded and
-real-limits variants; Nightcrawler's Fig. 8; the 7-DoF arm), the nonlinear MPC baseline, robustness (Sec. VII, Fig. 5),
-pose to pose (Figs. 6-7), the payload pick-up, a short tuning study (the paper's claim that CT is
-easier to tune; `make tune` runs the full one) and the compute time. Which robots a section takes
-is their robot files' word ([studies] default); what the paper published that a section compares
+real-limits variants; Nightcrawler's Fig. 8; the 7-DoF arm), the nonlinear MPC baseline,
+robustness (Sec. VII, Fig. 5), what the model leaves out (the paper's hardware results), pose to
+pose (Figs. 6-7), the payload pick-up, a short tuning study (the paper's claim that CT is easier
+to tune; `make tune` runs the full one) and the compute time. Which robots a section takes is
+their robot files' word ([studies] default); what the paper published that a section compares
 with (Table I, its statements) is in the files too ([studies.steps]). Every number in the
 report's prose is read from the robot or the run. The sections between the first (the libraries)
 and the last (the compute time) run in parallel processes, one per core.
@@ -28,7 +29,7 @@ from .generate_command import generate_robot
 from linmpc.codegen.methods import methods_for
 from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.robot import load_robot
-from .studies import accuracy, error_bounds, payload, poses
+from .studies import accuracy, error_bounds, mismatch, payload, poses
 from .studies.metrics import REACHED_DEG, WINDOW_S
 from .studies.output import write_json
 from .studies.robustness import INERTIA_SCALES, plot_robustness, robustness_table, run_robustness
@@ -37,7 +38,9 @@ from .studies.steps import (METRIC_HEADERS, format_metric, metrics_table, plot_p
                             timing_table, with_input_bounds)
 from .studies.study_settings import STUDIES, robots_for, step_settings
 from .studies.style import METHOD_LABELS
+from .loop_effects import EFFECTS
 from .mujoco_plant import MujocoPlant
+from .parallel import Executor
 from .plants import PlantChoice
 from .video import frames, write_gif
 
@@ -55,6 +58,10 @@ DEMO_STUDIES = tuple(study for study in STUDIES if study != "bench")
 # steps costs hundreds of IPOPT's milliseconds (the report gives its median), so 150 steps, not
 # Table I's four tests of 300
 NMPC_DURATION_S = 0.5
+# The mismatch sweep's step tests: the first (the paper's figure's step); its 120 cases of each
+# test are most of a robot's section
+MISMATCH_TESTS = 1
+SEE_MISMATCH = " (what of the real robot's could explain it: *What the model leaves out*)"
 
 
 @dataclass
@@ -126,7 +133,7 @@ def _table_i_comparison(result: dict, paper: dict, robot) -> list[str]:
     paper_rise = ", ".join(f"{METHOD_LABELS[m]} {_mean(paper[m]['rise_s']):.3f} s" for m in methods)
     lines += ["", f"- Largest mean overshoot: {METHOD_LABELS[most]} ({ours_os[most]:.1f} %); in the paper "
               f"{METHOD_LABELS[paper_most]} ({paper_os[paper_most]:.1f} %)"
-              + (" — agrees." if most == paper_most else " — **disagrees**."),
+              + (" — agrees." if most == paper_most else f" — **disagrees**{SEE_MISMATCH}."),
               f"- Fastest mean rise: {METHOD_LABELS[fastest]} ({ours_rise[fastest]:.3f} s); the paper's "
               f"means are {paper_rise}."]
     gap = {m: abs(ours_os[m] - paper_os[m]) for m in methods}
@@ -162,7 +169,7 @@ def _claim_findings(result: dict, claims: dict) -> list[str]:
             measured.append(f"runs at {s['control_rate_hz']:.0f} Hz")
             holds.append(s["control_rate_hz"] <= claim["control_rate_hz_at_most"])
         lines.append(f"- The paper's {METHOD_LABELS[method]} {' and '.join(stated)}; here it "
-                     f"{' and '.join(measured)}" + (" — agrees." if all(holds) else " — **disagrees**."))
+                     f"{' and '.join(measured)}" + (" — agrees." if all(holds) else f" — **disagrees**{SEE_MISMATCH}."))
     return lines
 
 
@@ -201,7 +208,8 @@ def _robustness_findings(result: dict) -> list[str]:
     if "ts" in methods:
         ts_unstable = any(not variants[k]["methods"]["ts"]["stable"] for k in inertia)
         lines.append("- The paper found TS-MPC unstable under the +-100 % perturbation and FS/CT almost "
-                     "unaffected: " + ("agrees for TS." if ts_unstable else "**disagrees** — TS stayed stable here."))
+                     "unaffected: " + ("agrees for TS." if ts_unstable else
+                                   f"**disagrees** — TS stayed stable here{SEE_MISMATCH}."))
     nominal = variants.get("inertia_x1")
     kd = next((v for k, v in variants.items() if k.startswith("kd_")), None)
     if nominal and kd:
@@ -472,6 +480,32 @@ def robustness_section(run: DemoRun) -> list[str]:
     return lines
 
 
+def mismatch_section(run: DemoRun) -> list[str]:
+    """Per robot: the mismatch sweep on its first step test, and what it says of the paper's
+    hardware results (the robot file's claims and Table I)."""
+    if not run.robots["mismatch"]:
+        return []
+    lines = ["## What the model leaves out (the paper's hardware results)", "",
+             "The paper's robots had what a simulation of their model leaves out; here each effect "
+             "is added to the plant or the loop alone at three magnitudes, and all together, for "
+             "every method without and with the disturbance observer (offset-free MPC; "
+             "`linmpc mismatch ROBOT`, docs/studies.md). The findings are without the observer, "
+             "as the paper ran.", ""]
+    for name in run.robots["mismatch"]:
+        run.stamp(f"mismatch: {name}")
+        robot = load_robot(name)
+        settings = step_settings(robot)
+        with Executor(1) as executor:
+            result = mismatch.run_mismatch(robot, METHODS, executor, list(EFFECTS),
+                                           step_tests(robot)[:MISMATCH_TESTS], run.duration)
+        write_json(run.out / f"mismatch_{name}.json", result)
+        mismatch.plot_mismatch(result, run.out / f"mismatch_{name}.png")
+        lines += [f"### {name}", "", mismatch.mismatch_table(result), "",
+                  *mismatch.paper_findings(result, settings.claims, settings.table_i), "",
+                  *_figure(f"mismatch_{name}", f"{name} mismatch")]
+    return lines
+
+
 def poses_section(run: DemoRun) -> list[str]:
     lines = []
     for name in run.robots["poses"] if run.poses_duration else ():
@@ -535,7 +569,6 @@ def tuning_section(run: DemoRun) -> list[str]:
     if not run.robots["tune-study"]:
         return []
     run.stamp("tuning study")
-    from .parallel import Executor
     from .studies.tune import plot_tuning_study, run_tuning_study, tuning_study_report
     with Executor(run.tune_jobs) as executor:
         study = run_tuning_study(executor, run.tune_trials, run.tune_sensitivity_samples, run.tune_trials,
@@ -559,7 +592,7 @@ def compute_time_section(run: DemoRun) -> list[str]:
 
 
 SECTIONS = (generation_section, accuracy_section, steps_section, nmpc_section, robustness_section,
-            poses_section, payload_section, tuning_section, compute_time_section)
+            mismatch_section, poses_section, payload_section, tuning_section, compute_time_section)
 # Between the first (which builds the libraries the others run) and the last (which reads every
 # step result), the sections read nothing of each other and write files of their own: they run
 # in parallel, one per process.

@@ -11,16 +11,17 @@ from linmpc.runtime.studies.robustness import robustness_table
 
 pytestmark = pytest.mark.builds_c
 
-# The small demo: baxter's accuracy only, the payload and tuning studies on baxter, the first step
-# test of each robot for 0.6 s, the robustness sweep at three scales and Kd x3; every other study
-# takes the robots whose file names it.
-SMALL = dict(robots={"accuracy": ("baxter",), "payload": ("baxter",), "tune-study": ("baxter",)},
+# The small demo: baxter's accuracy only, the payload, mismatch and tuning studies on baxter, the
+# first step test of each robot for 0.6 s, the robustness sweep at three scales and Kd x3; every
+# other study takes the robots whose file names it.
+SMALL = dict(robots={"accuracy": ("baxter",), "payload": ("baxter",), "tune-study": ("baxter",),
+                     "mismatch": ("baxter",)},
              tests=1, duration=0.6, inertia_scales=(0.25, 1.0, 2.0), tune_trials=3,
              tune_sensitivity_samples=2, tune_jobs=1, nmpc_duration=0.1, poses_duration=0.3)
 SECTIONS = ["## Model accuracy (Sec. V, Fig. 3)", "## Step tests: baxter (Sec. VI, Table I, Fig. 4)",
             "## Step tests: baxter7 (Sec. VIII-A)", "## Step tests: nightcrawler (Sec. VIII-B, Fig. 8)",
             "## Nonlinear MPC baseline: baxter", "## Robustness: baxter (Sec. VII, Fig. 5)",
-            "## Pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)",
+            "## What the model leaves out (the paper's hardware results)", "## Pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)",
             "## Payload pick-up (future work)", "## Tuning study (is CT easier to tune?)",
             "## Compute time per control step"]
 # Keys that once named a quantity without its unit (or the joints two ways)
@@ -51,11 +52,11 @@ def test_report_has_every_section_and_markdown_tables_only(demo):
             assert re.fullmatch(r"\|(---:?\|)+", lines[i + 1]), lines[i + 1]
             end = next((k for k, row in enumerate(lines[i:]) if not row.startswith("|")), len(lines) - i)
             assert all(row.count("|") == line.count("|") for row in lines[i:i + end]), line
-    # accuracy (2) and its error bounds, Table I and the paper comparison, effort-bounded, robustness, Nightcrawler,
-    # baxter7, the MuJoCo plant (baxter, baxter7), the tuning study and its Table I fit, compute
-    # time; the nonlinear MPC's metrics and
-    # timing, the poses' errors
-    assert tables == 20
+    # accuracy (2) and its error bounds, Table I and the paper comparison, effort-bounded,
+    # robustness, Nightcrawler, baxter7, the MuJoCo plant (baxter, baxter7), the mismatch sweep,
+    # the tuning study and its Table I fit, compute time; the nonlinear MPC's metrics and timing,
+    # the poses' errors
+    assert tables == 21
     assert not any(re.match(r"(method|TS|FS|CT) +\S", line) for line in lines)
     # the paper comparison names its columns, not the JSON keys
     assert "| TS-MPC | 90% rise (s) | 0.11, 0.08, 0.07 |" in text
@@ -68,9 +69,9 @@ def test_report_links_every_figure_it_wrote(demo):
     written = sorted(p.name for p in [*out.glob("*.png"), *out.glob("*.gif")])
     assert sorted(linked) == written
     assert {"accuracy_baxter.png", "accuracy_baxter_horizons.png", "accuracy_baxter_bounds.png",
-            "steps_baxter.png",
-            "steps_baxter_effort_bounded.png", "robustness_baxter.png",
-            "robustness_baxter_metrics.png", "steps_nightcrawler.png", "steps_nightcrawler_plan.png",
+            "steps_baxter.png", "steps_baxter_effort_bounded.png", "robustness_baxter.png",
+            "robustness_baxter_metrics.png", "mismatch_baxter.png", "steps_nightcrawler.png",
+            "steps_nightcrawler_plan.png",
             "steps_baxter7.png", "payload_baxter.png", "tune_study.png", "steps_baxter_nmpc.png",
             "poses_baxter7.png", "steps_baxter_ct.gif", "steps_baxter7_ct.gif",
             "steps_nightcrawler_ct.gif", "poses_baxter7_ct.gif", "payload_baxter_ct.gif"} == set(written)
@@ -98,7 +99,8 @@ def test_every_json_key_carries_its_unit(demo):
                 yield from keys(item)
 
     files = sorted(out.glob("*.json"))
-    assert len(files) == 16      # with the tuning study's, the nonlinear MPC baseline's, the poses' and MuJoCo's
+    # with the tuning study's, the nonlinear MPC baseline's, the poses', MuJoCo's, the mismatch sweep's
+    assert len(files) == 17
     for path in files:
         found = set(keys(json.loads(path.read_text())))
         assert not found & UNITLESS_KEYS, (path.name, found & UNITLESS_KEYS)

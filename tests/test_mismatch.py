@@ -52,17 +52,44 @@ def test_the_sensors_quantize_and_add_noise_of_their_size():
 
 def test_the_sweep_has_each_magnitude_and_all_effects_together():
     from linmpc.runtime.loop_effects import EFFECTS_BY_NAME
-    from linmpc.runtime.studies.mismatch import case_run, cases
+    from linmpc.runtime.studies.mismatch import OBSERVER_GAIN, case_run, cases
     chosen = cases(["ct"], [EFFECTS_BY_NAME["friction"], EFFECTS_BY_NAME["delay_periods"]])
     assert [(c.effect, c.magnitude) for c in chosen if not c.observer] == [
         ("none", 0.0), ("friction", 1.0), ("friction", 2.0), ("friction", 4.0),
         ("delay_periods", 1.0), ("delay_periods", 2.0), ("delay_periods", 3.0), ("combined", None)]
     together = case_run(chosen[7])          # each at its second magnitude
     assert together["plant"].options == ("friction=1",) and together["effects"].delay_periods == 1
-    assert case_run(chosen[8])["params"] == {"disturbance_observer_gain": 0.3}
+    assert case_run(chosen[8])["params"] == {"disturbance_observer_gain": OBSERVER_GAIN}
     heavier = case_run(next(c for c in cases(["ts"], [EFFECTS_BY_NAME["mass_error"]])
                             if c.magnitude == 1.6))
     assert heavier["plant_changes"] == {"mass_scale": 1.6} and heavier["effects"] == LoopEffects()
+
+
+def test_the_findings_say_which_case_reproduces_a_claim_and_where_the_methods_part():
+    from linmpc.runtime.studies.mismatch import paper_findings
+
+    def row(effect, magnitude, method, final, overshoot, reached, observer=False, diverged=False):
+        return {"effect": effect, "magnitude": magnitude, "method": method, "observer": observer,
+                "final_error_deg": final, "end_error_deg": final, "overshoot_pct": overshoot,
+                "reached": reached, "tests": 1, "held_steps": 0, "diverged": diverged}
+    result = {"effects": [{"name": "input_lag_s", "unit": "s"}, {"name": "friction", "unit": "x"}],
+              "rows": [row("none", 0.0, "ts", 0.0, 1.0, 1), row("none", 0.0, "fs", 0.0, 1.0, 1),
+                       row("input_lag_s", 0.06, "ts", 40.0, 500.0, 0),     # swinging: no overshoot
+                       row("input_lag_s", 0.06, "fs", 0.5, 70.0, 1),
+                       row("friction", 2.0, "ts", 0.2, 5.0, 1, diverged=True),
+                       row("friction", 2.0, "fs", 31.0, 0.0, 0),
+                       row("friction", 2.0, "fs", 0.0, 99.0, 1, observer=True)]}  # the observer's: left out
+    lines = paper_findings(result, {"fs": {"final_error_deg_at_least": 30.0}},
+                           {"fs": {"overshoot_pct": [62.0, 10.0]}, "ts": {"overshoot_pct": [8.0]}})
+    text = "\n".join(lines)
+    assert "TS-MPC: furthest from its goals under input_lag_s 0.06 s (40.00 deg" in text
+    assert "diverged under friction 2 x" in text
+    assert "kept over 30 deg of steady-state error on the real robot: reproduced here by friction 2 x." in text
+    assert "largest FS-MPC overshoot is 62 %; the largest here where it reaches every goal, under " \
+           "input_lag_s 0.06 s, is 70.0 % (TS-MPC 500.0 %): reproduced." in text
+    assert "TS-MPC overshoot is 8 %" in text and "under friction 2 x, is 5.0 % (FS-MPC 0.0 %): not reproduced" in text
+    assert "Where the methods part: input_lag_s 0.06 s (every goal reached by FS-MPC, not by TS-MPC); " \
+           "friction 2 x (every goal reached by TS-MPC, not by FS-MPC)." in text
 
 
 @pytest.mark.builds_c

@@ -24,7 +24,10 @@ from ..plants import PlantChoice
 from .steps import check_methods_available, duration_for, step_tests
 from .style import METHOD_COLORS, METHOD_LABELS, pyplot, save_figure
 
-OBSERVER_GAIN = 0.3
+# The observer's gain: at 0.3 CT's estimate follows the heavier links' inertial torque of a
+# step's transient, and CT (its coupling frozen) is still 0.2-1.6 deg off at the end of a test;
+# at 0.1 every method under 1x friction and 1.3x mass ends within 0.06 deg (12 s runs).
+OBSERVER_GAIN = 0.1
 COMBINED = "combined"
 
 
@@ -117,6 +120,73 @@ def mismatch_table(result: dict) -> str:
         lines.append(f"| {effect} | {label} | {METHOD_LABELS[method]} | {cell(r)} | "
                      f"{cell(by_key[(effect, magnitude, method, True)])} |")
     return "\n".join(lines)
+
+
+def _case_label(row: dict, units: dict) -> str:
+    if row["effect"] == COMBINED:
+        return "all effects together"
+    return f"{row['effect']} {row['magnitude']:g} {units[row['effect']]}"
+
+
+def paper_findings(result: dict, claims: dict, table_i: dict) -> list[str]:
+    """What the sweep says of the paper's hardware results, observer off (the paper had none):
+    per method the case that leaves it furthest from its goals and those it diverges under;
+    whether any case reproduces a statement of the robot file's ``claims`` (a steady-state
+    error of at least ...) or a Table I overshoot (``table_i``, the paper's per-link values)."""
+    units = {e["name"]: e["unit"] for e in result["effects"]}
+    rows = [r for r in result["rows"] if not r["observer"] and r["effect"] != "none"]
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    lines = []
+    for method in methods:
+        own = [r for r in rows if r["method"] == method]
+        settled = [r for r in own if not r["diverged"]]
+        worst = max(settled, key=lambda r: r["end_error_deg"], default=None)
+        diverged = [_case_label(r, units) for r in own if r["diverged"]]
+        lines.append(f"- {METHOD_LABELS[method]}: "
+                     + (f"furthest from its goals under {_case_label(worst, units)} "
+                        f"({worst['end_error_deg']:.2f} deg over the last 0.2 s, "
+                        f"{worst['reached']}/{worst['tests']} reached)" if worst else "no case settled")
+                     + (f"; diverged under {', '.join(diverged)}" if diverged else "; diverged under none")
+                     + ".")
+    for method, claim in claims.items():
+        least = claim.get("final_error_deg_at_least")
+        own = [r for r in rows if r["method"] == method and not r["diverged"]]
+        if least is None or not own:
+            continue
+        hits = [r for r in own if r["final_error_deg"] >= least]
+        worst = max(own, key=lambda r: r["final_error_deg"])
+        lines.append(f"- The paper's {METHOD_LABELS[method]} kept over {least:g} deg of steady-state "
+                     "error on the real robot: "
+                     + (f"reproduced here by {', '.join(_case_label(r, units) for r in hits)}." if hits else
+                        f"no effect swept leaves it that far; the furthest, {_case_label(worst, units)}, "
+                        f"ends {worst['final_error_deg']:.2f} deg short."))
+    by_case = {}
+    for r in rows:
+        by_case.setdefault((r["effect"], r["magnitude"]), {})[r["method"]] = r
+    for method, metrics in table_i.items():
+        paper = max(metrics.get("overshoot_pct", ()), default=None)
+        # an overshoot on the way to a goal, not the swing of a loop that never settles
+        own = [r for r in rows if r["method"] == method and r["reached"] == r["tests"]]
+        if paper is None or not own:
+            continue
+        most = max(own, key=lambda r: r["overshoot_pct"])
+        others = by_case[(most["effect"], most["magnitude"])]
+        beside = ", ".join(f"{METHOD_LABELS[m]} {r['overshoot_pct']:.1f} %" for m, r in others.items() if m != method)
+        lines.append(f"- Table I's largest {METHOD_LABELS[method]} overshoot is {paper:g} %; the "
+                     f"largest here where it reaches every goal, under {_case_label(most, units)}, is "
+                     f"{most['overshoot_pct']:.1f} % ({beside})"
+                     + (": reproduced." if most["overshoot_pct"] >= paper else ": not reproduced."))
+    split = []
+    for case in by_case.values():
+        reach = [m for m, r in case.items() if r["reached"] == r["tests"]]
+        miss = [m for m in case if m not in reach]
+        if reach and miss:
+            split.append(f"{_case_label(next(iter(case.values())), units)} "
+                         f"(every goal reached by {', '.join(METHOD_LABELS[m] for m in reach)}, "
+                         f"not by {', '.join(METHOD_LABELS[m] for m in miss)})")
+    lines.append("- Where the methods part: " + ("; ".join(split) if split else "nowhere: under every case "
+                                                 "they all reach their goals or all miss") + ".")
+    return lines
 
 
 def plot_mismatch(result: dict, path) -> None:

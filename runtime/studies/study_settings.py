@@ -32,7 +32,7 @@ from linmpc.codegen.solvers.base import close_match
 # The studies a robot's `default` list may name: `make demo`'s sections (the effort-bounded and
 # real-limits step tests are its extras), `linmpc tune-study` and `linmpc bench`.
 STUDIES = ("accuracy", "steps", "effort-bounds", "real-limits", "mujoco-plant", "nmpc", "robustness",
-           "poses", "payload", "tune-study", "bench")
+           "mismatch", "poses", "payload", "tune-study", "bench")
 TABLES = ("default", "steps", "payload", "poses")
 STEP_KEYS = ("paper", "title", "duration_s", "plot_inputs", "compare_with", "tests", "table_i", "claims",
              "paper_says")
