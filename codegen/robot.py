@@ -209,12 +209,12 @@ class Robot:
         q = self._vector(q, self.n_joints, "q")
         return np.array(pin.computeGeneralizedGravity(self.pinocchio_model, (data or self.create_data()).model, q))
 
-    def dynamics(self, x, u, torque_limit=None, joint_damping=None, friction_torque=None,
+    def dynamics(self, x, u, torque_limit=None, joint_damping=None, added_torque=None,
                  data: RobotData | None = None) -> np.ndarray:
         """xdot = f(x, u), the continuous nonlinear model (Eq. 4 or Eq. 13). A real arm's limits,
         which the model leaves out, for a plant: the actuator torque clamped at ``torque_limit``
-        (N*m per joint), ``joint_damping`` (N*m*s/rad per joint) against the velocity, and a
-        ``friction_torque`` (N*m per joint) added.
+        (N*m per joint), ``joint_damping`` (N*m*s/rad per joint) against the velocity, and an
+        ``added_torque`` (N*m per joint: friction, a chamber stiffness) added.
         ``data``: the caller's workspace (a loop over steps passes one)."""
         qd, q, z = self.split_state(x)
         u = self._vector(u, self.n_inputs, "input u")
@@ -224,8 +224,8 @@ class Robot:
         tau = tau + self.body_parameters["external_torque"]
         if joint_damping is not None:
             tau = tau - joint_damping * qd
-        if friction_torque is not None:
-            tau = tau + friction_torque
+        if added_torque is not None:
+            tau = tau + added_torque
         qdd = pin.aba(self._dynamics_model, (data or self.create_data()).dynamics, q, qd, tau)
         return np.concatenate([qdd, qd, self.actuation.actuator_rate(z, u)])
 

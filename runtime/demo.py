@@ -38,7 +38,6 @@ from .studies.steps import (METRIC_HEADERS, format_metric, metrics_table, plot_p
                             timing_table, with_input_bounds)
 from .studies.study_settings import STUDIES, robots_for, step_settings
 from .studies.style import METHOD_LABELS
-from .loop_effects import EFFECTS
 from .mujoco_plant import MujocoPlant
 from .parallel import Executor
 from .plants import PlantChoice
@@ -496,7 +495,7 @@ def mismatch_section(run: DemoRun) -> list[str]:
         robot = load_robot(name)
         settings = step_settings(robot)
         with Executor(1) as executor:
-            result = mismatch.run_mismatch(robot, METHODS, executor, list(EFFECTS),
+            result = mismatch.run_mismatch(robot, METHODS, executor, mismatch.effects_for(robot),
                                            step_tests(robot)[:MISMATCH_TESTS], run.duration)
         write_json(run.out / f"mismatch_{name}.json", result)
         mismatch.plot_mismatch(result, run.out / f"mismatch_{name}.png")

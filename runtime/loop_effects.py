@@ -115,6 +115,10 @@ EFFECTS = (
            "encoder noise after filtering; our figures"),
     Effect("quantization_q_deg", "deg", (0.0, 0.022, 0.09, 0.35),
            "14-, 12- and 10-bit encoders (360 deg / 2^bits)"),
+    Effect("chamber_stiffness", "1/rad", (0.0, 0.1, 0.25, 0.5),
+           "a bellows' moment arm shrinking as it extends, so the chambers' pressures stiffen the "
+           "joint (runtime/plant.py's ChamberStiffness); pneumatic arms only; our figures",
+           PLANT_OPTION, "chamber-stiffness"),
     Effect("mass_error", "x the model's link masses, the plant only", (1.0, 1.3, 1.6, 2.0),
            "the paper's robustness study perturbs the model by up to 2x (Sec. VII); here the plant",
            PLANT_CHANGE, "mass_scale"),

@@ -4,7 +4,8 @@ Fixed-step RK4 on Pinocchio's compiled ABA, with the input held over the control
 zero-order-hold controller applies). The plant takes its own Robot, so a study can control a
 plant whose parameters differ from the controller's model; ``real_limits`` adds what the model
 leaves out of a real arm: the actuator torque clamped at the URDF's effort limits and the URDF's
-joint damping; the option ``friction`` a smooth Stribeck friction in every joint (``Friction``).
+joint damping; the option ``friction`` a smooth Stribeck friction in every joint (``Friction``),
+``chamber-stiffness`` a stiffness that grows with a pneumatic arm's pressures (``ChamberStiffness``).
 """
 from __future__ import annotations
 
@@ -120,12 +121,46 @@ def _friction_option() -> str:
             f"static {Friction.STATIC_RATIO:g} x Coulomb below {Friction.STRIBECK_VELOCITY:g} rad/s")
 
 
+class ChamberStiffness:
+    """A joint stiffness that grows with the chambers' pressures, N*m per joint:
+
+        tau_k = -c q (gamma+ p+ + gamma- p-),
+
+    a bellows' moment arm that shrinks as the chamber extends, gamma+(q) = gamma+ (1 - c q) and
+    gamma-(q) = gamma- (1 + c q), where the model's gamma are constant (paper Eq. 10); the
+    co-contraction of both chambers stiffens the joint, as on antagonistic pneumatic arms. c in
+    1/rad (our figure: no source gives Nightcrawler's; 0.25 1/rad adds about half of joint 1's
+    Ks at the centred pressures). Only an actuation with chambers (``chamber_torque_sum``) has it."""
+
+    @staticmethod
+    def applies(robot: Robot) -> bool:
+        return hasattr(robot.actuation, "chamber_torque_sum")
+
+    def __init__(self, robot: Robot, per_rad: float):
+        if not self.applies(robot):
+            raise PlantOptionError(f"chamber-stiffness: {robot.name}'s {robot.actuation.name} actuation "
+                                   "has no pressure chambers")
+        self.robot, self.per_rad = robot, per_rad
+
+    def torque(self, x) -> np.ndarray:
+        n = self.robot.n_joints
+        return -self.per_rad * x[n:2 * n] * self.robot.actuation.chamber_torque_sum(x[2 * n:])
+
+
 class Plant(SimulatedPlant):
     """Simulates ``robot`` one control period (``robot.dt``) at a time."""
 
     name = "linmpc"
-    OPTIONS = {"friction": _friction_option()}
-    MAGNITUDES = {"friction": "x the default level"}
+    OPTIONS = {"friction": _friction_option(),
+               "chamber-stiffness": "a pneumatic arm's stiffness growing with its pressures "
+                                    "(chamber-stiffness=C, 1/rad: -C q (gamma+ p+ + gamma- p-))"}
+    MAGNITUDES = {"friction": "x the default level", "chamber-stiffness": "1/rad"}
+    REQUIRES = {"chamber-stiffness": ChamberStiffness.applies}   # what a robot needs for an option
+
+    @classmethod
+    def options_for(cls, robot: Robot) -> tuple[str, ...]:
+        """The options this plant can add to ``robot``: chamber stiffness only to an arm with chambers."""
+        return tuple(name for name in cls.OPTIONS if cls.REQUIRES.get(name, lambda _: True)(robot))
 
     def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False,
                  options: tuple[str, ...] = ()):
@@ -137,6 +172,8 @@ class Plant(SimulatedPlant):
                         "joint_damping": np.array(robot.pinocchio_model.damping)} if real_limits else {}
         scale = self.option_magnitude("friction")
         self.friction = Friction(robot, scale) if scale else None
+        per_rad = self.option_magnitude("chamber-stiffness")
+        self.chamber_stiffness = ChamberStiffness(robot, per_rad) if per_rad else None
         if substeps is None:
             substeps = robot.rk4_substeps()
             if self.friction is not None:
@@ -148,10 +185,15 @@ class Plant(SimulatedPlant):
         self.h = robot.dt / self.substeps
 
     def dynamics(self, x, u) -> np.ndarray:
-        """xdot of the plant: the robot's dynamics, with the real limits and friction if the
-        plant has them."""
-        friction = None if self.friction is None else self.friction.torque(x[:self.robot.n_joints])
-        return self.robot.dynamics(x, u, **self._limits, friction_torque=friction, data=self.data)
+        """xdot of the plant: the robot's dynamics, with the real limits, friction and chamber
+        stiffness if the plant has them."""
+        added = None
+        if self.friction is not None:
+            added = self.friction.torque(x[:self.robot.n_joints])
+        if self.chamber_stiffness is not None:
+            stiffness = self.chamber_stiffness.torque(x)
+            added = stiffness if added is None else added + stiffness
+        return self.robot.dynamics(x, u, **self._limits, added_torque=added, data=self.data)
 
     def step(self, x, u) -> np.ndarray:
         """State after one control period with input u held."""

@@ -109,3 +109,12 @@ def test_the_mismatch_sweep_runs_each_case_and_the_observer_removes_the_mass_err
     assert (tmp_path / "m.png").stat().st_size > 10_000
     refused = CliRunner().invoke(cli, ["mismatch", "baxter", "--effects", "wind"])
     assert refused.exit_code == 2 and "no effect wind; the effects are friction" in refused.output
+    refused = CliRunner().invoke(cli, ["mismatch", "baxter", "--effects", "chamber_stiffness"])
+    assert refused.exit_code == 2 and "chamber_stiffness does not apply to baxter" in refused.output
+
+
+def test_the_chamber_stiffness_applies_to_the_pneumatic_arm_only():
+    from linmpc.runtime.studies.mismatch import effects_for
+    assert "chamber_stiffness" in [e.name for e in effects_for(robot("nightcrawler"))]
+    impedance = [e.name for e in effects_for(robot("baxter"))]
+    assert "chamber_stiffness" not in impedance and "friction" in impedance

@@ -90,6 +90,25 @@ def test_the_friction_option_is_the_stribeck_law():
     assert np.allclose(rob.mass_matrix(x[3:6]) @ change, friction.torque(qd), atol=1e-9)
 
 
+def test_the_chamber_stiffness_option_grows_with_the_pressures():
+    """linmpc's plant with chamber-stiffness=C: the torque -C q (gamma+ p+ + gamma- p-) by hand,
+    the acceleration changed by M^-1 of it, none at q = 0; an arm without chambers refuses it."""
+    from linmpc.runtime.plant import PlantOptionError
+    rob = robot("nightcrawler")
+    n = rob.n_joints
+    x, u = rob.equilibrium(np.deg2rad([20.0, -10.0, 30.0]))
+    values = rob.actuation.values
+    by_hand = -0.25 * x[n:2 * n] * (values["gamma_plus"] * x[2 * n:3 * n] + values["gamma_minus"] * x[3 * n:])
+    plant = Plant(rob, options=("chamber-stiffness=0.25",))
+    change = plant.dynamics(x, u)[:n] - rob.dynamics(x, u)[:n]
+    assert np.allclose(rob.mass_matrix(x[n:2 * n]) @ change, by_hand, atol=1e-9)
+    assert np.all(np.abs(by_hand) > 1.0)                 # N*m: a stiffness the model does not have
+    rest, u_rest = rob.equilibrium(np.zeros(n))
+    assert np.allclose(plant.dynamics(rest, u_rest), rob.dynamics(rest, u_rest), atol=1e-12)
+    with pytest.raises(PlantOptionError, match="baxter's impedance actuation has no pressure chambers"):
+        Plant(robot("baxter"), options=("chamber-stiffness=0.25",))
+
+
 @pytest.mark.builds_c
 def test_offset_free_mpc_reaches_nightcrawlers_goals_through_friction():
     """With friction TS stops over a degree short of the goal; with the observer, a tenth of that

@@ -52,6 +52,13 @@ class PneumaticActuation(ActuationModel):
         return (self.p("gamma_plus", q) * p_plus - self.p("gamma_minus", q) * p_minus
                 - self.p("ks", q) * q - self.p("kd", q) * qd)
 
+    def chamber_torque_sum(self, z):
+        """gamma+ p+ + gamma- p- (N*m per joint): what a moment arm that changes with the joint's
+        angle turns into stiffness (the plant's chamber-stiffness option; the model's gamma are
+        constant)."""
+        p_plus, p_minus = self._split(z)
+        return self.values["gamma_plus"] * p_plus + self.values["gamma_minus"] * p_minus
+
     def actuator_rate(self, z, u):
         # z = [p+, p-] and u = [p+des, p-des] stack the chambers alike: one product a term
         return -self._chambers("alpha", z) * z + self._chambers("beta", z) * u

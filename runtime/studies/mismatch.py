@@ -1,7 +1,8 @@
 """``linmpc mismatch ROBOT``: which of what the model leaves out each method keeps working under.
 
-Every effect of runtime/loop_effects.py's EFFECTS (friction in the plant, a delay, a lag of the
-command, sensor noise and quantization, heavier links in the plant only), one at a time at each
+Every effect of runtime/loop_effects.py's EFFECTS that applies to the robot (friction in the
+plant, a delay, a lag of the command, sensor noise and quantization, a pneumatic arm's
+pressure-dependent stiffness, heavier links in the plant only), one at a time at each
 of its magnitudes and all together at their second, for every method, with the disturbance
 observer off and on (offset-free MPC, ``--observer-gain``): each case the robot file's step
 tests, as tasks through the joblib/Dask layer (runtime/parallel.py). Per case the worst over the
@@ -20,6 +21,7 @@ from linmpc.codegen.robot import Robot
 from ..cli_types import POSITIVE, ROBOT, json_option, methods_option, plot_option, progress, write_outputs
 from ..loop_effects import EFFECTS, EFFECTS_BY_NAME, LOOP, PLANT_CHANGE, PLANT_OPTION, Effect, LoopEffects
 from ..parallel import Executor, executor_options
+from ..plant import Plant
 from ..plants import PlantChoice
 from .steps import check_methods_available, duration_for, step_tests
 from .style import METHOD_COLORS, METHOD_LABELS, pyplot, save_figure
@@ -54,6 +56,13 @@ def case_run(case: Case) -> dict:
             "plant_changes": into[PLANT_CHANGE] or None,
             "effects": LoopEffects(**into[LOOP]),
             "params": {"disturbance_observer_gain": OBSERVER_GAIN} if case.observer else None}
+
+
+def effects_for(robot: Robot) -> list[Effect]:
+    """The effects that apply to ``robot``: a plant option only where linmpc's plant has it for
+    this robot (chamber stiffness: an arm with pressure chambers)."""
+    options = Plant.options_for(robot)
+    return [e for e in EFFECTS if e.enters != PLANT_OPTION or e.key in options]
 
 
 def cases(methods, effects: list[Effect]) -> list[Case]:
@@ -225,7 +234,8 @@ def plot_mismatch(result: dict, path) -> None:
 @click.argument("robot", type=ROBOT)
 @methods_option
 @click.option("--effects", "effect_names", default=None, metavar="NAMES",
-              help="Comma-separated effects [default: all: " + ", ".join(e.name for e in EFFECTS) + "].")
+              help="Comma-separated effects [default: all that apply to the robot: "
+                   + ", ".join(e.name for e in EFFECTS) + "].")
 @click.option("--tests", "test_count", type=click.IntRange(min=1), default=None,
               help="The first this many of the robot file's step tests [default: all].")
 @click.option("--duration", type=POSITIVE, default=None,
@@ -243,7 +253,12 @@ def mismatch_command(robot, methods, effect_names, test_count, duration, jobs, d
     if unknown:
         raise click.BadParameter(f"no effect {', '.join(unknown)}; the effects are "
                                  f"{', '.join(EFFECTS_BY_NAME)}", param_hint="--effects")
-    effects = [EFFECTS_BY_NAME[name] for name in names] if names else list(EFFECTS)
+    applicable = effects_for(robot)
+    refused = [n for n in names or () if EFFECTS_BY_NAME[n] not in applicable]
+    if refused:
+        raise click.BadParameter(f"{', '.join(refused)} does not apply to {robot.name}; its effects are "
+                                 f"{', '.join(e.name for e in applicable)}", param_hint="--effects")
+    effects = [EFFECTS_BY_NAME[name] for name in names] if names else applicable
     tests = step_tests(robot)[:test_count] if test_count else None
     with Executor(jobs, dask_address) as executor:
         progress(f"[mismatch] {robot.name}: {len(effects)} effects, {len(methods)} methods on {executor.where}")
