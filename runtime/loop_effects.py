@@ -10,11 +10,14 @@ mismatch sweep (studies/mismatch.py) tries and where they come from.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Callable
 
 import numpy as np
 
 from linmpc.codegen.robot import Robot
+
+from .plant import ChamberStiffness
 
 
 @dataclass(frozen=True)
@@ -78,15 +81,17 @@ class EffectLoop:
 
 
 # How an effect's magnitude enters a run: a LoopEffects field, an option of linmpc's plant
-# (``name=magnitude``), or a run-time parameter of the plant's robot only (Robot.with_changes).
-LOOP, PLANT_OPTION, PLANT_CHANGE = "loop", "plant option", "plant change"
+# (``name=magnitude``), a run-time parameter of the plant's robot only (Robot.with_changes), or
+# a factor on the plant robot's actuation gains (its actuation's ``gains``: Kp and Kd, gamma).
+LOOP, PLANT_OPTION, PLANT_CHANGE, ACTUATION_SCALE = "loop", "plant option", "plant change", "actuation scale"
 
 
 @dataclass(frozen=True)
 class Effect:
     """A mismatch the sweep varies: its name, unit, the magnitudes it tries (the first: none),
-    where they come from, and where a magnitude goes (``enters``: LOOP, PLANT_OPTION or
-    PLANT_CHANGE; ``target``: the field, option or parameter, default the name)."""
+    where they come from, where a magnitude goes (``enters``: LOOP, PLANT_OPTION, PLANT_CHANGE
+    or ACTUATION_SCALE; ``target``: the field, option or parameter, default the name) and which
+    robots it applies to."""
 
     name: str
     unit: str
@@ -94,6 +99,7 @@ class Effect:
     source: str
     enters: str = LOOP
     target: str = ""
+    applies: Callable[[Robot], bool] = field(default=lambda robot: True, compare=False)
 
     @property
     def key(self) -> str:
@@ -115,10 +121,18 @@ EFFECTS = (
            "encoder noise after filtering; our figures"),
     Effect("quantization_q_deg", "deg", (0.0, 0.022, 0.09, 0.35),
            "14-, 12- and 10-bit encoders (360 deg / 2^bits)"),
+    Effect("noise_pressure_kpa", "kPa", (0.0, 0.5, 2.0, 5.0),
+           "white noise on each measured chamber pressure: 0.1-1 % of a 400-700 kPa transducer's "
+           "full scale; our figures", target="noise_actuator",
+           applies=lambda robot: robot.actuation.extra_states_per_joint > 0),
     Effect("chamber_stiffness", "1/rad", (0.0, 0.1, 0.25, 0.5),
            "a bellows' moment arm shrinking as it extends, so the chambers' pressures stiffen the "
            "joint (runtime/plant.py's ChamberStiffness); pneumatic arms only; our figures",
-           PLANT_OPTION, "chamber-stiffness"),
+           PLANT_OPTION, "chamber-stiffness", applies=ChamberStiffness.applies),
+    Effect("actuation_error", "x the model's actuation gains, the plant only", (1.0, 0.9, 0.75, 0.5),
+           "the gains the input acts through as the arm has them: an impedance controller's Kp "
+           "and Kd as delivered, a chamber's torque per pressure off its fit; our figures",
+           ACTUATION_SCALE),
     Effect("mass_error", "x the model's link masses, the plant only", (1.0, 1.3, 1.6, 2.0),
            "the paper's robustness study perturbs the model by up to 2x (Sec. VII); here the plant",
            PLANT_CHANGE, "mass_scale"),

@@ -155,12 +155,6 @@ class Plant(SimulatedPlant):
                "chamber-stiffness": "a pneumatic arm's stiffness growing with its pressures "
                                     "(chamber-stiffness=C, 1/rad: -C q (gamma+ p+ + gamma- p-))"}
     MAGNITUDES = {"friction": "x the default level", "chamber-stiffness": "1/rad"}
-    REQUIRES = {"chamber-stiffness": ChamberStiffness.applies}   # what a robot needs for an option
-
-    @classmethod
-    def options_for(cls, robot: Robot) -> tuple[str, ...]:
-        """The options this plant can add to ``robot``: chamber stiffness only to an arm with chambers."""
-        return tuple(name for name in cls.OPTIONS if cls.REQUIRES.get(name, lambda _: True)(robot))
 
     def __init__(self, robot: Robot, substeps: int | None = None, real_limits: bool = False,
                  options: tuple[str, ...] = ()):

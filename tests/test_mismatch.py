@@ -57,11 +57,12 @@ def test_the_sweep_has_each_magnitude_and_all_effects_together():
     assert [(c.effect, c.magnitude) for c in chosen if not c.observer] == [
         ("none", 0.0), ("friction", 1.0), ("friction", 2.0), ("friction", 4.0),
         ("delay_periods", 1.0), ("delay_periods", 2.0), ("delay_periods", 3.0), ("combined", None)]
-    together = case_run(chosen[7])          # each at its second magnitude
+    arm = robot("baxter")
+    together = case_run(chosen[7], arm)          # each at its second magnitude
     assert together["plant"].options == ("friction=1",) and together["effects"].delay_periods == 1
-    assert case_run(chosen[8])["params"] == {"disturbance_observer_gain": OBSERVER_GAIN}
+    assert case_run(chosen[8], arm)["params"] == {"disturbance_observer_gain": OBSERVER_GAIN}
     heavier = case_run(next(c for c in cases(["ts"], [EFFECTS_BY_NAME["mass_error"]])
-                            if c.magnitude == 1.6))
+                            if c.magnitude == 1.6), arm)
     assert heavier["plant_changes"] == {"mass_scale": 1.6} and heavier["effects"] == LoopEffects()
 
 
@@ -113,8 +114,19 @@ def test_the_mismatch_sweep_runs_each_case_and_the_observer_removes_the_mass_err
     assert refused.exit_code == 2 and "chamber_stiffness does not apply to baxter" in refused.output
 
 
-def test_the_chamber_stiffness_applies_to_the_pneumatic_arm_only():
-    from linmpc.runtime.studies.mismatch import effects_for
-    assert "chamber_stiffness" in [e.name for e in effects_for(robot("nightcrawler"))]
-    impedance = [e.name for e in effects_for(robot("baxter"))]
-    assert "chamber_stiffness" not in impedance and "friction" in impedance
+def test_the_pressure_effects_apply_to_the_pneumatic_arm_only_and_the_gains_scale_each_arms():
+    from linmpc.runtime.loop_effects import EFFECTS_BY_NAME
+    from linmpc.runtime.studies.mismatch import case_run, cases, effects_for
+    pressures = {"chamber_stiffness", "noise_pressure_kpa"}
+    assert pressures <= {e.name for e in effects_for(robot("nightcrawler"))}
+    impedance = {e.name for e in effects_for(robot("baxter"))}
+    assert not pressures & impedance and {"friction", "actuation_error"} <= impedance
+    weaker = next(c for c in cases(["ts"], [EFFECTS_BY_NAME["actuation_error"]]) if c.magnitude == 0.75)
+    for name, gains in (("baxter", ("kp", "kd")), ("nightcrawler", ("gamma_plus", "gamma_minus"))):
+        arm = robot(name)
+        changes = case_run(weaker, arm)["plant_changes"]
+        assert set(changes) == set(gains)
+        for gain in gains:
+            assert np.allclose(changes[gain], 0.75 * arm.actuation.values[gain], rtol=1e-15)
+    noisy = next(c for c in cases(["ts"], [EFFECTS_BY_NAME["noise_pressure_kpa"]]) if c.magnitude == 2.0)
+    assert case_run(noisy, robot("nightcrawler"))["effects"] == LoopEffects(noise_actuator=2.0)

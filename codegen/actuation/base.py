@@ -57,6 +57,8 @@ class ActuationModel(ABC):
     extra_state_names: tuple[str, ...] = ()
     extra_state_units: tuple[str, ...] = ()
     law: str = ""             # the model in one sentence (the generated header quotes it)
+    # the parameters through which the input acts (a plant whose actuation is off scales them)
+    gains: tuple[str, ...] = ()
     # the parameters that bound its inputs from below and above (pneumatic: the pressures), or None
     input_limits: tuple[str, str] | None = None
 

@@ -18,6 +18,7 @@ class ImpedanceActuation(ActuationModel):
     input_units = ("rad",)
     law = ("joint impedance, tau = Kp (qdes - q) - Kd qd, gravity compensated by the robot's own "
            "controller: M(q) qdd + C(q, qd) qd = tau (paper Eq. 2-4)")
+    gains = ("kp", "kd")
     parameters = {
         "kp": ParameterSpec("N*m/rad", description="joint impedance stiffness Kp"),
         "kd": ParameterSpec("N*m*s/rad", allow_zero=True, description="joint impedance damping Kd"),

@@ -1,10 +1,11 @@
 """``linmpc mismatch ROBOT``: which of what the model leaves out each method keeps working under.
 
 Every effect of runtime/loop_effects.py's EFFECTS that applies to the robot (friction in the
-plant, a delay, a lag of the command, sensor noise and quantization, a pneumatic arm's
-pressure-dependent stiffness, heavier links in the plant only), one at a time at each
-of its magnitudes and all together at their second, for every method, with the disturbance
-observer off and on (offset-free MPC, ``--observer-gain``): each case the robot file's step
+plant, a delay, a lag of the command, sensor noise and quantization of the angles and the
+pressures, a pneumatic arm's pressure-dependent stiffness, heavier links and actuation gains off
+in the plant only), one at a time at each of its magnitudes and all together at their second,
+for every method, with the disturbance observer off and on (offset-free MPC, at
+OBSERVER_GAIN): each case the robot file's step
 tests, as tasks through the joblib/Dask layer (runtime/parallel.py). Per case the worst over the
 tests of the error at the end and over the last 0.2 s, the overshoot, the goals reached, the held
 (failed or time-limited) steps and whether a run diverged.
@@ -19,9 +20,9 @@ import numpy as np
 from linmpc.codegen.robot import Robot
 
 from ..cli_types import POSITIVE, ROBOT, json_option, methods_option, plot_option, progress, write_outputs
-from ..loop_effects import EFFECTS, EFFECTS_BY_NAME, LOOP, PLANT_CHANGE, PLANT_OPTION, Effect, LoopEffects
+from ..loop_effects import (ACTUATION_SCALE, EFFECTS, EFFECTS_BY_NAME, LOOP, PLANT_CHANGE, PLANT_OPTION,
+                            Effect, LoopEffects)
 from ..parallel import Executor, executor_options
-from ..plant import Plant
 from ..plants import PlantChoice
 from .steps import check_methods_available, duration_for, step_tests
 from .style import METHOD_COLORS, METHOD_LABELS, pyplot, save_figure
@@ -45,13 +46,18 @@ class Case:
         return dict(self.settings)
 
 
-def case_run(case: Case) -> dict:
-    """What a case's tasks are made with: the plant and its robot's changes, the loop's effects,
-    the controller's parameters; each effect's magnitude where the effect says it enters."""
+def case_run(case: Case, robot: Robot) -> dict:
+    """What a case's tasks on ``robot`` are made with: the plant and its robot's changes, the
+    loop's effects, the controller's parameters; each effect's magnitude where the effect says
+    it enters."""
     into = {LOOP: {}, PLANT_OPTION: {}, PLANT_CHANGE: {}}
     for name, magnitude in case.settings:
         effect = EFFECTS_BY_NAME[name]
-        into[effect.enters][effect.key] = magnitude
+        if effect.enters == ACTUATION_SCALE:
+            into[PLANT_CHANGE].update({gain: (magnitude * robot.actuation.values[gain]).tolist()
+                                       for gain in robot.actuation.gains})
+        else:
+            into[effect.enters][effect.key] = magnitude
     return {"plant": PlantChoice(options=tuple(f"{key}={m:g}" for key, m in into[PLANT_OPTION].items())),
             "plant_changes": into[PLANT_CHANGE] or None,
             "effects": LoopEffects(**into[LOOP]),
@@ -59,10 +65,9 @@ def case_run(case: Case) -> dict:
 
 
 def effects_for(robot: Robot) -> list[Effect]:
-    """The effects that apply to ``robot``: a plant option only where linmpc's plant has it for
-    this robot (chamber stiffness: an arm with pressure chambers)."""
-    options = Plant.options_for(robot)
-    return [e for e in EFFECTS if e.enters != PLANT_OPTION or e.key in options]
+    """The effects that apply to ``robot`` (the pressures' noise and stiffness: an arm with
+    pressure chambers)."""
+    return [e for e in EFFECTS if e.applies(robot)]
 
 
 def cases(methods, effects: list[Effect]) -> list[Case]:
@@ -88,7 +93,7 @@ def run_mismatch(robot: Robot, methods, executor: Executor, effects: list[Effect
     ensure_generated(robot)
     chosen = cases(methods, effects)
     tasks = [task for case in chosen
-             for task in step_tasks(robot, case.method, tests, duration, **case_run(case))]
+             for task in step_tasks(robot, case.method, tests, duration, **case_run(case, robot))]
     outcomes = executor.map(run_step_task, tasks, bar=f"mismatch {robot.name}")
     rows = []
     for index, case in enumerate(chosen):
