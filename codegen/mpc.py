@@ -52,6 +52,8 @@ SX_INSTRUCTION_LIMIT = 300_000
 # Baxter's TS, 44k a block, and Nightcrawler's CT, 36k, were faster with it), and lose below it,
 # where the kernel's calls cost more than they save (the 7-DoF Baxter's CT, 4.6k a block).
 KERNEL_BLOCK_INSTRUCTIONS = 20_000
+# the forms tried, in this order, for a method whose file chooses neither form nor solver
+DEFAULT_FORMS = ("sparse", "condensed")
 
 
 def _input_bounds(robot, settings: MpcSettings, x, inputs: np.ndarray, params: dict):
@@ -351,8 +353,28 @@ def build_problem(robot, method: str, formulation: str | None = None,
             formulation not in backend(settings.solver).formulations:
         settings = dataclasses.replace(settings, solver=None)
     lin = linearization or make_linearization(robot, method)
-    if settings.formulation is None:
-        settings = dataclasses.replace(settings, formulation=lin.default_formulation)
+    if settings.formulation is None and settings.solver is not None:
+        forms = backend(settings.solver).formulations
+        settings = dataclasses.replace(settings, formulation=forms[0] if len(forms) == 1
+                                       else lin.default_formulation)
+    if settings.formulation is not None:
+        return _problem(robot, method, settings, lin)
+    # the file chooses neither: the form whose solver ranks first in BACKENDS (the order `linmpc
+    # bench` measures: the Riccati solver on the sparse form, baxter's TS 16 us against DAQP's 38
+    # on the condensed one, baxter7's 104 against 268, nightcrawler's 114 against 687)
+    rank = list(BACKENDS).index
+    candidates = []
+    for form in DEFAULT_FORMS:
+        problem = _problem(robot, method, dataclasses.replace(settings, formulation=form), lin)
+        if rank(problem.solver) == 0:
+            return problem
+        candidates.append(problem)
+    return min(candidates, key=lambda problem: rank(problem.solver))
+
+
+def _problem(robot, method: str, settings: MpcSettings, lin: Linearization) -> QpProblem:
+    """The QpProblem of ``settings`` (its formulation chosen; its solver, or None for the first
+    backend that solves it)."""
     # Built as an MX graph of matrix operations, so a large condensed QP stays a few thousand
     # nodes of generated loops; expanded to SX scalar code where that stays small (faster C).
     x = ca.MX.sym("x", robot.n_states)

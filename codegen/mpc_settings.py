@@ -17,6 +17,8 @@ MPC_SETTINGS = ("horizon", "hold_last", "input_bounds", "formulation", "python_f
                 "instances", "max_step_s", "end_effector")
 WEIGHT_NAMES = ("tracking", "velocity", "input_rate", "terminal_velocity")
 FORMULATIONS = ("condensed", "sparse")
+# the Python oracle's form where the robot file names neither formulation nor python_formulation
+ORACLE_FORMULATION = "condensed"
 INPUT_BOUNDS = ("effort", "torque", "pressure", "none")
 # The step's time budget when the robot file names none, as a fraction of the control period:
 # what is left is the robot driver's (sensing, sending the command).
@@ -135,6 +137,10 @@ class MpcSettings:
         if python_formulation is not None and python_formulation not in FORMULATIONS:
             raise RobotFileError(f"{where} python_formulation must be one of {', '.join(FORMULATIONS)}, "
                                  f"got {python_formulation!r}")
+        if python_formulation is None and formulation is None:
+            # the generated code's form is chosen where the QP is built (the fastest); the
+            # oracle's is the one OSQP's Python interface converges on in a few iterations
+            python_formulation = ORACLE_FORMULATION
         weights = mpc_weights(robot, method)
         # every backend's table is checked, whichever backend solves
         try:

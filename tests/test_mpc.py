@@ -260,10 +260,13 @@ def test_time_budget_defaults_to_most_of_the_period():
 
 
 def test_solver_default_and_choice():
-    """DAQP where it can solve the QP (the condensed form), OSQP for the sparse form's equality
-    rows; a method table picks its own, and its settings override key by key."""
+    """The first of riccati, daqp, osqp that can solve the QP in its form: DAQP the condensed
+    form, the Riccati solver the sparse one where its bounds are one per input and stage, else
+    OSQP; a method table picks its own, and its settings override key by key."""
     assert problem("baxter", "ct", "condensed").solver == "daqp"
-    assert problem("baxter", "fs", "sparse").solver == "osqp"
+    assert problem("baxter", "fs", "sparse").solver == "riccati"
+    held = edited("baxter", lambda t: t["mpc"].update(input_bounds="torque", hold_last=2))
+    assert build_problem(held, "fs", "sparse").solver == "osqp"
     rob = edited("baxter", lambda t: t["mpc"].update(
         solver="daqp", daqp={"primal_tol": 1e-7}, ct={"solver": "osqp"}, fs={"daqp": {"iter_limit": 50}}))
     ct, fs = build_problem(rob, "ct"), build_problem(rob, "fs")
@@ -271,6 +274,26 @@ def test_solver_default_and_choice():
     assert fs.solver == "daqp"
     assert (fs.solver_settings["primal_tol"], fs.solver_settings["iter_limit"]) == (1e-7, 50)
     assert fs.solver_settings["warm_start"] is True          # the backend's default
+
+
+def test_a_file_that_names_no_solver_nor_form_gets_the_fastest():
+    """The Riccati solver on the sparse form wherever it solves the QP, else DAQP on the
+    condensed form; the Python oracle the condensed form unless the file says otherwise."""
+    def unnamed(edit=lambda mpc: None):
+        def change(table):
+            table["mpc"].pop("formulation"), table["mpc"].pop("solver")
+            edit(table["mpc"])
+        return edited("baxter", change)
+    for method in ("ts", "fs", "ct"):
+        chosen = build_problem(unnamed(), method)
+        assert (chosen.formulation, chosen.solver) == ("sparse", "riccati"), method
+        assert MpcSettings.from_robot(unnamed(), method).python_formulation == "condensed"
+    # a hold of the last inputs under stage-wise torque bounds: rows the Riccati solver has not
+    fallback = build_problem(unnamed(lambda mpc: mpc.update(input_bounds="torque", hold_last=2)), "ts")
+    assert (fallback.formulation, fallback.solver) == ("condensed", "daqp")
+    # a solver of one form named alone takes that form
+    alone = build_problem(unnamed(lambda mpc: mpc.update(solver="riccati")), "ct")
+    assert (alone.formulation, alone.solver) == ("sparse", "riccati")
 
 
 def test_the_python_oracle_solves_the_form_the_file_gives_it():

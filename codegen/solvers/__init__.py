@@ -1,11 +1,11 @@
 """The QP solver backends a generated controller can run, one module each (daqp, osqp, riccati,
 hpipm).
 
-``BACKENDS`` lists them in order of preference: a method whose robot file names no solver gets
-the first that can solve its QP (DAQP for condensed problems, which `linmpc bench` shows faster
-and exact; OSQP for the rest). The Riccati solver serves the sparse form where a robot file
-chooses it (``solver = "riccati"``), as does HPIPM's interior point (``solver = "hpipm"``), which
-is slower here (the wheel's generic BLASFEO). ``backend`` checks a name.
+``BACKENDS`` lists them in order of preference, the order `linmpc bench` ranks them in: a method
+whose robot file names no solver gets the first that can solve its QP (the Riccati solver for the
+sparse form where its bounds are one per input, DAQP for condensed problems, both exact; OSQP
+for the rest). HPIPM's interior point serves the sparse form where a file chooses it
+(``solver = "hpipm"``): slower here (the wheel's generic BLASFEO). ``backend`` checks a name.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from .hpipm import HPIPM
 from .osqp import OSQP
 from .riccati import RICCATI
 
-BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (DAQP, OSQP, RICCATI, HPIPM)}
+BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (RICCATI, DAQP, OSQP, HPIPM)}
 
 
 def backend(name: str) -> SolverBackend:
