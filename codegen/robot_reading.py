@@ -168,9 +168,6 @@ def _reduced_model(r: FileReader, urdf_path: Path, free: list[str], locked: dict
     order = [reduced.names[i] for i in range(1, reduced.njoints)]
     if order != list(free):
         r.fail("joints.free", f"must list the joints in kinematic order: {', '.join(order)}")
-    for i in range(1, reduced.njoints):
-        if reduced.parents[i] != i - 1:
-            r.fail("joints.free", "must form a serial chain (each joint the child of the previous)")
     try:
         RigidBodyTree.from_pinocchio(reduced)
     except UnsupportedModelError as err:

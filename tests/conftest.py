@@ -37,7 +37,7 @@ from linmpc.codegen.shape import code_shape, shape_digest
 from linmpc.runtime.compiled import CompiledLibrary, GeneratedCodeError, check_manifest, default_folder
 
 PAPER_ROBOTS = ("baxter", "baxter7", "nightcrawler")
-ALL_ROBOTS = PAPER_ROBOTS + ("ur5", "panda")
+ALL_ROBOTS = PAPER_ROBOTS + ("ur5", "panda", "baxter14")     # baxter14: a tree of two arms
 TEST_CACHE = Path(os.environ.get("LINMPC_TEST_CACHE") or user_cache_dir() / "test-cache")
 QUICK = os.environ.get("LINMPC_TEST_QUICK") == "1"
 UNUSED_FOR_S = 7 * 24 * 3600
@@ -170,7 +170,8 @@ def baxter_every_backend(library):
     OSQP (fs_osqp), TS on the Riccati solver (ts_riccati) and FS on HPIPM (fs_hpipm)."""
     rob = robot("baxter")
     problems = build_problems(rob) + [
-        dataclasses.replace(build_problem(rob, "fs", "sparse"), method="fs_osqp"),
+        dataclasses.replace(build_problem(rob.with_mpc(solver="osqp", formulation="sparse"), "fs"),
+                            method="fs_osqp"),
         dataclasses.replace(build_problem(rob.with_mpc(**solver_override("riccati")), "ts"),
                             method="ts_riccati"),
         dataclasses.replace(build_problem(rob.with_mpc(**solver_override("hpipm")), "fs"),

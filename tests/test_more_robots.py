@@ -1,6 +1,6 @@
 """Robots beyond the paper under every method: UR5 (joint axes about z and y) and Panda (7
-joints), written by hand, and the arms `linmpc new` wrote from example-robot-data (robots/ whose
-file says so), each on its file's first step test."""
+joints), written by hand, both of Baxter's arms as one robot (a tree), and the arms `linmpc new`
+wrote from example-robot-data (robots/ whose file says so), each on its file's first step test."""
 import numpy as np
 import pytest
 
@@ -35,6 +35,16 @@ def test_step_goal_reached(name, method):
     rob = robot(name)
     goal = np.clip(rob.q_start + np.deg2rad(20.0), rob.q_lower, rob.q_upper)
     assert final_error_deg(rob, method, rob.q_start, goal, 1.5) < 1.0
+
+
+def test_both_arms_of_a_tree_reach_their_goals():
+    """baxter14: fourteen joints on the two branches of Baxter's tree (right_s0's parent is the
+    torso, not left_w2); CT steps both arms 20 deg at once."""
+    rob = robot("baxter14")
+    parents = list(rob.pinocchio_model.parents)
+    assert parents[8] == 0 and parents[9:] == list(range(8, 14))
+    goal = np.clip(rob.q_start + np.deg2rad(20.0), rob.q_lower, rob.q_upper)
+    assert final_error_deg(rob, "ct", rob.q_start, goal, 1.5) < 1.0
 
 
 def test_the_scaffolded_arms_are_committed():
