@@ -50,9 +50,9 @@ TUNE_SENSITIVITY_SAMPLES = 2
 TUNE_JOBS = 2
 METHODS = ("ts", "fs", "ct")
 VIDEO_METHOD = "ct"       # the step tests and the first move between poses as videos of the paper's method
-# The studies of the robot files' [studies] default lists that the demo runs (the benchmark is
-# `make bench`'s).
-DEMO_STUDIES = tuple(study for study in STUDIES if study != "bench")
+# The studies of the robot files' [studies] default lists that the demo runs (the benchmark's
+# are `make bench`'s).
+DEMO_STUDIES = tuple(study for study in STUDIES if study not in ("bench", "bench-horizons"))
 # The nonlinear MPC baseline's run, s: Fig. 4's step settles in under 0.2 s, and each of its
 # steps costs hundreds of IPOPT's milliseconds (the report gives its median), so 150 steps, not
 # Table I's four tests of 300

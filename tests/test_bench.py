@@ -20,7 +20,7 @@ def bench(tmp_path_factory):
     """The bench's results in a new folder; its libraries in the test cache, where the bench reuses
     those that fit (as `make bench` reuses build/bench/)."""
     root = tmp_path_factory.mktemp("bench")
-    arguments = ["bench", "--robots", "baxter", "--chain", "", "--out", str(root / "results"),
+    arguments = ["bench", "--robots", "baxter", "--chain", "", "--horizons", "", "--out", str(root / "results"),
                  "--work", str(TEST_CACHE / "bench"), "--repeats", "2", "--peer-steps", "4",
                  "--tests", "1", "--duration", "0.03"]
     # CVXPY and cvxpygen are optional (the bench extra): without them the bench refuses before it
@@ -98,3 +98,25 @@ def test_u0_error_leaves_out_held_steps_and_steps_without_a_reference():
     accuracy = solved_u0_error(record, reference, 4)
     assert (accuracy["u0_err_steps"], accuracy["held_steps"], accuracy["unreferenced_steps"]) == (2, 1, 1)
     assert accuracy["u0_err_p99"] == pytest.approx(np.percentile([1e-3, 0.0], 99))
+
+
+def test_a_robot_at_another_horizon_and_the_fit_in_n(tmp_path):
+    """The horizon rows' robot: a copy of the folder whose file says the horizon (every method's),
+    under its own name; the fit is a straight line through the file-solver rows."""
+    from linmpc.codegen.mpc_settings import MpcSettings
+    from linmpc.runtime.bench.horizons import fit_horizons, horizon_robot
+    longer = horizon_robot(load_robot("nightcrawler"), 60, tmp_path)
+    assert longer.name == "nightcrawler_n60" and (tmp_path / "nightcrawler_n60" / "nightcrawler.urdf").is_file()
+    assert {MpcSettings.from_robot(longer, m).horizon for m in ("ts", "fs", "ct")} == {60}
+    assert longer.n_joints == 3 and MpcSettings.from_robot(longer, "ts").hold_last == 5
+    rows = [{"method": "ts", "impl": "linmpc-c", "robot_file_solver": True, "horizon": n,
+             "median_us": 10.0 + 2.5 * n} for n in (20, 50, 100)]
+    rows.append({"method": "ts", "impl": "linmpc-c", "robot_file_solver": False, "horizon": 50,
+                 "median_us": 1e6})             # another solver's row: not fitted
+    fit = fit_horizons(rows)["ts"]
+    assert fit["slope_us_per_step"] == pytest.approx(2.5) and fit["a_us"] == pytest.approx(10.0)
+    assert fit["horizons"] == [20, 50, 100] and fit["max_residual_us"] < 1e-9
+    from linmpc.runtime.bench.common import BenchSettings
+    from linmpc.runtime.bench.report import markdown
+    report = markdown([], {}, BenchSettings(), "", {"nightcrawler": {"ts": fit}})
+    assert "| nightcrawler | TS | 2.50 | 10.0 | 20, 50, 100 | 60, 135, 260 | 0.0 |" in report

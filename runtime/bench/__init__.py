@@ -39,9 +39,10 @@ from linmpc.codegen.mpc_settings import MpcSettings
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress, json_option
 from ..studies.study_settings import robots_for
-from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, PEER_MODULES, PEERS, bench_cpu,
-                     is_file_solver_row, p99, quantiles, referenced, solved_u0_error, u0_errors)
+from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_HORIZONS, PEER_MODULES, PEERS,
+                     bench_cpu, is_file_solver_row, p99, quantiles, referenced, solved_u0_error, u0_errors)
 from .drive import build_driver, run_driver
+from .horizons import fit_horizons, horizon_robot
 from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
 from .record import ensure_library, record
 from .report import markdown, missing
@@ -62,7 +63,7 @@ def reference_inputs(robot, problem, qps) -> tuple[np.ndarray, str]:
 
 
 def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: Path = BENCH_DIR,
-                peers_too: bool = True) -> list[dict]:
+                peers_too: bool = True, other_solvers: bool = True) -> list[dict]:
     methods = list(methods or methods_for(robot))
     folder = ensure_library(robot, parent, progress, methods)
     data = record(robot, folder, settings, progress, methods)
@@ -87,7 +88,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                   for name in ("qp_data", "update", "solve", "linearization", "discretization")}
         qp_build = s["qp_data"]["median_us"] - s["linearization"]["median_us"] \
             - s["discretization"]["median_us"]
-        base = {"robot": robot.name, "method": method, "joints": robot.n_joints}
+        base = {"robot": robot.name, "method": method, "joints": robot.n_joints, "horizon": problem.horizon}
         rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "robot_file_solver": True,
                      "median_us": s["step"]["median_us"],
                      "p99_us": s["step"]["p99_us"], **accuracy,
@@ -125,7 +126,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
             progress(f"  {method}: {peer.name} {1e6 * np.median(times):.0f} us median "
                      f"({rows[-1]['ratio']:.1f}x linmpc-c), u0 error p99 {rows[-1]['u0_err_p99']:.1e}")
     file_medians = {r["method"]: r["median_us"] for r in rows if is_file_solver_row(r)}
-    for row in other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
+    for row in other_solver_rows(robot, settings, progress, chosen, parent, data, steps) if other_solvers else ():
         rows.append({**row, "ratio": row["median_us"] / file_medians[row["method"]]})
     return rows
 
@@ -178,17 +179,34 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
 
 
 def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file: Path | None,
-              progress: Callable[[str], None] = stderr_progress, work: Path = BENCH_DIR) -> dict:
+              progress: Callable[[str], None] = stderr_progress, work: Path = BENCH_DIR,
+              horizons=(), horizon_robots=()) -> dict:
+    """Every robot's rows; each of ``horizon_robots`` again at each of ``horizons`` (its file's
+    solver; a straight-line fit in N); the synthetic chain at ``chain_sizes`` joints (a power-law
+    fit)."""
     from ..studies.output import write_json
     start = time.perf_counter()
     rows, skipped = [], {}
-    for name in robots:
-        robot = load_robot(name)
+
+    def bench(robot, **only):
         try:
-            rows += bench_robot(robot, settings, progress, parent=work)
+            return bench_robot(robot, settings, progress, parent=work, **only)
         except GeneratedCodeError as err:
             skipped[robot.name] = str(err).splitlines()[0]
             progress(f"{robot.name}: skipped ({skipped[robot.name]})")
+            return []
+    for name in robots:
+        rows += bench(load_robot(name))
+    horizon_fits = {}
+    for name in horizon_robots if horizons else ():
+        base = load_robot(name)
+        family = [horizon_robot(base, n, work / "robots") for n in horizons]
+        if base.name not in {r["robot"] for r in rows}:
+            family.insert(0, base)
+        for robot in family:       # the file's solver only: the scaling, not the comparison
+            rows += bench(robot, peers_too=False, other_solvers=False)
+        names = {base.name} | {robot.name for robot in family}
+        horizon_fits[base.name] = fit_horizons([r for r in rows if r["robot"] in names])
     chain_rows = []
     if chain_sizes:
         for robot in chain_robots(chain_sizes, work / "robots"):
@@ -204,13 +222,15 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
                 progress(f"{robot.name}: skipped ({skipped[robot.name]})")
     all_rows = rows + chain_rows
     fits = fit_scaling(chain_rows)
-    result = {"rows": all_rows, "scaling": fits, "skipped": skipped,
+    result = {"rows": all_rows, "scaling": fits, "horizon_scaling": horizon_fits, "skipped": skipped,
               "settings": {**settings.__dict__, "cpu": bench_cpu(settings)},
               "seconds": time.perf_counter() - start}
     out.mkdir(parents=True, exist_ok=True)
     json_file = json_file or out / "bench.json"
     write_json(json_file, result)
-    (out / "bench.md").write_text(markdown(all_rows, fits, settings, machine_line(robots, chain_sizes, settings)))
+    (out / "bench.md").write_text(markdown(all_rows, fits, settings,
+                                           machine_line(robots, chain_sizes, settings, horizons,
+                                                        horizon_robots), horizon_fits))
     if fits:
         plot_scaling(chain_rows, fits, out / "bench_scaling.png")
     progress(f"wrote {json_file}, {out / 'bench.md'}"
@@ -219,7 +239,7 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
     return result
 
 
-def machine_line(robots, chain_sizes, settings: BenchSettings) -> str:
+def machine_line(robots, chain_sizes, settings: BenchSettings, horizons=(), horizon_robots=()) -> str:
     """What ran the benchmark, for the report: the command, the CPU, the date."""
     cpuinfo = Path("/proc/cpuinfo")
     names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
@@ -228,7 +248,8 @@ def machine_line(robots, chain_sizes, settings: BenchSettings) -> str:
 
     def listed(items) -> str:
         return ",".join(map(str, items)) or "''"
-    command = (f"linmpc bench --robots {listed(robots)} --chain {listed(chain_sizes)} --peers "
+    command = (f"linmpc bench --robots {listed(robots)} --chain {listed(chain_sizes)} "
+               f"--horizons {listed(horizons)} --horizon-robots {listed(horizon_robots)} --peers "
                f"{listed(settings.peers)} --repeats {settings.repeats} --peer-steps "
                f"{settings.peer_steps} --tests {settings.tests}"
                + (f" --duration {settings.duration:g}" if settings.duration else ""))
@@ -257,6 +278,12 @@ def _ints(ctx, param, value):
               help="Comma-separated robots (names under robots/ or folders); '' for none.")
 @click.option("--chain", "chain_sizes", default=",".join(map(str, DEFAULT_CHAIN)), show_default=True,
               callback=_ints, help="Joint counts of the synthetic chain for the scaling fit; '' for none.")
+@click.option("--horizons", default=",".join(map(str, DEFAULT_HORIZONS)), show_default=True,
+              callback=_ints, help="The --horizon-robots again at these horizons (steps), for a "
+                                   "straight-line fit in N; '' for none.")
+@click.option("--horizon-robots", default=lambda: ",".join(robots_for("bench-horizons")),
+              show_default="the robots whose file names bench-horizons",
+              help="Comma-separated robots the --horizons take.")
 @json_option("Write every row, the scaling fit and the settings here  [default: OUT/bench.json]")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
               show_default=True, help="Folder for bench.json, bench.md, bench_scaling.png.")
@@ -272,8 +299,8 @@ def _ints(ctx, param, value):
               show_default=True, help="Generated libraries and chain robots, kept between runs.")
 @click.option("--peers", "peer_names", default=",".join(PEERS), show_default=True,
               callback=_peer_names, help="Comma-separated peers to time beside linmpc; '' for none.")
-def bench_command(robots, chain_sizes, json_file, out, repeats, peer_steps, tests, duration, work,
-                  peer_names):
+def bench_command(robots, chain_sizes, horizons, horizon_robots, json_file, out, repeats, peer_steps,
+                  tests, duration, work, peer_names):
     """Time every method's step (generated C, Python, peers) on recorded closed-loop data.
 
     Checks first that every peer it is to run can run (cvxpy and cvxpygen come with the bench
@@ -288,8 +315,11 @@ def bench_command(robots, chain_sizes, json_file, out, repeats, peer_steps, test
                                f"pip install 'linmpc[bench]'), or leave them out (--peers '{without}')")
     settings = BenchSettings(repeats=repeats, peer_steps=peer_steps, tests=tests, duration=duration,
                              peers=tuple(peer_names))
+    if any(n < 2 for n in horizons):
+        raise click.BadParameter(f"a horizon is at least 2 steps, got {horizons}", param_hint="'--horizons'")
     result = run_bench([r for r in robots.split(",") if r.strip()], chain_sizes, settings, out,
-                       json_file, work=work)
+                       json_file, work=work, horizons=horizons,
+                       horizon_robots=[r for r in horizon_robots.split(",") if r.strip()])
     reasons = missing(result)
     if reasons:
         raise click.ClickException("incomplete benchmark: " + "; ".join(reasons))

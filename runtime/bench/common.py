@@ -21,6 +21,8 @@ LINMPC_IMPLS = ("linmpc-c", "linmpc-python", "linmpc-python-casadi")
 IMPLS = (*LINMPC_IMPLS, *PEERS)
 ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_p99", "iters_median")
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)
+# the step again at these horizons, of the robots whose file lists bench-horizons, for a fit in N
+DEFAULT_HORIZONS = (50, 100)
 # TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
 # as n^3 and compiles in minutes beyond this many joints (most of it gcc on one file of
 # megabytes); CT runs the whole chain.

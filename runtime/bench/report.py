@@ -14,7 +14,8 @@ def _fmt(value, digits=0):
     return f"{value:.{digits}f}"
 
 
-def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str = "") -> str:
+def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str = "",
+             horizon_fits: dict | None = None) -> str:
     lines = ["# linmpc benchmark", "", *([machine, ""] if machine else []),
              f"One core, medians and p99 over {settings.repeats} passes of recorded closed-loop data "
              f"(linmpc-c); peers and Python paths over the first {settings.peer_steps} steps of the "
@@ -58,6 +59,15 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str
         for method, f in fits.items():
             lines.append(f"| {METHOD_NAMES[method]} | {f['slope']:.2f} | {f['a_us']:.2f} | "
                          f"{', '.join(map(str, f['joints']))} | {f['max_log_residual']:.2f} |")
+    if horizon_fits:
+        lines += ["", "## Growth with the horizon (linmpc-c median, t = a + slope N)", "",
+                  "| robot | method | slope (us per step) | a (us) | horizons | medians (us) | max residual (us) |",
+                  "|---|---|---:|---:|---|---|---:|"]
+        for robot, by_method in horizon_fits.items():
+            for method, f in by_method.items():
+                lines.append(f"| {robot} | {METHOD_NAMES[method]} | {f['slope_us_per_step']:.2f} | "
+                             f"{f['a_us']:.1f} | {', '.join(map(str, f['horizons']))} | "
+                             f"{', '.join(_fmt(v) for v in f['median_us'])} | {f['max_residual_us']:.1f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -30,9 +30,10 @@ from linmpc.codegen.robot_file import (RobotFileError, available_robots, read_ro
 from linmpc.codegen.solvers.base import close_match
 
 # The studies a robot's `default` list may name: `make demo`'s sections (the effort-bounded and
-# real-limits step tests are its extras), `linmpc tune-study` and `linmpc bench`.
+# real-limits step tests are its extras), `linmpc tune-study` and `linmpc bench` (bench-horizons:
+# its rows at longer horizons).
 STUDIES = ("accuracy", "steps", "effort-bounds", "real-limits", "mujoco-plant", "nmpc", "robustness",
-           "mismatch", "poses", "payload", "tune-study", "bench")
+           "mismatch", "poses", "payload", "tune-study", "bench", "bench-horizons")
 TABLES = ("default", "steps", "payload", "poses")
 STEP_KEYS = ("paper", "title", "duration_s", "plot_inputs", "compare_with", "tests", "table_i", "claims",
              "paper_says")
