@@ -354,9 +354,8 @@ def build_problem(robot, method: str, formulation: str | None = None,
         settings = dataclasses.replace(settings, solver=None)
     lin = linearization or make_linearization(robot, method)
     if settings.formulation is None and settings.solver is not None:
-        forms = backend(settings.solver).formulations
-        settings = dataclasses.replace(settings, formulation=forms[0] if len(forms) == 1
-                                       else lin.default_formulation)
+        settings = dataclasses.replace(settings, formulation=backend(settings.solver).only_formulation
+                                       or lin.default_formulation)
     if settings.formulation is not None:
         return _problem(robot, method, settings, lin)
     # the file chooses neither: the form whose solver ranks first in BACKENDS (the order `linmpc

@@ -85,7 +85,7 @@ class MpcSettings:
     hold_last: int
     weights: dict[str, np.ndarray]        # per joint
     input_bounds: str
-    formulation: str | None               # None: the method's default_formulation
+    formulation: str | None               # None: chosen where the QP is built (build_problem)
     osqp_settings: dict = field(default_factory=dict)
     solver: str | None = None               # None: the first backend that can solve the QP
     # every backend's settings, [mpc.<solver>] (method's key by key) over its defaults, checked
@@ -128,7 +128,7 @@ class MpcSettings:
         if bounds in ("effort", "torque") and robot.actuation.name != "impedance":
             raise RobotFileError(f"{where} input_bounds = {bounds!r} needs an impedance-controlled robot "
                              "(it bounds Kp (qdes - q) - Kd qd)")
-        # None: the method's default (its Linearization class's), resolved where the QP is built
+        # None: resolved where the QP is built (build_problem: a named solver's form, else the fastest)
         formulation = formulation or merged.get("formulation")
         if formulation is not None and formulation not in FORMULATIONS:
             raise RobotFileError(f"{where} formulation must be one of {', '.join(FORMULATIONS)}, "

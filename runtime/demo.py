@@ -57,8 +57,8 @@ DEMO_STUDIES = tuple(study for study in STUDIES if study not in ("bench", "bench
 # steps costs hundreds of IPOPT's milliseconds (the report gives its median), so 150 steps, not
 # Table I's four tests of 300
 NMPC_DURATION_S = 0.5
-# The mismatch sweep's step tests: the first (the paper's figure's step); its 120 cases of each
-# test are most of a robot's section
+# The mismatch sweep's step tests: the first (the paper's figure's step); its cases (138 of each
+# test on baxter, 174 on nightcrawler) are most of a robot's section
 MISMATCH_TESTS = 1
 SEE_MISMATCH = " (what of the real robot's could explain it: *What the model leaves out*)"
 

@@ -123,8 +123,7 @@ EFFECTS = (
            "14-, 12- and 10-bit encoders (360 deg / 2^bits)"),
     Effect("noise_pressure_kpa", "kPa", (0.0, 0.5, 2.0, 5.0),
            "white noise on each measured chamber pressure: 0.1-1 % of a 400-700 kPa transducer's "
-           "full scale; our figures", target="noise_actuator",
-           applies=lambda robot: robot.actuation.extra_states_per_joint > 0),
+           "full scale; our figures", target="noise_actuator", applies=ChamberStiffness.applies),
     Effect("chamber_stiffness", "1/rad", (0.0, 0.1, 0.25, 0.5),
            "a bellows' moment arm shrinking as it extends, so the chambers' pressures stiffen the "
            "joint (runtime/plant.py's ChamberStiffness); pneumatic arms only; our figures",
@@ -132,7 +131,7 @@ EFFECTS = (
     Effect("actuation_error", "x the model's actuation gains, the plant only", (1.0, 0.9, 0.75, 0.5),
            "the gains the input acts through as the arm has them: an impedance controller's Kp "
            "and Kd as delivered, a chamber's torque per pressure off its fit; our figures",
-           ACTUATION_SCALE),
+           ACTUATION_SCALE, applies=lambda robot: bool(robot.actuation.gains)),
     Effect("mass_error", "x the model's link masses, the plant only", (1.0, 1.3, 1.6, 2.0),
            "the paper's robustness study perturbs the model by up to 2x (Sec. VII); here the plant",
            PLANT_CHANGE, "mass_scale"),

@@ -134,7 +134,7 @@ class ChamberStiffness:
 
     @staticmethod
     def applies(robot: Robot) -> bool:
-        return hasattr(robot.actuation, "chamber_torque_sum")
+        return robot.actuation.chambers
 
     def __init__(self, robot: Robot, per_rad: float):
         if not self.applies(robot):
@@ -145,6 +145,15 @@ class ChamberStiffness:
     def torque(self, x) -> np.ndarray:
         n = self.robot.n_joints
         return -self.per_rad * x[n:2 * n] * self.robot.actuation.chamber_torque_sum(x[2 * n:])
+
+    def stiffest_rate(self, robot: Robot) -> float:
+        """sqrt(the largest stiffness it adds, both chambers at their highest pressure, over the
+        arm's smallest inertia at the start pose), 1/s: the oscillation RK4's step must resolve."""
+        highest = np.broadcast_to(robot.actuation.values[robot.actuation.input_limits[1]], (robot.n_joints,))
+        pressures = np.tile(highest, robot.actuation.extra_states_per_joint)
+        added = self.per_rad * robot.actuation.chamber_torque_sum(pressures)
+        inertia = float(np.min(np.linalg.eigvalsh(robot.mass_matrix(robot.q_start))))
+        return math.sqrt(float(np.max(added)) / inertia)
 
 
 class Plant(SimulatedPlant):
@@ -170,9 +179,10 @@ class Plant(SimulatedPlant):
         self.chamber_stiffness = ChamberStiffness(robot, per_rad) if per_rad else None
         if substeps is None:
             substeps = robot.rk4_substeps()
-            if self.friction is not None:
-                substeps = max(substeps, math.ceil(robot.dt * self.friction.stiffest_rate(robot)
-                                                   / RK4_STABILITY_MARGIN))
+            for added in (self.friction, self.chamber_stiffness):
+                if added is not None:
+                    substeps = max(substeps, math.ceil(robot.dt * added.stiffest_rate(robot)
+                                                       / RK4_STABILITY_MARGIN))
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
         self.substeps = int(substeps)

@@ -105,6 +105,12 @@ def test_a_robot_at_another_horizon_and_the_fit_in_n(tmp_path):
     under its own name; the fit is a straight line through the file-solver rows."""
     from linmpc.codegen.mpc_settings import MpcSettings
     from linmpc.runtime.bench.horizons import fit_horizons, horizon_robot
+    from linmpc.runtime.bench.horizons import horizon_problem
+    assert horizon_problem(load_robot("nightcrawler"), 5) == \
+        "nightcrawler holds its last 5 inputs: a horizon of 5 steps is too short"
+    with pytest.raises(ValueError, match="too short"):
+        horizon_robot(load_robot("nightcrawler"), 4, tmp_path)
+    assert not list(tmp_path.iterdir())                     # nothing half-written
     longer = horizon_robot(load_robot("nightcrawler"), 60, tmp_path)
     assert longer.name == "nightcrawler_n60" and (tmp_path / "nightcrawler_n60" / "nightcrawler.urdf").is_file()
     assert {MpcSettings.from_robot(longer, m).horizon for m in ("ts", "fs", "ct")} == {60}

@@ -57,8 +57,12 @@ class ActuationModel(ABC):
     extra_state_names: tuple[str, ...] = ()
     extra_state_units: tuple[str, ...] = ()
     law: str = ""             # the model in one sentence (the generated header quotes it)
-    # the parameters through which the input acts (a plant whose actuation is off scales them)
+    # the gains the actuation delivers its torque through (the mismatch sweep's actuation_error
+    # scales them together in a plant: Kp and Kd, a chamber's torque per pressure)
     gains: tuple[str, ...] = ()
+    # whether its actuator states are chamber pressures (chamber_torque_sum then gives the
+    # chambers' summed torque magnitudes)
+    chambers: bool = False
     # the parameters that bound its inputs from below and above (pneumatic: the pressures), or None
     input_limits: tuple[str, str] | None = None
 

@@ -30,6 +30,7 @@ class PneumaticActuation(ActuationModel):
     law = ("antagonistic chambers, M(q) qdd + C(q, qd) qd + G(q) = gamma_plus p_plus - gamma_minus "
            "p_minus - Ks q - Kd qd, each chamber dp/dt = -alpha p + beta p_des (paper Eq. 10-17)")
     gains = ("gamma_plus", "gamma_minus")
+    chambers = True
     parameters = {
         "ks": ParameterSpec("N*m/rad", allow_zero=True, description="joint stiffness Ks"),
         "kd": ParameterSpec("N*m*s/rad", allow_zero=True, description="joint viscous damping Kd"),

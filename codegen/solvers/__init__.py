@@ -28,9 +28,8 @@ def backend(name: str) -> SolverBackend:
 def solver_override(name: str) -> dict:
     """The ``[mpc]`` settings that put every method on this solver (``Robot.with_mpc``): its name
     and, for a backend of one form (DAQP: condensed, Riccati: sparse), that form."""
-    chosen = backend(name)
-    form = {"formulation": chosen.formulations[0]} if len(chosen.formulations) == 1 else {}
-    return {"solver": name, **form}
+    form = backend(name).only_formulation
+    return {"solver": name, **({"formulation": form} if form else {})}
 
 
 __all__ = ["BACKENDS", "SolverBackend", "SolverError", "backend", "solver_override"]

@@ -76,6 +76,11 @@ class SolverBackend:
     formulations: tuple[str, ...] = ("condensed", "sparse")   # the QP forms it can solve
 
     @property
+    def only_formulation(self) -> str | None:
+        """The one form it solves (DAQP: condensed, Riccati: sparse), or None if it solves both."""
+        return self.formulations[0] if len(self.formulations) == 1 else None
+
+    @property
     def statuses(self) -> dict[int, str]:
         """Its status codes as text."""
         return {status.code: status.message for status in self.status_table}

@@ -1,5 +1,6 @@
 """``linmpc bench``: the control step's time, per method and robot, against the tools people would
-otherwise use, on the same recorded closed-loop data; and its growth with the number of joints.
+otherwise use, on the same recorded closed-loop data; and its growth with the number of joints
+(the synthetic chain) and with the horizon (robots/bench-horizons, runtime/bench/horizons.py).
 
 Per robot: generate its library with the timing functions (``generate_robot(timing=True)``) into
 build/bench/, record closed-loop data (the library's TS controller, or the first timed method's,
@@ -35,6 +36,7 @@ import numpy as np
 from linmpc.codegen.methods import method_class, methods_for
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.mpc_settings import MpcSettings
+from linmpc.codegen.robot_file import RobotFileError
 
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress, json_option
@@ -42,7 +44,7 @@ from ..studies.study_settings import robots_for
 from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_HORIZONS, PEER_MODULES, PEERS,
                      bench_cpu, is_file_solver_row, p99, quantiles, referenced, solved_u0_error, u0_errors)
 from .drive import build_driver, run_driver
-from .horizons import fit_horizons, horizon_robot
+from .horizons import fit_horizons, horizon_problem, horizon_robot
 from .peer_runs import make_peers, peer_problems, python_path_times, python_step_times, time_peer
 from .record import ensure_library, record
 from .report import markdown, missing
@@ -166,7 +168,8 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
             accuracy = solved_u0_error(record_c, reference_inputs(variant, problem, qps)[0],
                                        steps)
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
-                         "impl": "linmpc-c", "solver": name, "robot_file_solver": False,
+                         "horizon": problem.horizon, "impl": "linmpc-c", "solver": name,
+                         "robot_file_solver": False,
                          "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],
                          "p99_best_pass_us": s["step_best_pass"]["p99_us"],
                          **accuracy, "iters_median": s["iters_median"],
@@ -195,12 +198,15 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
             skipped[robot.name] = str(err).splitlines()[0]
             progress(f"{robot.name}: skipped ({skipped[robot.name]})")
             return []
+    # the copies first: a horizon a robot cannot take is said before anything runs
+    families = []
+    for name in horizon_robots if horizons else ():
+        base = load_robot(name)
+        families.append((base, [horizon_robot(base, n, work / "robots") for n in horizons]))
     for name in robots:
         rows += bench(load_robot(name))
     horizon_fits = {}
-    for name in horizon_robots if horizons else ():
-        base = load_robot(name)
-        family = [horizon_robot(base, n, work / "robots") for n in horizons]
+    for base, family in families:
         if base.name not in {r["robot"] for r in rows}:
             family.insert(0, base)
         for robot in family:       # the file's solver only: the scaling, not the comparison
@@ -213,13 +219,8 @@ def run_bench(robots, chain_sizes, settings: BenchSettings, out: Path, json_file
             methods = [m for m in methods_for(robot)
                        if not method_class(m).coupled or robot.n_joints <= settings.coupled_max_joints]
             progress(f"--- {robot.name}: {', '.join(methods)} ({time.perf_counter() - start:.0f} s so far)")
-            try:
-                chain_rows += bench_robot(robot, settings, progress, methods=methods, parent=work,
-                                          peers_too=robot.n_joints in (min(chain_sizes), 7)
-                                          or robot.n_joints == max(chain_sizes))
-            except GeneratedCodeError as err:
-                skipped[robot.name] = str(err).splitlines()[0]
-                progress(f"{robot.name}: skipped ({skipped[robot.name]})")
+            chain_rows += bench(robot, methods=methods,
+                                peers_too=robot.n_joints in (min(chain_sizes), 7, max(chain_sizes)))
     all_rows = rows + chain_rows
     fits = fit_scaling(chain_rows)
     result = {"rows": all_rows, "scaling": fits, "horizon_scaling": horizon_fits, "skipped": skipped,
@@ -284,7 +285,8 @@ def _ints(ctx, param, value):
 @click.option("--horizon-robots", default=lambda: ",".join(robots_for("bench-horizons")),
               show_default="the robots whose file names bench-horizons",
               help="Comma-separated robots the --horizons take.")
-@json_option("Write every row, the scaling fit and the settings here  [default: OUT/bench.json]")
+@json_option("Write every row, the scaling fits (joints, horizon) and the settings here  "
+             "[default: OUT/bench.json]")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("results"),
               show_default=True, help="Folder for bench.json, bench.md, bench_scaling.png.")
 @click.option("--repeats", type=click.IntRange(min=1), default=BenchSettings.repeats, show_default=True,
@@ -317,9 +319,15 @@ def bench_command(robots, chain_sizes, horizons, horizon_robots, json_file, out,
                              peers=tuple(peer_names))
     if any(n < 2 for n in horizons):
         raise click.BadParameter(f"a horizon is at least 2 steps, got {horizons}", param_hint="'--horizons'")
+    lengthened = [r for r in horizon_robots.split(",") if r.strip()] if horizons else []
+    try:
+        problems = [p for name in lengthened for n in horizons if (p := horizon_problem(load_robot(name), n))]
+    except RobotFileError as err:
+        raise click.BadParameter(str(err), param_hint="'--horizon-robots'") from None
+    if problems:
+        raise click.BadParameter("; ".join(problems), param_hint="'--horizons'")
     result = run_bench([r for r in robots.split(",") if r.strip()], chain_sizes, settings, out,
-                       json_file, work=work, horizons=horizons,
-                       horizon_robots=[r for r in horizon_robots.split(",") if r.strip()])
+                       json_file, work=work, horizons=horizons, horizon_robots=lengthened)
     reasons = missing(result)
     if reasons:
         raise click.ClickException("incomplete benchmark: " + "; ".join(reasons))

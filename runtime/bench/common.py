@@ -23,9 +23,9 @@ ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)
 # the step again at these horizons, of the robots whose file lists bench-horizons, for a fit in N
 DEFAULT_HORIZONS = (50, 100)
-# TS's and FS's scalar C (AD through the dynamics, 20 stages of dense 2n x 2n blocks) grows about
-# as n^3 and compiles in minutes beyond this many joints (most of it gcc on one file of
-# megabytes); CT runs the whole chain.
+# TS and FS stop at this many joints; CT runs the whole chain. On the sparse form they generate
+# in 1-2 minutes at 14-20 joints, but their C step then passes the 4 ms budget on most steps
+# (chain14 139 of 150 held, chain20 all; `linmpc bench --chain 14,20` with this limit raised).
 COUPLED_MAX_JOINTS = 8
 GENERATE_TIMEOUT_S = 420
 

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from linmpc.codegen.methods import method_names
+from linmpc.codegen.methods import method_names, methods_for
+from linmpc.codegen.mpc_settings import MpcSettings
 from linmpc.codegen.robot import Robot, load_robot
 
 from .common import is_file_solver_row
@@ -22,9 +23,20 @@ def horizon_name(robot: Robot, horizon: int) -> str:
     return f"{robot.name}_n{horizon}"
 
 
+def horizon_problem(robot: Robot, horizon: int) -> str | None:
+    """Why ``robot`` cannot take ``horizon`` (its held last inputs need more steps), or None."""
+    held = max(MpcSettings.from_robot(robot, method).hold_last for method in methods_for(robot))
+    if horizon <= held:
+        return f"{robot.name} holds its last {held} inputs: a horizon of {horizon} steps is too short"
+    return None
+
+
 def horizon_robot(robot: Robot, horizon: int, parent: Path) -> Robot:
     """``robot`` at ``horizon`` steps: its folder copied (its URDF with it) into ``parent`` under
     ``horizon_name``, every horizon of its file set to ``horizon``."""
+    problem = horizon_problem(robot, horizon)
+    if problem:
+        raise ValueError(problem)
     text = robot.path.read_text()
     text, count = HORIZON_LINE.subn(rf"\g<1>{horizon}", text)
     if count == 0:
@@ -37,12 +49,12 @@ def horizon_robot(robot: Robot, horizon: int, parent: Path) -> Robot:
 
 
 def fit_horizons(rows: list[dict]) -> dict:
-    """Per method, least squares of linmpc-c's median step against the horizon N over the rows
-    that carry one: t = a + slope N, with the largest residual."""
+    """Per method, least squares of linmpc-c's median step (the file's solver) against the
+    horizon N: t = a + slope N, with the largest residual."""
     fits = {}
     for method in method_names():
         points = sorted((r["horizon"], r["median_us"]) for r in rows
-                        if r["method"] == method and is_file_solver_row(r) and "horizon" in r)
+                        if r["method"] == method and is_file_solver_row(r))
         if len({n for n, _ in points}) < 2:
             continue
         n, t = np.array(points, dtype=float).T

@@ -48,7 +48,7 @@ from .style import METHOD_COLORS, METHOD_NAMES, pyplot, save_figure
 # digits on baxter7's accuracy study (its curvature varies little over one segment).
 CURVATURE_POINTS = 3
 # The plant integrates Pinocchio's ABA and F linmpc's symbolic one: they agree to ~1e-13 rad over
-# a step, so an error below this (deg) is not compared with its bound, only held within it.
+# a step, so every comparison of an error with its bound allows this much (deg) of slack.
 ERROR_FLOOR_DEG = 1e-9
 RATIO_ERROR_MIN_DEG = 1e-6   # ratios bound / error are reported where the error is at least this
 

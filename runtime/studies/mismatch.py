@@ -5,8 +5,8 @@ plant, a delay, a lag of the command, sensor noise and quantization of the angle
 pressures, a pneumatic arm's pressure-dependent stiffness, heavier links and actuation gains off
 in the plant only), one at a time at each of its magnitudes and all together at their second,
 for every method, with the disturbance observer off and on (offset-free MPC, at
-OBSERVER_GAIN): each case the robot file's step
-tests, as tasks through the joblib/Dask layer (runtime/parallel.py). Per case the worst over the
+OBSERVER_GAIN): each case runs the robot file's step tests, as tasks through the joblib/Dask
+layer (runtime/parallel.py). Per case the worst over the
 tests of the error at the end and over the last 0.2 s, the overshoot, the goals reached, the held
 (failed or time-limited) steps and whether a run diverged.
 """
@@ -54,7 +54,7 @@ def case_run(case: Case, robot: Robot) -> dict:
     for name, magnitude in case.settings:
         effect = EFFECTS_BY_NAME[name]
         if effect.enters == ACTUATION_SCALE:
-            into[PLANT_CHANGE].update({gain: (magnitude * robot.actuation.values[gain]).tolist()
+            into[PLANT_CHANGE].update({gain: magnitude * robot.actuation.values[gain]
                                        for gain in robot.actuation.gains})
         else:
             into[effect.enters][effect.key] = magnitude
