@@ -209,12 +209,11 @@ class Robot:
         q = self._vector(q, self.n_joints, "q")
         return np.array(pin.computeGeneralizedGravity(self.pinocchio_model, (data or self.create_data()).model, q))
 
-    def dynamics(self, x, u, torque_limit=None, joint_damping=None, added_torque=None,
+    def dynamics(self, x, u, torque_limit=None, added_torque=None,
                  data: RobotData | None = None) -> np.ndarray:
-        """xdot = f(x, u), the continuous nonlinear model (Eq. 4 or Eq. 13). A real arm's limits,
-        which the model leaves out, for a plant: the actuator torque clamped at ``torque_limit``
-        (N*m per joint), ``joint_damping`` (N*m*s/rad per joint) against the velocity, and an
-        ``added_torque`` (N*m per joint: friction, a chamber stiffness) added.
+        """xdot = f(x, u), the continuous nonlinear model (Eq. 4 or Eq. 13). What the model leaves
+        out of a real arm, for a plant: the actuator torque clamped at ``torque_limit`` (N*m per
+        joint), and an ``added_torque`` (N*m per joint: damping, friction, a chamber stiffness).
         ``data``: the caller's workspace (a loop over steps passes one)."""
         qd, q, z = self.split_state(x)
         u = self._vector(u, self.n_inputs, "input u")
@@ -222,8 +221,6 @@ class Robot:
         if torque_limit is not None:
             tau = np.clip(tau, -torque_limit, torque_limit)
         tau = tau + self.body_parameters["external_torque"]
-        if joint_damping is not None:
-            tau = tau - joint_damping * qd
         if added_torque is not None:
             tau = tau + added_torque
         qdd = pin.aba(self._dynamics_model, (data or self.create_data()).dynamics, q, qd, tau)

@@ -301,13 +301,9 @@ def accuracy_section(run: DemoRun) -> list[str]:
         robot = load_robot(name)
         study = accuracy.run_accuracy_study(robot, progress=run.progress)
         result = study.to_json()
-        accuracy.plot_predictions(study, run.out / f"accuracy_{name}.png")
-        sweep = accuracy.horizon_plot_path(run.out / f"accuracy_{name}.png")
-        accuracy.plot_horizon_sweep(result, sweep)
         bound = error_bounds.run_error_bounds(study, progress=run.progress)
         result["error_bounds"] = bound.to_json()
-        bounds_figure = error_bounds.bounds_plot_path(run.out / f"accuracy_{name}.png")
-        error_bounds.plot_bounds(bound, bounds_figure)
+        sweep, bounds_figure = error_bounds.plot_study(study, result, bound, run.out / f"accuracy_{name}.png")
         write_json(run.out / f"accuracy_{name}.json", result)
         lines += [f"### {name}", "", accuracy.format_table(result), "",
                   f"![{name} accuracy](accuracy_{name}.png)", "",

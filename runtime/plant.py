@@ -171,8 +171,8 @@ class Plant(SimulatedPlant):
         self.robot = robot
         self.data = robot.create_data()      # the plant's own workspace
         self.real_limits = real_limits
-        self._limits = {"torque_limit": robot.effort_limit,
-                        "joint_damping": np.array(robot.pinocchio_model.damping)} if real_limits else {}
+        self._limits = {"torque_limit": robot.effort_limit} if real_limits else {}
+        self.joint_damping = np.array(robot.pinocchio_model.damping) if real_limits else None
         scale = self.option_magnitude("friction")
         self.friction = Friction(robot, scale) if scale else None
         per_rad = self.option_magnitude("chamber-stiffness")
@@ -189,15 +189,16 @@ class Plant(SimulatedPlant):
         self.h = robot.dt / self.substeps
 
     def dynamics(self, x, u) -> np.ndarray:
-        """xdot of the plant: the robot's dynamics, with the real limits, friction and chamber
-        stiffness if the plant has them."""
-        added = None
-        if self.friction is not None:
-            added = self.friction.torque(x[:self.robot.n_joints])
-        if self.chamber_stiffness is not None:
-            stiffness = self.chamber_stiffness.torque(x)
-            added = stiffness if added is None else added + stiffness
-        return self.robot.dynamics(x, u, **self._limits, added_torque=added, data=self.data)
+        """xdot of the plant: the robot's dynamics, with the real limits (the effort clamp, the
+        URDF's damping), friction and chamber stiffness if the plant has them."""
+        qd = x[:self.robot.n_joints]
+        added = [torque for torque in (
+            None if self.joint_damping is None else -self.joint_damping * qd,
+            None if self.friction is None else self.friction.torque(qd),
+            None if self.chamber_stiffness is None else self.chamber_stiffness.torque(x))
+            if torque is not None]
+        return self.robot.dynamics(x, u, **self._limits, added_torque=sum(added) if added else None,
+                                   data=self.data)
 
     def step(self, x, u) -> np.ndarray:
         """State after one control period with input u held."""

@@ -13,10 +13,11 @@ from conftest import random_states, robot
 IMPEDANCE_ARMS = ("baxter", "baxter7", "ur5", "panda", "xarm7", "so101")
 
 
-def worst_relative_difference(rob, plant, states, inputs, **limits):
+def worst_relative_difference(ours_of, plant, states, inputs):
+    """The largest difference of MuJoCo's xdot from ``ours_of(x, u)`` (linmpc's), relative."""
     worst = 0.0
     for x, u in zip(states, inputs):
-        ours, theirs = rob.dynamics(x, u, **limits), plant.dynamics(x, u)
+        ours, theirs = ours_of(x, u), plant.dynamics(x, u)
         worst = max(worst, np.max(np.abs(ours - theirs)) / max(1.0, np.max(np.abs(ours))))
     return worst
 
@@ -25,11 +26,11 @@ def worst_relative_difference(rob, plant, states, inputs, **limits):
 def test_mujocos_accelerations_are_the_models(name):
     rob = robot(name)
     states, inputs = random_states(rob, 25, seed=3)
-    assert worst_relative_difference(rob, MujocoPlant(rob), states, inputs) < 1e-9
+    assert worst_relative_difference(rob.dynamics, MujocoPlant(rob), states, inputs) < 1e-9
     # the body parameters a study changes: masses, inertias, a payload on the last link
     heavier = rob.with_changes(mass_scale=1.3, inertia_scale=0.6, payload_mass=1.2,
                                payload_com=[0.02, -0.01, 0.05])
-    assert worst_relative_difference(heavier, MujocoPlant(heavier), states, inputs) < 1e-9
+    assert worst_relative_difference(heavier.dynamics, MujocoPlant(heavier), states, inputs) < 1e-9
 
 
 @pytest.mark.parametrize("name", ["baxter7", "panda"])
@@ -39,11 +40,11 @@ def test_the_real_limits_are_linmpcs_plants(name):
     states, inputs = random_states(rob, 25, seed=5)
     inputs = states[:, rob.n_joints:2 * rob.n_joints] + np.where(np.arange(rob.n_joints) % 2, 2.0, -2.0)
     plant = MujocoPlant(rob, real_limits=True)
-    limits = Plant(rob, real_limits=True)._limits
+    limited = Plant(rob, real_limits=True)
     tau = [rob.actuation.joint_torque(x[rob.n_joints:], x[:rob.n_joints], None, u) for x, u in zip(states, inputs)]
     assert np.any(np.abs(tau) > rob.effort_limit)        # the clamp binds
-    assert worst_relative_difference(rob, plant, states, inputs, **limits) < 1e-9
-    assert worst_relative_difference(rob, plant, states, inputs) > 1e-3   # and changes the motion
+    assert worst_relative_difference(limited.dynamics, plant, states, inputs) < 1e-9
+    assert worst_relative_difference(rob.dynamics, plant, states, inputs) > 1e-3   # and changes the motion
 
 
 @pytest.mark.builds_c

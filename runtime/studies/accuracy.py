@@ -104,8 +104,7 @@ class AccuracyStudy:
     u: np.ndarray             # the held step input
     q_target: np.ndarray      # the pose u holds at rest (qdes for impedance robots)
     t: np.ndarray             # times of the main study's steps, s
-    x_true: np.ndarray        # plant states at t
-    x_sweep: np.ndarray       # plant states over the horizon sweep's steps (x_true is its start)
+    x_sweep: np.ndarray       # plant states over the horizon sweep's steps
     predictions: dict         # method -> (horizons, horizon + 1, n_states)
     errors: dict              # method -> (horizons, horizon + 1, n_joints), deg
     sweep: dict               # horizon length -> method -> errors as above
@@ -113,6 +112,11 @@ class AccuracyStudy:
     @property
     def horizon_count(self) -> int:
         return (len(self.t) - 1) // self.horizon
+
+    @property
+    def x_true(self) -> np.ndarray:
+        """The plant states at t: the start of the sweep's."""
+        return self.x_sweep[:len(self.t)]
 
     def to_json(self) -> dict:
         robot = self.robot
@@ -177,8 +181,7 @@ def run_accuracy_study(robot: Robot, horizon: int = PAPER_HORIZON, dt: float | N
             sweep[h][method] = q_errors_deg(robot, swept, x_true)
     main_steps = count * horizon
     t = np.arange(main_steps + 1) * robot.dt
-    return AccuracyStudy(robot, horizon, step_deg, u, q_target, t, x_true[:main_steps + 1], x_true,
-                         predictions, errors, sweep)
+    return AccuracyStudy(robot, horizon, step_deg, u, q_target, t, x_true, predictions, errors, sweep)
 
 
 def format_table(result: dict) -> str:

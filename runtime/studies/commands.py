@@ -39,15 +39,7 @@ def accuracy_command(robot, json_file, plot_file, horizon, dt, duration, bounds)
         result["error_bounds"] = bound.to_json()
         click.echo("\n" + error_bounds.format_table(result["error_bounds"]))
 
-    def draw(path):
-        accuracy.plot_predictions(study, path)
-        beside = [accuracy.horizon_plot_path(path)]
-        accuracy.plot_horizon_sweep(result, beside[0])
-        if bound is not None:
-            beside.append(error_bounds.bounds_plot_path(path))
-            error_bounds.plot_bounds(bound, beside[-1])
-        return beside
-    write_outputs(result, json_file, plot_file, draw)
+    write_outputs(result, json_file, plot_file, lambda path: error_bounds.plot_study(study, result, bound, path))
 
 
 @click.command("jacobians")

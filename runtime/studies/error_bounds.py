@@ -41,7 +41,8 @@ import numpy as np
 from linmpc.codegen.linearization import make_linearization
 
 from ..nmpc import rk4_step
-from .accuracy import AccuracyStudy, whole_state_model
+from .accuracy import (AccuracyStudy, horizon_plot_path, plot_horizon_sweep, plot_predictions,
+                       whole_state_model)
 from .style import METHOD_COLORS, METHOD_NAMES, pyplot, save_figure
 
 # The segment's ends and middle: 2, 5 and 9 points give the same bound / error medians to 4
@@ -244,3 +245,15 @@ def plot_bounds(bounds: ErrorBounds, path: Path) -> None:
 def bounds_plot_path(plot_path: Path) -> Path:
     """Where the bound figure goes: beside the Fig. 3 plot, with a suffix."""
     return plot_path.with_name(f"{plot_path.stem}_bounds{plot_path.suffix or '.png'}")
+
+
+def plot_study(study: AccuracyStudy, result: dict, bounds: ErrorBounds | None, path: Path) -> list[Path]:
+    """The accuracy study's figures: Fig. 3 at ``path`` and, beside it, the error against the
+    horizon and (with ``bounds``) the bounds; returns the paths beside."""
+    beside = [horizon_plot_path(path)]
+    plot_predictions(study, path)
+    plot_horizon_sweep(result, beside[0])
+    if bounds is not None:
+        beside.append(bounds_plot_path(path))
+        plot_bounds(bounds, beside[-1])
+    return beside
