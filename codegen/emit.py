@@ -31,11 +31,13 @@ def emit_casadi(function: ca.Function, name: str, folder: Path) -> None:
 
 def function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
     """C name -> Function for everything CasADi emits; dynamics (the example needs it) and the
-    disturbance observer's external_torque (the steps call it) are always there."""
+    disturbance observer's external_torque and the delay compensation's next_state (the steps
+    call them) are always there."""
     name = library_name(robot.name)
     functions = {p.qp_data_name(name): p.qp_data for p in problems}
     extras = {"dynamics": robot.symbolic.dynamics,
-              "external_torque": robot.symbolic.parametric["external_torque"]}
+              "external_torque": robot.symbolic.parametric["external_torque"],
+              "next_state": robot.symbolic.next_state}
     for f in extra_functions:
         if f.name() in extras and f.name() != "dynamics":
             raise GenerationError(f"two extra functions are named {f.name()!r}")
@@ -55,7 +57,7 @@ def state_bytes(problem: QpProblem, spec: dict) -> int:
     and slack for the structs' own fields, rounded up to 64 bytes. The QP data's work arrays at
     the Function's sizes (sz_w() and the rest), which bound its emitted C's _SZ_ macros (CasADi's
     code generation can need less)."""
-    f, observer = problem.qp_data, spec["observer"]
+    f, observer, delay = problem.qp_data, spec["observer"], spec["delay"]
     nb, nv, nc = problem.n_blocks, problem.n_variables, problem.n_constraints
     entries = (problem.parameters.size + 2 * problem.n_inputs
                + nb * (spec["P_nnz"] + nv + spec["A_nnz"] + 2 * nc)
@@ -63,5 +65,8 @@ def state_bytes(problem: QpProblem, spec: dict) -> int:
     if observer:                  # the state before, the torque measured, CasADi's work arrays
         g = observer["function"]
         entries += 2 * observer["states"] + observer["size"] + g.sz_arg() + g.sz_res() + g.sz_iw() + g.sz_w() + 4
+    if delay:                     # the inputs on their way, the predicted state, CasADi's work arrays
+        g = delay["function"]
+        entries += delay["max"] * delay["inputs"] + 2 * delay["states"] + g.sz_arg() + g.sz_res() + g.sz_iw() + g.sz_w() + 4
     total = 8 * entries + solvers.backend(problem.solver).state_bytes(problem, spec) + 256
     return -(-total // 64) * 64

@@ -28,6 +28,8 @@ import numpy as np
 
 RANGE = 8.0
 OBSERVER_GAIN = "disturbance_observer_gain"
+INPUT_DELAY = "input_delay_periods"
+MAX_INPUT_DELAY = 4       # periods the step can look ahead: a driver's pipeline is one or two
 DBL_MIN = float(np.finfo(float).tiny)     # "strictly positive" as an inclusive lower bound
 
 
@@ -37,7 +39,8 @@ class ParameterError(ValueError):
 
 @dataclass(frozen=True)
 class Parameter:
-    """One named run-time parameter: ``size`` entries with a unit, defaults and inclusive bounds."""
+    """One named run-time parameter: ``size`` entries with a unit, defaults and inclusive bounds;
+    ``whole``: only whole numbers (a count)."""
 
     name: str
     unit: str
@@ -45,17 +48,18 @@ class Parameter:
     default: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+    whole: bool = False
 
     @property
     def size(self) -> int:
         return int(self.default.size)
 
 
-def _parameter(name, unit, description, default, lower, upper) -> Parameter:
+def _parameter(name, unit, description, default, lower, upper, whole=False) -> Parameter:
     default = np.atleast_1d(np.asarray(default, dtype=float)).copy()
     lower = np.broadcast_to(np.asarray(lower, dtype=float), default.shape).copy()
     upper = np.broadcast_to(np.asarray(upper, dtype=float), default.shape).copy()
-    return Parameter(name, unit, description, default, lower, upper)
+    return Parameter(name, unit, description, default, lower, upper, whole)
 
 
 def _scaled_range(name, unit, description, default, positive: bool) -> Parameter:
@@ -84,7 +88,7 @@ class ParameterVector:
     def from_description(cls, entries: list[dict]) -> "ParameterVector":
         """The layout ``describe`` wrote (a generated folder's manifest), read back."""
         return cls([_parameter(e["name"], e["unit"], e["description"], e["default"], e["lower"],
-                               e["upper"]) for e in entries])
+                               e["upper"], e["whole"]) for e in entries])
 
     def __add__(self, other: "ParameterVector") -> "ParameterVector":
         return ParameterVector(self.parameters + other.parameters)
@@ -110,6 +114,12 @@ class ParameterVector:
     @property
     def upper(self) -> np.ndarray:
         return np.concatenate([p.upper for p in self.parameters]) if self.parameters else np.zeros(0)
+
+    @property
+    def whole(self) -> np.ndarray:
+        """Per entry of p: 1 where only whole numbers are allowed."""
+        return (np.concatenate([np.full(p.size, int(p.whole)) for p in self.parameters])
+                if self.parameters else np.zeros(0, dtype=int))
 
     def split(self, p) -> dict:
         """Each parameter's part of p (a CasADi column or a numpy vector)."""
@@ -154,6 +164,8 @@ class ParameterVector:
                 label = q.name if q.size == 1 else f"{q.name}[{k}]"
                 if not np.isfinite(value):
                     raise ParameterError(f"parameter {label} must be finite, got {value}")
+                if q.whole and value != np.floor(value):
+                    raise ParameterError(f"parameter {label} counts {q.unit}: a whole number, got {value:g}")
                 if not q.lower[k] <= value <= q.upper[k]:
                     why = (" (zero in the robot file, so structurally zero in the generated code)"
                            if q.lower[k] == q.upper[k] == 0 else "")
@@ -164,7 +176,8 @@ class ParameterVector:
         """The layout as plain data (manifest, header)."""
         return [{"name": q.name, "unit": q.unit, "description": q.description,
                  "offset": self.offsets[q.name], "size": q.size, "default": q.default.tolist(),
-                 "lower": q.lower.tolist(), "upper": q.upper.tolist()} for q in self.parameters]
+                 "lower": q.lower.tolist(), "upper": q.upper.tolist(), "whole": q.whole}
+                for q in self.parameters]
 
 
 def body_parameters(robot) -> ParameterVector:
@@ -216,4 +229,8 @@ def mpc_parameters(robot, weights: dict[str, np.ndarray]) -> ParameterVector:
     out.append(_parameter(OBSERVER_GAIN, "1", "offset-free MPC: each step moves external_torque this "
                           "fraction of the way to the torque the last period's motion shows (0: off, "
                           "external_torque as set)", 0.0, 0.0, 1.0))
+    out.append(_parameter(INPUT_DELAY, "periods", "control periods between a measurement and its input "
+                          "acting on the arm: the step plans from the state predicted that far ahead under "
+                          "the inputs still on their way, and the observer pairs each period's motion with "
+                          "the input that acted over it (0: none)", 0.0, 0.0, MAX_INPUT_DELAY, whole=True))
     return ParameterVector(out)

@@ -12,7 +12,7 @@ import numpy as np
 from . import solvers
 from .build import library_name
 from .c_api import INFO_FIELDS, STEP_STATUSES, status_enumerator
-from .parameters import OBSERVER_GAIN, ParameterVector
+from .parameters import INPUT_DELAY, MAX_INPUT_DELAY, OBSERVER_GAIN, ParameterVector
 from .qp_problem import QpProblem, reference_point
 from .robot import GOAL_TOLERANCE_RAD
 from .paths import TEMPLATES_DIR
@@ -73,6 +73,8 @@ def solver_spec(robot, problem: QpProblem) -> dict:
         "max_step_s": c_double(problem.max_step_s),
         "solver_settings": dict(sorted(chosen.effective_settings(problem).items())),
         "observer": observer_spec(robot, problem),
+        "delay": delay_spec(robot, problem),
+        "params_whole": [int(v) for v in problem.parameters.whole],
         "params": {key: [c_double(v) for v in values] for key, values in (
             ("default", problem.parameters.defaults), ("lower", problem.parameters.lower),
             ("upper", problem.parameters.upper))},
@@ -97,6 +99,19 @@ def observer_spec(robot, problem: QpProblem) -> dict | None:
             "gain_offset": offsets[OBSERVER_GAIN], "states": robot.n_states,
             "function": robot.symbolic.parametric["external_torque"],
             "c_name": f"{library_name(robot.name)}_external_torque"}
+
+
+def delay_spec(robot, problem: QpProblem) -> dict | None:
+    """The delay compensation, where the method's parameters start with the robot model's (its
+    next_state Function reads that prefix) and hold the delay: the delay's offset in p, the most
+    periods it takes, the Function and its C name; else None (a problem made by hand)."""
+    model = robot.symbolic.parameters
+    names = problem.parameters.names
+    if names[:len(model.names)] != model.names or INPUT_DELAY not in names:
+        return None
+    return {"offset": problem.parameters.offsets[INPUT_DELAY], "max": MAX_INPUT_DELAY,
+            "states": robot.n_states, "inputs": robot.n_inputs,
+            "function": robot.symbolic.next_state, "c_name": f"{library_name(robot.name)}_next_state"}
 
 
 def status_codes(prefix: str, table) -> list[dict]:

@@ -5,6 +5,8 @@ Functions here, so the Python reference path and the emitted code share one defi
 """
 from __future__ import annotations
 
+from functools import cached_property
+
 import casadi as ca
 
 from .parameters import model_parameters
@@ -25,6 +27,8 @@ class SymbolicModel:
     ``mass_matrix(q)``, ``coriolis_matrix(q, qd)``, ``gravity(q)``: the rigid-body terms.
     ``external_torque(x_before, x_after, u_before)``: the joint torque from outside the model
     that the motion over one control period under u_before shows (offset-free MPC's measurement).
+    ``next_state(x, u, p)``: the state one control period on with u held, by the plant's RK4
+    (``robot.rk4_substeps()`` steps; parametric only): the delay compensation's prediction.
     """
 
     def __init__(self, robot):
@@ -103,6 +107,27 @@ class SymbolicModel:
             # the robot's own values substituted: the constants fold, as in code built without p
             at_defaults = self.parametric[name].call([*args, defaults])
             setattr(self, name, ca.Function(name, args, at_defaults, names_in, names_out))
+
+    @cached_property
+    def next_state(self) -> ca.Function:
+        # One RK4 substep in SX, called substeps times from MX: the emitted C loops over one
+        # substep's code instead of unrolling every substep's.
+        f, robot = self.parametric["dynamics"], self.robot
+        substeps = robot.rk4_substeps()
+        h = robot.dt / substeps
+        x, u, p = (ca.SX.sym(name, size) for name, size in (("x", robot.n_states), ("u", robot.n_inputs),
+                                                             ("p", self.parameters.size)))
+        k1 = f(x, u, p)
+        k2 = f(x + 0.5 * h * k1, u, p)
+        k3 = f(x + 0.5 * h * k2, u, p)
+        k4 = f(x + h * k3, u, p)
+        substep = ca.Function("rk4_substep", [x, u, p], [x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
+        xm, um, pm = (ca.MX.sym(name, size) for name, size in (("x", robot.n_states), ("u", robot.n_inputs),
+                                                               ("p", self.parameters.size)))
+        after = xm
+        for _ in range(substeps):
+            after = substep(after, um, pm)
+        return ca.Function("next_state", [xm, um, pm], [after], ["x", "u", "p"], ["x_next"])
 
     mass_matrix: ca.Function
     coriolis_matrix: ca.Function

@@ -90,20 +90,20 @@ LOOP, PLANT_OPTION, PLANT_CHANGE, ACTUATION_SCALE = "loop", "plant option", "pla
 class Effect:
     """A mismatch the sweep varies: its name, unit, the magnitudes it tries (the first: none),
     where they come from, where a magnitude goes (``enters``: LOOP, PLANT_OPTION, PLANT_CHANGE
-    or ACTUATION_SCALE; ``target``: the field, option or parameter, default the name) and which
-    robots it applies to."""
+    or ACTUATION_SCALE; ``targets``: the fields, option or parameters it sets, default the name)
+    and which robots it applies to."""
 
     name: str
     unit: str
     magnitudes: tuple[float, ...]
     source: str
     enters: str = LOOP
-    target: str = ""
+    targets: tuple[str, ...] = ()
     applies: Callable[[Robot], bool] = field(default=lambda robot: True, compare=False)
 
     @property
-    def key(self) -> str:
-        return self.target or self.name
+    def keys(self) -> tuple[str, ...]:
+        return self.targets or (self.name,)
 
 
 EFFECTS = (
@@ -123,17 +123,17 @@ EFFECTS = (
            "14-, 12- and 10-bit encoders (360 deg / 2^bits)"),
     Effect("noise_pressure_kpa", "kPa", (0.0, 0.5, 2.0, 5.0),
            "white noise on each measured chamber pressure: 0.1-1 % of a 400-700 kPa transducer's "
-           "full scale; our figures", target="noise_actuator", applies=ChamberStiffness.applies),
+           "full scale; our figures", targets=("noise_actuator",), applies=ChamberStiffness.applies),
     Effect("chamber_stiffness", "1/rad", (0.0, 0.1, 0.25, 0.5),
            "a bellows' moment arm shrinking as it extends, so the chambers' pressures stiffen the "
            "joint (runtime/plant.py's ChamberStiffness); pneumatic arms only; our figures",
-           PLANT_OPTION, "chamber-stiffness", applies=ChamberStiffness.applies),
+           PLANT_OPTION, ("chamber-stiffness",), applies=ChamberStiffness.applies),
     Effect("actuation_error", "x the model's actuation gains, the plant only", (1.0, 0.9, 0.75, 0.5),
            "the gains the input acts through as the arm has them: an impedance controller's Kp "
            "and Kd as delivered, a chamber's torque per pressure off its fit; our figures",
            ACTUATION_SCALE, applies=lambda robot: bool(robot.actuation.gains)),
-    Effect("mass_error", "x the model's link masses, the plant only", (1.0, 1.3, 1.6, 2.0),
-           "the paper's robustness study perturbs the model by up to 2x (Sec. VII); here the plant",
-           PLANT_CHANGE, "mass_scale"),
+    Effect("mass_error", "x the model's link masses and inertias, the plant only", (1.0, 1.3, 1.6, 2.0),
+           "the paper's robustness study perturbs the model's masses and inertias by up to 2x "
+           "(Sec. VII); here the plant's", PLANT_CHANGE, ("mass_scale", "inertia_scale")),
 )
 EFFECTS_BY_NAME = {effect.name: effect for effect in EFFECTS}

@@ -60,10 +60,13 @@ def test_the_sweep_has_each_magnitude_and_all_effects_together():
     arm = robot("baxter")
     together = case_run(chosen[7], arm)          # each at its second magnitude
     assert together["plant"].options == ("friction=1",) and together["effects"].delay_periods == 1
-    assert case_run(chosen[8], arm)["params"] == {"disturbance_observer_gain": OBSERVER_GAIN}
+    assert case_run(chosen[8], arm)["params"] == {"disturbance_observer_gain": OBSERVER_GAIN,
+                                                  "input_delay_periods": 0}
+    # offset-free MPC is told the loop's delay: the C step compensates it
+    assert case_run(chosen[12], arm)["params"]["input_delay_periods"] == 1
     heavier = case_run(next(c for c in cases(["ts"], [EFFECTS_BY_NAME["mass_error"]])
                             if c.magnitude == 1.6), arm)
-    assert heavier["plant_changes"] == {"mass_scale": 1.6} and heavier["effects"] == LoopEffects()
+    assert heavier["plant_changes"] == {"mass_scale": 1.6, "inertia_scale": 1.6} and heavier["effects"] == LoopEffects()
 
 
 def test_the_findings_say_which_case_reproduces_a_claim_and_where_the_methods_part():
@@ -106,7 +109,7 @@ def test_the_mismatch_sweep_runs_each_case_and_the_observer_removes_the_mass_err
     assert len(data["rows"]) == 2 * (1 + 3)
     heavy = {r["observer"]: r for r in data["rows"] if r["effect"] == "mass_error" and r["magnitude"] == 1.3}
     assert heavy[False]["final_error_deg"] > 2.0 and heavy[True]["final_error_deg"] < 0.1
-    assert "| mass_error | 1.3 x the model's link masses, the plant only | TS-MPC |" in result.output
+    assert "| mass_error | 1.3 x the model's link masses and inertias, the plant only | TS-MPC |" in result.output
     assert (tmp_path / "m.png").stat().st_size > 10_000
     refused = CliRunner().invoke(cli, ["mismatch", "baxter", "--effects", "wind"])
     assert refused.exit_code == 2 and "no effect wind; the effects are friction" in refused.output

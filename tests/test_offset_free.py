@@ -1,6 +1,8 @@
 """Offset-free MPC: the generated step's disturbance observer (codegen/symbolic.py's
 external_torque, method.c.j2's observe_disturbance) estimates a constant joint torque from
-outside the model, and the MPC predicting with it leaves no steady-state error."""
+outside the model, and the MPC predicting with it leaves no steady-state error. With a delay
+between measurement and actuation, the step's delay compensation (input_delay_periods,
+method.c.j2's state_ahead) plans from where the inputs on their way take the arm."""
 import numpy as np
 import pytest
 
@@ -51,6 +53,47 @@ def test_the_observer_removes_a_constant_disturbance_in_closed_loop(method):
     controller.set_params(disturbance_observer_gain=0.0, external_torque=applied)
     controller.reset()                    # off: a torque the user set stays
     assert np.all(controller.parameters()["external_torque"] == applied)
+
+
+def test_the_delay_compensations_prediction_is_the_plants():
+    """next_state, the step's prediction one period on, is linmpc's plant's RK4 (its substeps),
+    at the robot's parameters and at changed ones."""
+    for name in ("baxter", "nightcrawler"):
+        rob = robot(name)
+        rng = np.random.default_rng(1)
+        x, u = rob.equilibrium()
+        x, u = x + 0.1 * rng.standard_normal(x.size), u + 0.1 * rng.standard_normal(u.size)
+        heavier = rob.with_changes(mass_scale=np.full(rob.n_joints, 1.5))
+        for model in (rob, heavier):
+            p = rob.symbolic.parameters.vector(**{k: model.body_parameters[k] for k in ("mass_scale",)})
+            predicted = np.array(rob.symbolic.next_state(x, u, p)).ravel()
+            assert np.max(np.abs(predicted - Plant(model).step(x, u))) < 1e-12
+
+
+@pytest.mark.builds_c
+@pytest.mark.parametrize("method", ["ts", "ct"])
+def test_the_step_compensates_a_delay_of_whole_periods(method):
+    """Told the loop's delay of d periods, the C step plans from where the inputs on their way take
+    the arm: against the model's own plant the delayed loop is the undelayed one d periods later,
+    to rounding; untold, the delay leaves it off that path (and CT short of its goal)."""
+    from linmpc.runtime.controller import Controller
+    from linmpc.runtime.loop_effects import LoopEffects
+    from linmpc.runtime.studies.closed_loop import run_closed_loop
+    rob = robot("baxter")
+    plant, goal, d = Plant(rob), rob.q_start + 0.2, 2
+    controller = Controller(rob, method)
+    undelayed = run_closed_loop(controller, plant, rob.q_start, goal, 1.0)
+    runs = {}
+    for told in (0, d):
+        controller.set_params(input_delay_periods=told)
+        runs[told] = run_closed_loop(controller, plant, rob.q_start, goal, 1.0, effects=LoopEffects(delay_periods=d))
+    later = undelayed.q[:len(undelayed.t) - d]
+    assert np.max(np.abs(runs[d].q[d:] - later)) < 1e-9
+    assert np.max(np.abs(runs[0].q[d:] - later)) > 1e-2
+    with pytest.raises(ValueError, match="input_delay_periods counts periods: a whole number, got 1.5"):
+        controller.set_params(input_delay_periods=1.5)
+    with pytest.raises(ValueError, match=r"outside its range \[0, 4\]"):
+        controller.set_params(input_delay_periods=5)
 
 
 @pytest.mark.builds_c

@@ -5,7 +5,7 @@ plant, a delay, a lag of the command, sensor noise and quantization of the angle
 pressures, a pneumatic arm's pressure-dependent stiffness, heavier links and actuation gains off
 in the plant only), one at a time at each of its magnitudes and all together at their second,
 for every method, with the disturbance observer off and on (offset-free MPC, at
-OBSERVER_GAIN): each case runs the robot file's step tests, as tasks through the joblib/Dask
+OBSERVER_GAIN, told the loop's delay: the C step's delay compensation): each case runs the robot file's step tests, as tasks through the joblib/Dask
 layer (runtime/parallel.py). Per case the worst over the
 tests of the error at the end and over the last 0.2 s, the overshoot, the goals reached, the held
 (failed or time-limited) steps and whether a run diverged.
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import click
 import numpy as np
 
+from linmpc.codegen.parameters import INPUT_DELAY
 from linmpc.codegen.robot import Robot
 
 from ..cli_types import POSITIVE, ROBOT, json_option, methods_option, plot_option, progress, write_outputs
@@ -57,11 +58,12 @@ def case_run(case: Case, robot: Robot) -> dict:
             into[PLANT_CHANGE].update({gain: magnitude * robot.actuation.values[gain]
                                        for gain in robot.actuation.gains})
         else:
-            into[effect.enters][effect.key] = magnitude
+            into[effect.enters].update(dict.fromkeys(effect.keys, magnitude))
     return {"plant": PlantChoice(options=tuple(f"{key}={m:g}" for key, m in into[PLANT_OPTION].items())),
             "plant_changes": into[PLANT_CHANGE] or None,
             "effects": LoopEffects(**into[LOOP]),
-            "params": {"disturbance_observer_gain": OBSERVER_GAIN} if case.observer else None}
+            "params": {"disturbance_observer_gain": OBSERVER_GAIN,
+                       INPUT_DELAY: into[LOOP].get("delay_periods", 0)} if case.observer else None}
 
 
 def effects_for(robot: Robot) -> list[Effect]:
@@ -116,7 +118,7 @@ def run_mismatch(robot: Robot, methods, executor: Executor, effects: list[Effect
 def mismatch_table(result: dict) -> str:
     units = {e["name"]: e["unit"] for e in result["effects"]}
     lines = [f"Worst over {result['tests']} step tests; observer: offset-free MPC, gain "
-             f"{result['observer_gain']:g}. Error at the end (deg) / over the last 0.2 s (deg), "
+             f"{result['observer_gain']:g}, told the loop's delay. Error at the end (deg) / over the last 0.2 s (deg), "
              "reached goals, held steps.", "",
              "| effect | magnitude | method | observer off | observer on |", "|---|---|---|---|---|"]
     by_key = {(r["effect"], r["magnitude"], r["method"], r["observer"]): r for r in result["rows"]}
