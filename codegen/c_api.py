@@ -52,7 +52,8 @@ INFO_FIELDS = (
     InfoField("iterations", "int", "solver iterations summed over this step's QP blocks"),
     InfoField("failed_block", "int", "the block the solver did not solve, or -1"),
     InfoField("qp_data_s", "double", "s, evaluating the QP data: linearization, discretization, QP "
-                                     "construction"),
+                                     "construction (and, when on, the observer's measurement and the "
+                                     "delay compensation's prediction)"),
     InfoField("update_s", "double", "s, handing the data to the solver (what that is for each solver: "
                                     "below), summed over the blocks"),
     InfoField("solve_s", "double", "s, the solver's iterations, summed over the blocks"),

@@ -156,7 +156,8 @@ class ParameterVector:
         return p
 
     def check(self, p) -> None:
-        """Raises ParameterError naming the first entry that is not finite or is out of range."""
+        """Raises ParameterError naming the first entry that is not finite, is out of range or,
+        where the parameter counts, is not a whole number."""
         p = np.asarray(p, dtype=float)
         for q in self.parameters:
             values = p[self.offsets[q.name]:self.offsets[q.name] + q.size]
