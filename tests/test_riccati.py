@@ -173,6 +173,27 @@ def test_a_step_past_its_time_budget_holds_the_last_input(solver, stage_librarie
     np.testing.assert_array_equal(u_held, u_first)
 
 
+def test_a_step_stopped_by_its_budget_hands_its_progress_to_the_next(stage_libraries):
+    """A cold start that needs more than the budget: each time-limited step leaves the active
+    set it reached as the next one's warm start, so repeated steps at the same state finish
+    within the budget. Started cold again each time, they would be held for good (the chain's
+    TS at 14 joints was: 139 of 150 steps held, 842 us median once they hand on)."""
+    variant, _, controller, _ = stage_library(stage_libraries, "baxter7")
+    x, _ = variant.equilibrium()
+    goal = np.clip(variant.q_start + 1.0, variant.q_lower, variant.q_upper)
+    cold = []
+    for _ in range(5):
+        controller.reset()
+        _, status, iterations = controller.step(x, goal)
+        assert status == Status.OK
+        cold.append(controller.info.step_s)
+    assert iterations >= 6                       # many active-set iterations from cold
+    controller.reset()
+    controller.set_max_step_s(0.3 * min(cold))
+    statuses = [controller.step(x, goal)[1] for _ in range(30)]
+    assert statuses[0] == Status.TIME_LIMIT and Status.OK in statuses, statuses
+
+
 def test_hpipm_settings_and_shapes_are_checked_by_name():
     rob = robot("baxter7")
     with pytest.raises(ValueError, match="hpipm setting 'mode' must be one of speed, balance, robust"):

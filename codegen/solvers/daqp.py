@@ -114,7 +114,8 @@ class DaqpBackend(SolverBackend):
     status_source = "DAQP's exitflag (DAQP_EXIT_<name> in daqp/include/constants.h)"
     update_doc = "the Cholesky factorization of the Hessian and the check of the unconstrained optimum"
     time_budget_doc = ("DAQP, built with its profiling, reads the clock every 32 iterations, so a step "
-                       "can overrun its budget by that many")
+                       "can overrun its budget by that many; with warm starts, a step it stops hands the "
+                       "working set it reached to the next step")
     formulations = ("condensed",)
 
     def unsupported(self, problem: QpProblem, data) -> str | None:

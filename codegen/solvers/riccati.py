@@ -170,7 +170,8 @@ class RiccatiBackend(SolverBackend):
     status_source = "linmpc's Riccati active-set solver (solver_riccati.c.j2)"
     update_doc = "reading the stage matrices out of the QP data"
     time_budget_doc = ("the clock is read before every active-set iteration, so a step can overrun its "
-                       "budget by one iteration")
+                       "budget by one iteration; a step it stops hands the active set it reached to the "
+                       "next step as its warm start")
     formulations = ("sparse",)
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
