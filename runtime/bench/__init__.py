@@ -41,7 +41,7 @@ from linmpc.codegen.robot_file import RobotFileError
 from ..compiled import GeneratedCodeError
 from ..cli_types import POSITIVE, progress as stderr_progress, json_option
 from ..studies.study_settings import robots_for
-from .common import (BENCH_DIR, BenchSettings, DEFAULT_CHAIN, DEFAULT_HORIZONS, PEER_MODULES, PEERS,
+from .common import (BENCH_DIR, COUPLED_MAX_JOINTS, BenchSettings, DEFAULT_CHAIN, DEFAULT_HORIZONS, PEER_MODULES, PEERS,
                      bench_cpu, is_file_solver_row, p99, quantiles, referenced, solved_u0_error, u0_errors)
 from .drive import build_driver, run_driver
 from .horizons import fit_horizons, horizon_problem, horizon_robot
@@ -301,8 +301,11 @@ def _ints(ctx, param, value):
               show_default=True, help="Generated libraries and chain robots, kept between runs.")
 @click.option("--peers", "peer_names", default=",".join(PEERS), show_default=True,
               callback=_peer_names, help="Comma-separated peers to time beside linmpc; '' for none.")
+@click.option("--coupled-max-joints", type=click.IntRange(min=1), default=COUPLED_MAX_JOINTS,
+              show_default=True, help="The chain's largest robot TS and FS (one coupled QP) are "
+                                      "benched on; CT takes the whole chain.")
 def bench_command(robots, chain_sizes, horizons, horizon_robots, json_file, out, repeats, peer_steps,
-                  tests, duration, work, peer_names):
+                  tests, duration, work, peer_names, coupled_max_joints):
     """Time every method's step (generated C, Python, peers) on recorded closed-loop data.
 
     Checks first that every peer it is to run can run (cvxpy and cvxpygen come with the bench
@@ -316,7 +319,7 @@ def bench_command(robots, chain_sizes, horizons, horizon_robots, json_file, out,
                                "which the chosen peers need: install the bench extra (`make bench`, or "
                                f"pip install 'linmpc[bench]'), or leave them out (--peers '{without}')")
     settings = BenchSettings(repeats=repeats, peer_steps=peer_steps, tests=tests, duration=duration,
-                             peers=tuple(peer_names))
+                             peers=tuple(peer_names), coupled_max_joints=coupled_max_joints)
     if any(n < 2 for n in horizons):
         raise click.BadParameter(f"a horizon is at least 2 steps, got {horizons}", param_hint="'--horizons'")
     lengthened = [r for r in horizon_robots.split(",") if r.strip()] if horizons else []

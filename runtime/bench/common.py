@@ -23,9 +23,9 @@ ROW_KEYS = ("robot", "method", "impl", "solver", "median_us", "p99_us", "u0_err_
 DEFAULT_CHAIN = (2, 3, 4, 6, 8, 10, 12, 14, 17, 20)
 # the step again at these horizons, of the robots whose file lists bench-horizons, for a fit in N
 DEFAULT_HORIZONS = (50, 100)
-# TS and FS stop at this many joints; CT runs the whole chain. On the sparse form they generate
-# in 1-2 minutes at 14-20 joints, but their C step then passes the 4 ms budget on most steps
-# (chain14 139 of 150 held, chain20 all; `linmpc bench --chain 14,20` with this limit raised).
+# TS and FS stop at this many joints by default (--coupled-max-joints); CT runs the whole chain.
+# Beyond it TS and FS take 1-2 minutes a robot to generate on the sparse form, and again for each
+# other solver's rows (chain14 with them: 12 minutes, `--coupled-max-joints 14`).
 COUPLED_MAX_JOINTS = 8
 GENERATE_TIMEOUT_S = 420
 
