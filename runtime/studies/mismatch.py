@@ -253,7 +253,7 @@ def plot_mismatch(result: dict, path) -> None:
 def mismatch_command(robot, methods, effect_names, test_count, duration, jobs, dask_address,
                      json_file, plot_file):
     """What the model leaves out, swept: every effect one at a time and all together, every
-    method with and without offset-free MPC, on the step tests."""
+    method with and without offset-free MPC (told the loop's delay), on the step tests."""
     check_methods_available(robot, methods)
     names = [n.strip() for n in effect_names.split(",") if n.strip()] if effect_names else None
     unknown = [n for n in names or () if n not in EFFECTS_BY_NAME]
