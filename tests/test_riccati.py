@@ -32,9 +32,11 @@ CASES = {"baxter7": ("baxter7", {}, "ts", 120, np.deg2rad(40.0), 1e-8),
 SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "nightcrawler")]
                 + [("hpipm", case) for case in ("baxter7", "baxter7-torque", "baxter7-held")])
 # Every variant the tests step: (solver, case, settings), the recursion run again at every
-# active-set change (max_updates 0) beside the updates.
+# active-set change (max_updates 0) beside the updates, and OSQP on the same sparse QP for the
+# time budget's hand-on.
 VARIANTS = [(solver, case, {}) for solver, case in SOLVER_CASES] + [
-    ("riccati", case, {"max_updates": 0}) for case in ("baxter7-torque", "nightcrawler")]
+    ("riccati", case, {"max_updates": 0}) for case in ("baxter7-torque", "nightcrawler")] + [
+    ("osqp", "baxter7", {})]
 
 
 def variant_method(case, solver, settings):
@@ -173,25 +175,31 @@ def test_a_step_past_its_time_budget_holds_the_last_input(solver, stage_librarie
     np.testing.assert_array_equal(u_held, u_first)
 
 
-def test_a_step_stopped_by_its_budget_hands_its_progress_to_the_next(stage_libraries):
-    """A cold start that needs more than the budget: each time-limited step leaves the active
-    set it reached as the next one's warm start, so repeated steps at the same state finish
-    within the budget. Started cold again each time, they would be held for good (the chain's
-    TS at 14 joints was: 139 of 150 steps held, 842 us median once they hand on)."""
-    variant, _, controller, _ = stage_library(stage_libraries, "baxter7")
+@pytest.mark.parametrize("solver, tolerance", [("riccati", 1e-10), ("osqp", 1e-6)])
+def test_a_step_stopped_by_its_budget_hands_its_progress_to_the_next(solver, tolerance, stage_libraries):
+    """A cold solve that needs more than the budget (Riccati: 10 active-set iterations; OSQP:
+    800): each time-limited step leaves what it reached (the active set, OSQP's iterate) as the
+    next one's warm start, unshifted as the arm did not follow it, so the steps of an arm held at
+    rest finish the solve within the budget and find the cold solve's input. From the last solved
+    step's warm start instead, they would be held for good (the chain's TS at 14 joints was: 139 of
+    150 steps held; none, at 798 us median, once they hand on)."""
+    variant, _, controller, _ = stage_library(stage_libraries, "baxter7", solver)
     x, _ = variant.equilibrium()
     goal = np.clip(variant.q_start + 1.0, variant.q_lower, variant.q_upper)
     cold = []
     for _ in range(5):
         controller.reset()
-        _, status, iterations = controller.step(x, goal)
+        u_cold, status, iterations = controller.step(x, goal)
         assert status == Status.OK
         cold.append(controller.info.step_s)
-    assert iterations >= 6                       # many active-set iterations from cold
+    assert iterations >= 6                       # many iterations from cold
     controller.reset()
     controller.set_max_step_s(0.3 * min(cold))
-    statuses = [controller.step(x, goal)[1] for _ in range(30)]
+    steps = [controller.step(x, goal) for _ in range(30)]
+    statuses = [status for _, status, _ in steps]
     assert statuses[0] == Status.TIME_LIMIT and Status.OK in statuses, statuses
+    u_handed_on = steps[statuses.index(Status.OK)][0]
+    assert np.max(np.abs(u_handed_on - u_cold)) < tolerance
 
 
 def test_hpipm_settings_and_shapes_are_checked_by_name():

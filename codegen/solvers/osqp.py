@@ -75,7 +75,8 @@ class OsqpBackend(SolverBackend):
     update_doc = ("the vector and matrix updates, which rescale and refactorize the KKT system, and "
                   "the warm start")
     time_budget_doc = (f"the clock is read between chunks of OSQP's iterations (at least "
-                       f"{CHUNK_ITERATIONS}), so a step can overrun its budget by one chunk")
+                       f"{CHUNK_ITERATIONS}), so a step can overrun its budget by one chunk; with "
+                       "warm starts, a step it stops hands the iterate it reached to the next step")
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         return None
