@@ -85,14 +85,19 @@ def solver_spec(robot, problem: QpProblem) -> dict:
     }
 
 
+def _reads_model_and(robot, problem: QpProblem, name: str) -> bool:
+    """Whether the method's parameters start with the robot model's (which the model's Functions
+    read as their p) and hold ``name``: not so for a problem made by hand."""
+    model, names = robot.symbolic.parameters.names, problem.parameters.names
+    return names[:len(model)] == model and name in names
+
+
 def observer_spec(robot, problem: QpProblem) -> dict | None:
     """Offset-free MPC's disturbance observer, where the method's parameters start with the
     robot model's (its external_torque Function reads that prefix) and hold its gain: the
     offsets in p of external_torque and the gain, the Function and its C name; else None (a
     problem made by hand)."""
-    model = robot.symbolic.parameters
-    names = problem.parameters.names
-    if names[:len(model.names)] != model.names or OBSERVER_GAIN not in names:
+    if not _reads_model_and(robot, problem, OBSERVER_GAIN):
         return None
     offsets = problem.parameters.offsets
     return {"torque_offset": offsets["external_torque"], "size": problem.parameters["external_torque"].size,
@@ -105,9 +110,7 @@ def delay_spec(robot, problem: QpProblem) -> dict | None:
     """The delay compensation, where the method's parameters start with the robot model's (its
     next_state Function reads that prefix) and hold the delay: the delay's offset in p, the most
     periods it takes, the Function and its C name; else None (a problem made by hand)."""
-    model = robot.symbolic.parameters
-    names = problem.parameters.names
-    if names[:len(model.names)] != model.names or INPUT_DELAY not in names:
+    if not _reads_model_and(robot, problem, INPUT_DELAY):
         return None
     return {"offset": problem.parameters.offsets[INPUT_DELAY], "max": MAX_INPUT_DELAY,
             "states": robot.n_states, "inputs": robot.n_inputs,

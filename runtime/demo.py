@@ -483,7 +483,8 @@ def mismatch_section(run: DemoRun) -> list[str]:
     lines = ["## What the model leaves out (the paper's hardware results)", "",
              "The paper's robots had what a simulation of their model leaves out; here each effect "
              "is added to the plant or the loop alone at three magnitudes, and all together, for "
-             "every method without and with the disturbance observer (offset-free MPC; "
+             "every method without and with the disturbance observer (offset-free MPC, told the "
+             "loop's delay; "
              "`linmpc mismatch ROBOT`, docs/studies.md). The findings are without the observer, "
              "as the paper ran.", ""]
     for name in run.robots["mismatch"]:

@@ -21,7 +21,8 @@ SMALL = dict(robots={"accuracy": ("baxter",), "payload": ("baxter",), "tune-stud
 SECTIONS = ["## Model accuracy (Sec. V, Fig. 3)", "## Step tests: baxter (Sec. VI, Table I, Fig. 4)",
             "## Step tests: baxter7 (Sec. VIII-A)", "## Step tests: nightcrawler (Sec. VIII-B, Fig. 8)",
             "## Nonlinear MPC baseline: baxter", "## Robustness: baxter (Sec. VII, Fig. 5)",
-            "## What the model leaves out (the paper's hardware results)", "## Pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)",
+            "## What the model leaves out (the paper's hardware results)",
+            "## Pose to pose: baxter7 (Sec. VIII-A, Figs. 6-7)",
             "## Payload pick-up (future work)", "## Tuning study (is CT easier to tune?)",
             "## Compute time per control step"]
 # Keys that once named a quantity without its unit (or the joints two ways)

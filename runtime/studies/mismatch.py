@@ -5,10 +5,10 @@ plant, a delay, a lag of the command, sensor noise and quantization of the angle
 pressures, a pneumatic arm's pressure-dependent stiffness, heavier links and actuation gains off
 in the plant only), one at a time at each of its magnitudes and all together at their second,
 for every method, with the disturbance observer off and on (offset-free MPC, at
-OBSERVER_GAIN, told the loop's delay: the C step's delay compensation): each case runs the robot file's step tests, as tasks through the joblib/Dask
-layer (runtime/parallel.py). Per case the worst over the
-tests of the error at the end and over the last 0.2 s, the overshoot, the goals reached, the held
-(failed or time-limited) steps and whether a run diverged.
+OBSERVER_GAIN, told the loop's delay: the C step's delay compensation): each case runs the
+robot file's step tests, as tasks through the joblib/Dask layer (runtime/parallel.py). Per case
+the worst over the tests of the error at the end and over the last 0.2 s, the overshoot, the
+goals reached, the held (failed or time-limited) steps and whether a run diverged.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from .style import METHOD_COLORS, METHOD_LABELS, pyplot, save_figure
 
 # The observer's gain: at 0.3 CT's estimate follows the heavier links' inertial torque of a
 # step's transient, and CT (its coupling frozen) is still 0.2-1.6 deg off at the end of a test;
-# at 0.1 every method under 1x friction and 1.3x mass ends within 0.06 deg (12 s runs).
+# at 0.1 every method under 1x friction and 1.3x mass and inertia ends within 0.033 deg (12 s runs).
 OBSERVER_GAIN = 0.1
 COMBINED = "combined"
 
@@ -118,8 +118,8 @@ def run_mismatch(robot: Robot, methods, executor: Executor, effects: list[Effect
 def mismatch_table(result: dict) -> str:
     units = {e["name"]: e["unit"] for e in result["effects"]}
     lines = [f"Worst over {result['tests']} step tests; observer: offset-free MPC, gain "
-             f"{result['observer_gain']:g}, told the loop's delay. Error at the end (deg) / over the last 0.2 s (deg), "
-             "reached goals, held steps.", "",
+             f"{result['observer_gain']:g}, told the loop's delay. Error at the end (deg) / over the "
+             "last 0.2 s (deg), reached goals, held steps.", "",
              "| effect | magnitude | method | observer off | observer on |", "|---|---|---|---|---|"]
     by_key = {(r["effect"], r["magnitude"], r["method"], r["observer"]): r for r in result["rows"]}
 
