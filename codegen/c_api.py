@@ -58,6 +58,36 @@ INFO_FIELDS = (
                                     "below), summed over the blocks"),
     InfoField("solve_s", "double", "s, the solver's iterations, summed over the blocks"),
     InfoField("step_s", "double", "s, the whole step, checks and copies included"),
+    InfoField("isa", "int", "the instruction set the step's own loops ran in (enum linmpc_isa, chosen by init)"),
+)
+
+
+@dataclass(frozen=True)
+class InstructionSet:
+    """An instruction set linmpc's own dense loops (the Riccati recursion's products) are built
+    for, each a copy of them in the library; init gives each controller the fastest one its CPU
+    runs, or the one the environment variable ISA_VARIABLE names."""
+    code: int
+    name: str            # the enumerator's suffix, LINMPC_ISA_<NAME>
+    doc: str
+    target: str          # the GCC/Clang target attribute of its functions ("": the build's flags)
+    compiled_if: str     # the preprocessor condition under which the library carries it
+    runs_if: str         # a C expression: this CPU runs it
+    vector_doubles: int  # doubles in one vector register its loops fill
+
+    @property
+    def request(self) -> str:
+        """Its value of ISA_VARIABLE."""
+        return self.name.lower().replace("_", "-")
+
+
+ISA_VARIABLE = "LINMPC_ISA"
+# From the slowest to the fastest: with no request, init takes the last one the CPU runs.
+INSTRUCTION_SETS = (
+    InstructionSet(0, "PORTABLE", "the build's own instruction set (SSE2 on x86-64)", "", "1", "1", 2),
+    InstructionSet(1, "AVX2_FMA", "AVX2 and FMA, selected at run time (x86-64 CPUs since about 2015)",
+               "avx2,fma", "defined(__x86_64__) && defined(__GNUC__)",
+               '__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")', 4),
 )
 
 

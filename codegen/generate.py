@@ -38,6 +38,7 @@ from pathlib import Path
 
 from . import solvers
 from .build import build, build_environment, built_files, library_name
+from .c_api import INSTRUCTION_SETS
 from .check import GenerationError, check_problem, qp_data_at
 from .compiled_kernel import copy_kernel, kernels_called
 from .emit import emit_casadi, function_names, state_bytes
@@ -112,7 +113,9 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
             "max_step_s": problem.max_step_s,
             "parameters": problem.parameters.describe(), "pool": s["solver"].get("pool"),
             "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],
-            "solver_usable_statuses": s["solver"]["usable_statuses"]}
+            "solver_usable_statuses": s["solver"]["usable_statuses"],
+            "instruction_sets": [isa.request for isa in INSTRUCTION_SETS] if s["solver"]["isa_builds"]
+            else [INSTRUCTION_SETS[0].request]}
             for s, problem in zip(specs, problems)},
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),

@@ -13,12 +13,13 @@ import ctypes
 import enum
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 
 from linmpc.codegen.build import built_files, functions_library, library_name
-from linmpc.codegen.c_api import INFO_FIELDS, STEP_STATUSES
+from linmpc.codegen.c_api import INFO_FIELDS, INSTRUCTION_SETS, ISA_VARIABLE, STEP_STATUSES
 from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError, ParameterVector
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest, sources_digest
@@ -281,6 +282,11 @@ class CompiledMpc:
         self._u = np.zeros(robot.n_inputs)
         self.info = StepInfo()
         status = self._init(self._state)
+        request = os.environ.get(ISA_VARIABLE, "")
+        if status == Status.INVALID_ARGUMENT and request:
+            raise GeneratedCodeError(f"{prefix}_init refused {ISA_VARIABLE}={request!r}: it names "
+                                     f"{', '.join(i.request for i in INSTRUCTION_SETS)} (or is unset), "
+                                     f"and only an instruction set this CPU runs")
         if status != Status.OK:
             raise GeneratedCodeError(f"{prefix}_init failed: {Status(status).name} "
                                      f"({self.solver} method; its pool holds "
@@ -322,6 +328,12 @@ class CompiledMpc:
         if self._set_max_step_s(self._state, seconds) != Status.OK:
             raise GeneratedCodeError(f"the C library refused the time budget {seconds} s")
         self.max_step_s = seconds
+
+    @property
+    def isa(self) -> str | None:
+        """The instruction set the last step's own loops ran in (``portable``, ``avx2-fma``; see
+        the header's enum linmpc_isa), chosen by init; None before the first step."""
+        return INSTRUCTION_SETS[self.info.isa].request if self.info.step_s > 0 else None
 
     def solver_status_text(self) -> str:
         """The last step's solver status as text, with the solver's name and code."""

@@ -8,13 +8,14 @@ inputs held (one variable), whose bounds become active too; the QP shapes they c
 refused by name; a step past its time budget holds the last input."""
 import dataclasses
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.solvers import solver_override
-from linmpc.runtime.compiled import CompiledMpc, Status
+from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.peers import CasadiConic
 from linmpc.runtime.plant import Plant
 
@@ -115,6 +116,67 @@ def test_steps_equal_an_exact_active_set_solution(solver, case, stage_libraries)
     assert worst_interior < tolerance, worst_interior
     # the bounds' path ran: first inputs on a bound, and steps of more than one iteration
     assert bounded > 0 and max(iterations) > 1, (bounded, max(iterations))
+
+
+def cpu_runs_avx2_fma() -> bool:
+    """Whether this CPU has AVX2 and FMA (Linux's /proc/cpuinfo; elsewhere: not known, no)."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
+                     if line.startswith("flags")).split()
+    except (OSError, StopIteration):
+        return False
+    return {"avx2", "fma"} <= set(flags)
+
+
+@pytest.mark.skipif(not cpu_runs_avx2_fma(), reason="this CPU has no AVX2 and FMA to compare with")
+@pytest.mark.parametrize("case", ["baxter7", "baxter7-torque", "nightcrawler"])
+def test_instruction_sets_give_the_same_steps(case, stage_libraries, monkeypatch):
+    """The library carries the recursion built for each instruction set (c_api.INSTRUCTION_SETS).
+    Forced by LINMPC_ISA, each runs (info.isa), and along the same closed loop their inputs agree
+    to rounding: FMA rounds a multiply-add once, so the sums differ in their last bits. With
+    nothing asked, init takes the fastest this CPU runs."""
+    name, _, _, steps, offset, _ = CASES[case]
+    variant, problem, method, folder = stage_libraries[(case, "riccati", ())]
+    controllers = []
+    for isa in ("portable", "avx2-fma"):
+        monkeypatch.setenv("LINMPC_ISA", isa)
+        controllers.append(CompiledMpc(robot(name), method, folder))
+    monkeypatch.delenv("LINMPC_ISA")
+    default = CompiledMpc(robot(name), method, folder)
+    plant = Plant(variant)
+    x, _ = variant.equilibrium()
+    goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
+    worst, iterations = 0.0, []
+    for _ in range(steps):
+        (u, status, its), (u_vector, status_vector, _) = (c.step(x, goal) for c in controllers)
+        assert status == status_vector == Status.OK
+        worst = max(worst, float(np.max(np.abs(u - u_vector)) / max(1.0, np.max(np.abs(u)))))
+        iterations.append(its)
+        x = plant.step(x, u)
+    default.step(x, goal)
+    assert [c.isa for c in controllers] == ["portable", "avx2-fma"] and default.isa == "avx2-fma"
+    assert worst < 1e-12, worst
+    assert max(iterations) > 1          # the active-set iterations ran on both
+
+
+def test_instruction_set_requests_are_checked(stage_libraries, monkeypatch):
+    """LINMPC_ISA names an instruction set or is refused by name; a solver without loops of
+    linmpc's own (HPIPM) carries the portable build alone and runs it whatever is asked."""
+    _, _, method, folder = stage_libraries[("baxter7", "riccati", ())]
+    monkeypatch.setenv("LINMPC_ISA", "avx512")
+    with pytest.raises(GeneratedCodeError, match="refused LINMPC_ISA='avx512'"):
+        CompiledMpc(robot("baxter7"), method, folder)
+    monkeypatch.setenv("LINMPC_ISA", "portable")
+    riccati = CompiledMpc(robot("baxter7"), method, folder)
+    assert riccati.spec["instruction_sets"] == ["portable", "avx2-fma"]
+    _, _, hpipm_method, _ = stage_libraries[("baxter7", "hpipm", ())]
+    if cpu_runs_avx2_fma():
+        monkeypatch.setenv("LINMPC_ISA", "avx2-fma")
+    hpipm = CompiledMpc(robot("baxter7"), hpipm_method, folder)
+    assert hpipm.spec["instruction_sets"] == ["portable"] and hpipm.isa is None
+    x, _ = robot("baxter7").equilibrium()
+    hpipm.step(x, robot("baxter7").q_start)
+    assert hpipm.isa == "portable"
 
 
 @pytest.mark.parametrize("case", ["baxter7-torque", "nightcrawler"])

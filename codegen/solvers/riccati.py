@@ -173,6 +173,7 @@ class RiccatiBackend(SolverBackend):
                        "budget by one iteration; a step it stops hands the active set it reached to the "
                        "next step as its warm start")
     formulations = ("sparse",)
+    isa_builds = True
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         return stage_wise_unsupported(problem, data)

@@ -91,7 +91,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         qp_build = s["qp_data"]["median_us"] - s["linearization"]["median_us"] \
             - s["discretization"]["median_us"]
         base = {"robot": robot.name, "method": method, "joints": robot.n_joints, "horizon": problem.horizon}
-        rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "robot_file_solver": True,
+        rows.append({**base, "impl": "linmpc-c", "solver": problem.solver, "isa": s["isa"], "robot_file_solver": True,
                      "median_us": s["step"]["median_us"],
                      "p99_us": s["step"]["p99_us"], **accuracy,
                      "p99_best_pass_us": s["step_best_pass"]["p99_us"],
@@ -105,7 +105,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                      "iters_median": s["iters_median"],
                      "python_overhead_us": 1e6 * float(np.median(wall - inside)),
                      "ratio": float(np.median(wall)) / (1e-6 * s["step"]["median_us"])})
-        progress(f"  {method}: C step ({problem.solver}) {s['step']['median_us']:.0f} us median, "
+        progress(f"  {method}: C step ({problem.solver}, {s['isa']}) {s['step']['median_us']:.0f} us median, "
                  f"{s['step']['p99_us']:.0f} us p99 ({s['step_best_pass']['p99_us']:.0f} over each "
                  f"step's best pass), {s['iters_median']:.0f} iterations, "
                  f"u0 error p99 {accuracy['u0_err_p99']:.1e} ({accuracy['held_steps']} held, "
@@ -168,13 +168,13 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
             accuracy = solved_u0_error(record_c, reference_inputs(variant, problem, qps)[0],
                                        steps)
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,
-                         "horizon": problem.horizon, "impl": "linmpc-c", "solver": name,
+                         "horizon": problem.horizon, "impl": "linmpc-c", "solver": name, "isa": s["isa"],
                          "robot_file_solver": False,
                          "median_us": s["step"]["median_us"], "p99_us": s["step"]["p99_us"],
                          "p99_best_pass_us": s["step_best_pass"]["p99_us"],
                          **accuracy, "iters_median": s["iters_median"],
                          "failures": s["failures"], "time_limited": s["time_limited"]})
-            progress(f"  {method}: C step ({name}, not the file's solver) {s['step']['median_us']:.0f} us "
+            progress(f"  {method}: C step ({name}, {s['isa']}, not the file's solver) {s['step']['median_us']:.0f} us "
                      f"median, {s['step']['p99_us']:.0f} us p99, u0 error p99 {accuracy['u0_err_p99']:.1e} "
                      f"over its {accuracy['u0_err_steps']} solved steps ({accuracy['held_steps']} held, "
                      f"{accuracy['unreferenced_steps']} without a reference)")

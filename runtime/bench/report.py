@@ -14,6 +14,11 @@ def _fmt(value, digits=0):
     return f"{value:.{digits}f}"
 
 
+def _solver(row: dict) -> str:
+    """The solver, and for linmpc's C step the instruction set its own loops ran in."""
+    return f"{row['solver']} ({row['isa']})" if row.get("isa") else row["solver"]
+
+
 def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str = "",
              horizon_fits: dict | None = None) -> str:
     lines = ["# linmpc benchmark", "", *([machine, ""] if machine else []),
@@ -30,12 +35,14 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str
              "stage, a dense IPM). linmpc-c rows whose solver is not the robot file's choice time "
              "the same C step generated with that solver instead (ratio against the file's). "
              "p99 best pass: the p99 over the steps of each step's fastest pass, the step's own "
-             "work without what interrupts one pass (linmpc-c rows).", "",
+             "work without what interrupts one pass (linmpc-c rows). In brackets after a linmpc-c "
+             "row's solver: the instruction set its own loops ran in (the header's enum linmpc_isa; "
+             "LINMPC_ISA=portable forces the portable build).", "",
              "| robot | method | impl | solver | median (us) | p99 (us) | p99 best pass (us) | ratio vs linmpc-c | u0 err p99 (rad) | held | iterations |",
              "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = 1.0 if is_file_solver_row(r) else r.get("ratio")
-        lines.append(f"| {r['robot']} | {METHOD_NAMES[r['method']]} | {r['impl']} | {r['solver']} | {_fmt(r['median_us'])} | "
+        lines.append(f"| {r['robot']} | {METHOD_NAMES[r['method']]} | {r['impl']} | {_solver(r)} | {_fmt(r['median_us'])} | "
                      f"{_fmt(r['p99_us'])} | {_fmt(r.get('p99_best_pass_us'))} | {_fmt(ratio, 2)} | "
                      f"{r['u0_err_p99']:.1e} | "
                      f"{r.get('held_steps', '—')} | {_fmt(r['iters_median'])} |")
@@ -48,7 +55,7 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str
         if not is_file_solver_row(r):
             continue
         p = r["phases"]
-        lines.append(f"| {r['robot']} | {METHOD_NAMES[r['method']]} | {r['solver']} | {_fmt(r['median_us'], 1)} | "
+        lines.append(f"| {r['robot']} | {METHOD_NAMES[r['method']]} | {_solver(r)} | {_fmt(r['median_us'], 1)} | "
                      f"{_fmt(p['qp_data']['median_us'], 1)} | {_fmt(p['linearization']['median_us'], 1)} | "
                      f"{_fmt(p['discretization']['median_us'], 1)} | {_fmt(r['qp_build_us'], 1)} | "
                      f"{_fmt(p['update']['median_us'], 1)} | {_fmt(p['solve']['median_us'], 1)} | "
