@@ -51,6 +51,8 @@ INFO_FIELDS = (
     InfoField("solver_error", "int", "the solver's error code of its last data update (0: none)"),
     InfoField("iterations", "int", "solver iterations summed over this step's QP blocks"),
     InfoField("failed_block", "int", "the block the solver did not solve, or -1"),
+    InfoField("isa", "int", "the instruction set the step's own loops ran in (enum linmpc_isa, "
+                            "chosen by init)"),
     InfoField("qp_data_s", "double", "s, evaluating the QP data: linearization, discretization, QP "
                                      "construction (and, when on, the observer's measurement and the "
                                      "delay compensation's prediction)"),
@@ -58,7 +60,6 @@ INFO_FIELDS = (
                                     "below), summed over the blocks"),
     InfoField("solve_s", "double", "s, the solver's iterations, summed over the blocks"),
     InfoField("step_s", "double", "s, the whole step, checks and copies included"),
-    InfoField("isa", "int", "the instruction set the step's own loops ran in (enum linmpc_isa, chosen by init)"),
 )
 
 
@@ -85,10 +86,19 @@ ISA_VARIABLE = "LINMPC_ISA"
 # From the slowest to the fastest: with no request, init takes the last one the CPU runs.
 INSTRUCTION_SETS = (
     InstructionSet(0, "PORTABLE", "the build's own instruction set (SSE2 on x86-64)", "", "1", "1", 2),
-    InstructionSet(1, "AVX2_FMA", "AVX2 and FMA, selected at run time (x86-64 CPUs since about 2015)",
+    InstructionSet(1, "AVX2_FMA", "AVX2 and FMA, x86-64 CPUs since about 2015",
                "avx2,fma", "defined(__x86_64__) && defined(__GNUC__)",
                '__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")', 4),
 )
+
+
+def instruction_sets() -> list[dict]:
+    """INSTRUCTION_SETS as the templates write them."""
+    return [{"code": i.code, "enumerator": f"LINMPC_ISA_{i.name}", "suffix": i.name.lower(),
+             "request": i.request, "doc": i.doc, "compiled_if": i.compiled_if, "runs_if": i.runs_if,
+             "vector_doubles": i.vector_doubles, "target": i.target,
+             "attribute": f'__attribute__((target("{i.target}")))' if i.target else ""}
+            for i in INSTRUCTION_SETS]
 
 
 def status_enumerator(prefix: str, status: StatusCode) -> str:

@@ -41,6 +41,7 @@ import casadi as ca
 import jinja2
 
 from .build import BuildError, compiler
+from .c_api import instruction_sets
 from .paths import user_cache_dir
 from .paths import TEMPLATES_DIR
 
@@ -159,12 +160,31 @@ def kernels_called(functions, prefix: str) -> list[str]:
                    if f.is_a("External") and pattern.match(f.name())})
 
 
-def copy_kernel(name: str, folder: Path) -> None:
-    """The kernel's C and header into a generated folder's casadi/ directory."""
+def copy_kernel(name: str, folder: Path, isa_now: str) -> list[str]:
+    """The kernel into a generated folder's casadi/ directory, built once per instruction set
+    (c_api.INSTRUCTION_SETS): ``<name>_<isa>.c``, the kernel's C under that name (compiled for
+    that instruction set), and ``<name>.c``, the kernel the QP data call, which calls the build
+    of the instruction set in ``isa_now`` (the library's thread-local one of the running step).
+    Returns the C files' names, without ``.c``."""
     source = kernel_folder(name)
-    for suffix in (".c", ".h"):
-        path = source / f"{name}{suffix}"
+    code, header = (source / f"{name}{suffix}" for suffix in (".c", ".h"))
+    for path in (code, header):
         if not path.is_file():
             raise BuildError(f"the compiled kernel {name} lost its source {path} (user cache "
                              "cleared while generating?); generate again")
-        (Path(folder) / path.name).write_text(path.read_text())
+    code, header = code.read_text(), header.read_text()
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR), undefined=jinja2.StrictUndefined,
+                             trim_blocks=True, lstrip_blocks=True)
+    folder = Path(folder)
+    written = [name]
+    (folder / f"{name}.h").write_text(header)
+    for isa in instruction_sets():
+        variant = f"{name}_{isa['suffix']}"
+        # the name is a token of its own (a digest ends it), so this renames the kernel alone
+        (folder / f"{variant}.h").write_text(header.replace(name, variant))
+        (folder / f"{variant}.c").write_text(env.get_template("kernel_isa.c.j2").render(
+            name=name, variant=variant, isa=isa, code=code.replace(name, variant)))
+        written.append(variant)
+    (folder / f"{name}.c").write_text(env.get_template("kernel_dispatch.c.j2").render(
+        name=name, isa_now=isa_now, instruction_sets=instruction_sets()))
+    return written

@@ -79,8 +79,8 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
     for c_name, function in functions.items():
         emit_casadi(function, c_name, casadi_dir)
     kernels = kernels_called(functions.values(), library_name(robot.name))
-    for kernel in kernels:
-        copy_kernel(kernel, casadi_dir)
+    kernel_files = [c_name for kernel in kernels
+                    for c_name in copy_kernel(kernel, casadi_dir, f"{library_name(robot.name)}_isa_now")]
     scratch = folder / ".solver_scratch"
     for problem, spec in zip(problems, specs):
         chosen = solvers.backend(problem.solver)
@@ -97,7 +97,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
 
     shape = code_shape(robot, methods)
     digest = shape_digest(shape)
-    example = render_library(robot, specs, list(functions), kernels, problems[0].parameters, digest,
+    example = render_library(robot, specs, list(functions), kernel_files, problems[0].parameters, digest,
                              cpu_flags, folder)
     return {
         "format": MANIFEST_FORMAT,
@@ -114,12 +114,13 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
             "parameters": problem.parameters.describe(), "pool": s["solver"].get("pool"),
             "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],
             "solver_usable_statuses": s["solver"]["usable_statuses"],
-            "instruction_sets": [isa.request for isa in INSTRUCTION_SETS] if s["solver"]["isa_builds"]
-            else [INSTRUCTION_SETS[0].request]}
+}
             for s, problem in zip(specs, problems)},
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),
         "kernels": kernels,
+        # the builds of linmpc's own loops, by LINMPC_ISA name: where the compiler carries each
+        "instruction_sets": {isa.request: isa.compiled_if for isa in INSTRUCTION_SETS},
         # prebuilt libraries in build/<library>/, which a program linking the static library
         # links too
         "shared_libraries": [Path(path).name for path in shared_libraries(specs)],

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import solvers
 from .build import library_name
-from .c_api import INFO_FIELDS, INSTRUCTION_SETS, ISA_VARIABLE, STEP_STATUSES, status_enumerator
+from .c_api import INFO_FIELDS, ISA_VARIABLE, STEP_STATUSES, instruction_sets, status_enumerator
 from .parameters import INPUT_DELAY, MAX_INPUT_DELAY, OBSERVER_GAIN, ParameterVector
 from .qp_problem import QpProblem, reference_point
 from .robot import GOAL_TOLERANCE_RAD
@@ -80,7 +80,6 @@ def solver_spec(robot, problem: QpProblem) -> dict:
             ("upper", problem.parameters.upper))},
         "solver": {"name": chosen.name, "description": chosen.description,
                    "license": chosen.license, "template": chosen.template,
-                   "isa_builds": chosen.isa_builds,
                    "statuses": chosen.statuses, "usable_statuses": list(chosen.usable_statuses),
                    **solver_status_context(robot, chosen)},
     }
@@ -116,15 +115,6 @@ def delay_spec(robot, problem: QpProblem) -> dict | None:
     return {"offset": problem.parameters.offsets[INPUT_DELAY], "max": MAX_INPUT_DELAY,
             "states": robot.n_states, "inputs": robot.n_inputs,
             "function": robot.symbolic.next_state, "c_name": f"{library_name(robot.name)}_next_state"}
-
-
-def instruction_sets() -> list[dict]:
-    """The builds of linmpc's dense loops as the templates write them (c_api.INSTRUCTION_SETS)."""
-    return [{"code": k.code, "enumerator": f"LINMPC_ISA_{k.name}", "suffix": k.name.lower(),
-             "request": k.request, "doc": comment_text(k.doc), "compiled_if": k.compiled_if,
-             "runs_if": k.runs_if, "vector_doubles": k.vector_doubles,
-             "attribute": f'__attribute__((target("{k.target}")))' if k.target else ""}
-            for k in INSTRUCTION_SETS]
 
 
 def status_codes(prefix: str, table) -> list[dict]:
@@ -213,7 +203,7 @@ def solver_builds(specs: list[dict]) -> list[dict]:
             for (name, sources, include_dirs, defines), methods in groups.items()]
 
 
-def render_library(robot, specs: list[dict], functions: list[str], kernels: list[str],
+def render_library(robot, specs: list[dict], functions: list[str], kernel_files: list[str],
                    parameters: ParameterVector, digest: str, cpu_flags: str, folder: Path) -> dict:
     """Every template into ``folder``: the header, the C glue per method, the builds, the example,
     the fuzz driver and the real-time loop. Returns the example's context (the manifest records its goal)."""
@@ -231,7 +221,7 @@ def render_library(robot, specs: list[dict], functions: list[str], kernels: list
         "info_fields": [{"name": f.name, "c_type": f.c_type, "doc": comment_text(f.doc)} for f in INFO_FIELDS],
         "instruction_sets": instruction_sets(), "isa_variable": ISA_VARIABLE,
         "solver_build_of": {m: b["build"] for b in builds for m in b["methods"]},
-        "functions": functions, "kernels": kernels, "dynamics": f"{name}_dynamics",
+        "functions": functions, "kernels": kernel_files, "dynamics": f"{name}_dynamics",
         "licenses": sorted({s["solver"]["license"] for s in specs}),
         "shared_libraries": [{"path": path, "name": Path(path).name} for path in shared],
         "shared_library_dirs": sorted({Path(path).parent.as_posix() for path in shared}),

@@ -94,4 +94,4 @@ def test_python_reads_the_headers_step_status_and_info_struct(headers):
     fields = re.findall(r"^\s*(int|double)\s+(\w+);", struct, re.M)
     assert fields == [(f.c_type, f.name) for f in INFO_FIELDS]
     assert [name for name, _ in StepInfo._fields_] == [name for _, name in fields]
-    assert ctypes.sizeof(StepInfo) == 5 * ctypes.sizeof(ctypes.c_int) + 4 * 8 + 4   # padded to 8
+    assert ctypes.sizeof(StepInfo) == 6 * ctypes.sizeof(ctypes.c_int) + 4 * 8   # no padding

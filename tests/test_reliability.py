@@ -90,6 +90,17 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
 
 
 @pytest.mark.slow
+def test_fuzz_driver_is_clean_in_the_portable_instruction_set(sanitized):
+    """The test above runs the loops built for the fastest instruction set this CPU runs; the
+    portable build's, forced, are clean on the same fuzz."""
+    result = run([sanitized / "fuzz_main", FUZZ_STEPS_ASAN // 4, 3], LINMPC_ISA="portable",
+                 **SANITIZER_ENV)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    assert "0 violations" in result.stdout and "runtime error" not in result.stderr
+    assert sorted(fuzz_counts(result.stdout)) == ["ct", "fs", "fs_hpipm", "fs_osqp", "ts", "ts_riccati"]
+
+
+@pytest.mark.slow
 def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
     # no time budget: the sanitizers slow OSQP's steps past 0.8 dt
     result = run([sanitized / "example_main", EXAMPLE_DURATION_S, "inf"], **SANITIZER_ENV)

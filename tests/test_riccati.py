@@ -131,10 +131,10 @@ def cpu_runs_avx2_fma() -> bool:
 @pytest.mark.skipif(not cpu_runs_avx2_fma(), reason="this CPU has no AVX2 and FMA to compare with")
 @pytest.mark.parametrize("case", ["baxter7", "baxter7-torque", "nightcrawler"])
 def test_instruction_sets_give_the_same_steps(case, stage_libraries, monkeypatch):
-    """The library carries the recursion built for each instruction set (c_api.INSTRUCTION_SETS).
-    Forced by LINMPC_ISA, each runs (info.isa), and along the same closed loop their inputs agree
-    to rounding: FMA rounds a multiply-add once, so the sums differ in their last bits. With
-    nothing asked, init takes the fastest this CPU runs."""
+    """The library carries the recursion and the hold's kernel built for each instruction set
+    (c_api.INSTRUCTION_SETS). Forced by LINMPC_ISA, each runs (info.isa), and along the same
+    closed loop their inputs agree to rounding: FMA rounds a multiply-add once, so the sums differ
+    in their last bits. With nothing asked, init takes the fastest this CPU runs."""
     name, _, _, steps, offset, _ = CASES[case]
     variant, problem, method, folder = stage_libraries[(case, "riccati", ())]
     controllers = []
@@ -160,23 +160,19 @@ def test_instruction_sets_give_the_same_steps(case, stage_libraries, monkeypatch
 
 
 def test_instruction_set_requests_are_checked(stage_libraries, monkeypatch):
-    """LINMPC_ISA names an instruction set or is refused by name; a solver without loops of
-    linmpc's own (HPIPM) carries the portable build alone and runs it whatever is asked."""
+    """LINMPC_ISA names an instruction set the library carries (its manifest says which, and
+    where) or init refuses it by name; a controller reports the one it ran from its first step."""
     _, _, method, folder = stage_libraries[("baxter7", "riccati", ())]
     monkeypatch.setenv("LINMPC_ISA", "avx512")
     with pytest.raises(GeneratedCodeError, match="refused LINMPC_ISA='avx512'"):
         CompiledMpc(robot("baxter7"), method, folder)
     monkeypatch.setenv("LINMPC_ISA", "portable")
-    riccati = CompiledMpc(robot("baxter7"), method, folder)
-    assert riccati.spec["instruction_sets"] == ["portable", "avx2-fma"]
-    _, _, hpipm_method, _ = stage_libraries[("baxter7", "hpipm", ())]
-    if cpu_runs_avx2_fma():
-        monkeypatch.setenv("LINMPC_ISA", "avx2-fma")
-    hpipm = CompiledMpc(robot("baxter7"), hpipm_method, folder)
-    assert hpipm.spec["instruction_sets"] == ["portable"] and hpipm.isa is None
+    controller = CompiledMpc(robot("baxter7"), method, folder)
+    assert sorted(controller.library.manifest["instruction_sets"]) == ["avx2-fma", "portable"]
+    assert controller.isa is None
     x, _ = robot("baxter7").equilibrium()
-    hpipm.step(x, robot("baxter7").q_start)
-    assert hpipm.isa == "portable"
+    controller.step(x, robot("baxter7").q_start)
+    assert controller.isa == "portable"
 
 
 @pytest.mark.parametrize("case", ["baxter7-torque", "nightcrawler"])

@@ -74,7 +74,6 @@ class SolverBackend:
     update_doc: str = ""               # what info->update_s measures for it, for the header
     time_budget_doc: str = ""          # where it checks the step's clock, for the header
     formulations: tuple[str, ...] = ("condensed", "sparse")   # the QP forms it can solve
-    isa_builds: bool = False       # its template builds its loops once per c_api.INSTRUCTION_SETS
 
     @property
     def only_formulation(self) -> str | None:

@@ -173,7 +173,6 @@ class RiccatiBackend(SolverBackend):
                        "budget by one iteration; a step it stops hands the active set it reached to the "
                        "next step as its warm start")
     formulations = ("sparse",)
-    isa_builds = True
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         return stage_wise_unsupported(problem, data)
