@@ -308,6 +308,9 @@ def bench_command(robots, chain_sizes, horizons, horizon_robots, json_file, out,
                   tests, duration, work, peer_names, coupled_max_joints):
     """Time every method's step (generated C, Python, peers) on recorded closed-loop data.
 
+    The C step runs its loops in the instruction set its init takes, the fastest this CPU runs
+    (each linmpc-c row names it); LINMPC_ISA=portable in the environment times the portable build.
+
     Checks first that every peer it is to run can run (cvxpy and cvxpygen come with the bench
     extra). Exits with status 1, what is missing on one line, if a robot was skipped or a peer
     could not run (the progress lines on stderr say why); the results it has are written first.
