@@ -75,10 +75,10 @@ def times(x, y):
 # calls it, renamed, for the operands it does not tile.
 CASADI_DENSE_PRODUCT = ("void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,\n"
                         "    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {\n")
-# Tiles of z of 4 columns by 8 rows beat 2 to 8 columns by 2 to 14 rows on the 40-state hold
+# Tiles of z of 4 columns (by two vectors of rows) beat 2 to 8 columns on the 40-state hold
 # (measured). Up to 16 rows the compiler unrolls CasADi's loop and it is faster (holds of 8-16
 # states: 1.3-2x); from 18 rows on the tiles are (2.3-3x), so they start at 17.
-TILE_COLUMNS, TILE_ROWS, TILED_MIN_ROWS = 4, 8, 17
+TILE_COLUMNS, TILED_MIN_ROWS = 4, 17
 
 
 def with_tiled_products(code: str) -> str:
@@ -100,8 +100,7 @@ def with_tiled_products(code: str) -> str:
 def _tiled_product() -> str:
     return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
                               undefined=jinja2.StrictUndefined).get_template(
-        "kernel_dense_product.c.j2").render(columns=TILE_COLUMNS, rows=TILE_ROWS,
-                                            min_rows=TILED_MIN_ROWS)
+        "kernel_dense_product.c.j2").render(columns=TILE_COLUMNS, min_rows=TILED_MIN_ROWS)
 
 
 def _source(function: ca.Function, name: str) -> tuple[str, str]:
