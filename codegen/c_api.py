@@ -65,16 +65,17 @@ INFO_FIELDS = (
 
 @dataclass(frozen=True)
 class InstructionSet:
-    """An instruction set linmpc's own dense loops (the Riccati recursion's products) are built
-    for, each a copy of them in the library; init gives each controller the fastest one its CPU
-    runs, or the one the environment variable ISA_VARIABLE names."""
+    """An instruction set linmpc's own dense loops (the Riccati recursion, the hold's kernels) are
+    built for, each a copy of them in the library; init gives each controller the fastest one its
+    CPU runs, or the one the environment variable ISA_VARIABLE names."""
     code: int
     name: str            # the enumerator's suffix, LINMPC_ISA_<NAME>
     doc: str
-    target: str          # the GCC/Clang target attribute of its functions ("": the build's flags)
+    target: str          # GCC/Clang's target of its functions (attribute, pragma; "": the build's flags)
     compiled_if: str     # the preprocessor condition under which the library carries it
     runs_if: str         # a C expression: this CPU runs it
-    vector_doubles: int  # doubles in one vector register its loops fill
+    vector_doubles: int  # doubles in one vector register the recursion's loops fill (a kernel's
+                         # file picks its own from the compiler's __AVX__)
 
     @property
     def request(self) -> str:
