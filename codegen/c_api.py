@@ -51,8 +51,8 @@ INFO_FIELDS = (
     InfoField("solver_error", "int", "the solver's error code of its last data update (0: none)"),
     InfoField("iterations", "int", "solver iterations summed over this step's QP blocks"),
     InfoField("failed_block", "int", "the block the solver did not solve, or -1"),
-    InfoField("isa", "int", "the instruction set the step's own loops ran in (enum linmpc_isa, "
-                            "chosen by init)"),
+    InfoField("isa", "int", "the instruction set of linmpc's own loops in this controller (enum "
+                            "linmpc_isa, chosen by init)"),
     InfoField("qp_data_s", "double", "s, evaluating the QP data: linearization, discretization, QP "
                                      "construction (and, when on, the observer's measurement and the "
                                      "delay compensation's prediction)"),
@@ -65,17 +65,17 @@ INFO_FIELDS = (
 
 @dataclass(frozen=True)
 class InstructionSet:
-    """An instruction set linmpc's own dense loops (the Riccati recursion, the hold's kernels) are
-    built for, each a copy of them in the library; init gives each controller the fastest one its
-    CPU runs, or the one the environment variable ISA_VARIABLE names."""
+    """An instruction set linmpc's own dense loops (the Riccati solver's block solve, the kernels
+    of the hold and the condensing) are built for, each a copy of them in the library; init gives
+    each controller the fastest one its CPU runs, or the one the environment variable
+    ISA_VARIABLE names."""
     code: int
     name: str            # the enumerator's suffix, LINMPC_ISA_<NAME>
     doc: str
     target: str          # GCC/Clang's target of its functions (attribute, pragma; "": the build's flags)
     compiled_if: str     # the preprocessor condition under which the library carries it
     runs_if: str         # a C expression: this CPU runs it
-    vector_doubles: int  # doubles in one vector register the recursion's loops fill (a kernel's
-                         # file picks its own from the compiler's __AVX__)
+    vector_doubles: int  # doubles in one vector register its loops fill
 
     @property
     def request(self) -> str:
@@ -91,6 +91,10 @@ INSTRUCTION_SETS = (
                "avx2,fma", "defined(__x86_64__) && defined(__GNUC__)",
                '__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")', 4),
 )
+
+
+assert [i.code for i in INSTRUCTION_SETS] == list(range(len(INSTRUCTION_SETS))), "codes index the table"
+assert INSTRUCTION_SETS[0].compiled_if == "1", "the first is the portable build, compiled everywhere"
 
 
 def instruction_sets() -> list[dict]:

@@ -113,8 +113,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
             "max_step_s": problem.max_step_s,
             "parameters": problem.parameters.describe(), "pool": s["solver"].get("pool"),
             "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],
-            "solver_usable_statuses": s["solver"]["usable_statuses"],
-}
+            "solver_usable_statuses": s["solver"]["usable_statuses"]}
             for s, problem in zip(specs, problems)},
         "mpc": robot.table.get("mpc", {}),   # horizon, weights, ... as the robot file gives them
         "functions": list(functions),

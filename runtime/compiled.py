@@ -284,9 +284,9 @@ class CompiledMpc:
         status = self._init(self._state)
         request = os.environ.get(ISA_VARIABLE, "")
         if status == Status.INVALID_ARGUMENT and request:
-            raise GeneratedCodeError(f"{prefix}_init refused {ISA_VARIABLE}={request!r}: it names "
-                                     f"{', '.join(i.request for i in INSTRUCTION_SETS)} (or is unset), "
-                                     f"and only an instruction set this CPU runs")
+            raise GeneratedCodeError(f"{prefix}_init refused {ISA_VARIABLE}={request!r}: it takes "
+                                     f"{' or '.join(i.request for i in INSTRUCTION_SETS)} (or no value), "
+                                     "of the instruction sets this CPU runs")
         if status != Status.OK:
             raise GeneratedCodeError(f"{prefix}_init failed: {Status(status).name} "
                                      f"({self.solver} method; its pool holds "

@@ -55,6 +55,16 @@ def robot(name):
     return _robots[name]
 
 
+def cpu_runs_avx2_fma() -> bool:
+    """Whether this CPU has AVX2 and FMA (Linux's /proc/cpuinfo; elsewhere: not known, no)."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
+                     if line.startswith("flags")).split()
+    except (OSError, StopIteration):
+        return False
+    return {"avx2", "fma"} <= set(flags)
+
+
 def random_states(rob, count, seed=0):
     """Random states within the joint limits with moderate velocities and in-range pressures."""
     rng = np.random.default_rng(seed)

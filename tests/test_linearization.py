@@ -9,15 +9,15 @@ import pytest
 import scipy.linalg
 
 from linmpc.codegen.build import BuildError, compiler, library_name
-from linmpc.codegen.compiled_kernel import (CASADI_DENSE_PRODUCT, TILED_MIN_ROWS, compiled_kernel, kernel_folder,
-                                            kernel_name, kernels_called, with_tiled_products)
+from linmpc.codegen.compiled_kernel import (CASADI_DENSE_PRODUCT, TILED_MIN_ROWS, compiled_kernel, copy_kernel,
+                                            kernel_folder, kernel_name, kernels_called, with_tiled_products)
 from linmpc.codegen.discretization import (SCALED_NORM_LIMIT, alpha_norm, response_steps, squarings_for,
                                            zoh, zoh_affine, zoh_function, zoh_response)
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.methods import BUILTIN as METHODS
 from linmpc.runtime.plant import Plant
 
-from conftest import PAPER_ROBOTS, random_states, robot
+from conftest import PAPER_ROBOTS, cpu_runs_avx2_fma, random_states, robot
 
 _lin = {}
 
@@ -149,13 +149,15 @@ def test_compiled_kernel_is_cached_by_its_code(tmp_path, monkeypatch):
 
 
 # (rows, inner, columns): tiles with row and column remainders, a matrix-vector product, one
-# below the tiled size (CasADi's loop) and the 20-joint hold's
+# below the tiled size (CasADi's loop), rows that leave one vector of 4 (the 14-joint hold's 28)
+# and the 20-joint hold's
 @pytest.mark.parametrize("shape", [(19, 7, 5), (TILED_MIN_ROWS, 3, 1), (TILED_MIN_ROWS - 1, 6, 9),
-                                   (40, 40, 61)])
+                                   (28, 5, 9), (40, 40, 61)])
 def test_tiled_dense_product_gives_casadis_numbers(shape, tmp_path):
     """A kernel's dense products, in register tiles, add the same terms in the same order as
     CasADi's loop: the same numbers as CasADi's own evaluation, at -O1 (the user cache) and
-    at -O3 (a generated folder's flags)."""
+    at -O3 (a generated folder's flags); the kernel's AVX2/FMA build (copy_kernel's
+    <kernel>_avx2_fma.c) the same up to FMA's rounding."""
     rows, inner, columns = shape
     x, y, z = (ca.MX.sym(n, *s) for n, s in (("x", (rows, inner)), ("y", (inner, columns)),
                                                 ("z", (rows, columns))))
@@ -173,6 +175,16 @@ def test_tiled_dense_product_gives_casadis_numbers(shape, tmp_path):
                    check=True)
     assert np.array_equal(np.array(ca.external(kernel.name(), str(o3))(*values)), expected)
     assert np.allclose(expected, values[2] + values[0] @ values[1], rtol=1e-13, atol=1e-13)
+    if cpu_runs_avx2_fma():
+        folder = tmp_path / "casadi"
+        folder.mkdir()
+        copy_kernel(kernel.name(), folder, "isa_now")
+        variant = f"{kernel.name()}_avx2_fma"
+        built = tmp_path / f"lib{variant}.so"
+        subprocess.run([*compiler(), "-O3", "-fPIC", "-shared", str(folder / f"{variant}.c"), "-o",
+                        str(built), "-lm"], check=True)
+        assert np.allclose(np.array(ca.external(variant, str(built))(*values)), expected,
+                           rtol=1e-13, atol=1e-13)
 
 
 def test_a_dense_product_other_than_casadis_is_refused():

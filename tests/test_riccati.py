@@ -8,7 +8,6 @@ inputs held (one variable), whose bounds become active too; the QP shapes they c
 refused by name; a step past its time budget holds the last input."""
 import dataclasses
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +18,7 @@ from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.peers import CasadiConic
 from linmpc.runtime.plant import Plant
 
-from conftest import robot
+from conftest import cpu_runs_avx2_fma, robot
 
 # case: (robot, its [mpc] changes, method, steps, goal offset from the start pose, u0 tolerance
 # in the input's unit). baxter7-torque: the stage torque bounds, rows in each stage's input and
@@ -118,23 +117,14 @@ def test_steps_equal_an_exact_active_set_solution(solver, case, stage_libraries)
     assert bounded > 0 and max(iterations) > 1, (bounded, max(iterations))
 
 
-def cpu_runs_avx2_fma() -> bool:
-    """Whether this CPU has AVX2 and FMA (Linux's /proc/cpuinfo; elsewhere: not known, no)."""
-    try:
-        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines()
-                     if line.startswith("flags")).split()
-    except (OSError, StopIteration):
-        return False
-    return {"avx2", "fma"} <= set(flags)
-
-
 @pytest.mark.skipif(not cpu_runs_avx2_fma(), reason="this CPU has no AVX2 and FMA to compare with")
 @pytest.mark.parametrize("case", ["baxter7", "baxter7-torque", "nightcrawler"])
 def test_instruction_sets_give_the_same_steps(case, stage_libraries, monkeypatch):
-    """The library carries the recursion and the hold's kernel built for each instruction set
-    (c_api.INSTRUCTION_SETS). Forced by LINMPC_ISA, each runs (info.isa), and along the same
-    closed loop their inputs agree to rounding: FMA rounds a multiply-add once, so the sums differ
-    in their last bits. With nothing asked, init takes the fastest this CPU runs."""
+    """The library carries the Riccati solver's block solve and the hold's kernel built for each
+    instruction set (c_api.INSTRUCTION_SETS). Forced by LINMPC_ISA, each runs (info.isa), and
+    along the same closed loop their inputs agree to rounding: FMA rounds a multiply-add once, so
+    the sums differ in their last bits. With nothing asked, init takes the fastest this CPU runs.
+    (The kernels' tiled product, at 17 rows and more, is checked in test_linearization.py.)"""
     name, _, _, steps, offset, _ = CASES[case]
     variant, problem, method, folder = stage_libraries[(case, "riccati", ())]
     controllers = []
@@ -148,15 +138,16 @@ def test_instruction_sets_give_the_same_steps(case, stage_libraries, monkeypatch
     goal = np.clip(variant.q_start + offset, variant.q_lower, variant.q_upper)
     worst, iterations = 0.0, []
     for _ in range(steps):
-        (u, status, its), (u_vector, status_vector, _) = (c.step(x, goal) for c in controllers)
+        (u, status, its), (u_vector, status_vector, its_vector) = (c.step(x, goal) for c in controllers)
         assert status == status_vector == Status.OK
         worst = max(worst, float(np.max(np.abs(u - u_vector)) / max(1.0, np.max(np.abs(u)))))
-        iterations.append(its)
+        iterations.append((its, its_vector))
         x = plant.step(x, u)
     default.step(x, goal)
     assert [c.isa for c in controllers] == ["portable", "avx2-fma"] and default.isa == "avx2-fma"
-    assert worst < 1e-12, worst
-    assert max(iterations) > 1          # the active-set iterations ran on both
+    # other code ran: FMA's rounding changes the last bits (identical code would give 0)
+    assert 0 < worst < 1e-12, worst
+    assert np.min(np.max(iterations, axis=0)) > 1       # the active-set iterations ran on both
 
 
 def test_instruction_set_requests_are_checked(stage_libraries, monkeypatch):
