@@ -97,6 +97,13 @@ assert [i.code for i in INSTRUCTION_SETS] == list(range(len(INSTRUCTION_SETS))),
 assert INSTRUCTION_SETS[0].compiled_if == "1", "the first is the portable build, compiled everywhere"
 
 
+def instruction_set_name(code: int) -> str:
+    """The LINMPC_ISA name of an enum linmpc_isa value (info.isa)."""
+    if not 0 <= code < len(INSTRUCTION_SETS):
+        raise ValueError(f"{code} is no enum linmpc_isa value")
+    return INSTRUCTION_SETS[code].request
+
+
 def instruction_sets() -> list[dict]:
     """INSTRUCTION_SETS as the templates write them."""
     return [{"code": i.code, "enumerator": f"LINMPC_ISA_{i.name}", "suffix": i.name.lower(),

@@ -99,10 +99,15 @@ def with_tiled_products(code: str) -> str:
 
 
 @functools.cache
+def _templates() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR), undefined=jinja2.StrictUndefined,
+                              trim_blocks=True, lstrip_blocks=True)
+
+
+@functools.cache
 def _tiled_product() -> str:
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR),
-                              undefined=jinja2.StrictUndefined).get_template(
-        "kernel_dense_product.c.j2").render(columns=TILE_COLUMNS, min_rows=TILED_MIN_ROWS)
+    return _templates().get_template("kernel_dense_product.c.j2").render(columns=TILE_COLUMNS,
+                                                                         min_rows=TILED_MIN_ROWS)
 
 
 def _source(function: ca.Function, name: str) -> tuple[str, str]:
@@ -174,8 +179,6 @@ def copy_kernel(name: str, folder: Path, isa_now: str) -> list[str]:
             raise BuildError(f"the compiled kernel {name} lost its source {path} (user cache "
                              "cleared while generating?); generate again")
     code, header = code.read_text(), header.read_text()
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES_DIR), undefined=jinja2.StrictUndefined,
-                             trim_blocks=True, lstrip_blocks=True)
     folder = Path(folder)
     written = [name]
     (folder / f"{name}.h").write_text(header)
@@ -183,9 +186,9 @@ def copy_kernel(name: str, folder: Path, isa_now: str) -> list[str]:
         variant = f"{name}_{isa['suffix']}"
         # the name is a token of its own (a digest ends it), so this renames the kernel alone
         (folder / f"{variant}.h").write_text(header.replace(name, variant))
-        (folder / f"{variant}.c").write_text(env.get_template("kernel_isa.c.j2").render(
+        (folder / f"{variant}.c").write_text(_templates().get_template("kernel_isa.c.j2").render(
             name=name, variant=variant, isa=isa, code=code.replace(name, variant)))
         written.append(variant)
-    (folder / f"{name}.c").write_text(env.get_template("kernel_dispatch.c.j2").render(
+    (folder / f"{name}.c").write_text(_templates().get_template("kernel_dispatch.c.j2").render(
         name=name, isa_now=isa_now, instruction_sets=instruction_sets()))
     return written

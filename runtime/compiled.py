@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from linmpc.codegen.build import built_files, functions_library, library_name
-from linmpc.codegen.c_api import INFO_FIELDS, INSTRUCTION_SETS, ISA_VARIABLE, STEP_STATUSES
+from linmpc.codegen.c_api import (INFO_FIELDS, INSTRUCTION_SETS, ISA_VARIABLE, STEP_STATUSES,
+                                  instruction_set_name)
 from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError, ParameterVector
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest, sources_digest
@@ -333,7 +334,7 @@ class CompiledMpc:
     def isa(self) -> str | None:
         """The instruction set the last step's own loops ran in (``portable``, ``avx2-fma``; see
         the header's enum linmpc_isa), chosen by init; None before the first step."""
-        return INSTRUCTION_SETS[self.info.isa].request if self.info.step_s > 0 else None
+        return instruction_set_name(self.info.isa) if self.info.step_s > 0 else None
 
     def solver_status_text(self) -> str:
         """The last step's solver status as text, with the solver's name and code."""

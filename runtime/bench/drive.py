@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 
 from linmpc.codegen.build import built_files, compiler, library_name
-from linmpc.codegen.c_api import INSTRUCTION_SETS
+from linmpc.codegen.c_api import instruction_set_name
 from linmpc.codegen.methods import method_class
 from linmpc.codegen.paths import MANIFEST
 
@@ -67,7 +67,7 @@ def run_driver(robot, driver: Path, data: Recording, methods, settings: BenchSet
         per_step = np.fromfile(u_file, dtype="<f8").reshape(len(methods), len(records), -1)
     summary = json.loads(result.stdout)["methods"]
     for s in summary.values():
-        s["isa"] = INSTRUCTION_SETS[s["isa"]].request if s["isa"] >= 0 else None   # -1: no step timed
+        s["isa"] = instruction_set_name(s["isa"]) if s["isa"] >= 0 else None   # -1: no step timed
     m = robot.n_inputs
     return summary, {method: StepRecord(per_step[i, :, :m], per_step[i, :, m], per_step[i, :, m + 1],
                                         per_step[i, :, m + 2].astype(int))
