@@ -149,9 +149,14 @@ class StageLayout:
                 c_dst.append((stage_c * m + i) * m + j)
             else:
                 return {}, "its cost couples states of different stages, or states with inputs"
-        return {"ab_src": ab_src, "ab_dst": ab_dst, "e_src": e_src, "e_dst": e_dst,
-                "d_src": d_src, "d_dst": d_dst, "q_src": q_src, "q_dst": q_dst,
-                "r_src": r_src, "r_dst": r_dst, "c_src": c_src, "c_dst": c_dst}, None
+        maps = {}
+        for name, src, dst in (("ab", ab_src, ab_dst), ("e", e_src, e_dst), ("d", d_src, d_dst),
+                               ("q", q_src, q_dst), ("r", r_src, r_dst), ("c", c_src, c_dst)):
+            # in the order of the stage matrices: the reading's stores run in sequence (stores
+            # that miss the cache stall the step; scattered loads the CPU overlaps)
+            order = sorted(range(len(dst)), key=dst.__getitem__)
+            maps[f"{name}_src"], maps[f"{name}_dst"] = [src[i] for i in order], [dst[i] for i in order]
+        return maps, None
 
 
 class RiccatiBackend(SolverBackend):
