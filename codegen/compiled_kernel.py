@@ -76,11 +76,10 @@ def times(x, y):
 CASADI_DENSE_PRODUCT = ("void casadi_mtimes_dense(const casadi_real* x, casadi_int nrow_x, casadi_int ncol_x,\n"
                         "    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {\n")
 # Tiles of z of 4 columns beat 2 to 8 columns on the 40-state hold (measured with scalar tiles).
-# Up to 16 rows the compiler unrolls CasADi's loop, which the scalar tiles did not beat (holds of
-# 8-16 states: 1.3-2x). Measured again with the vector tiles, tiling from 8 rows: baxter7's
-# 14-state hold 13.5 -> 12.3 us in the portable build but no faster in the AVX2 one,
-# Nightcrawler's 12-state hold 5.8 -> 6.6 us in the AVX2 one; so they still start at 17.
-TILE_COLUMNS, TILED_MIN_ROWS = 4, 17
+# Since the columns left over take a narrower tile (not CasADi's loop), tiling from 8 rows beats
+# CasADi's loop that the compiler unrolls: Nightcrawler's 12-state hold 2-3 us faster a step,
+# baxter7's 14-state one about 1 us (AVX2 build; from 17 rows before).
+TILE_COLUMNS, TILED_MIN_ROWS = 4, 8
 
 
 def with_tiled_products(code: str) -> str:
