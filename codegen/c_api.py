@@ -76,6 +76,8 @@ class InstructionSet:
     compiled_if: str     # the preprocessor condition under which the library carries it
     runs_if: str         # a C expression: this CPU runs it
     vector_doubles: int  # doubles in one vector register its loops fill
+    tile_rows: int       # rows of the Riccati recursion's register tiles (of 2 vectors): sums
+                         # enough in flight to cover the multiply-add's latency, few wasted rows
 
     @property
     def request(self) -> str:
@@ -86,10 +88,10 @@ class InstructionSet:
 ISA_VARIABLE = "LINMPC_ISA"
 # From the slowest to the fastest: with no request, init takes the last one the CPU runs.
 INSTRUCTION_SETS = (
-    InstructionSet(0, "PORTABLE", "the build's own instruction set (SSE2 on x86-64)", "", "1", "1", 2),
+    InstructionSet(0, "PORTABLE", "the build's own instruction set (SSE2 on x86-64)", "", "1", "1", 2, 3),
     InstructionSet(1, "AVX2_FMA", "AVX2 and FMA, x86-64 CPUs since about 2015",
                "avx2,fma", "defined(__x86_64__) && defined(__GNUC__)",
-               '__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")', 4),
+               '__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")', 4, 4),
 )
 
 
@@ -108,7 +110,7 @@ def instruction_sets() -> list[dict]:
     """INSTRUCTION_SETS as the templates write them."""
     return [{"code": i.code, "enumerator": f"LINMPC_ISA_{i.name}", "suffix": i.name.lower(),
              "request": i.request, "doc": i.doc, "compiled_if": i.compiled_if, "runs_if": i.runs_if,
-             "vector_doubles": i.vector_doubles, "target": i.target,
+             "vector_doubles": i.vector_doubles, "tile_rows": i.tile_rows, "target": i.target,
              "attribute": f'__attribute__((target("{i.target}")))' if i.target else ""}
             for i in INSTRUCTION_SETS]
 
