@@ -77,8 +77,9 @@ CASADI_DENSE_PRODUCT = ("void casadi_mtimes_dense(const casadi_real* x, casadi_i
                         "    const casadi_real* y, casadi_int ncol_y, casadi_real* z, casadi_int tr) {\n")
 # Tiles of z of 4 columns beat 2 to 8 columns on the 40-state hold (measured with scalar tiles).
 # Since the columns left over take a narrower tile (not CasADi's loop), tiling from 8 rows beats
-# CasADi's loop that the compiler unrolls: Nightcrawler's 12-state hold 2-3 us faster a step,
-# baxter7's 14-state one about 1 us (AVX2 build; from 17 rows before).
+# CasADi's loop that the compiler unrolls (from 17 rows before): Nightcrawler's 12-state hold
+# 2-3 us faster a step in the AVX2 build, 1-3 us in the portable one; baxter7's 14-state one
+# about 1 us in both.
 TILE_COLUMNS, TILED_MIN_ROWS = 4, 8
 
 

@@ -148,10 +148,11 @@ def test_compiled_kernel_is_cached_by_its_code(tmp_path, monkeypatch):
     assert not list((tmp_path / "linmpc" / "kernels").glob(".*"))      # no half-written folder
 
 
-# (rows, inner, columns): tiles with row remainders and 1, 2 or 3 columns left, a matrix-vector
-# product, one below the tiled size (CasADi's loop), baxter7's hold (14: a vector of 4 and 2 rows
-# left), rows that leave one vector of 4 (the 14-joint hold's 28) and the 20-joint hold's
-@pytest.mark.parametrize("shape", [(19, 7, 5), (19, 7, 6), (TILED_MIN_ROWS, 3, 1),
+# (rows, inner, columns): tiles with row remainders and 0, 1, 2 or 3 columns left, a
+# matrix-vector product, one below the tiled size (CasADi's loop), baxter7's hold (14: a vector
+# of 4 and 2 rows left), rows that leave one vector of 4 (the 14-joint hold's 28) and the
+# 20-joint hold's
+@pytest.mark.parametrize("shape", [(19, 7, 5), (19, 7, 6), (19, 7, 8), (TILED_MIN_ROWS, 3, 1),
                                    (TILED_MIN_ROWS - 1, 6, 9), (14, 9, 7), (28, 5, 11),
                                    (40, 40, 61)])
 def test_tiled_dense_product_gives_casadis_numbers(shape, tmp_path):
@@ -170,7 +171,8 @@ def test_tiled_dense_product_gives_casadis_numbers(shape, tmp_path):
     kernel = compiled_kernel("linmpc_test", product)
     assert np.array_equal(np.array(kernel(*values)), expected)
     source = kernel_folder(kernel.name()) / f"{kernel.name()}.c"
-    assert "casadi_mtimes_dense_loop(x, nrow_x" in source.read_text()      # the tiled product ran
+    # the tiled product replaced CasADi's (which it calls below TILED_MIN_ROWS)
+    assert "casadi_mtimes_dense_loop(x, nrow_x" in source.read_text()
     o3 = tmp_path / f"lib{kernel.name()}.so"
     subprocess.run([*compiler(), "-O3", "-fPIC", "-shared", str(source), "-o", str(o3), "-lm"],
                    check=True)

@@ -124,7 +124,7 @@ def test_instruction_sets_give_the_same_steps(case, stage_libraries, monkeypatch
     instruction set (c_api.INSTRUCTION_SETS). Forced by LINMPC_ISA, each runs (info.isa), and
     along the same closed loop their inputs agree to rounding: FMA rounds a multiply-add once, so
     the sums differ in their last bits. With nothing asked, init takes the fastest this CPU runs.
-    (The kernels' tiled product, at 17 rows and more, is checked in test_linearization.py.)"""
+    (The kernels' tiled product, from TILED_MIN_ROWS rows, is checked in test_linearization.py.)"""
     name, _, _, steps, offset, _ = CASES[case]
     variant, problem, method, folder = stage_libraries[(case, "riccati", ())]
     controllers = []

@@ -139,11 +139,13 @@ class StageLayout:
         for k_nz, (r, c) in enumerate(zip(rows, cols)):
             (kind_r, stage_r, i), (kind_c, stage_c, j) = self.variable(int(r)), self.variable(int(c))
             if kind_r == kind_c == "x" and stage_r == stage_c:
-                q_src += [k_nz, k_nz]
-                q_dst += [(stage_r * n + i) * n + j, (stage_r * n + j) * n + i]
+                for a, b in {(i, j), (j, i)}:          # both halves; the diagonal once
+                    q_src.append(k_nz)
+                    q_dst.append((stage_r * n + a) * n + b)
             elif kind_r == kind_c == "v" and stage_r == stage_c:
-                r_src += [k_nz, k_nz]
-                r_dst += [(stage_r * m + i) * m + j, (stage_r * m + j) * m + i]
+                for a, b in {(i, j), (j, i)}:
+                    r_src.append(k_nz)
+                    r_dst.append((stage_r * m + a) * m + b)
             elif kind_r == kind_c == "v" and stage_c == stage_r + 1:   # v_{j-1}' C_j v_j
                 c_src.append(k_nz)
                 c_dst.append((stage_c * m + i) * m + j)
