@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from linmpc.codegen.c_api import INSTRUCTION_SETS
 from linmpc.runtime.bench.common import IMPLS, PEER_MODULES, PEERS, ROW_KEYS
 from linmpc.runtime.cli import cli
 from linmpc.runtime.compiled import CompiledMpc
@@ -59,6 +60,10 @@ def test_bench_rows(bench):
     # OSQP on the file's form; the Riccati solver and HPIPM on the sparse form they solve
     assert set(other_rows) == {(m, s) for m in ("ts", "fs", "ct") for s in ("osqp", "riccati", "hpipm")}
     assert {r["solver"] for r in rows if r["impl"] == "casadi-daqp"} == {"daqp"}
+    # the generated step's rows, from C and from Python, name the instruction set its loops ran in
+    generated = [r for r in rows if r["impl"] in ("linmpc-c", "linmpc-python")]
+    assert {r["impl"] for r in generated} == {"linmpc-c", "linmpc-python"}
+    assert {r["isa"] for r in generated} <= {i.request for i in INSTRUCTION_SETS}, generated
     # the C step's u0 error is over the steps it solved; the held ones are counted apart
     for row in list(file_rows.values()) + list(other_rows.values()):
         assert row["u0_err_steps"] + row["held_steps"] + row["unreferenced_steps"] == 4, row

@@ -100,8 +100,9 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
                      "time_limited": s["time_limited"],
                      "phases": phases, "qp_build_us": qp_build,
                      "median_us_peer_steps": 1e6 * c_same_steps})
-        wall, inside = python_step_times(robot, folder, method, data, cpu)
-        rows.append({**base, "impl": "linmpc-python", "solver": problem.solver, **quantiles(wall), **accuracy,
+        wall, inside, isa = python_step_times(robot, folder, method, data, cpu)
+        rows.append({**base, "impl": "linmpc-python", "solver": problem.solver, "isa": isa,
+                     **quantiles(wall), **accuracy,
                      "iters_median": s["iters_median"],
                      "python_overhead_us": 1e6 * float(np.median(wall - inside)),
                      "ratio": float(np.median(wall)) / (1e-6 * s["step"]["median_us"])})

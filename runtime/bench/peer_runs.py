@@ -15,8 +15,9 @@ from .common import PEERS, Recording, pinned
 
 
 def python_step_times(robot, folder: Path, method: str, data: Recording, cpu: int):
-    """CompiledMpc.step from Python over the data (after a warm-up pass): per-step wall time and
-    the C step's own time from its info, so their difference is the Python-side cost."""
+    """CompiledMpc.step from Python over the data (after a warm-up pass): per-step wall time, the
+    C step's own time from its info (their difference is the Python-side cost) and the
+    instruction set its loops ran in."""
     mpc = CompiledMpc(robot, method, folder)
     wall, inside = [], []
     with pinned(cpu):
@@ -30,7 +31,7 @@ def python_step_times(robot, folder: Path, method: str, data: Recording, cpu: in
                 if timed:
                     wall.append(elapsed)
                     inside.append(mpc.info.step_s)
-    return np.array(wall), np.array(inside)
+    return np.array(wall), np.array(inside), mpc.isa
 
 
 def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, folder: Path):
