@@ -310,7 +310,8 @@ def bench_command(robots, chain_sizes, horizons, horizon_robots, json_file, out,
     """Time every method's step (generated C, Python, peers) on recorded closed-loop data.
 
     The C step runs its loops in the instruction set its init takes, the fastest this CPU runs
-    (each linmpc-c row names it); LINMPC_ISA=portable in the environment times the portable build.
+    (each linmpc-c and linmpc-python row names it); LINMPC_ISA=portable in the environment times
+    the portable build.
 
     Checks first that every peer it is to run can run (cvxpy and cvxpygen come with the bench
     extra). Exits with status 1, what is missing on one line, if a robot was skipped or a peer
