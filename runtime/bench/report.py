@@ -36,8 +36,8 @@ def markdown(rows: list[dict], fits: dict, settings: BenchSettings, machine: str
              "the same C step generated with that solver instead (ratio against the file's). "
              "p99 best pass: the p99 over the steps of each step's fastest pass, the step's own "
              "work without what interrupts one pass (linmpc-c rows). In brackets after a linmpc-c "
-             "or linmpc-python row's solver: the instruction set its own loops ran in (the header's enum linmpc_isa; "
-             "LINMPC_ISA=portable forces the portable build).", "",
+             "or linmpc-python row's solver: the instruction set its own loops ran in (the "
+             "header's enum linmpc_isa; LINMPC_ISA=portable forces the portable build).", "",
              "| robot | method | impl | solver | median (us) | p99 (us) | p99 best pass (us) | ratio vs linmpc-c | u0 err p99 (rad) | held | iterations |",
              "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
