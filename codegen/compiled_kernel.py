@@ -79,7 +79,8 @@ CASADI_DENSE_PRODUCT = ("void casadi_mtimes_dense(const casadi_real* x, casadi_i
 # Since the columns left over take a narrower tile (not CasADi's loop), tiling from 8 rows beats
 # CasADi's loop that the compiler unrolls (from 17 rows before): Nightcrawler's 12-state hold
 # 2-3 us faster a step in the AVX2 build, 1-3 us in the portable one; baxter7's 14-state one
-# about 1 us in both.
+# about 1 us in both. The rows left below the vectors take a vector overlapping the rows above,
+# so a tiled x has at least a vector of rows (the widest, 4).
 TILE_COLUMNS, TILED_MIN_ROWS = 4, 8
 
 

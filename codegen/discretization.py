@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 # T_18(X) = sum_j X^(4j) P_j(X), P_j of degree <= 3 (Paterson-Stockmeyer): 3 products for X^2 .. X^4
-# and 4 for the Horner steps in X^4, 7 in all.
+# and 4 for the Horner steps in X^4, 7 in all, and one that sums the P_j's terms.
 TAYLOR_DEGREE = 18
 TAYLOR_BLOCK = 4
 TAYLOR_COEFFICIENTS = [1.0 / math.factorial(k) for k in range(TAYLOR_DEGREE + 1)]
@@ -58,30 +58,35 @@ def zoh(a, b, dt: float, squarings: int):
     ``squarings`` is fixed when the expression is built; choose it with ``squarings_for``
     from a bound on alpha([A B] dt) over the states the controller will see.
     """
-    n = a.shape[0]
+    n, width = a.shape[0], a.shape[0] + b.shape[1]
     top = ca.horzcat(a, b) * (dt / 2.0 ** squarings)          # top rows of X = M / 2^s
-    powers = [ca.horzcat(ca.DM.eye(n), ca.DM.zeros(n, b.shape[1])), top]   # of X^0 .. X^4
-    while len(powers) <= TAYLOR_BLOCK:
+    powers = [top]                                             # of X^1 .. X^4
+    while len(powers) < TAYLOR_BLOCK:
         powers.append(top[:, :n] @ powers[-1])
-
-    def block(j):
-        """Top rows of P_j(X) = sum_i c_(4j+i) X^i, i < 4."""
-        terms = [TAYLOR_COEFFICIENTS[TAYLOR_BLOCK * j + i] * powers[i] for i in range(TAYLOR_BLOCK)
-                 if TAYLOR_BLOCK * j + i <= TAYLOR_DEGREE]
-        return sum(terms[1:], terms[0])
-
-    step = powers[TAYLOR_BLOCK]
+    # Every term of the Horner steps below that is not a product, as one product of the terms'
+    # top rows (as columns) with their coefficients: a few passes over the matrices where a
+    # scaled sum per term would be two (X^0's top rows are [I 0]; X^4 H for H = [[Hp, Hq],
+    # [0, c I]] has top rows [P4 Hp, P4 Hq + c Q4], X^4 = [P4 Q4]).
+    identity = ca.DM(np.eye(n, width).reshape(-1, 1, order="F"))
+    fourth = ca.vec(powers[-1])
+    terms = ca.horzcat(identity, *(ca.vec(power) for power in powers[:-1]),
+                       ca.vertcat(ca.DM.zeros(n * n, 1), fourth[n * n:]))
     last = TAYLOR_DEGREE // TAYLOR_BLOCK
-    horner = block(last)
+    coefficients = np.zeros((TAYLOR_BLOCK + 1, last + 1))
+    for j in range(last + 1):
+        for i in range(TAYLOR_BLOCK + 1):
+            # the block's own terms c_(4j+i) X^i, i < 4, and c_(4j+4) [0 Q4] from X^4's step
+            degree = TAYLOR_BLOCK * j + i
+            if degree <= TAYLOR_DEGREE and (i < TAYLOR_BLOCK or j < last):
+                coefficients[i, j] = TAYLOR_COEFFICIENTS[degree]
+    blocks = terms @ ca.DM(coefficients)
+    step = powers[-1][:, :n]
+    horner = ca.reshape(blocks[:, last], n, width)
     for j in reversed(range(last)):
-        # X^4 H for H = [[Hp, Hq], [0, c I]]: its top rows are [P4 Hp, P4 Hq + c Q4]
-        product = step[:, :n] @ horner
-        product = product + ca.horzcat(ca.DM.zeros(n, n),
-                                       TAYLOR_COEFFICIENTS[TAYLOR_BLOCK * (j + 1)] * step[:, n:])
-        horner = block(j) + product
+        horner = ca.mac(step, horner, ca.reshape(blocks[:, j], n, width))
     phi, gamma = horner[:, :n], horner[:, n:]
     for _ in range(squarings):
-        phi, gamma = phi @ phi, phi @ gamma + gamma
+        phi, gamma = phi @ phi, ca.mac(phi, gamma, gamma)
     return phi, gamma
 
 

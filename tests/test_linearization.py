@@ -148,11 +148,12 @@ def test_compiled_kernel_is_cached_by_its_code(tmp_path, monkeypatch):
     assert not list((tmp_path / "linmpc" / "kernels").glob(".*"))      # no half-written folder
 
 
-# (rows, inner, columns): tiles with row remainders and 0, 1, 2 or 3 columns left, a
-# matrix-vector product, one below the tiled size (CasADi's loop), baxter7's hold (14: a vector
-# of 4 and 2 rows left), rows that leave one vector of 4 (the 14-joint hold's 28) and the
-# 20-joint hold's
+# (rows, inner, columns): tiles with row remainders (19: 3 rows past the pairs of vectors of 4,
+# 1 past those of 2) and 0, 1, 2 or 3 columns left, a matrix-vector product, one below the tiled
+# size (CasADi's loop), one row past a pair of vectors (9), baxter7's hold (14: a vector of 4 and
+# 2 rows left), rows that leave one vector of 4 (the 14-joint hold's 28) and the 20-joint hold's
 @pytest.mark.parametrize("shape", [(19, 7, 5), (19, 7, 6), (19, 7, 8), (TILED_MIN_ROWS, 3, 1),
+                                   (TILED_MIN_ROWS + 1, 4, 5),
                                    (TILED_MIN_ROWS - 1, 6, 9), (14, 9, 7), (28, 5, 11),
                                    (40, 40, 61)])
 def test_tiled_dense_product_gives_casadis_numbers(shape, tmp_path):
