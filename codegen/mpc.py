@@ -423,6 +423,7 @@ def _problem(robot, method: str, settings: MpcSettings, lin: Linearization) -> Q
                         osqp_settings=dict(settings.osqp_settings), parameters=parameters,
                         instances=settings.instances, max_step_s=settings.max_step_s,
                         formulation=settings.formulation,
+                        same_stage_dynamics=settings.formulation == "sparse",   # _block_qp's rows
                         stages=_stages(settings, len(blocks[0].states), len(blocks[0].inputs)))
     return with_solver(robot, problem, settings)
 

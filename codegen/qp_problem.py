@@ -47,6 +47,8 @@ class QpProblem:
     ``stages`` lays out z and, the same, the constraint rows: segments in turn, each ``count``
     stages of ``size`` entries, as (count, size) pairs (entries after them are stage-less). A
     solver warm-starts the next step from its last solution shifted one stage on, in both.
+    ``same_stage_dynamics``: the sparse form's dynamics rows x_{k+1} = A x_k + B v + c_k hold the
+    same A and B at every stage (its stage-wise solvers read them once and check that they are).
     """
 
     robot: str
@@ -66,6 +68,9 @@ class QpProblem:
     instances: int = 2       # controllers a solver with static workspaces (OSQP) can serve at once
     max_step_s: float = float("inf")   # the C step's time budget, s (set_max_step_s changes it)
     formulation: str = ""    # "condensed" or "sparse" where codegen/mpc.py built it; "" by hand
+    # every stage's dynamics [A_k B_k] the same (codegen/mpc.py's sparse form holds one
+    # linearization over the horizon; A x_0 is in c_0): a stage-wise solver may read them once
+    same_stage_dynamics: bool = False
 
     def __post_init__(self):
         laid_out = sum(count * size for count, size in self.stages)

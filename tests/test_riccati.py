@@ -9,11 +9,14 @@ refused by name; a step past its time budget holds the last input."""
 import dataclasses
 import subprocess
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.qp_problem import reference_point
 from linmpc.codegen.solvers import solver_override
+from linmpc.codegen.solvers.riccati import StageLayout, stage_wise_unsupported
 from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.peers import CasadiConic
 from linmpc.runtime.plant import Plant
@@ -274,3 +277,51 @@ def test_hpipm_folder_carries_its_libraries_and_their_license(stage_libraries):
     dynamic = subprocess.run(["readelf", "-d", str(folder / "build" / "liblinmpc_baxter7.so")],
                              capture_output=True, text=True, check=True).stdout
     assert "[libhpipm.so]" in dynamic and "[$ORIGIN/linmpc_baxter7]" in dynamic
+
+
+def test_dynamics_read_once_give_the_steps_of_each_stages_own(library):
+    """The sparse form holds one [A B] over the horizon (same_stage_dynamics): the stage-wise
+    solvers read it once. Read per stage instead (as a problem made by hand is), they take the
+    same steps."""
+    rob = robot("nightcrawler")
+    x, _ = rob.equilibrium()
+    goal = np.clip(rob.q_start + np.deg2rad(30.0), rob.q_lower, rob.q_upper)
+    problems = []
+    for solver in ("riccati", "hpipm"):
+        once = build_problem(rob.with_mpc(**solver_override(solver)), "fs")
+        assert once.same_stage_dynamics
+        problems += [dataclasses.replace(once, method=f"fs_{solver}_once"),
+                     dataclasses.replace(once, method=f"fs_{solver}_each", same_stage_dynamics=False)]
+    folder = library(rob, problems)
+    controllers = [CompiledMpc(rob, p.method, folder) for p in problems]
+    plant = Plant(rob)
+    worst = {"riccati": 0.0, "hpipm": 0.0}
+    for _ in range(60):
+        steps = [c.step(x, goal) for c in controllers]
+        assert all(status == Status.OK for _, status, _ in steps)
+        for solver, (once, each) in zip(worst, (steps[:2], steps[2:])):
+            worst[solver] = max(worst[solver], float(np.max(np.abs(once[0] - each[0]))))
+        x = plant.step(x, steps[0][0])
+    # to the bit: stage 0's A, read once from stage 1's, multiplies only s_0 = 0
+    assert worst == {"riccati": 0.0, "hpipm": 0.0}, worst
+
+
+def test_stages_said_alike_are_checked():
+    """A problem that has its stages' dynamics the same, but whose stage 2 differs, is refused
+    by name (the maps of one stage would read stage 1's for it)."""
+    rob = robot("baxter7")
+    problem = build_problem(rob.with_mpc(**solver_override("riccati")), "ct")
+    data = problem.data(*reference_point(rob))
+    layout = StageLayout(dataclasses.replace(problem, same_stage_dynamics=False), data)
+    maps, _ = layout.maps()
+    size = layout.n * (layout.n + layout.m)
+    entry = next(src for src, dst in zip(maps["ab_src"], maps["ab_dst"]) if dst // size == 2)
+    args = problem.qp_data.mx_in()
+    outputs = problem.qp_data.call(args)
+    nudge = np.zeros(problem.A_sparsity.nnz() * problem.n_blocks)
+    nudge[entry] = 0.5
+    outputs[2] = outputs[2] + nudge
+    nudged = dataclasses.replace(problem, qp_data=ca.Function("nudged", args, outputs))
+    assert stage_wise_unsupported(problem, data) is None
+    assert "stage 2's dynamics differ from stage 1's" in stage_wise_unsupported(
+        nudged, nudged.data(*reference_point(rob)))

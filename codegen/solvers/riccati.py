@@ -4,7 +4,9 @@ The sparse formulation's QP (``mpc._block_qp``) is an optimal-control problem in
 z = [v_0 .. v_{D-1}, x_1 .. x_N], the dynamics x_{k+1} = A_k x_k + B_k v_{s(k)} + c_k as equality
 rows (s(k) = min(k, D-1): move blocking), box rows on the v, and a cost whose Hessian couples v_j
 only with v_{j-1} and v_{j+1} (the input rate) and each x_k only with itself. This backend reads
-those stage matrices out of the QP data by index maps made here from the sparsity, and solves by
+those stage matrices out of the QP data by index maps made here from the sparsity ([A B] once
+where the problem has every stage's the same, as the sparse form's are: checked on the data
+here), and solves by
 dynamic programming over the state augmented with the last input, s_k = [x_k; v_{k-1}]: one
 backward recursion and one forward pass, O(N (n + m)^2 m) work against O((N m)^3) for a dense
 factorization of the condensed problem.
@@ -49,11 +51,17 @@ if TYPE_CHECKING:
     from ..qp_problem import QpProblem
 
 
+def dynamics_stages(problem: QpProblem) -> int:
+    """The stages of [A_k B_k] a stage-wise solver holds: one where every stage's is the same."""
+    return 1 if problem.same_stage_dynamics else problem.stages[1][0]
+
+
 def stage_doubles(problem: QpProblem) -> int:
     """The doubles of the stage fields templates/solver_stages.c.j2 declares (AB, c, Q; R, C, E,
     D), which every stage-wise solver's state holds."""
     (nd, m), (horizon, n) = problem.stages
-    return horizon * (n * (n + m) + n) + (horizon + 1) * n * n + nd * (2 * m * m + m + m * n)
+    return (dynamics_stages(problem) * n * (n + m) + horizon * n + (horizon + 1) * n * n
+            + nd * (2 * m * m + m + m * n))
 
 
 def stage_wise_unsupported(problem: QpProblem, data) -> str | None:
@@ -69,7 +77,7 @@ def stage_context(problem: QpProblem, data) -> dict:
     maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
     (nd, m), (horizon, n) = problem.stages
     return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
-            "state_bounds": bool(maps["d_src"])}
+            "dynamics_stages": dynamics_stages(problem), "state_bounds": bool(maps["d_src"])}
 
 
 class StageLayout:
@@ -130,6 +138,10 @@ class StageLayout:
                 ab_dst.append((k * n + row) * (n + m) + n + i)
             else:
                 return {}, f"dynamics row {r} couples stage {k} with another stage's variable"
+        if p.same_stage_dynamics:
+            ab_src, ab_dst, why = self._dynamics_once(ab_src, ab_dst, A)
+            if why:
+                return {}, why
         if sorted(e_dst) != list(range(self.inputs)):
             return {}, "an input row does not bound its own input"
         if not np.array_equal(lower[self.inputs:], upper[self.inputs:]):
@@ -159,6 +171,25 @@ class StageLayout:
             order = sorted(range(len(dst)), key=dst.__getitem__)
             maps[f"{name}_src"], maps[f"{name}_dst"] = [src[i] for i in order], [dst[i] for i in order]
         return maps, None
+
+    def _dynamics_once(self, ab_src, ab_dst, A) -> tuple[list, list, str | None]:
+        """The maps of one stage's [A B] (stage 1's; stage 0 holds no A, A x_0 being in c_0) for
+        a problem whose stages have the same, checked on the data: every stage's nonzeros where
+        stage 1's are (stage 0's in B), with the same values."""
+        n, width = self.n, self.n + self.m
+        by_stage: dict[int, dict[int, int]] = {}
+        for src, dst in zip(ab_src, ab_dst):
+            k, entry = divmod(dst, n * width)
+            by_stage.setdefault(k, {})[entry] = src
+        reference = min(1, self.horizon - 1)
+        once = by_stage.get(reference, {})
+        for k in range(self.horizon):
+            entries = by_stage.get(k, {})
+            expected = once if k > 0 else {e: src for e, src in once.items() if e % width >= n}
+            if entries.keys() != expected.keys() or any(A[entries[e]] != A[expected[e]] for e in entries):
+                return [], [], (f"its stage {k}'s dynamics differ from stage {reference}'s, though "
+                                "it has every stage's the same (same_stage_dynamics)")
+        return list(once.values()), list(once), None
 
 
 class RiccatiBackend(SolverBackend):
