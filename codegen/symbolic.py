@@ -22,6 +22,7 @@ class SymbolicModel:
     robot's own values (the Functions below):
 
     ``dynamics(x, u) -> xdot``: the continuous nonlinear model (Eq. 4 or Eq. 13).
+    ``dynamics_jacobians(x, u) -> (xdot, df/dx, df/du)``: it with its exact Jacobians (TS's).
     ``state_space(x) -> (A, B, w)``: its fixed-state form xdot = A(x) x + B(x) u + w(x)
     (Eq. 5, 8-9 and 13, 16-17; w carries Nightcrawler's gravity term, zero for Baxter).
     ``mass_matrix(q)``, ``coriolis_matrix(q, qd)``, ``gravity(q)``: the rigid-body terms.
@@ -64,8 +65,9 @@ class SymbolicModel:
         }
 
         # Fixed-state form. The actuation laws are affine in (x, u) with constant coefficients,
-        # so their Jacobians are exact. M^-1 is applied by one symbolic solve with all right-hand
-        # sides at once (a fifth of the operations of one ABA per column at 7 DoF).
+        # so their Jacobians are exact. M^-1 is applied by M's symbolic Cholesky factor, M = R'R,
+        # and two triangular solves with all right-hand sides at once (a fifth of the operations
+        # of one ABA per column at 7 DoF; CasADi's general solve takes half as many again).
         torque_x, torque_u = ca.jacobian(tau, x), ca.jacobian(tau, u)
         rate_x, rate_u = ca.jacobian(zdot, x), ca.jacobian(zdot, u)
         for name, coeff in [("joint torque", torque_x), ("joint torque", torque_u),
@@ -79,14 +81,32 @@ class SymbolicModel:
             torque_offset = torque_offset - gravity_torque(tree, q)
         rate_offset = ca.substitute(zdot, ca.vertcat(x, u), ca.DM.zeros(x.numel() + u.numel()))
 
+        factor = ca.chol(mass)
+
+        def solve_mass(rhs):
+            return ca.solve(factor, ca.solve(factor.T, rhs))
+
         velocity_coupling = ca.horzcat(coriolis, ca.DM.zeros(n, x.numel() - n))
-        solved = ca.solve(mass, ca.horzcat(torque_x - velocity_coupling, torque_u, torque_offset))
+        solved = solve_mass(ca.horzcat(torque_x - velocity_coupling, torque_u, torque_offset))
         nx, nu = x.numel(), u.numel()
         identity_row = ca.horzcat(ca.DM.eye(n), ca.DM.zeros(n, n + z.numel()))  # dq/dt = qd
         a_mat = ca.vertcat(solved[:, :nx], identity_row, rate_x)
         b_mat = ca.vertcat(solved[:, nx:nx + nu], ca.DM.zeros(n, nu), rate_u)
         w_vec = ca.vertcat(solved[:, nx + nu], zero, rate_offset)
         parametric["state_space"] = ([x], [a_mat, b_mat, w_vec], ["x"], ["A", "B", "w"])
+
+        # The exact Jacobians by the implicit function M(q) qdd + h(q, qd) = tau(x, u), as
+        # Pinocchio's ABA derivatives: dqdd/dx = M^-1 (dtau/dx - dRNEA/dx at qdd), dqdd/du =
+        # M^-1 dtau/du. AD through RNEA and one solve: a third fewer operations than AD through
+        # ABA at 7 DoF.
+        acceleration = ca.SX.sym("qdd", n)
+        rnea_x = ca.jacobian(rnea(tree, q, qd, acceleration, gravity=gravity_in_plant), x)
+        qdd = xdot[:n]
+        d_qdd = solve_mass(ca.horzcat(torque_x - ca.substitute(rnea_x, acceleration, qdd), torque_u))
+        jac_x = ca.vertcat(d_qdd[:, :nx], identity_row, rate_x)
+        jac_u = ca.vertcat(d_qdd[:, nx:], ca.DM.zeros(n, nu), rate_u)
+        parametric["dynamics_jacobians"] = ([x, u], [xdot, jac_x, jac_u], ["x", "u"],
+                                            ["xdot", "df_dx", "df_du"])
 
         # Offset-free MPC's measurement of the external torque: what the last period's motion
         # needs beyond the actuators, M a + C qd (+ g) - tau_actuator by RNEA at the period's
@@ -133,5 +153,6 @@ class SymbolicModel:
     coriolis_matrix: ca.Function
     gravity: ca.Function
     dynamics: ca.Function
+    dynamics_jacobians: ca.Function
     state_space: ca.Function
     external_torque: ca.Function

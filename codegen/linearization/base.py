@@ -44,6 +44,9 @@ class ParametrizedModel:
     def dynamics(self, x, u):
         return self.symbolic.parametric["dynamics"](x, u, self.p)
 
+    def dynamics_jacobians(self, x, u):
+        return self.symbolic.parametric["dynamics_jacobians"](x, u, self.p)
+
     def state_space(self, x):
         return self.symbolic.parametric["state_space"](x, self.p)
 

@@ -2,9 +2,9 @@
 
 First-order expansion of f about the current state and input, the affine term kept:
 xdot ~ f(x0, u0) + Jx (x - x0) + Ju (u - u0) = Jx x + Ju u + (f0 - Jx x0 - Ju u0).
-Jacobians are exact, by CasADi's AD through the articulated-body algorithm (no symbolic M^-1),
-or, as the paper did, by finite differences (``jacobian="forward"`` or ``"central"``) of the same
-dynamics Function, so numeric and symbolic Jacobians can be compared on one definition.
+Jacobians are exact, the symbolic model's (CasADi's AD through RNEA and the mass matrix's
+solve: codegen/symbolic.py), or, as the paper did, by finite differences (``jacobian="forward"``
+or ``"central"``) of the dynamics Function, so numeric and symbolic Jacobians can be compared.
 The affine term is discretized with the same zero-order hold as the input (Eq. 20 is its
 first-order approximation dt * f0).
 """
@@ -56,9 +56,9 @@ class TaylorSeries(Linearization):
 
     def jacobians(self, model, x0, u0):
         """(f0, df/dx, df/du) at (x0, u0)."""
-        f0 = model.dynamics(x0, u0)
         if self.jacobian == "exact":
-            return f0, ca.jacobian(f0, x0), ca.jacobian(f0, u0)
+            return model.dynamics_jacobians(x0, u0)
+        f0 = model.dynamics(x0, u0)
         return (f0, finite_difference_jacobian(model.dynamics, x0, u0, 0, self.jacobian),
                 finite_difference_jacobian(model.dynamics, x0, u0, 1, self.jacobian))
 
