@@ -73,11 +73,14 @@ def stage_wise_unsupported(problem: QpProblem, data) -> str | None:
 
 
 def stage_context(problem: QpProblem, data) -> dict:
-    """What templates/solver_stages.c.j2 takes: the index maps and the stages' dimensions."""
+    """What templates/solver_stages.c.j2 takes: the index maps, the stages' dimensions and
+    structure (whether A is read once, Q_k diagonal, bounds that move with the state)."""
     maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
     (nd, m), (horizon, n) = problem.stages
+    q_entries = np.array(maps["q_dst"], dtype=int) % (n * n)
     return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
-            "dynamics_stages": dynamics_stages(problem), "state_bounds": bool(maps["d_src"])}
+            "dynamics_stages": dynamics_stages(problem), "state_bounds": bool(maps["d_src"]),
+            "q_diagonal": bool(np.all(q_entries // n == q_entries % n))}
 
 
 class StageLayout:
