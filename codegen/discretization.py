@@ -64,9 +64,9 @@ def zoh(a, b, dt: float, squarings: int):
     while len(powers) < TAYLOR_BLOCK:
         powers.append(top[:, :n] @ powers[-1])
     # Every term of the Horner steps below that is not a product, as one product of the terms'
-    # top rows (as columns) with their coefficients: a few passes over the matrices where a
-    # scaled sum per term would be two (X^0's top rows are [I 0]; X^4 H for H = [[Hp, Hq],
-    # [0, c I]] has top rows [P4 Hp, P4 Hq + c Q4], X^4 = [P4 Q4]).
+    # top rows (as columns) with their coefficients: one pass over the terms, where a scaled sum
+    # takes two per term (scale, add). X^0's top rows are [I 0]; X^4 H for H = [[Hp, Hq],
+    # [0, c I]] has top rows [P4 Hp, P4 Hq + c Q4], X^4 = [P4 Q4].
     identity = ca.DM(np.eye(n, width).reshape(-1, 1, order="F"))
     fourth = ca.vec(powers[-1])
     terms = ca.horzcat(identity, *(ca.vec(power) for power in powers[:-1]),

@@ -50,7 +50,8 @@ SX_INSTRUCTION_LIMIT = 300_000
 # Condensed blocks above this many scalar operations each are condensed by the compiled kernel:
 # its straight-line products at -O3 beat inline scalar code at -O1 there (the QP data of the 3-DoF
 # Baxter's TS, 44k a block, and Nightcrawler's CT, 36k, were faster with it), and lose below it,
-# where the kernel's calls cost more than they save (the 7-DoF Baxter's CT, 4.6k a block).
+# where the kernel's calls cost more than they save (the 7-DoF Baxter's CT, 4.6k a block). Counted
+# before the QP data took each subexpression once (14-25 % fewer), which leaves each on its side.
 KERNEL_BLOCK_INSTRUCTIONS = 20_000
 # the forms tried, in this order, for a method whose file chooses neither form nor solver
 DEFAULT_FORMS = ("sparse", "condensed")

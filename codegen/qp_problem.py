@@ -48,7 +48,8 @@ class QpProblem:
     stages of ``size`` entries, as (count, size) pairs (entries after them are stage-less). A
     solver warm-starts the next step from its last solution shifted one stage on, in both.
     ``same_stage_dynamics``: the sparse form's dynamics rows x_{k+1} = A x_k + B v + c_k hold the
-    same A and B at every stage (its stage-wise solvers read them once and check that they are).
+    same A and B at every stage (its stage-wise solvers read them once; they check it on the
+    data at the reference point, which a problem made otherwise must not merely happen to meet).
     """
 
     robot: str

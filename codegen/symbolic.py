@@ -99,10 +99,9 @@ class SymbolicModel:
         # Pinocchio's ABA derivatives: dqdd/dx = M^-1 (dtau/dx - dRNEA/dx at qdd), dqdd/du =
         # M^-1 dtau/du. AD through RNEA and one solve: a third fewer operations than AD through
         # ABA at 7 DoF.
-        acceleration = ca.SX.sym("qdd", n)
-        rnea_x = ca.jacobian(rnea(tree, q, qd, acceleration, gravity=gravity_in_plant), x)
-        qdd = xdot[:n]
-        d_qdd = solve_mass(ca.horzcat(torque_x - ca.substitute(rnea_x, acceleration, qdd), torque_u))
+        qdd_symbol = ca.SX.sym("qdd", n)
+        rnea_x = ca.jacobian(rnea(tree, q, qd, qdd_symbol, gravity=gravity_in_plant), x)
+        d_qdd = solve_mass(ca.horzcat(torque_x - ca.substitute(rnea_x, qdd_symbol, xdot[:n]), torque_u))
         jac_x = ca.vertcat(d_qdd[:, :nx], identity_row, rate_x)
         jac_u = ca.vertcat(d_qdd[:, nx:], ca.DM.zeros(n, nu), rate_u)
         parametric["dynamics_jacobians"] = ([x, u], [xdot, jac_x, jac_u], ["x", "u"],

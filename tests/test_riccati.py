@@ -293,6 +293,10 @@ def test_dynamics_read_once_give_the_steps_of_each_stages_own(library):
         problems += [dataclasses.replace(once, method=f"fs_{solver}_once"),
                      dataclasses.replace(once, method=f"fs_{solver}_each", same_stage_dynamics=False)]
     folder = library(rob, problems)
+    for p in problems:       # the stages of [A B] each holds: one, or every stage's own
+        source = (folder / "src" / f"linmpc_{rob.name}_{p.method}.c").read_text()
+        stages = 1 if p.same_stage_dynamics else p.horizon
+        assert f"#define DYNAMICS_STAGES {stages} " in source, p.method
     controllers = [CompiledMpc(rob, p.method, folder) for p in problems]
     plant = Plant(rob)
     worst = {"riccati": 0.0, "hpipm": 0.0}

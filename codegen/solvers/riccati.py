@@ -5,9 +5,9 @@ z = [v_0 .. v_{D-1}, x_1 .. x_N], the dynamics x_{k+1} = A_k x_k + B_k v_{s(k)} 
 rows (s(k) = min(k, D-1): move blocking), box rows on the v, and a cost whose Hessian couples v_j
 only with v_{j-1} and v_{j+1} (the input rate) and each x_k only with itself. This backend reads
 those stage matrices out of the QP data by index maps made here from the sparsity ([A B] once
-where the problem has every stage's the same, as the sparse form's are: checked on the data
-here), and solves by
-dynamic programming over the state augmented with the last input, s_k = [x_k; v_{k-1}]: one
+where the problem has every stage's the same, as the sparse form's are by construction: checked
+here on every block's data at the reference point), and solves by dynamic programming over the
+state augmented with the last input, s_k = [x_k; v_{k-1}]: one
 backward recursion and one forward pass, O(N (n + m)^2 m) work against O((N m)^3) for a dense
 factorization of the condensed problem.
 
@@ -142,7 +142,8 @@ class StageLayout:
             else:
                 return {}, f"dynamics row {r} couples stage {k} with another stage's variable"
         if p.same_stage_dynamics:
-            ab_src, ab_dst, why = self._dynamics_once(ab_src, ab_dst, A)
+            every_block = np.asarray(self.data[2]).reshape(p.n_blocks, p.A_sparsity.nnz())
+            ab_src, ab_dst, why = self._dynamics_once(ab_src, ab_dst, every_block)
             if why:
                 return {}, why
         if sorted(e_dst) != list(range(self.inputs)):
@@ -175,10 +176,11 @@ class StageLayout:
             maps[f"{name}_src"], maps[f"{name}_dst"] = [src[i] for i in order], [dst[i] for i in order]
         return maps, None
 
-    def _dynamics_once(self, ab_src, ab_dst, A) -> tuple[list, list, str | None]:
-        """The maps of one stage's [A B] (stage 1's; stage 0 holds no A, A x_0 being in c_0) for
-        a problem whose stages have the same, checked on the data: every stage's nonzeros where
-        stage 1's are (stage 0's in B), with the same values."""
+    def _dynamics_once(self, ab_src, ab_dst, blocks) -> tuple[list, list, str | None]:
+        """The maps of one stage's [A B] (stage 1's, stage 0's for a horizon of one: stage 0
+        holds no A, A x_0 being in c_0) for a problem whose stages have the same, checked on the
+        data of every block at the reference point: every stage's nonzeros where stage 1's are
+        (stage 0's in B), with the same values."""
         n, width = self.n, self.n + self.m
         by_stage: dict[int, dict[int, int]] = {}
         for src, dst in zip(ab_src, ab_dst):
@@ -189,7 +191,8 @@ class StageLayout:
         for k in range(self.horizon):
             entries = by_stage.get(k, {})
             expected = once if k > 0 else {e: src for e, src in once.items() if e % width >= n}
-            if entries.keys() != expected.keys() or any(A[entries[e]] != A[expected[e]] for e in entries):
+            if entries.keys() != expected.keys() or any(
+                    np.any(blocks[:, entries[e]] != blocks[:, expected[e]]) for e in entries):
                 return [], [], (f"its stage {k}'s dynamics differ from stage {reference}'s, though "
                                 "it has every stage's the same (same_stage_dynamics)")
         return list(once.values()), list(once), None
