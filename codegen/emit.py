@@ -10,7 +10,7 @@ from . import solvers
 from .build import library_name
 from .check import GenerationError
 from .methods import METHOD_PATTERN
-from .qp_problem import QpProblem
+from .qp_problem import QpProblem, function_digest
 
 
 def renamed(function: ca.Function, name: str) -> ca.Function:
@@ -29,12 +29,20 @@ def emit_casadi(function: ca.Function, name: str, folder: Path) -> None:
     generator.generate(str(folder) + os.sep)
 
 
-def function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
-    """C name -> Function for everything CasADi emits; dynamics (the example needs it) and the
-    disturbance observer's external_torque and the delay compensation's next_state (the steps
-    call them) are always there."""
+def qp_data_c_name(library: str, qp_data: ca.Function) -> str:
+    """A method's QP data's C name in ``library``, by their content: methods whose QP data are
+    the same (the same problem for another solver that reads as much of it) share one file, one
+    compile within a library and, through the compile cache, one across libraries."""
+    return f"{library}_qp_data_{function_digest(qp_data)[:12]}"
+
+
+def function_names(robot, qp_data: list[ca.Function], extra_functions) -> dict[str, ca.Function]:
+    """C name -> Function for everything CasADi emits: the methods' QP data as their steps read
+    them (``QpProblem.restricted``); dynamics (the example needs it) and the disturbance
+    observer's external_torque and the delay compensation's next_state (the steps call them)
+    are always there."""
     name = library_name(robot.name)
-    functions = {p.qp_data_name(name): p.qp_data for p in problems}
+    functions = {qp_data_c_name(name, f): f for f in qp_data}
     extras = {"dynamics": robot.symbolic.dynamics,
               "external_torque": robot.symbolic.parametric["external_torque"],
               "next_state": robot.symbolic.next_state}
@@ -51,16 +59,16 @@ def function_names(robot, problems, extra_functions) -> dict[str, ca.Function]:
     return functions
 
 
-def state_bytes(problem: QpProblem, spec: dict) -> int:
+def state_bytes(problem: QpProblem, qp_data: ca.Function, spec: dict) -> int:
     """An upper bound on the size of one controller's state (method.c.j2's state_t, which a
     static assertion checks against it): every array at 8 bytes an entry, plus the solver's part
     and slack for the structs' own fields, rounded up to 64 bytes. The QP data's work arrays at
-    the Function's sizes (sz_w() and the rest), which bound its emitted C's _SZ_ macros (CasADi's
-    code generation can need less)."""
-    f, observer, delay = problem.qp_data, spec["observer"], spec["delay"]
+    the sizes of the Function the step calls (``qp_data``: sz_w() and the rest), which bound its
+    emitted C's _SZ_ macros (CasADi's code generation can need less)."""
+    f, observer, delay = qp_data, spec["observer"], spec["delay"]
     nb, nv, nc = problem.n_blocks, problem.n_variables, problem.n_constraints
     entries = (problem.parameters.size + 2 * problem.n_inputs
-               + nb * (spec["P_nnz"] + nv + spec["A_nnz"] + 2 * nc)
+               + nb * (spec["P_data_nnz"] + nv + spec["A_data_nnz"] + 2 * nc)
                + f.sz_arg() + f.sz_res() + f.sz_iw() + f.sz_w() + 4)
     if observer:                  # the state before, the torque measured, CasADi's work arrays
         g = observer["function"]

@@ -7,7 +7,8 @@
                                parameter layouts and ranges, tool versions; written last
     include/linmpc/linmpc_<robot>.h   the C API, documenting the robot (joints, limits, units)
     src/                       the C glue, rendered from codegen/templates/
-    casadi/                    CasADi's C, one file per Function: each method's qp_data, dynamics, extras,
+    casadi/                    CasADi's C, one file per Function: each method's qp_data (the nonzeros of
+                               P and A its solver reads: QpProblem.restricted), dynamics, extras,
                                and the kernels they call (codegen/compiled_kernel.py: -O3)
     osqp/, daqp/, hpipm/       the solvers' sources (codegen/solvers/: each method's backend), with
                                their licenses; OSQP's generated workspace per method; HPIPM's and
@@ -69,10 +70,19 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
     if len(layouts) != 1:
         raise GenerationError("the methods' run-time parameters must have one layout (the header "
                               "documents one)")
-    functions = function_names(robot, problems, extra_functions)
     point = reference_point(robot)
     data = {p.method: qp_data_at(p, point) for p in problems}
-    specs = [solver_spec(robot, p) for p in problems]
+    nonzeros = {}
+    for problem in problems:
+        chosen = solvers.backend(problem.solver)
+        reason = chosen.unsupported(problem, data[problem.method])
+        if reason:
+            raise GenerationError(f"QpProblem {problem.method!r}: solver {chosen.name!r} cannot "
+                                  f"solve it: {reason}")
+        nonzeros[problem.method] = chosen.reads(problem, data[problem.method])
+    qp_data = {p.method: p.restricted(nonzeros[p.method]) for p in problems}
+    functions = function_names(robot, list(qp_data.values()), extra_functions)
+    specs = [solver_spec(robot, p, qp_data[p.method], nonzeros[p.method]) for p in problems]
 
     casadi_dir = folder / "casadi"
     casadi_dir.mkdir(parents=True)
@@ -83,16 +93,12 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
                     for c_name in copy_kernel(kernel, casadi_dir, f"{library_name(robot.name)}_isa_now")]
     scratch = folder / ".solver_scratch"
     for problem, spec in zip(problems, specs):
-        chosen = solvers.backend(problem.solver)
-        reason = chosen.unsupported(problem, data[problem.method])
-        if reason:
-            raise GenerationError(f"QpProblem {problem.method!r}: solver {chosen.name!r} cannot "
-                                  f"solve it: {reason}")
         try:
-            spec["solver"].update(chosen.emit(problem, spec, data[problem.method], folder, scratch))
+            spec["solver"].update(solvers.backend(problem.solver).emit(
+                problem, spec, data[problem.method], folder, scratch))
         except solvers.SolverError as err:
             raise GenerationError(str(err)) from None
-        spec["state_bytes"] = state_bytes(problem, spec)
+        spec["state_bytes"] = state_bytes(problem, qp_data[problem.method], spec)
     shutil.rmtree(scratch, ignore_errors=True)
 
     shape = code_shape(robot, methods)
@@ -109,7 +115,8 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
         "n_goal": robot.n_joints,
         "methods": {s["method"]: {**{k: s[k] for k in (
             "horizon", "n_blocks", "n_variables", "n_constraints", "P_nnz", "A_nnz",
-            "matrices_change", "input_map", "step", "qp_data", "solver_settings", "state_bytes")},
+            "matrices_change", "input_map", "step", "qp_data", "qp_data_nonzeros", "solver_settings",
+            "state_bytes")},
             "max_step_s": problem.max_step_s,
             "parameters": problem.parameters.describe(), "pool": s["solver"].get("pool"),
             "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],

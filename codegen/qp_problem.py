@@ -88,11 +88,24 @@ class QpProblem:
         p = self.parameters.defaults if p is None else p
         return [np.asarray(v, dtype=float).ravel() for v in self.qp_data(x, goal, u_prev, p)]
 
-    def qp_data_name(self, library: str) -> str:
-        """qp_data's C name in ``library``, by its content: methods whose QP data are the same
-        (the same problem for another solver) share one file, one compile within a library and,
-        through the compile cache, one across libraries."""
-        return f"{library}_qp_data_{function_digest(self.qp_data)[:12]}"
+    def restricted(self, nonzeros: dict | None) -> ca.Function:
+        """qp_data with its P and A cut to ``nonzeros`` ({"P": ..., "A": ...}: indices into one
+        block's nonzeros, increasing, the same in every block), or qp_data itself for None: the
+        QP data a solver that reads no other entry needs at a step. A stage-wise solver reads
+        one stage's dynamics of the sparse form's 20 to 40 copies (codegen/solvers: reads), and
+        writing the copies cost more than computing the rest of the QP build."""
+        if nonzeros is None:
+            return self.qp_data
+        f = self.qp_data
+        symbols = f.sx_in() if f.is_a("SXFunction") else f.mx_in()
+        P, q, A, l, u = f.call(symbols)
+        cut = []
+        for v, name, nnz in ((P, "P", self.P_sparsity.nnz()), (A, "A", self.A_sparsity.nnz())):
+            kept = np.asarray(nonzeros[name], dtype=int)
+            if kept.ndim != 1 or np.any(np.diff(kept) <= 0) or (kept.size and (kept[0] < 0 or kept[-1] >= nnz)):
+                raise ValueError(f"{name} nonzeros to keep must be increasing indices below {nnz}")
+            cut.append(v[(np.arange(self.n_blocks)[:, None] * nnz + kept).ravel().tolist()])
+        return ca.Function(f.name(), symbols, [cut[0], q, cut[1], l, u], f.name_in(), f.name_out())
 
     def shift_stages(self, v: np.ndarray) -> np.ndarray:
         """v (a block's z or constraint duals) moved one stage earlier in every segment, the

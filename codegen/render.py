@@ -11,6 +11,7 @@ import numpy as np
 
 from . import solvers
 from .build import library_name
+from .emit import qp_data_c_name
 from .c_api import INFO_FIELDS, ISA_VARIABLE, STEP_STATUSES, instruction_sets, status_enumerator
 from .parameters import INPUT_DELAY, MAX_INPUT_DELAY, OBSERVER_GAIN, ParameterVector
 from .qp_problem import QpProblem, reference_point
@@ -51,14 +52,22 @@ def c_double(value: float) -> str:
     return repr(value)  # shortest text that reads back to the same double
 
 
-def solver_spec(robot, problem: QpProblem) -> dict:
-    """What the templates need of one method, solver backend apart (``emit`` adds its part)."""
+def solver_spec(robot, problem: QpProblem, qp_data, nonzeros: dict | None) -> dict:
+    """What the templates need of one method, solver backend apart (``emit`` adds its part).
+    ``qp_data``: the QP data the step calls, ``problem.restricted(nonzeros)`` (nonzeros: of P
+    and A, what the solver reads; None: all)."""
     name = library_name(robot.name)
     chosen = solvers.backend(problem.solver)
+    held = {key: len(nonzeros[key]) if nonzeros else sparsity.nnz()
+            for key, sparsity in (("P", problem.P_sparsity), ("A", problem.A_sparsity))}
     return {
         "library": name,
         "method": problem.method,
-        "qp_data": problem.qp_data_name(name),
+        "qp_data": qp_data_c_name(name, qp_data),
+        # the nonzeros of a block's P and A the step's QP data hold, in the QP's order
+        "qp_data_nonzeros": {k: [int(i) for i in v] for k, v in nonzeros.items()} if nonzeros else None,
+        "P_data_nnz": held["P"],
+        "A_data_nnz": held["A"],
         "step": f"{name}_{problem.method}_step",
         "matrices_change": problem.matrices_change,
         "horizon": problem.horizon,

@@ -65,13 +65,15 @@ def qp_arguments(draw, rob):
 @pytest.mark.parametrize("name", ROBOTS)
 @pytest.mark.parametrize("method", METHODS)
 def test_generated_qp_data_equal_casadi(generated, name, method):
-    """The emitted QP data equal the CasADi Function to 1e-12 relative: near the goal with every
-    run-time parameter moved within its range (structural zeros stay 0), and at the defaults over
-    hypothesis-drawn arguments anywhere in the state space."""
+    """The emitted QP data equal the CasADi Function to 1e-12 relative (the nonzeros of it the
+    method's solver reads, the manifest says which): near the goal with every run-time parameter
+    moved within its range (structural zeros stay 0), and at the defaults over hypothesis-drawn
+    arguments anywhere in the state space."""
     folder, problems = generated[name]
     rob = robot(name)
-    emitted = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
-    reference = problems[method].qp_data
+    library = CompiledLibrary(rob, folder)
+    emitted = library.function(f"{method}_qp_data")
+    reference = problems[method].restricted(library.manifest["methods"][method]["qp_data_nonzeros"])
     layout = problems[method].parameters
 
     def check(x, goal, u, p):
@@ -426,7 +428,6 @@ def test_torque_bound_holds_on_the_prediction_and_the_plant(torque_bounded, meth
     problem = problems[method]
     mpc = CompiledMpc(rob, method, folder)
     lin = make_linearization(rob, method)
-    qp_data = CompiledLibrary(rob, folder).function(f"{method}_qp_data")
     plant = Plant(rob)
     n = rob.n_joints
     kp, kd, effort = rob.actuation.kp, rob.actuation.kd, rob.effort_limit
@@ -435,7 +436,7 @@ def test_torque_bound_holds_on_the_prediction_and_the_plant(torque_bounded, meth
     goal = np.clip(rob.q_start + np.deg2rad(20.0), rob.q_lower, rob.q_upper)
     saturated = 0
     for k in range(int(1.0 / rob.dt)):
-        data = qp_data(x, goal, u_prev, problems[method].parameters.defaults)
+        data = problem.data(x, goal, u_prev)
         u, status, _ = mpc.step(x, goal)
         assert status == 0, mpc.solver_status_text()
         torque = kp * (u - x[n:2 * n]) - kd * x[:n]

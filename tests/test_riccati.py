@@ -16,8 +16,8 @@ import pytest
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.qp_problem import reference_point
 from linmpc.codegen.solvers import solver_override
-from linmpc.codegen.solvers.riccati import StageLayout, stage_wise_unsupported
-from linmpc.runtime.compiled import CompiledMpc, GeneratedCodeError, Status
+from linmpc.codegen.solvers.riccati import StageLayout, stage_reads, stage_wise_unsupported
+from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.peers import CasadiConic
 from linmpc.runtime.plant import Plant
 
@@ -293,10 +293,21 @@ def test_dynamics_read_once_give_the_steps_of_each_stages_own(library):
         problems += [dataclasses.replace(once, method=f"fs_{solver}_once"),
                      dataclasses.replace(once, method=f"fs_{solver}_each", same_stage_dynamics=False)]
     folder = library(rob, problems)
+    # the step's QP data hold the A nonzeros read: one stage's [A B] or every stage's, and the
+    # input rows' (not the other copies, nor the identity on x_{k+1})
+    each = problems[1]
+    maps, _ = StageLayout(each, each.data(*reference_point(rob))).maps()
+    stage_size = rob.n_states * (rob.n_states + each.stages[0][1])
+    bound_rows = len(maps["e_src"]) + len(maps["d_src"])
+    held = {"once": sum(dst // stage_size == 1 for dst in maps["ab_dst"]) + bound_rows,
+            "each": len(maps["ab_src"]) + bound_rows}
+    manifest = CompiledLibrary(rob, folder).manifest["methods"]
     for p in problems:       # the stages of [A B] each holds: one, or every stage's own
         source = (folder / "src" / f"linmpc_{rob.name}_{p.method}.c").read_text()
         stages = 1 if p.same_stage_dynamics else p.horizon
         assert f"#define DYNAMICS_STAGES {stages} " in source, p.method
+        kept = manifest[p.method]["qp_data_nonzeros"]["A"]
+        assert len(kept) == held[p.method.rsplit("_", 1)[1]] < p.A_sparsity.nnz(), p.method
     controllers = [CompiledMpc(rob, p.method, folder) for p in problems]
     plant = Plant(rob)
     worst = {"riccati": 0.0, "hpipm": 0.0}
@@ -329,3 +340,29 @@ def test_stages_said_alike_are_checked():
     assert stage_wise_unsupported(problem, data) is None
     assert "stage 2's dynamics differ from stage 1's" in stage_wise_unsupported(
         nudged, nudged.data(*reference_point(rob)))
+
+
+def test_qp_data_restricted_keep_the_nonzeros_read_of_every_block():
+    """QpProblem.restricted keeps the given nonzeros of every block's P and A (CT: one block a
+    joint), in order, and q, l and u whole; nonzeros out of order or range are refused by name."""
+    rob = robot("nightcrawler")
+    problem = build_problem(rob.with_mpc(**solver_override("riccati")), "ct")
+    x, goal, u_prev = reference_point(rob)
+    data = problem.data(x, goal, u_prev)
+    reads = stage_reads(problem, data)
+    x = x + np.linspace(-0.2, 0.3, x.size)            # away from rest, the data all distinct
+    full = problem.data(x, goal, u_prev)
+    cut = [np.asarray(v, dtype=float).ravel() for v in
+           problem.restricted(reads)(x, goal, u_prev, problem.parameters.defaults)]
+    for output, name, nnz in ((0, "P", problem.P_sparsity.nnz()), (2, "A", problem.A_sparsity.nnz())):
+        assert 0 < len(reads[name]) <= nnz
+        expected = np.concatenate([full[output][b * nnz + np.asarray(reads[name])]
+                                   for b in range(problem.n_blocks)])
+        np.testing.assert_array_equal(cut[output], expected)
+    for output in (1, 3, 4):
+        np.testing.assert_array_equal(cut[output], full[output])
+    assert len(reads["A"]) < problem.A_sparsity.nnz()
+    with pytest.raises(ValueError, match="A nonzeros to keep must be increasing"):
+        problem.restricted({**reads, "A": reads["A"][::-1]})
+    with pytest.raises(ValueError, match="P nonzeros to keep must be increasing indices below"):
+        problem.restricted({**reads, "P": [problem.P_sparsity.nnz()]})

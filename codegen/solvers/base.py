@@ -1,6 +1,7 @@
 """What a QP solver backend of the generated controllers is: one small declarative class each.
 
-A backend says which ``QpProblem`` it can solve (``unsupported``), which settings it takes and
+A backend says which ``QpProblem`` it can solve (``unsupported``), which of its QP data it reads
+(``reads``), which settings it takes and
 their defaults, its status table (emitted as the header's enum of it), what the header says
 about its time and budget, and which template renders its part of the method's C
 (setup, reset, the solve of every block). ``emit`` writes its sources into the generated folder
@@ -93,6 +94,13 @@ class SolverBackend:
     def unsupported(self, problem: QpProblem, data) -> str | None:
         """Why this backend cannot solve ``problem`` (data: qp_data at the reference point), or None."""
         raise NotImplementedError
+
+    def reads(self, problem: QpProblem, data) -> dict | None:
+        """The nonzeros of one block's P and A it reads, {"P": indices, "A": indices} (increasing),
+        or None for every one: the step's QP data hold those alone (QpProblem.restricted), and
+        ``emit``'s template indexes them in that order (data: qp_data at the reference point, of
+        a problem it supports)."""
+        return None
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
         """An upper bound on the size of the template's solver_state for one controller (spec:

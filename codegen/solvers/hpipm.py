@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 
 from ..c_api import StatusCode
 from .base import SolverBackend, SolverError
-from .riccati import stage_context, stage_doubles, stage_wise_unsupported
+from .riccati import stage_context, stage_doubles, stage_reads, stage_wise_unsupported
 
 if TYPE_CHECKING:
     from ..qp_problem import QpProblem
@@ -166,6 +166,9 @@ class HpipmBackend(SolverBackend):
         except SolverError as err:
             return str(err)
         return stage_wise_unsupported(problem, data)
+
+    def reads(self, problem: QpProblem, data) -> dict:
+        return stage_reads(problem, data)
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
         """The structs, HPIPM's memory (as spec["solver"] computed it), and one block's stages as

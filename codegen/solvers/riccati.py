@@ -72,10 +72,27 @@ def stage_wise_unsupported(problem: QpProblem, data) -> str | None:
     return StageLayout(problem, data).maps()[1]
 
 
-def stage_context(problem: QpProblem, data) -> dict:
-    """What templates/solver_stages.c.j2 takes: the index maps, the stages' dimensions and
-    structure (whether A is read once, Q_k diagonal, bounds that move with the state)."""
+# the stage matrices each QP data output's nonzeros fill (templates/solver_stages.c.j2's maps)
+_READ_BY = {"P": ("q", "r", "c"), "A": ("ab", "e", "d")}
+
+
+def stage_reads(problem: QpProblem, data) -> dict:
+    """The nonzeros of one block's P and A the stage matrices are read from (the rest, the
+    dynamics' other copies and the identity on x_{k+1}, the step's QP data need not hold)."""
     maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
+    return {output: sorted({i for name in names for i in maps[f"{name}_src"]})
+            for output, names in _READ_BY.items()}
+
+
+def stage_context(problem: QpProblem, data) -> dict:
+    """What templates/solver_stages.c.j2 takes: the index maps (into the QP data the step holds,
+    ``stage_reads``' nonzeros), the stages' dimensions and structure (whether A is read once,
+    Q_k diagonal, bounds that move with the state)."""
+    maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
+    for output, kept in stage_reads(problem, data).items():
+        position = {nonzero: i for i, nonzero in enumerate(kept)}
+        for name in _READ_BY[output]:
+            maps[f"{name}_src"] = [position[i] for i in maps[f"{name}_src"]]
     (nd, m), (horizon, n) = problem.stages
     q_entries = np.array(maps["q_dst"], dtype=int) % (n * n)
     return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
@@ -220,6 +237,9 @@ class RiccatiBackend(SolverBackend):
 
     def unsupported(self, problem: QpProblem, data) -> str | None:
         return stage_wise_unsupported(problem, data)
+
+    def reads(self, problem: QpProblem, data) -> dict:
+        return stage_reads(problem, data)
 
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
         """solver_state's size: the stages (A, B, c, Q; R, C, E, D), the factorization (S, s, the

@@ -81,7 +81,7 @@ def bench_robot(robot, settings: BenchSettings, progress, methods=None, parent: 
         record_c = per_step[method]
         problem = build_problem(robot, method)
         chosen[method] = problem.solver
-        qps = peer_problems(robot, problem, record_c.u, data, steps, folder)
+        qps = peer_problems(robot, problem, record_c.u, data, steps)
         reference, form = reference_inputs(robot, problem, qps)
         progress(f"  {method}: reference solutions of {steps} QPs (OSQP at 1e-10, {form} form)")
         accuracy = solved_u0_error(record_c, reference, steps)
@@ -165,7 +165,7 @@ def other_solver_rows(robot, settings, progress, chosen, parent, data, steps):
         for method in fits:
             s, record_c = summary[method], per_step[method]
             problem = problems[method]
-            qps = peer_problems(variant, problem, record_c.u, data, steps, folder)
+            qps = peer_problems(variant, problem, record_c.u, data, steps)
             accuracy = solved_u0_error(record_c, reference_inputs(variant, problem, qps)[0],
                                        steps)
             rows.append({"robot": robot.name, "method": method, "joints": robot.n_joints,

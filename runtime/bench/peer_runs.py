@@ -9,7 +9,7 @@ import numpy as np
 from linmpc.codegen.linearization import make_linearization
 from linmpc.codegen.mpc import build_problem
 
-from ..compiled import CompiledLibrary, CompiledMpc
+from ..compiled import CompiledMpc
 from ..controller import PythonQpSolver
 from .common import PEERS, Recording, pinned
 
@@ -34,15 +34,16 @@ def python_step_times(robot, folder: Path, method: str, data: Recording, cpu: in
     return np.array(wall), np.array(inside), mpc.isa
 
 
-def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int, folder: Path):
-    """The QP data the C step solved at each of the first ``steps`` steps: (x, goal, u_prev, data)."""
-    qp_data = CompiledLibrary(robot, folder).function(f"{problem.method}_qp_data")
+def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int):
+    """The QPs the C step solved at each of the first ``steps`` steps: (x, goal, u_prev, data),
+    the data whole, by CasADi (the C step's QP data hold what its solver reads of them, equal to
+    1e-12: tests/test_generated.py)."""
     _, u_rest = robot.equilibrium()
     out = []
     for k in range(steps):
         u_prev = u_rest if data.start[k] else u_c[k - 1]
         x, goal = data.x[k], data.goal[k]
-        out.append((x, goal, u_prev, [v.ravel() for v in qp_data(x, goal, u_prev, problem.parameters.defaults)]))
+        out.append((x, goal, u_prev, problem.data(x, goal, u_prev)))
     return out
 
 
