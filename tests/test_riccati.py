@@ -344,7 +344,8 @@ def test_stages_said_alike_are_checked():
 
 def test_qp_data_restricted_keep_the_nonzeros_read_of_every_block():
     """QpProblem.restricted keeps the given nonzeros of every block's P and A (CT: one block a
-    joint), in order, and q, l and u whole; nonzeros out of order or range are refused by name."""
+    joint), in order, and q, l and u whole, for SX and MX QP data alike; nonzeros out of order or
+    range are refused by name."""
     rob = robot("nightcrawler")
     problem = build_problem(rob.with_mpc(**solver_override("riccati")), "ct")
     x, goal, u_prev = reference_point(rob)
@@ -352,15 +353,18 @@ def test_qp_data_restricted_keep_the_nonzeros_read_of_every_block():
     reads = stage_reads(problem, data)
     x = x + np.linspace(-0.2, 0.3, x.size)            # away from rest, the data all distinct
     full = problem.data(x, goal, u_prev)
-    cut = [np.asarray(v, dtype=float).ravel() for v in
-           problem.restricted(reads)(x, goal, u_prev, problem.parameters.defaults)]
-    for output, name, nnz in ((0, "P", problem.P_sparsity.nnz()), (2, "A", problem.A_sparsity.nnz())):
-        assert 0 < len(reads[name]) <= nnz
-        expected = np.concatenate([full[output][b * nnz + np.asarray(reads[name])]
-                                   for b in range(problem.n_blocks)])
-        np.testing.assert_array_equal(cut[output], expected)
-    for output in (1, 3, 4):
-        np.testing.assert_array_equal(cut[output], full[output])
+    args = problem.qp_data.mx_in()
+    as_mx = dataclasses.replace(problem, qp_data=ca.Function("mx", args, problem.qp_data.call(args)))
+    for source in (problem, as_mx):
+        cut = [np.asarray(v, dtype=float).ravel() for v in
+               source.restricted(reads)(x, goal, u_prev, problem.parameters.defaults)]
+        for output, name, nnz in ((0, "P", problem.P_sparsity.nnz()), (2, "A", problem.A_sparsity.nnz())):
+            assert 0 < len(reads[name]) <= nnz
+            expected = np.concatenate([full[output][b * nnz + np.asarray(reads[name])]
+                                       for b in range(problem.n_blocks)])
+            np.testing.assert_array_equal(cut[output], expected)
+        for output in (1, 3, 4):
+            np.testing.assert_array_equal(cut[output], full[output])
     assert len(reads["A"]) < problem.A_sparsity.nnz()
     with pytest.raises(ValueError, match="A nonzeros to keep must be increasing"):
         problem.restricted({**reads, "A": reads["A"][::-1]})
