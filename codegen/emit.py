@@ -36,13 +36,13 @@ def qp_data_c_name(library: str, qp_data: ca.Function) -> str:
     return f"{library}_qp_data_{function_digest(qp_data)[:12]}"
 
 
-def function_names(robot, qp_data: list[ca.Function], extra_functions) -> dict[str, ca.Function]:
+def function_names(robot, qp_data: dict[str, ca.Function], extra_functions) -> dict[str, ca.Function]:
     """C name -> Function for everything CasADi emits: the methods' QP data as their steps read
-    them (``QpProblem.restricted``); dynamics (the example needs it) and the disturbance
-    observer's external_torque and the delay compensation's next_state (the steps call them)
-    are always there."""
+    them (``qp_data``: by their ``qp_data_c_name``; ``QpProblem.restricted``); dynamics (the
+    example needs it) and the disturbance observer's external_torque and the delay
+    compensation's next_state (the steps call them) are always there."""
     name = library_name(robot.name)
-    functions = {qp_data_c_name(name, f): f for f in qp_data}
+    functions = dict(qp_data)
     extras = {"dynamics": robot.symbolic.dynamics,
               "external_torque": robot.symbolic.parametric["external_torque"],
               "next_state": robot.symbolic.next_state}

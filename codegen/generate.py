@@ -4,7 +4,8 @@
 
     manifest.json              what shapes the code (codegen/shape.py: the shape digest, and the
                                digest of the problems it was generated from), the methods'
-                               parameter layouts and ranges, tool versions; written last
+                               parameter layouts and ranges and the nonzeros of P and A their QP
+                               data hold (qp_data_nonzeros), tool versions; written last
     include/linmpc/linmpc_<robot>.h   the C API, documenting the robot (joints, limits, units)
     src/                       the C glue, rendered from codegen/templates/
     casadi/                    CasADi's C, one file per Function: each method's qp_data (the nonzeros of
@@ -42,7 +43,7 @@ from .build import build, build_environment, built_files, library_name
 from .c_api import INSTRUCTION_SETS
 from .check import GenerationError, check_problem, qp_data_at
 from .compiled_kernel import copy_kernel, kernels_called
-from .emit import emit_casadi, function_names, state_bytes
+from .emit import emit_casadi, function_names, qp_data_c_name, state_bytes
 from .paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from .qp_problem import QpProblem, problems_digest, reference_point
 from .render import render_library, shared_libraries, solver_spec
@@ -81,8 +82,9 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
                                   f"solve it: {reason}")
         nonzeros[problem.method] = chosen.reads(problem, data[problem.method])
     qp_data = {p.method: p.restricted(nonzeros[p.method]) for p in problems}
-    functions = function_names(robot, list(qp_data.values()), extra_functions)
-    specs = [solver_spec(robot, p, qp_data[p.method], nonzeros[p.method]) for p in problems]
+    c_names = {method: qp_data_c_name(library_name(robot.name), f) for method, f in qp_data.items()}
+    functions = function_names(robot, {c_names[m]: f for m, f in qp_data.items()}, extra_functions)
+    specs = [solver_spec(robot, p, c_names[p.method], nonzeros[p.method]) for p in problems]
 
     casadi_dir = folder / "casadi"
     casadi_dir.mkdir(parents=True)

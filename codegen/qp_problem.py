@@ -8,9 +8,9 @@ identical sparsity (one coupled QP for TS and FS, one per joint for CT), each
     minimize 1/2 z'P z + q'z   subject to   l <= A z <= u,
 
 in OSQP's form. The Python path evaluates ``qp_data`` and calls OSQP's Python interface; the
-code generator emits the same Function as C and pairs it with the problem's solver backend
-(``solver``: DAQP, OSQP's generated solver or the Riccati solver). Nothing downstream knows which
-linearization produced the data.
+code generator emits it as C, cut to the nonzeros of P and A the problem's solver backend reads
+(``restricted``; ``solver``: DAQP, OSQP's generated solver, HPIPM or the Riccati solver), and
+pairs it with that backend. Nothing downstream knows which linearization produced the data.
 """
 from __future__ import annotations
 
@@ -134,7 +134,8 @@ class QpProblem:
         return self.qp_data.size1_in(2)
 
     def split(self, data) -> list[tuple[np.ndarray, ...]]:
-        """``qp_data``'s outputs cut into blocks: (P nonzeros, q, A nonzeros, l, u) each."""
+        """``qp_data``'s outputs (the whole QP's, not ``restricted``'s) cut into blocks: (P
+        nonzeros, q, A nonzeros, l, u) each."""
         p_all, q_all, a_all, l_all, u_all = (np.array(v, dtype=float).ravel() for v in data)
         nnz_p, nnz_a = self.P_sparsity.nnz(), self.A_sparsity.nnz()
         nv, nc = self.n_variables, self.n_constraints

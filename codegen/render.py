@@ -11,7 +11,6 @@ import numpy as np
 
 from . import solvers
 from .build import library_name
-from .emit import qp_data_c_name
 from .c_api import INFO_FIELDS, ISA_VARIABLE, STEP_STATUSES, instruction_sets, status_enumerator
 from .parameters import INPUT_DELAY, MAX_INPUT_DELAY, OBSERVER_GAIN, ParameterVector
 from .qp_problem import QpProblem, reference_point
@@ -52,10 +51,10 @@ def c_double(value: float) -> str:
     return repr(value)  # shortest text that reads back to the same double
 
 
-def solver_spec(robot, problem: QpProblem, qp_data, nonzeros: dict | None) -> dict:
+def solver_spec(robot, problem: QpProblem, qp_data: str, nonzeros: dict | None) -> dict:
     """What the templates need of one method, solver backend apart (``emit`` adds its part).
-    ``qp_data``: the QP data the step calls, ``problem.restricted(nonzeros)`` (nonzeros: of P
-    and A, what the solver reads; None: all)."""
+    ``qp_data``: the C name of the QP data the step calls, ``problem.restricted(nonzeros)``
+    (nonzeros: of P and A, what the solver reads; None: all)."""
     name = library_name(robot.name)
     chosen = solvers.backend(problem.solver)
     held = {key: len(nonzeros[key]) if nonzeros else sparsity.nnz()
@@ -63,7 +62,7 @@ def solver_spec(robot, problem: QpProblem, qp_data, nonzeros: dict | None) -> di
     return {
         "library": name,
         "method": problem.method,
-        "qp_data": qp_data_c_name(name, qp_data),
+        "qp_data": qp_data,
         # the nonzeros of a block's P and A the step's QP data hold, in the QP's order
         "qp_data_nonzeros": {k: [int(i) for i in v] for k, v in nonzeros.items()} if nonzeros else None,
         "P_data_nnz": held["P"],

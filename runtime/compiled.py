@@ -226,8 +226,10 @@ class CompiledLibrary:
 
     def function(self, name: str) -> CompiledFunction:
         """An emitted CasADi function by its name without the prefix: 'dynamics', or a method's
-        QP data as '<method>_qp_data' (its C name is its content's: the manifest says which)
-        (from the folder's functions library: the controller library exports only its API)."""
+        QP data as '<method>_qp_data' (its C name is its content's: the manifest says which; P
+        and A hold the nonzeros its solver reads, the manifest's qp_data_nonzeros, all where that
+        is null) (from the folder's functions library: the controller library exports only its
+        API)."""
         qp_data = {f"{method}_qp_data": spec["qp_data"] for method, spec in self.manifest["methods"].items()}
         full = qp_data.get(name, f"{self.prefix}_{name}")
         if full not in self.manifest["functions"]:

@@ -16,7 +16,7 @@ import pytest
 from linmpc.codegen.mpc import build_problem
 from linmpc.codegen.qp_problem import reference_point
 from linmpc.codegen.solvers import solver_override
-from linmpc.codegen.solvers.riccati import StageLayout, stage_reads, stage_wise_unsupported
+from linmpc.codegen.solvers.riccati import StageLayout, stage_context, stage_reads, stage_wise_unsupported
 from linmpc.runtime.compiled import CompiledLibrary, CompiledMpc, GeneratedCodeError, Status
 from linmpc.runtime.peers import CasadiConic
 from linmpc.runtime.plant import Plant
@@ -308,6 +308,7 @@ def test_dynamics_read_once_give_the_steps_of_each_stages_own(library):
         assert f"#define DYNAMICS_STAGES {stages} " in source, p.method
         kept = manifest[p.method]["qp_data_nonzeros"]["A"]
         assert len(kept) == held[p.method.rsplit("_", 1)[1]] < p.A_sparsity.nnz(), p.method
+        assert f"#define A_NNZ {len(kept)}\n" in source, p.method
     controllers = [CompiledMpc(rob, p.method, folder) for p in problems]
     plant = Plant(rob)
     worst = {"riccati": 0.0, "hpipm": 0.0}
@@ -359,14 +360,40 @@ def test_qp_data_restricted_keep_the_nonzeros_read_of_every_block():
         cut = [np.asarray(v, dtype=float).ravel() for v in
                source.restricted(reads)(x, goal, u_prev, problem.parameters.defaults)]
         for output, name, nnz in ((0, "P", problem.P_sparsity.nnz()), (2, "A", problem.A_sparsity.nnz())):
-            assert 0 < len(reads[name]) <= nnz
             expected = np.concatenate([full[output][b * nnz + np.asarray(reads[name])]
                                        for b in range(problem.n_blocks)])
             np.testing.assert_array_equal(cut[output], expected)
         for output in (1, 3, 4):
             np.testing.assert_array_equal(cut[output], full[output])
-    assert len(reads["A"]) < problem.A_sparsity.nnz()
+    # the cost is read whole (Q, R and the rate's C), A's stage copies not
+    assert len(reads["P"]) == problem.P_sparsity.nnz() and len(reads["A"]) < problem.A_sparsity.nnz()
     with pytest.raises(ValueError, match="A nonzeros to keep must be increasing"):
         problem.restricted({**reads, "A": reads["A"][::-1]})
     with pytest.raises(ValueError, match="P nonzeros to keep must be increasing indices below"):
         problem.restricted({**reads, "P": [problem.P_sparsity.nnz()]})
+
+
+@pytest.mark.parametrize("case", ["baxter7-torque", "nightcrawler"])
+def test_stage_maps_read_the_held_qp_data_as_the_whole(case):
+    """The maps the generated solver gets (stage_context: into the QP data as the step holds
+    them, stage_reads' nonzeros) fill the same stage matrices from the held data as StageLayout's
+    maps (into the whole QP's nonzeros) from the whole data, away from rest: with bounds that
+    move with the state (baxter7-torque) and boxes (nightcrawler), [A B] read once and per stage."""
+    name, changes, method = CASES[case][:3]
+    rob = robot(name)
+    problem = build_problem(rob.with_mpc(**solver_override("riccati"), **changes), method)
+    x, goal, u_prev = reference_point(rob)
+    x = x + np.linspace(-0.1, 0.2, x.size)
+    for p in (problem, dataclasses.replace(problem, same_stage_dynamics=False)):
+        data = p.data(*reference_point(rob))
+        whole, _ = StageLayout(p, data).maps()
+        reads = stage_reads(p, data)
+        held = stage_context(p, data, reads)
+        full = p.data(x, goal, u_prev)
+        cut = [np.asarray(v, dtype=float).ravel() for v in p.restricted(reads)(x, goal, u_prev, p.parameters.defaults)]
+        for names, output in ((("ab", "e", "d"), 2), (("q", "r", "c"), 0)):
+            for map_name in names:
+                src, dst = f"{map_name}_src", f"{map_name}_dst"
+                assert held[dst] == whole[dst]
+                np.testing.assert_array_equal(cut[output][held[src]], full[output][whole[src]])
+        assert held["state_bounds"] == bool(changes)

@@ -183,7 +183,7 @@ class HpipmBackend(SolverBackend):
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         from ..qp_problem import OSQP_INFTY
-        stages = stage_context(problem, data)
+        stages = stage_context(problem, data, spec["qp_data_nonzeros"])
         settings = self.effective_settings(problem)
         source = wheel_dir()
         target = folder / "hpipm"

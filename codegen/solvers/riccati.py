@@ -84,12 +84,12 @@ def stage_reads(problem: QpProblem, data) -> dict:
             for output, names in _READ_BY.items()}
 
 
-def stage_context(problem: QpProblem, data) -> dict:
+def stage_context(problem: QpProblem, data, nonzeros: dict) -> dict:
     """What templates/solver_stages.c.j2 takes: the index maps (into the QP data the step holds,
-    ``stage_reads``' nonzeros), the stages' dimensions and structure (whether A is read once,
-    Q_k diagonal, bounds that move with the state)."""
+    ``nonzeros``: ``stage_reads``', as the spec's qp_data_nonzeros), the stages' dimensions and
+    structure (whether A is read once, Q_k diagonal, bounds that move with the state)."""
     maps, _ = StageLayout(problem, data).maps()       # the shape was checked (unsupported)
-    for output, kept in stage_reads(problem, data).items():
+    for output, kept in nonzeros.items():
         position = {nonzero: i for i, nonzero in enumerate(kept)}
         for name in _READ_BY[output]:
             maps[f"{name}_src"] = [position[i] for i in maps[f"{name}_src"]]
@@ -262,7 +262,7 @@ class RiccatiBackend(SolverBackend):
 
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         settings = self.effective_settings(problem)
-        return {**stage_context(problem, data),
+        return {**stage_context(problem, data, spec["qp_data_nonzeros"]),
                 "warm_start": settings["warm_start"],
                 "max_iterations": int(settings["max_iterations"]),
                 "max_updates": self._max_updates(problem),

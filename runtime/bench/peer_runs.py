@@ -35,9 +35,9 @@ def python_step_times(robot, folder: Path, method: str, data: Recording, cpu: in
 
 
 def peer_problems(robot, problem, u_c: np.ndarray, data: Recording, steps: int):
-    """The QPs the C step solved at each of the first ``steps`` steps: (x, goal, u_prev, data),
-    the data whole, by CasADi (the C step's QP data hold what its solver reads of them, equal to
-    1e-12: tests/test_generated.py)."""
+    """The QPs of the C step's first ``steps`` steps, at the state and last input it had:
+    (x, goal, u_prev, data), the data whole, by CasADi (the C step computes the part its solver
+    reads, equal to it to 1e-12: tests/test_generated.py)."""
     _, u_rest = robot.equilibrium()
     out = []
     for k in range(steps):
