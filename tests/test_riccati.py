@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from linmpc.codegen.mpc import build_problem
+from linmpc.codegen.mpc_settings import mpc_weights
 from linmpc.codegen.qp_problem import reference_point
 from linmpc.codegen.solvers import solver_override
 from linmpc.codegen.solvers.riccati import StageLayout, stage_context, stage_reads, stage_wise_unsupported
@@ -29,11 +30,12 @@ from conftest import cpu_runs_avx2_fma, robot
 CASES = {"baxter7": ("baxter7", {}, "ts", 120, np.deg2rad(40.0), 1e-8),
          "baxter7-torque": ("baxter7", {"input_bounds": "torque"}, "fs", 120, np.deg2rad(40.0), 1e-8),
          "nightcrawler": ("nightcrawler", {}, "fs", 200, np.deg2rad(30.0), 1e-6),
-         "baxter7-held": ("baxter7", {"hold_last": 5}, "ts", 120, np.deg2rad(40.0), 1e-8)}
+         "baxter7-held": ("baxter7", {"hold_last": 5}, "ts", 120, np.deg2rad(40.0), 1e-8),
+         "baxter7-ct": ("baxter7", {}, "ct", 120, np.deg2rad(40.0), 1e-8)}
 # The cases per solver: HPIPM's on 7-DoF Baxter only (its steps take milliseconds here), with the
-# last inputs held for the move blocking.
-SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "nightcrawler")]
-                + [("hpipm", case) for case in ("baxter7", "baxter7-torque", "baxter7-held")])
+# last inputs held for the move blocking; CT's seven blocks, one a joint, on both.
+SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "nightcrawler", "baxter7-ct")]
+                + [("hpipm", case) for case in ("baxter7", "baxter7-torque", "baxter7-held", "baxter7-ct")])
 # Every variant the tests step: (solver, case, settings), the recursion run again at every
 # active-set change (max_updates 0) beside the updates, and OSQP on the same sparse QP for the
 # time budget's hand-on.
@@ -69,9 +71,14 @@ def stage_libraries(library):
 
 
 def stage_library(stage_libraries, case, solver="riccati", **settings):
-    """(robot variant, problem, controller, folder) of a case on a stage-wise solver."""
+    """(robot variant, problem, controller, folder) of a case on a stage-wise solver; the
+    controller at its method's weights (its renamed method is not one the robot file names, so
+    the runtime would give it the file's default weights)."""
     variant, problem, method, folder = stage_libraries[(case, solver, tuple(settings.items()))]
-    return variant, problem, CompiledMpc(robot(CASES[case][0]), method, folder), folder
+    controller = CompiledMpc(robot(CASES[case][0]), method, folder)
+    weights = {f"weight_{name}": value for name, value in mpc_weights(variant, CASES[case][2]).items()}
+    controller.set_params(**weights)
+    return variant, problem, controller, folder
 
 
 @pytest.mark.parametrize("solver, case", SOLVER_CASES)
