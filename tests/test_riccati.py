@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from linmpc.codegen.mpc import build_problem
-from linmpc.codegen.mpc_settings import mpc_weights
 from linmpc.codegen.qp_problem import reference_point
 from linmpc.codegen.solvers import solver_override
 from linmpc.codegen.solvers.riccati import StageLayout, stage_context, stage_reads, stage_wise_unsupported
@@ -71,14 +70,9 @@ def stage_libraries(library):
 
 
 def stage_library(stage_libraries, case, solver="riccati", **settings):
-    """(robot variant, problem, controller, folder) of a case on a stage-wise solver; the
-    controller at its method's weights (its renamed method is not one the robot file names, so
-    the runtime would give it the file's default weights)."""
+    """(robot variant, problem, controller, folder) of a case on a stage-wise solver."""
     variant, problem, method, folder = stage_libraries[(case, solver, tuple(settings.items()))]
-    controller = CompiledMpc(robot(CASES[case][0]), method, folder)
-    weights = {f"weight_{name}": value for name, value in mpc_weights(variant, CASES[case][2]).items()}
-    controller.set_params(**weights)
-    return variant, problem, controller, folder
+    return variant, problem, CompiledMpc(robot(CASES[case][0]), method, folder), folder
 
 
 @pytest.mark.parametrize("solver, case", SOLVER_CASES)
@@ -404,3 +398,14 @@ def test_stage_maps_read_the_held_qp_data_as_the_whole(case):
                 assert held[dst] == whole[dst]
                 np.testing.assert_array_equal(cut[output][held[src]], full[output][whole[src]])
         assert held["state_bounds"] == bool(changes)
+
+
+def test_a_method_under_another_name_keeps_its_own_weights(stage_libraries):
+    """A problem generated under a name the robot file cannot name (ct_riccati: CT on the Riccati
+    solver) runs at its own weights, CT's [mpc.ct.weights], not the file's default [mpc.weights]
+    (which the runtime would take for a name it did not know)."""
+    _, problem, controller, _ = stage_library(stage_libraries, "baxter7-ct")
+    assert controller.method == "ct_riccati"
+    np.testing.assert_array_equal(controller.params(), problem.parameters.defaults)
+    tracking = problem.parameters.offsets["weight_tracking"]
+    assert controller.params()[tracking] == 300.0           # robots/baxter7/robot.toml [mpc.ct.weights]
