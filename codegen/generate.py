@@ -73,9 +73,10 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
                               "documents one)")
     point = reference_point(robot)
     data = {p.method: qp_data_at(p, point) for p in problems}
+    backends = {p.method: solvers.backend(p.solver) for p in problems}
     nonzeros = {}
     for problem in problems:
-        chosen = solvers.backend(problem.solver)
+        chosen = backends[problem.method]
         reason = chosen.unsupported(problem, data[problem.method])
         if reason:
             raise GenerationError(f"QpProblem {problem.method!r}: solver {chosen.name!r} cannot "
@@ -96,7 +97,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
     scratch = folder / ".solver_scratch"
     for problem, spec in zip(problems, specs):
         try:
-            spec["solver"].update(solvers.backend(problem.solver).emit(
+            spec["solver"].update(backends[problem.method].emit(
                 problem, spec, data[problem.method], folder, scratch))
         except solvers.SolverError as err:
             raise GenerationError(str(err)) from None

@@ -21,11 +21,11 @@ import numpy as np
 from linmpc.codegen.build import built_files, functions_library, library_name
 from linmpc.codegen.c_api import (INFO_FIELDS, INSTRUCTION_SETS, ISA_VARIABLE, STEP_STATUSES,
                                   instruction_set_name)
+from linmpc.codegen.methods import method_names
 from linmpc.codegen.paths import MANIFEST, MANIFEST_FORMAT, generated_dir
 from linmpc.codegen.parameters import ParameterError, ParameterVector
 from linmpc.codegen.shape import code_shape, shape_differences, shape_digest, sources_digest
 
-from linmpc.codegen.methods import method_names
 from linmpc.codegen.mpc_settings import mpc_weights
 from linmpc.codegen.robot_file import ROBOTS_DIR
 
