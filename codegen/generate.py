@@ -122,6 +122,7 @@ def write_sources(robot, problems: list[QpProblem], folder: Path, extra_function
             "state_bytes")},
             "max_step_s": problem.max_step_s,
             "parameters": problem.parameters.describe(), "pool": s["solver"].get("pool"),
+            "block_lanes": s["solver"].get("lanes", 0),
             "solver": s["solver"]["name"], "solver_statuses": s["solver"]["statuses"],
             "solver_usable_statuses": s["solver"]["usable_statuses"]}
             for s, problem in zip(specs, problems)},

@@ -177,13 +177,16 @@ def library():
 def baxter_every_backend(library):
     """(folder, problems by method): one library of baxter that runs every solver backend: TS, FS
     and CT as its file configures them (DAQP on the condensed form), FS in the sparse form on
-    OSQP (fs_osqp), TS on the Riccati solver (ts_riccati) and FS on HPIPM (fs_hpipm)."""
+    OSQP (fs_osqp), TS on the Riccati solver (ts_riccati), CT's three blocks on it too, in vector
+    lanes (ct_riccati), and FS on HPIPM (fs_hpipm)."""
     rob = robot("baxter")
     problems = build_problems(rob) + [
         dataclasses.replace(build_problem(rob.with_mpc(solver="osqp", formulation="sparse"), "fs"),
                             method="fs_osqp"),
         dataclasses.replace(build_problem(rob.with_mpc(**solver_override("riccati")), "ts"),
                             method="ts_riccati"),
+        dataclasses.replace(build_problem(rob.with_mpc(**solver_override("riccati")), "ct"),
+                            method="ct_riccati"),
         dataclasses.replace(build_problem(rob.with_mpc(**solver_override("hpipm")), "fs"),
                             method="fs_hpipm")]
     return library(rob, problems), {p.method: p for p in problems}

@@ -139,7 +139,7 @@ def test_closed_loop_through_generated_code_matches_python_path(generated, name,
 def test_each_library_holds_every_method_on_its_solver(generated):
     """The library has exactly the methods asked for, each step on the solver its problem chose
     (baxter: DAQP for the condensed methods, OSQP, the Riccati solver and HPIPM for fs_osqp,
-    ts_riccati and fs_hpipm)."""
+    ts_riccati and ct_riccati, and fs_hpipm)."""
     for name, (folder, problems) in generated.items():
         assert set(CompiledLibrary(robot(name), folder).manifest["methods"]) == set(problems)
         for method, problem in problems.items():

@@ -80,7 +80,7 @@ def test_fuzz_driver_is_clean_under_asan_and_ubsan(sanitized):
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
     assert "0 violations" in result.stdout and "runtime error" not in result.stderr
     counts = fuzz_counts(result.stdout)
-    assert sorted(counts) == ["ct", "fs", "fs_hpipm", "fs_osqp", "ts", "ts_riccati"]
+    assert sorted(counts) == ["ct", "ct_riccati", "fs", "fs_hpipm", "fs_osqp", "ts", "ts_riccati"]
     # Every status code, both failure paths included, was exercised: each method's ok, invalid,
     # QP data failures and time limits (budgets spent before the solve); solver failures, which
     # DAQP's exact solves make rare on random states, by some method (the fault tests below fail
@@ -97,15 +97,15 @@ def test_fuzz_driver_is_clean_in_the_portable_instruction_set(sanitized):
                  **SANITIZER_ENV)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
     assert "0 violations" in result.stdout and "runtime error" not in result.stderr
-    assert sorted(fuzz_counts(result.stdout)) == ["ct", "fs", "fs_hpipm", "fs_osqp", "ts", "ts_riccati"]
+    assert sorted(fuzz_counts(result.stdout)) == ["ct", "ct_riccati", "fs", "fs_hpipm", "fs_osqp", "ts", "ts_riccati"]
 
 
 @pytest.mark.slow
-def test_c_example_is_clean_under_asan_and_ubsan(sanitized):
+def test_c_example_is_clean_under_asan_and_ubsan(sanitized, baxter_every_backend):
     # no time budget: the sanitizers slow OSQP's steps past 0.8 dt
     result = run([sanitized / "example_main", EXAMPLE_DURATION_S, "inf"], **SANITIZER_ENV)
     assert result.returncode == 0, result.stdout + result.stderr[-4000:]
-    assert result.stdout.count("reached the goal") == 6      # every method of baxter_real
+    assert result.stdout.count("reached the goal") == len(baxter_every_backend[1])   # every method
 
 
 @pytest.mark.slow
@@ -387,7 +387,7 @@ def test_longrun_command_names_missing_code_and_methods(baxter_real, tmp_path):
     result = CliRunner().invoke(cli, ["longrun", "baxter", "--generated-dir", str(folder.parent),
                                       "--methods", "ts,nope"])
     assert result.exit_code == 2
-    assert "unknown method(s) nope; the generated library has ct, fs, fs_hpipm, fs_osqp, ts, ts_riccati" in result.output.replace("\n", " ")
+    assert "unknown method(s) nope; the generated library has ct, ct_riccati, fs, fs_hpipm, fs_osqp, ts, ts_riccati" in result.output.replace("\n", " ")
 
 
 def test_longrun_command_writes_json(baxter_real, tmp_path):

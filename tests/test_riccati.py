@@ -122,7 +122,7 @@ def test_steps_equal_an_exact_active_set_solution(solver, case, stage_libraries)
 
 
 @pytest.mark.skipif(not cpu_runs_avx2_fma(), reason="this CPU has no AVX2 and FMA to compare with")
-@pytest.mark.parametrize("case", ["baxter7", "baxter7-torque", "nightcrawler"])
+@pytest.mark.parametrize("case", ["baxter7", "baxter7-torque", "nightcrawler", "baxter7-ct"])
 def test_instruction_sets_give_the_same_steps(case, stage_libraries, monkeypatch):
     """The library carries the Riccati solver's block solve and the hold's kernel built for each
     instruction set (c_api.INSTRUCTION_SETS). Forced by LINMPC_ISA, each runs (info.isa), and
@@ -409,3 +409,38 @@ def test_a_method_under_another_name_keeps_its_own_weights(stage_libraries):
     np.testing.assert_array_equal(controller.params(), problem.parameters.defaults)
     tracking = problem.parameters.offsets["weight_tracking"]
     assert controller.params()[tracking] == 300.0           # robots/baxter7/robot.toml [mpc.ct.weights]
+
+
+def test_a_block_failing_in_its_lane_fails_the_step_and_the_next_recovers(library):
+    """CT's blocks are solved several at once, one a vector lane (the manifest's block_lanes).
+    Block 1's Hessian made indefinite (its P negated while joint 0 moves faster than 100 rad/s)
+    fails the step at block 1 as not positive definite, while the lanes beside it solve, and
+    every input is held; the good step after equals a twin's that never failed."""
+    rob = robot("baxter")
+    ct = build_problem(rob.with_mpc(**solver_override("riccati")), "ct")
+    f = ct.qp_data
+    args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    P, q, A, lower, upper = f(*args)
+    nnz = ct.P_sparsity.nnz()
+    sign = ca.if_else(args[0][rob.n_joints] > 100.0, -1.0, 1.0)
+    P = ca.vertcat(P[:nnz], sign * P[nnz:2 * nnz], P[2 * nnz:])
+    faulty = dataclasses.replace(ct, method="ct_indefinite", qp_data=ca.Function(
+        "ct_indefinite_qp_data", args, [P, q, A, lower, upper], f.name_in(), f.name_out()))
+    folder = library(rob, [faulty, dataclasses.replace(ct, method="ct_twin")])
+    controller, twin = CompiledMpc(rob, "ct_indefinite", folder), CompiledMpc(rob, "ct_twin", folder)
+    lanes = controller.library.manifest["methods"]["ct_indefinite"]["block_lanes"]
+    assert ct.n_blocks == 3 and lanes >= ct.n_blocks    # the three blocks share one group
+    x, _ = rob.equilibrium()
+    goal = rob.q_start + 0.2
+    u_good, status, _ = controller.step(x, goal)
+    assert status == twin.step(x, goal)[1] == Status.OK
+    fast = x.copy()
+    fast[rob.n_joints] = 200.0
+    u, status, iterations = controller.step(fast, goal)
+    assert status == Status.SOLVER_FAILED and controller.info.failed_block == 1, controller.solver_status_text()
+    assert "not positive definite" in controller.solver_status_text() and iterations > 0
+    np.testing.assert_array_equal(u, u_good)
+    for goal in (rob.q_start - 0.2, rob.q_start + 0.3):
+        (u, status, _), (u_twin, twin_status, _) = controller.step(x, goal), twin.step(x, goal)
+        assert status == twin_status == Status.OK
+        np.testing.assert_allclose(u, u_twin, rtol=0, atol=1e-9)

@@ -34,6 +34,15 @@ were computed since the factorization, or where those rows are singular, the rec
 again from the latest stage that changed: the later value functions stand.
 ``max_updates = 0`` always runs it (tests/test_riccati.py: the same inputs either way).
 
+A problem of several blocks (CT: one a joint) is solved ``block_lanes`` blocks at once, each a
+lane of a vector (templates/solver_riccati_lanes.c.j2): one block's recursion over stages of a
+few states is a chain of small dependent operations that leaves the CPU mostly waiting, and the
+blocks' chains are alike and independent. Each lane has its own active set: the free inputs'
+Hessian is the whole input Hessian with the fixed inputs' rows and columns the identity's, which
+solves to zero there, so every lane runs the same operations. Every iteration runs the recursion
+again from the latest stage at which a lane's set changed (there are no updates: ``max_updates``
+applies to one block), until no lane's changes; a lane whose set did not change is settled.
+
 It is linmpc's own C (codegen/templates/solver_riccati.c.j2), checked against DAQP's exact
 solution of the condensed form of the same MPC and HPIPM's (tests/test_riccati.py).
 """
@@ -44,7 +53,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..c_api import StatusCode
+from ..c_api import INSTRUCTION_SETS, StatusCode
 from .base import SolverBackend, constant_nonzeros
 
 if TYPE_CHECKING:
@@ -98,6 +107,14 @@ def stage_context(problem: QpProblem, data, nonzeros: dict) -> dict:
     return {**maps, "n": n, "m": m, "horizon": horizon, "decisions": nd,
             "dynamics_stages": dynamics_stages(problem), "state_bounds": bool(maps["d_src"]),
             "q_diagonal": bool(np.all(q_entries // n == q_entries % n))}
+
+
+def block_lanes(problem: QpProblem) -> int:
+    """The blocks the Riccati solver runs at once, one a vector lane (templates/
+    solver_riccati_lanes.c.j2): as many as the widest vector of the library's instruction sets
+    holds doubles, in every instruction set's build (the controller's layout is the same in each);
+    0 for a problem of one block, solved alone."""
+    return 0 if problem.n_blocks == 1 else max(isa.vector_doubles for isa in INSTRUCTION_SETS)
 
 
 class StageLayout:
@@ -244,9 +261,16 @@ class RiccatiBackend(SolverBackend):
     def state_bytes(self, problem: QpProblem, spec: dict) -> int:
         """solver_state's size: the stages (A, B, c, Q; R, C, E, D), the factorization (S, s, the
         Q-functions, Cholesky factors and laws), the solutions, the update slots' responses, and
-        the active sets."""
+        the active sets; in lanes, a group's stages, QP vectors, factorization, solution and
+        active sets, each entry a lane, and every block's active set."""
         (nd, m), (horizon, n) = problem.stages
         na, inputs = n + m, nd * m
+        lanes = block_lanes(problem)
+        if lanes:
+            entries = (stage_doubles(problem) + problem.n_variables + 2 * inputs
+                       + (horizon + 1) * (na * na + na) + nd * (2 * m * m + 2 * m * na + 2 * m)
+                       + problem.n_variables + 2 * inputs)
+            return 8 * lanes * entries + 4 * problem.n_blocks * problem.n_variables + 64
         slots = max(self._max_updates(problem), 1)
         doubles = (stage_doubles(problem) + (horizon + 1) * (na * na + na)
                    + nd * (2 * m * m + 3 * m * na + 2 * m)
@@ -263,7 +287,7 @@ class RiccatiBackend(SolverBackend):
     def emit(self, problem: QpProblem, spec: dict, data, folder: Path, scratch: Path) -> dict:
         settings = self.effective_settings(problem)
         return {**stage_context(problem, data, spec["qp_data_nonzeros"]),
-                "warm_start": settings["warm_start"],
+                "lanes": block_lanes(problem), "warm_start": settings["warm_start"],
                 "max_iterations": int(settings["max_iterations"]),
                 "max_updates": self._max_updates(problem),
                 "bound_tol": repr(float(settings["bound_tol"])),
