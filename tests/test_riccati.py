@@ -30,10 +30,13 @@ CASES = {"baxter7": ("baxter7", {}, "ts", 120, np.deg2rad(40.0), 1e-8),
          "baxter7-torque": ("baxter7", {"input_bounds": "torque"}, "fs", 120, np.deg2rad(40.0), 1e-8),
          "nightcrawler": ("nightcrawler", {}, "fs", 200, np.deg2rad(30.0), 1e-6),
          "baxter7-held": ("baxter7", {"hold_last": 5}, "ts", 120, np.deg2rad(40.0), 1e-8),
-         "baxter7-ct": ("baxter7", {}, "ct", 120, np.deg2rad(40.0), 1e-8)}
+         "baxter7-ct": ("baxter7", {}, "ct", 120, np.deg2rad(40.0), 1e-8),
+         "baxter7-ct-torque": ("baxter7", {"input_bounds": "torque"}, "ct", 120, np.deg2rad(40.0), 1e-8)}
 # The cases per solver: HPIPM's on 7-DoF Baxter only (its steps take milliseconds here), with the
-# last inputs held for the move blocking; CT's seven blocks, one a joint, on both.
-SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "nightcrawler", "baxter7-ct")]
+# last inputs held for the move blocking; CT's seven blocks, one a joint, on both (the Riccati
+# solver runs them in vector lanes), and with the torque bounds on the Riccati solver.
+SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "nightcrawler", "baxter7-ct",
+                                                "baxter7-ct-torque")]
                 + [("hpipm", case) for case in ("baxter7", "baxter7-torque", "baxter7-held", "baxter7-ct")])
 # Every variant the tests step: (solver, case, settings), the recursion run again at every
 # active-set change (max_updates 0) beside the updates, and OSQP on the same sparse QP for the
@@ -412,24 +415,26 @@ def test_a_method_under_another_name_keeps_its_own_weights(stage_libraries):
 
 
 def test_a_block_failing_in_its_lane_fails_the_step_and_the_next_recovers(library):
-    """CT's blocks are solved several at once, one a vector lane (the manifest's block_lanes).
-    Block 1's Hessian made indefinite (its P negated while joint 0 moves faster than 100 rad/s)
-    fails the step at block 1 as not positive definite, while the lanes beside it solve, and
-    every input is held; the good step after equals a twin's that never failed."""
-    rob = robot("baxter")
+    """CT's blocks are solved several at once, one a vector lane (the manifest's block_lanes):
+    baxter7's seven in two groups. Block 5's Hessian made indefinite (its P negated while joint 0
+    moves faster than 100 rad/s) fails the step at block 5, in the second group, as not positive
+    definite, and every input is held; the other blocks' iterations count (those of the first
+    group and of the lanes beside it), the failed one's not. The good steps after equal a
+    twin's that never failed."""
+    rob = robot("baxter7")
     ct = build_problem(rob.with_mpc(**solver_override("riccati")), "ct")
-    f = ct.qp_data
+    f, failing = ct.qp_data, 5
     args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
     P, q, A, lower, upper = f(*args)
     nnz = ct.P_sparsity.nnz()
     sign = ca.if_else(args[0][rob.n_joints] > 100.0, -1.0, 1.0)
-    P = ca.vertcat(P[:nnz], sign * P[nnz:2 * nnz], P[2 * nnz:])
+    P = ca.vertcat(P[:failing * nnz], sign * P[failing * nnz:(failing + 1) * nnz], P[(failing + 1) * nnz:])
     faulty = dataclasses.replace(ct, method="ct_indefinite", qp_data=ca.Function(
         "ct_indefinite_qp_data", args, [P, q, A, lower, upper], f.name_in(), f.name_out()))
     folder = library(rob, [faulty, dataclasses.replace(ct, method="ct_twin")])
     controller, twin = CompiledMpc(rob, "ct_indefinite", folder), CompiledMpc(rob, "ct_twin", folder)
     lanes = controller.library.manifest["methods"]["ct_indefinite"]["block_lanes"]
-    assert ct.n_blocks == 3 and lanes >= ct.n_blocks    # the three blocks share one group
+    assert ct.n_blocks == 7 and 1 < lanes <= failing    # the failing block is in a later group
     x, _ = rob.equilibrium()
     goal = rob.q_start + 0.2
     u_good, status, _ = controller.step(x, goal)
@@ -437,8 +442,9 @@ def test_a_block_failing_in_its_lane_fails_the_step_and_the_next_recovers(librar
     fast = x.copy()
     fast[rob.n_joints] = 200.0
     u, status, iterations = controller.step(fast, goal)
-    assert status == Status.SOLVER_FAILED and controller.info.failed_block == 1, controller.solver_status_text()
-    assert "not positive definite" in controller.solver_status_text() and iterations > 0
+    assert status == Status.SOLVER_FAILED, controller.solver_status_text()
+    assert controller.info.failed_block == failing and "not positive definite" in controller.solver_status_text()
+    assert iterations >= ct.n_blocks - 1
     np.testing.assert_array_equal(u, u_good)
     for goal in (rob.q_start - 0.2, rob.q_start + 0.3):
         (u, status, _), (u_twin, twin_status, _) = controller.step(x, goal), twin.step(x, goal)
