@@ -23,9 +23,11 @@ limit" and the step holds the last input.
 
 An iteration after the first does not run the recursion again where few inputs changed status
 (``max_updates``, default 12): it updates the last factorization's solution. Each such input gets
-its response on the factorization (one backward pass from its stage, linear terms only, and one
-forward pass: about a twentieth of the recursion): per unit of a force along its bound row if the
-factorization had it free, per unit shift of its value if fixed. The solution for the new active
+its response on the factorization: per unit of a force along its bound row if the factorization
+had it free, per unit shift of its value if fixed. An iteration's new responses are computed
+together, a column each in vectors of four: up to twelve in one backward pass from the latest of
+their stages and one forward pass, linear terms only (four columns cost about a fifth of the
+recursion, one alone about as much as four). The solution for the new active
 set is the factorization's plus the responses times the theta that puts every fixed one on its
 bound and gives every freed one a zero multiplier, a dense solve of one row per changed input (the
 Schur complement of the active set's change). A response is computed once per factorization and
