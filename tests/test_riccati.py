@@ -450,3 +450,52 @@ def test_a_block_failing_in_its_lane_fails_the_step_and_the_next_recovers(librar
         (u, status, _), (u_twin, twin_status, _) = controller.step(x, goal), twin.step(x, goal)
         assert status == twin_status == Status.OK
         np.testing.assert_allclose(u, u_twin, rtol=0, atol=1e-9)
+
+
+def test_blocks_in_lanes_start_cold_or_stop_at_the_iteration_limit_as_set(library):
+    """CT's blocks, solved in vector lanes, take the Riccati settings as one block does:
+    warm_start = false starts every step's active sets cold, for the same inputs as the warm
+    start's along a closed loop in more iterations; max_iterations stops a step whose blocks have
+    not settled, which fails with "iteration limit" at one of them and holds the last input, and
+    the next step at rest solves again, one iteration a block."""
+    rob = robot("baxter7")
+
+    def ct(name, **settings):
+        problem = build_problem(rob.with_mpc(**solver_override("riccati"), riccati=settings), "ct")
+        return dataclasses.replace(problem, method=name)
+
+    problems = [ct("ct_warm"), ct("ct_cold", warm_start=False),
+                ct("ct_capped", warm_start=False, max_iterations=1)]
+    folder = library(rob, problems)
+    warm, cold, capped = (CompiledMpc(rob, problem.method, folder) for problem in problems)
+    n_blocks = problems[0].n_blocks
+    assert capped.library.manifest["methods"]["ct_capped"]["block_lanes"] > 1 and n_blocks == 7
+    far = np.clip(rob.q_start + np.deg2rad(40.0), rob.q_lower, rob.q_upper)
+    plant = Plant(rob)
+    x, _ = rob.equilibrium()
+    worst, iterations, capped_failed, u_capped = 0.0, [], False, None
+    for _ in range(60):
+        (u, status, its), (u_cold, cold_status, cold_its) = warm.step(x, far), cold.step(x, far)
+        assert status == cold_status == Status.OK
+        worst = max(worst, float(np.max(np.abs(u - u_cold))))
+        iterations.append((its, cold_its))
+        if not capped_failed:
+            # the capped controller solves as the cold one while one iteration a block is enough
+            u_held, (u_capped, capped_status, _) = u_capped, capped.step(x, far)
+            if cold_its == n_blocks:
+                assert capped_status == Status.OK
+                np.testing.assert_allclose(u_capped, u_cold, rtol=0, atol=1e-12)
+            else:
+                capped_failed = True
+                assert capped_status == Status.SOLVER_FAILED, capped_status
+                assert "iteration limit" in capped.solver_status_text()
+                assert 0 <= capped.info.failed_block < n_blocks
+                np.testing.assert_array_equal(u_capped, u_held)
+        x = plant.step(x, u)
+    iterations = np.array(iterations)
+    assert worst < 1e-9, worst
+    assert iterations[:, 1].sum() > iterations[:, 0].sum(), iterations.sum(axis=0)
+    assert capped_failed and iterations[0, 1] == n_blocks
+    rest, _ = rob.equilibrium()
+    _, status, its = capped.step(rest, rob.q_start)
+    assert status == Status.OK and its == n_blocks
