@@ -43,15 +43,17 @@ SOLVER_CASES = ([("riccati", case) for case in ("baxter7", "baxter7-torque", "ni
 # time budget's hand-on.
 VARIANTS = [(solver, case, {}) for solver, case in SOLVER_CASES] + [
     ("riccati", case, {"max_updates": 0}) for case in ("baxter7-torque", "nightcrawler")] + [
-    ("osqp", "baxter7", {})]
+    ("riccati", "baxter7-torque", {"max_updates": 40}), ("osqp", "baxter7", {})]
 
 
 def variant_method(case, solver, settings):
-    """The name of a variant's method in its robot's library: ts_riccati, fs_torque_riccati_recompute."""
+    """The name of a variant's method in its robot's library: ts_riccati, fs_torque_riccati_recompute
+    (max_updates 0), fs_torque_riccati_updates40."""
     method, changes = CASES[case][2], CASES[case][1]
     tags = {"input_bounds": "torque", "hold_last": "held"}
+    updates = settings.get("max_updates")
     return "_".join([method, *(tags[key] for key in changes), solver,
-                     *(["recompute"] if settings else [])])
+                     *([] if updates is None else [f"updates{updates}" if updates else "recompute"])])
 
 
 @pytest.fixture(scope="module")
@@ -173,15 +175,18 @@ def test_instruction_set_requests_are_checked(stage_libraries, monkeypatch):
     assert controller.isa == "portable"
 
 
-@pytest.mark.parametrize("case", ["baxter7-torque", "nightcrawler"])
-def test_updates_equal_the_recursion_run_again(case, stage_libraries):
+@pytest.mark.parametrize("case, settings", [("baxter7-torque", {}), ("nightcrawler", {}),
+                                            ("baxter7-torque", {"max_updates": 40})])
+def test_updates_equal_the_recursion_run_again(case, settings, stage_libraries):
     """An iteration whose inputs changed status updates the last factorization's solution by the
-    changed inputs' responses (max_updates of them); with max_updates = 0 it runs the recursion
-    again. Both are the same minimizer: along the same closed loop they give the same inputs and
-    take the same active-set iterations. baxter7-torque: bounds that move with the state;
-    nightcrawler: the last inputs one variable (move blocking)."""
+    changed inputs' responses (max_updates of them, computed together: up to twelve in one pass,
+    four to a vector); with max_updates = 0 it runs the recursion again. Both are the same
+    minimizer: along the same closed loop they give the same inputs and take the same active-set
+    iterations. baxter7-torque: bounds that move with the state; nightcrawler: the last inputs
+    one variable (move blocking). These loops' iterations change 1 to 12 inputs at once (passes
+    of one, two and three vectors), and at max_updates 40 one changes 13 (two passes)."""
     name, _, method, steps, offset, tolerance = CASES[case]
-    variant, problem, updating, _ = stage_library(stage_libraries, case)
+    variant, problem, updating, _ = stage_library(stage_libraries, case, **settings)
     assert problem.solver_settings["max_updates"] > 0
     _, recomputing_problem, recomputing, _ = stage_library(stage_libraries, case, max_updates=0)
     assert recomputing_problem.solver_settings["max_updates"] == 0

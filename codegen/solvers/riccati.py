@@ -26,13 +26,15 @@ An iteration after the first does not run the recursion again where few inputs c
 its response on the factorization: per unit of a force along its bound row if the factorization
 had it free, per unit shift of its value if fixed. An iteration's new responses are computed
 together, a column each in vectors of four: up to twelve in one backward pass from the latest of
-their stages and one forward pass, linear terms only (four columns cost about a fifth of the
-recursion, one alone about as much as four). The solution for the new active
+their stages and one forward pass, linear terms only (on baxter7 a pass of up to four columns
+costs about a sixth of the recursion, one alone as much as four; one response alone, computed
+so before, a tenth). The solution for the new active
 set is the factorization's plus the responses times the theta that puts every fixed one on its
 bound and gives every freed one a zero multiplier, a dense solve of one row per changed input (the
 Schur complement of the active set's change). A response is computed once per factorization and
-input. Where more inputs changed (a step after a new goal: tens), where ``max_updates`` responses
-were computed since the factorization, or where those rows are singular, the recursion runs
+input. Where more inputs changed (a step after a new goal: tens), where the new ones would take
+the responses computed since the factorization past ``max_updates``, or where those rows are
+singular, the recursion runs
 again from the latest stage that changed: the later value functions stand.
 ``max_updates = 0`` always runs it (tests/test_riccati.py: the same inputs either way).
 
