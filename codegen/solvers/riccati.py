@@ -26,10 +26,10 @@ An iteration after the first does not run the recursion again where few inputs c
 its response on the factorization: per unit of a force along its bound row if the factorization
 had it free, per unit shift of its value if fixed. An iteration's new responses are computed
 together, a column each in vectors of four: up to twelve in one backward pass from the latest of
-their stages and one forward pass, linear terms only (on baxter7 a pass of up to four columns
-costs about a sixth of the recursion, one alone as much as four; one response alone, computed
-so before, a tenth). The solution for the new active
-set is the factorization's plus the responses times the theta that puts every fixed one on its
+their stages and one forward pass, linear terms only (at 14 states and 7 inputs a stage, a pass
+of up to four columns costs about a sixth of the recursion, one alone as much as four; one
+response alone, computed so before, a tenth). The solution for the new active set is the
+factorization's plus the responses times the theta that puts every fixed one on its
 bound and gives every freed one a zero multiplier, a dense solve of one row per changed input (the
 Schur complement of the active set's change). A response is computed once per factorization and
 input. Where more inputs changed (a step after a new goal: tens), where the new ones would take
